@@ -1,0 +1,109 @@
+"""Piecewise-polynomial trajectories, sampled anywhere from their collocation polynomials.
+
+A reference computed by direct collocation is a polynomial per finite element, given by its values at the
+element's nodes (Lagrange form). The MPC samples it at arbitrary times; the figures and the run files
+sample it densely. One representation serves them all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class PiecewisePolynomial:
+    """Values of shape (n_elements, n_nodes, dim) at local nodes in [0, 1] of elements [breaks[k], breaks[k+1]].
+
+    Times before the first break or after the last are clamped to the ends.
+    """
+
+    breaks: np.ndarray
+    nodes: np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        breaks = np.asarray(self.breaks, dtype=float)
+        nodes = np.asarray(self.nodes, dtype=float)
+        values = np.asarray(self.values, dtype=float)
+        if breaks.ndim != 1 or len(breaks) < 2 or np.any(np.diff(breaks) <= 0):
+            raise ValueError("breaks must be a strictly increasing 1-D array of at least two times")
+        if nodes.ndim != 1 or len(np.unique(nodes)) != len(nodes) or nodes.min() < 0 or nodes.max() > 1:
+            raise ValueError("nodes must be distinct local times in [0, 1]")
+        if values.shape[:2] != (len(breaks) - 1, len(nodes)) or values.ndim != 3:
+            raise ValueError(f"values must have shape ({len(breaks) - 1}, {len(nodes)}, dim); got {values.shape}")
+        object.__setattr__(self, "breaks", breaks)
+        object.__setattr__(self, "nodes", nodes)
+        object.__setattr__(self, "values", values)
+        # barycentric weights of the Lagrange basis on the nodes
+        diff = nodes[:, None] - nodes[None, :]
+        np.fill_diagonal(diff, 1.0)
+        object.__setattr__(self, "_weights", 1.0 / diff.prod(axis=1))
+
+    @property
+    def start(self) -> float:
+        return float(self.breaks[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.breaks[-1])
+
+    @property
+    def dim(self) -> int:
+        return self.values.shape[2]
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """Values at times t: shape (dim,) for a scalar, (len(t), dim) for an array."""
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
+        t_arr = np.clip(t_arr, self.breaks[0], self.breaks[-1])
+        k = np.clip(np.searchsorted(self.breaks, t_arr, side="right") - 1, 0, len(self.breaks) - 2)
+        s = (t_arr - self.breaks[k]) / (self.breaks[k + 1] - self.breaks[k])
+        basis = _lagrange_basis(self.nodes, self._weights, s)  # (m, n_nodes)
+        out = np.einsum("mj,mjd->md", basis, self.values[k])
+        return out[0] if np.ndim(t) == 0 else out
+
+    @classmethod
+    def linear(cls, times: np.ndarray, samples: np.ndarray) -> PiecewisePolynomial:
+        """The piecewise-linear interpolant of samples (len(times), dim)."""
+        samples = np.asarray(samples, dtype=float)
+        return cls(np.asarray(times, dtype=float), np.array([0.0, 1.0]),
+                   np.stack([samples[:-1], samples[1:]], axis=1))
+
+
+def _lagrange_basis(nodes: np.ndarray, weights: np.ndarray, s: np.ndarray) -> np.ndarray:
+    diff = s[:, None] - nodes[None, :]
+    exact = np.isclose(diff, 0.0, atol=1e-14)
+    diff = np.where(exact, 1.0, diff)
+    terms = weights[None, :] / diff
+    basis = terms / terms.sum(axis=1, keepdims=True)
+    hit = exact.any(axis=1)
+    basis[hit] = exact[hit].astype(float)
+    return basis
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """A vehicle's reference trajectory: states (x, y, psi, v, delta) and inputs (a, omega) over [0, duration].
+
+    `states` and `inputs` are piecewise polynomials; after the end the reference holds its final state.
+    Headings are continuous along the trajectory (not wrapped), so psi can be compared with a wrapped
+    heading only modulo 2 pi.
+    """
+
+    vehicle_id: str
+    states: PiecewisePolynomial
+    inputs: PiecewisePolynomial
+    step_times: np.ndarray  # times of the strategy steps, where the strategy-guided sets bind
+
+    @property
+    def duration(self) -> float:
+        return self.states.end
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        """States at the given times, shape (len(times), 5)."""
+        return self.states(np.asarray(times, dtype=float))
+
+    def sample_inputs(self, times: np.ndarray) -> np.ndarray:
+        """Inputs at the given times, shape (len(times), 2)."""
+        return self.inputs(np.asarray(times, dtype=float))

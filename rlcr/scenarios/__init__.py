@@ -1,0 +1,1 @@
+"""Built-in scenarios as TOML files (read with importlib.resources)."""
