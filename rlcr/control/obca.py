@@ -1,0 +1,95 @@
+"""OBCA: exact, smooth collision avoidance between convex polytopes by strong duality (paper eq. (7), (10)).
+
+dist({p : G p <= g}, {p : A p <= b}) >= d  holds iff there are lam >= 0, mu >= 0 with
+
+    -g' lam - b' mu >= d,    G' lam + A' mu = 0,    ||A' mu|| <= 1.
+
+The paper writes s = A' mu as an extra variable; here it is eliminated, which leaves the same feasible set with
+two fewer variables and two fewer equalities per pair. The planner and the MPC share these builders, and the
+warm start of the dual variables from a pair of known poses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import nnls
+
+from rlcr.geometry import Polytope, body_halfspaces, polygon_distance
+from rlcr.scenario import VehicleSpec
+
+
+@dataclass(frozen=True)
+class ObcaConstraints:
+    """Constraint expressions g(x) with bounds lb <= g(x) <= ub, stacked for one polytope pair."""
+
+    expr: ca.MX | ca.SX
+    lb: np.ndarray
+    ub: np.ndarray
+
+
+Matrix = ca.SX | ca.MX | ca.DM | np.ndarray
+
+
+def body_G_g(pose: ca.SX | ca.MX, spec: VehicleSpec) -> tuple[ca.SX | ca.MX, ca.SX | ca.MX]:
+    """The body polytope G(z) (4 x 2), g(z) (4 x 1) at a symbolic pose (x, y, psi, ...), unit-normal rows."""
+    G, g = body_halfspaces(pose[0], pose[1], pose[2], spec, lib=ca)
+    return ca.vertcat(*[ca.horzcat(*row) for row in G]), ca.vertcat(*g)
+
+
+def obca_pair(G: Matrix, g: Matrix, A: Matrix, b: Matrix, lam: ca.SX | ca.MX, mu: ca.SX | ca.MX,
+              d_min: float | ca.SX | ca.MX) -> ObcaConstraints:
+    """Constraints for dist(body_1, body_2) >= d_min; lam >= 0 and mu >= 0 are left to the variable bounds.
+
+    G, g describe the first polytope (usually the controlled body, symbolic in its pose); A, b the second
+    (an obstacle, numeric, or another vehicle's body at its broadcast pose). Rows of G and A must be unit
+    normals for ||A' mu|| <= 1 to bound the right dual norm.
+    """
+    separation = -ca.dot(g, lam) - ca.dot(b, mu) - d_min
+    balance = ca.mtimes(G.T, lam) + ca.mtimes(A.T, mu)
+    direction = ca.mtimes(A.T, mu)
+    expr = ca.vertcat(separation, balance, ca.dot(direction, direction))
+    lb = np.array([0.0, 0.0, 0.0, -np.inf])
+    ub = np.array([np.inf, 0.0, 0.0, 1.0])
+    return ObcaConstraints(expr, lb, ub)
+
+
+def obca_dual_guess(G: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dual variables (lam, mu) that certify the current distance of two separated polytopes (unit-normal rows).
+
+    The optimal dual direction is the unit vector from the first polytope's closest point to the second's; lam and
+    mu express it in the cones of the active face normals (non-negative least squares). For overlapping
+    polytopes the direction of least penetration is used, which still gives a consistent starting point.
+    """
+    P, Q = _vertices(G, g), _vertices(A, b)
+    direction = _separating_direction(P, Q)
+    lam, _ = nnls(G.T, direction)  # G' lam: outward normals of the first polytope, towards the second
+    mu, _ = nnls(A.T, -direction)
+    return lam, mu
+
+
+def _vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return Polytope(A, b).vertices
+
+
+def _separating_direction(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Unit vector pointing from P towards Q along which they are farthest apart (or least overlapping)."""
+    best, best_n = -np.inf, np.array([1.0, 0.0])
+    for poly, sign in ((P, 1.0), (Q, -1.0)):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        for n in normals:
+            n = sign * n  # outward normals of P point towards Q; those of Q point away from P
+            gap = (Q @ n).min() - (P @ n).max()
+            if gap > best:
+                best, best_n = gap, n
+    if best <= 0 or polygon_distance(P, Q) <= best + 1e-9:
+        return best_n
+    # vertex-vertex closest pair: the direction is the line between the closest points
+    diffs = Q[None, :, :] - P[:, None, :]
+    i, j = np.unravel_index(np.argmin((diffs**2).sum(-1)), diffs.shape[:2])
+    d = diffs[i, j]
+    return d / np.linalg.norm(d)
