@@ -72,13 +72,14 @@ class PiecewisePolynomial:
 
 
 def _lagrange_basis(nodes: np.ndarray, weights: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Lagrange basis values (len(s), len(nodes)) by the barycentric formula; exact at the nodes."""
     diff = s[:, None] - nodes[None, :]
     exact = np.isclose(diff, 0.0, atol=1e-14)
-    diff = np.where(exact, 1.0, diff)
-    terms = weights[None, :] / diff
-    basis = terms / terms.sum(axis=1, keepdims=True)
     hit = exact.any(axis=1)
-    basis[hit] = exact[hit].astype(float)
+    basis = exact.astype(float)
+    off = ~hit
+    terms = weights[None, :] / diff[off]
+    basis[off] = terms / terms.sum(axis=1, keepdims=True)
     return basis
 
 

@@ -1,0 +1,41 @@
+import casadi as ca
+import numpy as np
+
+from rlcr.control.obca import body_G_g, obca_dual_guess, obca_pair
+from rlcr.geometry import body_polytope, polytope_distance
+from rlcr.scenario import VehicleSpec, paper_lot
+
+
+def test_dual_guess_certifies_the_exact_distance_on_random_poses():
+    spec, rng = VehicleSpec(), np.random.default_rng(0)
+    obstacles = [o.polytope.normalized() for o in paper_lot().obstacles]
+    checked = 0
+    for _ in range(200):
+        pose = np.array([rng.uniform(3, 32), rng.uniform(8, 27), rng.uniform(-np.pi, np.pi)])
+        body = body_polytope(pose, spec)
+        for obstacle in obstacles:
+            d = polytope_distance(body, obstacle)
+            if d <= 0:
+                continue
+            lam, mu = obca_dual_guess(body.A, body.b, obstacle.A, obstacle.b)
+            assert np.all(lam >= 0) and np.all(mu >= 0)
+            np.testing.assert_allclose(body.A.T @ lam + obstacle.A.T @ mu, 0, atol=1e-9)
+            assert np.linalg.norm(obstacle.A.T @ mu) <= 1 + 1e-9
+            assert abs(-body.b @ lam - obstacle.b @ mu - d) < 1e-9
+            checked += 1
+    assert checked > 500
+
+
+def test_obca_constraints_are_satisfied_by_the_dual_guess_and_violated_when_too_close():
+    spec = VehicleSpec()
+    obstacle = paper_lot().obstacles[0].polytope.normalized()
+    z, lam, mu = ca.SX.sym("z", 3), ca.SX.sym("lam", 4), ca.SX.sym("mu", 4)
+    G, g = body_G_g(z, spec)
+    con = obca_pair(G, g, obstacle.A, obstacle.b, lam, mu, 0.05)
+    f = ca.Function("f", [z, lam, mu], [con.expr])
+    for pose, ok in ((np.array([10.0, 16.25, 0.0]), True), (np.array([10.0, 14.3, 0.0]), False)):
+        body = body_polytope(pose, spec)
+        l, m = obca_dual_guess(body.A, body.b, obstacle.A, obstacle.b)
+        value = np.array(f(pose, l, m)).ravel()
+        inside = np.all(value >= con.lb - 1e-9) and np.all(value <= con.ub + 1e-9)
+        assert inside == ok, (pose, value, polytope_distance(body, obstacle))
