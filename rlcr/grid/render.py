@@ -4,7 +4,7 @@ their goals as circles, one colour per vehicle, the front brighter than the back
 Two views of the same frames: `rgb_observations` is every agent's ego-relative observation (the ego and its goal
 always in the first colour, orange; the others in the following colours, counted on from the ego), and
 `render_global` the picture of a world with vehicle k in colour k (orange, cyan, white/grey, magenta, then more).
-Both are drawn for a whole batch at once: a label per pixel, then one colour lookup.
+Both are drawn for a whole batch at once: a content code per cell, then one lookup of pre-drawn cell tiles.
 """
 
 from __future__ import annotations
@@ -35,18 +35,25 @@ _FREE, _WALL = 0, 1  # labels; vehicle k's front is 2 + 2 k, its back 3 + 2 k
 _COLOUR_TABLE = np.array([FREE_COLOUR, WALL_COLOUR, *(c for pair in VEHICLE_COLOURS for c in pair)], dtype=np.uint8)
 
 
+_N_LABELS = len(_COLOUR_TABLE)
+
+
 @lru_cache(maxsize=8)
-def _pixel_layout(h: int, w: int, ppc: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For a (h, w)-cell picture at ppc pixels per cell: each pixel's cell, and the car-square and goal-disc masks."""
+def _tiles(ppc: int) -> np.ndarray:
+    """RGB tile uint8 (n, 3, ppc, ppc) of every cell content; index (car label * _N_LABELS + goal label) * 2 + wall.
+
+    A car square (label 0: none) is drawn over a goal disc (label 0: none) over the free or wall background.
+    """
     offset = (np.arange(ppc) + 0.5) / ppc - 0.5  # pixel centre relative to its cell centre, in cells
     square_1d = np.abs(offset) <= 0.5 - CAR_MARGIN
-    square = np.tile(square_1d[:, None] & square_1d[None, :], (h, w))
-    disc = np.tile(offset[:, None] ** 2 + offset[None, :] ** 2 <= GOAL_RADIUS ** 2, (h, w))
-    rows, cols = np.arange(h * ppc) // ppc, np.arange(w * ppc) // ppc
-    cell = rows[:, None] * w + cols[None, :]
-    for a in (square, disc, cell):
-        a.flags.writeable = False
-    return cell.ravel(), square.ravel(), disc.ravel()
+    square = square_1d[:, None] & square_1d[None, :]
+    disc = offset[:, None] ** 2 + offset[None, :] ** 2 <= GOAL_RADIUS ** 2
+    car, goal, wall = np.meshgrid(np.arange(_N_LABELS), np.arange(_N_LABELS), np.arange(2), indexing="ij")
+    car, goal, wall = (a.reshape(-1, 1, 1) for a in (car, goal, wall))
+    label = np.where(square & (car > 0), car, np.where(disc & (goal > 0), goal, np.where(wall, _WALL, _FREE)))
+    tiles = np.ascontiguousarray(np.moveaxis(_COLOUR_TABLE[label], -1, 1))
+    tiles.flags.writeable = False
+    return tiles
 
 
 def _draw(frames: GridFrames, world: np.ndarray, colour: np.ndarray, ppc: int) -> np.ndarray:
@@ -59,20 +66,18 @@ def _draw(frames: GridFrames, world: np.ndarray, colour: np.ndarray, ppc: int) -
     hw = h * w
     front, back = frames.flat_index(frames.cells[..., 0:2]), frames.flat_index(frames.cells[..., 2:4])
     goal_front, goal_back = frames.flat_index(frames.goals[..., 0:2]), frames.flat_index(frames.goals[..., 2:4])
-    background = np.where(frames.wall_picture.reshape(hw), _WALL, _FREE).astype(np.uint8)
-    cars = np.zeros((e, hw), dtype=np.uint8)
-    goals = np.zeros((e, hw), dtype=np.uint8)
+    cars = np.zeros((e, hw), dtype=np.int64)
+    goals = np.zeros((e, hw), dtype=np.int64)
     ve, vj = np.nonzero(frames.present[world])
     vw = world[ve]
-    label = (2 + 2 * colour[ve, vj]).astype(np.uint8)
+    label = 2 + 2 * colour[ve, vj]
     goals[ve, goal_front[vw, vj]] = label
     goals[ve, goal_back[vw, vj]] = label + 1
     cars[ve, front[vw, vj]] = label
     cars[ve, back[vw, vj]] = label + 1
-    cell, square, disc = _pixel_layout(h, w, ppc)
-    car_px, goal_px = cars[:, cell], goals[:, cell]
-    pixels = np.where(square & (car_px > 0), car_px, np.where(disc & (goal_px > 0), goal_px, background[cell]))
-    return np.ascontiguousarray(np.moveaxis(_COLOUR_TABLE[pixels], -1, 1)).reshape(e, 3, h * ppc, w * ppc)
+    content = (cars * _N_LABELS + goals) * 2 + frames.wall_picture.reshape(hw)
+    pictures = _tiles(ppc)[content.reshape(e, h, w)]  # (E, h, w, 3, ppc, ppc)
+    return pictures.transpose(0, 3, 1, 4, 2, 5).reshape(e, 3, h * ppc, w * ppc)
 
 
 def ego_colours(n_slots: int) -> np.ndarray:
