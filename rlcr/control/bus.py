@@ -1,0 +1,72 @@
+"""Timestamped prediction messages and the bus that carries them (Algorithm 1, lines 10, 15 and 17).
+
+A vehicle publishes its predicted states over the horizon once per control period. The bus holds what was
+published during period t and delivers it when the period closes, so that at period t + 1 every vehicle reads
+the predictions of period t, whatever order the vehicles were stepped in. Each message carries the period it
+was made in; a receiver shifts it to its own period and can see how stale it is (faults are injected later).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class PredictionMessage:
+    """Vehicle `sender`'s predicted states z_{0|step}, ..., z_{N|step}, made at period `step` (time `time`)."""
+
+    sender: str
+    step: int
+    time: float
+    states: np.ndarray  # (N + 1, 5): entry k is the state predicted for period step + k
+
+    def __post_init__(self) -> None:
+        states = np.array(self.states, dtype=float)
+        if states.ndim != 2 or states.shape[0] < 2 or states.shape[1] < 3:
+            raise ValueError(f"a prediction needs states of shape (N + 1, 5), N >= 1; got {states.shape} from {self.sender!r}")
+        states.setflags(write=False)
+        object.__setattr__(self, "states", states)
+
+    def age(self, step: int) -> int:
+        """How many periods old the message is at period `step`."""
+        if step < self.step:
+            raise ValueError(f"message of {self.sender!r} from period {self.step} read at earlier period {step}")
+        return step - self.step
+
+    def shifted(self, step: int) -> np.ndarray:
+        """The prediction as seen at period `step`: entry k is the state for period step + k, (N + 1, 5).
+
+        States beyond the predicted horizon repeat the last predicted state (Algorithm 1, line 15).
+        """
+        age = self.age(step)
+        n = len(self.states)
+        return self.states[np.minimum(np.arange(n) + age, n - 1)]
+
+
+@dataclass
+class Bus:
+    """Delivers each vehicle's latest message to every other vehicle at the close of the period."""
+
+    vehicle_ids: tuple[str, ...]
+    _pending: dict[str, PredictionMessage] = field(default_factory=dict)
+    _delivered: dict[str, PredictionMessage] = field(default_factory=dict)
+
+    def publish(self, message: PredictionMessage) -> None:
+        if message.sender not in self.vehicle_ids:
+            raise ValueError(f"unknown sender {message.sender!r}; the bus serves {list(self.vehicle_ids)}")
+        if message.sender in self._pending:
+            raise ValueError(f"{message.sender!r} already published in this period")
+        self._pending[message.sender] = message
+
+    def close_period(self) -> None:
+        """Make this period's messages readable (they replace older ones from the same sender)."""
+        self._delivered.update(self._pending)
+        self._pending = {}
+
+    def inbox(self, receiver: str) -> dict[str, PredictionMessage]:
+        """The latest delivered message of every other vehicle, by sender."""
+        if receiver not in self.vehicle_ids:
+            raise ValueError(f"unknown receiver {receiver!r}; the bus serves {list(self.vehicle_ids)}")
+        return {s: m for s, m in self._delivered.items() if s != receiver}

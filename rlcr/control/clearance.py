@@ -1,0 +1,90 @@
+"""Safety between samples: how far a body can stray from its node-to-node interpolation, and the clearances
+of a closed-loop run measured with the exact polygon distance on the plant's sub-samples.
+
+OBCA binds only at the nodes. Over one period every body point p(t) stays within
+eps = tau^2 / 8 * max |p''| of the straight chord between its node positions. The set of chord points is a
+convex combination of the two node bodies, and the distance of a convex combination to a fixed convex set is
+convex in time; so the true distance between nodes is at least the smaller node distance minus eps per moving
+body. Adding eps (obstacles, geofence) or 2 eps (vehicle pairs) to d_min at the nodes therefore keeps the
+continuous-time distance at d_min, as long as the plant follows the model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rlcr.geometry import body_corners, polygon_distance
+from rlcr.scenario import Scenario, VehicleSpec
+
+
+def intersample_deviation(spec: VehicleSpec, tau: float) -> float:
+    """Upper bound (m) on any body point's distance from its chord between two nodes tau apart."""
+    tan_d, sec2_d = math.tan(spec.delta_max), 1.0 / math.cos(spec.delta_max) ** 2
+    yaw_rate = spec.v_max * tan_d / spec.wheelbase
+    yaw_accel = (spec.a_max * tan_d + spec.v_max * sec2_d * spec.omega_max) / spec.wheelbase
+    axle_accel = math.hypot(spec.a_max, spec.v_max * yaw_rate)
+    arm = math.hypot(max(spec.front_length, spec.rear_overhang), spec.width / 2)  # farthest body point
+    body_accel = axle_accel + arm * math.hypot(yaw_accel, yaw_rate**2)
+    return tau**2 / 8.0 * body_accel
+
+
+@dataclass(frozen=True)
+class Clearances:
+    """Smallest distances (m) over all samples; `where` names the pair and the sample index of each minimum."""
+
+    vehicle_vehicle: float
+    vehicle_obstacle: float
+    geofence: float  # smallest inward distance of a body corner from the geofence boundary
+    vehicle_vehicle_at: tuple[str, str, int] | None
+    vehicle_obstacle_at: tuple[str, str, int] | None
+
+    @property
+    def minimum(self) -> float:
+        return min(self.vehicle_vehicle, self.vehicle_obstacle)
+
+
+def sampled_clearances(scenario: Scenario, states: np.ndarray, exact_below: float = 1.0) -> Clearances:
+    """Clearances of states (V, S, 5) (V vehicles, S samples) with the exact polygon distance.
+
+    Pairs whose bounding circles are more than `exact_below` apart are not measured exactly: their distance
+    is at least that, so every minimum below `exact_below` is exact.
+    """
+    states = np.asarray(states, dtype=float)
+    ids, spec = scenario.vehicle_ids, scenario.vehicle
+    if states.ndim != 3 or states.shape[0] != len(ids):
+        raise ValueError(f"states must have shape ({len(ids)}, S, 5); got {states.shape}")
+    corners = body_corners(states, spec)  # (V, S, 4, 2)
+    centres = corners.mean(axis=2)
+    radius = 0.5 * math.hypot(spec.length, spec.width)
+
+    vv, vv_at = math.inf, None
+    for i in range(len(ids)):
+        for j in range(i + 1, len(ids)):
+            bound = np.linalg.norm(centres[i] - centres[j], axis=1) - 2 * radius
+            for s in np.flatnonzero(bound < exact_below):
+                d = polygon_distance(corners[i, s], corners[j, s])
+                if d < vv:
+                    vv, vv_at = d, (ids[i], ids[j], int(s))
+    if vv_at is None and len(ids) > 1:
+        vv = exact_below  # no pair came closer than the bound
+
+    vo, vo_at = math.inf, None
+    for o in scenario.lot.obstacles:
+        verts = o.polytope.vertices
+        o_centre = verts.mean(axis=0)
+        o_radius = float(np.linalg.norm(verts - o_centre, axis=1).max())
+        for i in range(len(ids)):
+            bound = np.linalg.norm(centres[i] - o_centre, axis=1) - radius - o_radius
+            for s in np.flatnonzero(bound < exact_below):
+                d = polygon_distance(corners[i, s], verts)
+                if d < vo:
+                    vo, vo_at = d, (ids[i], o.name, int(s))
+    if vo_at is None:
+        vo = exact_below
+
+    fence = scenario.lot.geofence.normalized()
+    inward = fence.b[None, None, None, :] - np.einsum("vsck,mk->vscm", corners, fence.A)
+    return Clearances(float(vv), float(vo), float(inward.min()), vv_at, vo_at)

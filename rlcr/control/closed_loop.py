@@ -1,0 +1,202 @@
+"""The closed loop of Algorithm 1, lines 9-20: vehicle controllers, a bus and a plant, until every vehicle
+rests in its target set, the vehicles deadlock, or time runs out.
+
+Each period t every controller reads the predictions broadcast at t - 1 (the bus delivers only when the period
+closes), so stepping the vehicles one after another or in parallel processes gives the same result.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from rlcr.control.bus import Bus, PredictionMessage
+from rlcr.control.dmpc import ControlOutput, SolveRecord, VehicleController
+from rlcr.control.mpc_problem import MpcConfig
+from rlcr.planning.trajectory import Reference
+from rlcr.scenario import Scenario
+from rlcr.sim.plant import KinematicPlant, Plant
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    max_time: float = 90.0  # s of simulated time before the run ends as "timeout"
+    goal_speed: float = 0.1  # m/s: a vehicle counts as arrived only this slow ...
+    goal_heading: float = 0.15  # rad: ... and this well aligned with its target heading (modulo 2 pi)
+    deadlock_time: float = 8.0  # s: if nobody moved more than deadlock_motion for this long, the run ends
+    deadlock_motion: float = 0.05  # m
+    parallel: bool = False  # step the vehicles in one process each
+
+    def __post_init__(self) -> None:
+        if self.max_time <= 0 or self.deadlock_time <= 0:
+            raise ValueError("max_time and deadlock_time must be positive")
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    status: str  # "success", "deadlock" or "timeout"
+    vehicle_ids: tuple[str, ...]
+    times: np.ndarray  # (T + 1,) period start times, the last is the end of the run
+    states: np.ndarray  # (V, T + 1, 5) at the period starts
+    inputs: np.ndarray  # (V, T, 2) applied in each period
+    sub_times: np.ndarray  # (1 + T S,) the start and the plant's sub-samples
+    sub_states: np.ndarray  # (V, 1 + T S, 5)
+    records: tuple[SolveRecord, ...]  # one per vehicle and period
+    reached: dict[str, bool]  # whether the vehicle was at rest in its target set at the end
+    time_to_goal: dict[str, float | None]  # first time the vehicle was at rest in its target set
+
+    @property
+    def success(self) -> bool:
+        return self.status == "success"
+
+    @property
+    def fallbacks(self) -> dict[str, int]:
+        return {v: sum(r.fallback for r in self.records if r.vehicle_id == v) for v in self.vehicle_ids}
+
+    def solve_times(self, vehicle_id: str | None = None) -> np.ndarray:
+        return np.array([r.wall_time for r in self.records if vehicle_id in (None, r.vehicle_id)])
+
+
+def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) -> np.ndarray:
+    """Per vehicle: inside its target set, slow and heading-aligned."""
+    return np.array([task.target.contains(z, heading_tol=config.goal_heading) and abs(z[3]) <= config.goal_speed
+                     for task, z in zip(scenario.vehicles, states)])
+
+
+def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
+                    config: ClosedLoopConfig = ClosedLoopConfig(), plant: Plant | None = None) -> ClosedLoopResult:
+    """Drive every vehicle of `scenario` along its reference with its own distributed MPC."""
+    ids = scenario.vehicle_ids
+    if set(references) != set(ids):
+        raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
+    plant = plant or KinematicPlant(scenario)
+    plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
+    stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc)
+    try:
+        return _loop(scenario, mpc, config, plant, stepper)
+    finally:
+        stepper.close()
+
+
+def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: Plant,
+          stepper: SequentialStepper | ProcessStepper) -> ClosedLoopResult:
+    ids, tau = scenario.vehicle_ids, mpc.tau
+    bus = Bus(ids)
+    for message in stepper.initial_messages():
+        bus.publish(message)
+    bus.close_period()
+    states, inputs, records = [plant.states], [], []
+    sub_times, sub_states = [np.array([plant.time])], [plant.states[None]]
+    first_arrival: dict[str, float | None] = {v: None for v in ids}
+    window = max(1, round(config.deadlock_time / tau))
+    status = "timeout"
+    for step in range(math.ceil(config.max_time / tau - 1e-9)):
+        outputs = stepper.step(states[-1], {v: bus.inbox(v) for v in ids}, step)
+        for out in outputs:
+            bus.publish(out.message)
+            records.append(out.record)
+        bus.close_period()
+        u = np.stack([out.input for out in outputs])
+        result = plant.step(u, tau)
+        inputs.append(u)
+        states.append(result.final)
+        sub_times.append(result.times)
+        sub_states.append(result.states)
+        arrived = at_goal(scenario, result.final, config)
+        for v, ok in zip(ids, arrived):
+            if ok and first_arrival[v] is None:
+                first_arrival[v] = (step + 1) * tau
+        if arrived.all():
+            status = "success"
+            break
+        if len(states) > window:
+            moved = np.linalg.norm(states[-1][:, :2] - states[-1 - window][:, :2], axis=1)
+            if moved.max() < config.deadlock_motion:
+                status = "deadlock"
+                break
+    final = at_goal(scenario, states[-1], config)
+    return ClosedLoopResult(
+        status=status, vehicle_ids=ids,
+        times=np.arange(len(states)) * tau,
+        states=np.stack(states, axis=1), inputs=np.stack(inputs, axis=1),
+        sub_times=np.concatenate(sub_times), sub_states=np.concatenate(sub_states, axis=0).transpose(1, 0, 2),
+        records=tuple(records), reached={v: bool(ok) for v, ok in zip(ids, final)}, time_to_goal=first_arrival,
+    )
+
+
+class SequentialStepper:
+    """All controllers in this process, stepped one after another."""
+
+    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig):
+        self.controllers = [VehicleController(scenario, v, references[v], mpc) for v in scenario.vehicle_ids]
+
+    def initial_messages(self) -> list[PredictionMessage]:
+        return [c.initial_message() for c in self.controllers]
+
+    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]], step: int) -> list[ControlOutput]:
+        return [c.step(z, inboxes[c.vehicle_id], step) for c, z in zip(self.controllers, states)]
+
+    def close(self) -> None:
+        self.controllers = []
+
+
+def _serve(conn, scenario: Scenario, vehicle_id: str, reference: Reference, mpc: MpcConfig) -> None:
+    """A worker process owning one controller: answers ("initial",) and ("step", state, inbox, step)."""
+    controller = VehicleController(scenario, vehicle_id, reference, mpc)
+    while True:
+        request = conn.recv()
+        if request[0] == "close":
+            break
+        try:
+            reply = controller.initial_message() if request[0] == "initial" else controller.step(*request[1:])
+        except Exception as exc:  # reported to the parent, which raises it
+            reply = exc
+        conn.send(reply)
+    conn.close()
+
+
+class ProcessStepper:
+    """One process per controller; a period's requests go out together and the replies are gathered."""
+
+    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig):
+        ctx = mp.get_context("spawn")
+        self.ids = scenario.vehicle_ids
+        self.conns, self.procs = [], []
+        for v in self.ids:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(child, scenario, v, references[v], mpc), daemon=True)
+            proc.start()
+            self.conns.append(parent)
+            self.procs.append(proc)
+
+    def _gather(self) -> list:
+        replies = [c.recv() for c in self.conns]
+        for v, r in zip(self.ids, replies):
+            if isinstance(r, Exception):
+                raise RuntimeError(f"controller of {v!r} failed in its process: {r!r}") from r
+        return replies
+
+    def initial_messages(self) -> list[PredictionMessage]:
+        for c in self.conns:
+            c.send(("initial",))
+        return self._gather()
+
+    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]], step: int) -> list[ControlOutput]:
+        for v, c, z in zip(self.ids, self.conns, states):
+            c.send(("step", z, inboxes[v], step))
+        return self._gather()
+
+    def close(self) -> None:
+        for c, p in zip(self.conns, self.procs):
+            try:
+                c.send(("close",))
+            except (BrokenPipeError, OSError):
+                pass
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+        self.conns, self.procs = [], []

@@ -1,0 +1,249 @@
+"""One vehicle's distributed MPC, problem (11): a controller object that holds only its own state, its
+reference, its solver and warm start, and the messages it received.
+
+The NLP is built once (one `nlpsol` with a parameter vector). Its structure is fixed: K obstacle slots, filled
+each period with the obstacles nearest to the predicted path (unused slots parked far away), and one slot per
+other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period. Every
+solve is timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking
+plan (rlcr.control.fallback), counted in the record.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from rlcr.control.bus import PredictionMessage
+from rlcr.control.fallback import braking_plan
+from rlcr.control.mpc_problem import (BODY_ROWS, Layout, MpcConfig, NodeProgram, add_obca, add_vehicle,
+                                      ipopt_options, padded_obstacle, parked_obstacle, pose_polytope_sym)
+from rlcr.control.obca import obca_dual_guess
+from rlcr.dynamics import NU, NX, rk4
+from rlcr.geometry import body_halfspaces
+from rlcr.planning.trajectory import Reference
+from rlcr.scenario import Scenario
+
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One control period of one vehicle."""
+
+    vehicle_id: str
+    step: int
+    wall_time: float  # s, from the measured state to the input and the message (parameters, solve, readout)
+    iterations: int
+    status: str  # IPOPT's return status
+    success: bool
+    fallback: bool  # True when the braking plan was applied instead of the MPC solution
+    obstacle_overflow: int  # obstacles near the predicted path that found no slot (0 when K suffices)
+
+
+@dataclass(frozen=True, eq=False)
+class ControlOutput:
+    vehicle_id: str
+    input: np.ndarray  # (2,): u_{0|t}
+    message: PredictionMessage  # the prediction to broadcast
+    record: SolveRecord
+
+
+@dataclass(frozen=True, eq=False)
+class _Solution:
+    """A plan with its duals, node blocks as produced by the NLP."""
+
+    x: np.ndarray  # (N, x_block)
+    lam_x: np.ndarray  # (N, x_block)
+    lam_g: np.ndarray  # (N, g_block)
+
+
+class VehicleController:
+    """Problem (11) for vehicle `vehicle_id` of `scenario`, tracking `reference`."""
+
+    def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference, config: MpcConfig = MpcConfig()):
+        if vehicle_id not in scenario.vehicle_ids:
+            raise ValueError(f"vehicle {vehicle_id!r} is not in scenario {scenario.name!r} ({list(scenario.vehicle_ids)})")
+        if reference.vehicle_id != vehicle_id:
+            raise ValueError(f"reference of {reference.vehicle_id!r} given to the controller of {vehicle_id!r}")
+        self.vehicle_id = vehicle_id
+        self.reference = reference
+        self.config = config
+        self.spec = scenario.vehicle
+        self.d_min = scenario.safety_distance
+        self.others = tuple(v for v in scenario.vehicle_ids if v != vehicle_id)
+        obstacles = scenario.lot.obstacle_polytopes
+        self._rows = max([4] + [len(p.b) for p in obstacles])
+        self._obstacles = [padded_obstacle(p, self._rows) for p in obstacles]
+        self._obstacle_vertices = [p.vertices for p in obstacles]
+        self._parked = parked_obstacle(self._rows)
+        self._n_slots = min(config.obstacle_slots, len(obstacles)) if obstacles else 0
+        self._build(scenario)
+        self._slots: list[int | None] = [None] * self._n_slots  # obstacle index in each slot
+        self._pending_new: set[int] = set()  # slots filled anew this period: their duals need a guess
+        self._guess: _Solution | None = None
+
+    # ------------------------------------------------------------ problem
+
+    def _build(self, scenario: Scenario) -> None:
+        cfg, spec, N = self.config, self.spec, self.config.horizon
+        z0 = ca.SX.sym("z0", NX)
+        z_ref = ca.SX.sym("z_ref", N, NX)
+        obs_A = [ca.SX.sym(f"A{s}", self._rows, 2) for s in range(self._n_slots)]
+        obs_b = [ca.SX.sym(f"b{s}", self._rows) for s in range(self._n_slots)]
+        poses = [ca.SX.sym(f"pose_{j}", N, 3) for j in self.others]
+        prog = NodeProgram(N)
+        fence = scenario.lot.geofence if cfg.geofence else None
+        me = add_vehicle(prog, spec, cfg, z0, z_ref, "ego", fence)
+        d_obs = self.d_min + cfg.obstacle_margin(spec)
+        d_veh = self.d_min + cfg.vehicle_margin(spec)
+        for k in range(1, N + 1):
+            G, g = me.body[k]
+            for s in range(self._n_slots):
+                add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], d_obs)
+            for j, pose in enumerate(poses):
+                A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
+                add_obca(prog, k - 1, f"v{j}", G, g, A, b, d_veh)
+        nlp, self._layout = prog.assemble()
+        p = ca.vertcat(z0, ca.vec(z_ref.T), *[ca.vec(A.T) for A in obs_A], *obs_b, *[ca.vec(P.T) for P in poses])
+        nlp["p"] = p
+        self._solver = ca.nlpsol(f"dmpc_{self.vehicle_id}", "ipopt", nlp, ipopt_options(cfg, warm=True))
+        # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu) per slot
+        self._dual_offset = NU + NX
+        self._slot_width = BODY_ROWS + self._rows
+        self._vehicle_slot_width = 2 * BODY_ROWS
+
+    # ------------------------------------------------------------ messages
+
+    def initial_message(self) -> PredictionMessage:
+        """Algorithm 1, lines 9-10: N + 1 states sampled from the reference, labelled as made at period -1."""
+        N, tau = self.config.horizon, self.config.tau
+        times = np.clip((np.arange(N + 1) - 1) * tau, 0.0, None)
+        return PredictionMessage(self.vehicle_id, -1, -tau, self.reference.sample(times))
+
+    # ------------------------------------------------------------ control
+
+    def step(self, state: np.ndarray, inbox: dict[str, PredictionMessage], step: int) -> ControlOutput:
+        """Problem (11) at period `step` from the measured `state`, against the other vehicles' messages."""
+        start = time.perf_counter()
+        cfg, N = self.config, self.config.horizon
+        state = np.asarray(state, dtype=float)
+        missing = [j for j in self.others if j not in inbox]
+        if missing:
+            raise ValueError(f"vehicle {self.vehicle_id!r} at period {step} has no prediction from {missing}")
+        others = [inbox[j].shifted(step) for j in self.others]  # (N + 1, 5) each, entry k for period step + k
+        times = (step + np.arange(1, N + 1)) * cfg.tau
+        z_ref = self.reference.sample(times)
+        guess = self._guess or self._reference_guess(state, times, others)
+        path = guess.x[:, NU:NU + NX]
+        overflow = self._assign_obstacles(np.vstack([state, path]))
+        guess = self._fill_slot_duals(guess, path, others)
+        params = np.concatenate([
+            state, z_ref.ravel(),
+            *[self._slot_polytope(s)[0].ravel() for s in range(self._n_slots)],
+            *[self._slot_polytope(s)[1] for s in range(self._n_slots)],
+            *[o[1:, :3].ravel() for o in others],
+        ])
+        lay = self._layout
+        sol = self._solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
+                           lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
+        stats = self._solver.stats()
+        status = str(stats["return_status"])
+        success = bool(stats["success"]) and status in SUCCESS_STATUSES
+        iterations = int(stats["iter_count"])
+        if success:
+            x = lay.blocks(sol["x"].full().ravel(), "x")
+            plan_states = np.vstack([state, x[:, NU:NU + NX]])
+            u0 = x[0, :NU].copy()
+            solution = _Solution(x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
+            self._guess = self._shifted(solution)
+        else:
+            plan = braking_plan(state, self.spec, cfg.tau, N, [self._obstacle_vertices[i] for i in self._slots if i is not None], others)
+            plan_states, u0 = plan.states, plan.inputs[0].copy()
+            self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
+        message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
+        record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start, iterations, status, success,
+                             not success, overflow)
+        return ControlOutput(self.vehicle_id, u0, message, record)
+
+    # ------------------------------------------------------------ warm start
+
+    def _shifted(self, sol: _Solution) -> _Solution:
+        """Algorithm 1, line 16: the solution one period ahead; the new last node coasts with zero input."""
+        last = sol.x[-1].copy()
+        z_last = last[NU:NU + NX]
+        last[:NU] = 0.0
+        last[NU:NU + NX] = rk4(z_last, np.zeros(NU), self.config.tau, self.spec.wheelbase)
+        return _Solution(Layout.shift(sol.x, last), Layout.shift(sol.lam_x), Layout.shift(sol.lam_g))
+
+    def _plan_guess(self, states: np.ndarray, inputs: np.ndarray, shift: bool) -> _Solution:
+        """A primal guess from a plan (nodes 1..N); duals to be filled in by _fill_slot_duals."""
+        lay = self._layout
+        x = np.zeros((lay.n_nodes, lay.x_block))
+        x[:, :NU], x[:, NU:NU + NX] = inputs, states
+        guess = _Solution(x, np.zeros_like(x), np.zeros((lay.n_nodes, lay.g_block)))
+        self._slots = [None] * self._n_slots  # all duals must be recomputed
+        return self._shifted(guess) if shift else guess
+
+    def _reference_guess(self, state: np.ndarray, times: np.ndarray, others: list[np.ndarray]) -> _Solution:
+        states = self.reference.sample(times)
+        inputs = self.reference.sample_inputs(times - self.config.tau)
+        return self._plan_guess(states, inputs, shift=False)
+
+    def _assign_obstacles(self, path: np.ndarray) -> int:
+        """Put the K obstacles nearest to the predicted path in the slots, keeping slots of those that stay.
+
+        Returns how many obstacles within reach of the path got no slot. Slots whose obstacle changed are
+        marked by setting them to None first, so their duals get re-guessed.
+        """
+        if not self._obstacles:
+            return 0
+        gaps = np.array([_path_gap(path[:, :2], A, b) for A, b in self._obstacles])
+        order = [int(i) for i in np.argsort(gaps)]
+        wanted = set(order[:self._n_slots])
+        # the body reaches this far from the rear axle; 1 m more covers the plan moving within a period
+        reach = math.hypot(max(self.spec.front_length, self.spec.rear_overhang), self.spec.width / 2) + 1.0
+        overflow = sum(1 for i in order[self._n_slots:] if gaps[i] < reach)
+        keep = [i if i in wanted else None for i in self._slots]
+        free = [i for i in order[:self._n_slots] if i not in keep]
+        self._pending_new = set()
+        for s, i in enumerate(keep):
+            if i is None and free:
+                keep[s] = free.pop(0)
+                self._pending_new.add(s)
+        self._slots = keep
+        return overflow
+
+    def _slot_polytope(self, s: int) -> tuple[np.ndarray, np.ndarray]:
+        i = self._slots[s]
+        return self._parked if i is None else self._obstacles[i]
+
+    def _fill_slot_duals(self, guess: _Solution, path: np.ndarray, others: list[np.ndarray]) -> _Solution:
+        """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start, vehicles."""
+        cold = not np.any(guess.x[:, self._dual_offset:])
+        slots = set(range(self._n_slots)) if cold else self._pending_new
+        if not slots and not cold:
+            return guess
+        x, lam_g = guess.x.copy(), guess.lam_g.copy()
+        for k in range(len(path)):
+            G, g = (np.array(a, dtype=float) for a in body_halfspaces(*path[k, :3], self.spec))
+            for s in slots:
+                A, b = self._slot_polytope(s)
+                lam, mu = obca_dual_guess(G, g, A, b)
+                off = self._dual_offset + s * self._slot_width
+                x[k, off:off + self._slot_width] = np.concatenate([lam, mu])
+            if cold:
+                for j, other in enumerate(others):
+                    A, b = (np.array(a, dtype=float) for a in body_halfspaces(*other[k + 1, :3], self.spec))
+                    lam, mu = obca_dual_guess(G, g, A, b)
+                    off = self._dual_offset + self._n_slots * self._slot_width + j * self._vehicle_slot_width
+                    x[k, off:off + self._vehicle_slot_width] = np.concatenate([lam, mu])
+        return _Solution(x, guess.lam_x, lam_g)
+
+
+def _path_gap(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> float:
+    """A lower bound on the distance from the path's points (M, 2) to the polytope (unit rows): max row gap."""
+    return float((points @ A.T - b).max(axis=1).min())

@@ -1,0 +1,234 @@
+"""The MPC's nonlinear program, built once with parameters: problem (11) per vehicle and problem (3) for all.
+
+Decision variables, constraints and their bounds are grouped by horizon node k = 1..N (node 0 is the measured
+state, a parameter). Every node block has the same layout, so shifting a solution one period ahead, primal
+and dual, is a roll of the blocks; that is the warm start of Algorithm 1, line 16.
+
+Node block of one vehicle: u_{k-1} (a, omega), z_k (x, y, psi, v, delta), then per collision slot the OBCA
+duals lam (4, the body) and mu (rows of the other polytope). Stage cost (paper, Sec. V-B) on z_k - z_ref,k with
+Q = diag(100, 100, 100, 0, 0), the heading error measured as 2 - 2 cos(psi - psi_ref) (periodic, ~ dpsi^2),
+plus (v_{k-1} omega_{k-1})^2 + a_{k-1}^2 and a comfort term on delta_k^2. The paper writes psi^2 there: that
+penalises the absolute heading, which depends on the world frame and pulls a car facing west (psi = pi)
+towards east; the authors' reference code uses delta^2, and so do we (weight `steer_weight`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from rlcr.control.clearance import intersample_deviation
+from rlcr.control.obca import body_G_g, obca_pair
+from rlcr.dynamics import NU, NX, rk4_casadi
+from rlcr.geometry import Polytope, body_halfspaces
+from rlcr.scenario import VehicleSpec
+
+BODY_ROWS = 4  # the body polytope: front, left, rear, right
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Settings of the distributed (and centralized) MPC; defaults from the paper unless stated."""
+
+    horizon: int = 30  # N, nodes after the measured state
+    tau: float = 0.1  # sampling time (s) of the RK4 model and the control period
+    position_weight: float = 100.0  # Q_xx = Q_yy
+    heading_weight: float = 100.0  # Q_psipsi, on 2 - 2 cos(psi - psi_ref)
+    steer_weight: float = 1.0  # on delta^2, in place of the paper's psi^2 (see module docstring)
+    steer_rate_weight: float = 1.0  # on (v omega)^2
+    accel_weight: float = 1.0  # on a^2
+    obstacle_slots: int = 3  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed)
+    vehicle_allowance: float = 0.02  # extra node margin (m) for another vehicle straying from its broadcast
+    geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
+    tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
+    max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
+    max_wall_time: float = 1.0  # IPOPT wall-time cap (s); exceeding it is a failure
+    mu_init: float = 1e-3  # IPOPT barrier start when warm started (not paper: speed)
+    jit: bool = False  # compile the NLP's functions with gcc (CasADi JIT)
+    linear_solver: str = "mumps"  # no HSL on this platform
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or self.tau <= 0:
+            raise ValueError(f"horizon must be >= 1 and tau > 0; got N={self.horizon}, tau={self.tau}")
+        if self.obstacle_slots < 0:
+            raise ValueError(f"obstacle_slots must be >= 0, got {self.obstacle_slots}")
+
+    def obstacle_margin(self, spec: VehicleSpec) -> float:
+        """Node margin (m) on top of d_min against static sets: one body moves between nodes."""
+        return intersample_deviation(spec, self.tau)
+
+    def vehicle_margin(self, spec: VehicleSpec) -> float:
+        """Node margin (m) on top of d_min between two vehicles: both move, and the other may stray."""
+        return 2 * intersample_deviation(spec, self.tau) + self.vehicle_allowance
+
+
+@dataclass
+class NodeProgram:
+    """Variables and constraints grouped per node; assembles to one NLP with equal-sized node blocks."""
+
+    n_nodes: int
+    x: list[list] = field(default_factory=list)
+    lbx: list[list] = field(default_factory=list)
+    ubx: list[list] = field(default_factory=list)
+    g: list[list] = field(default_factory=list)
+    lbg: list[list] = field(default_factory=list)
+    ubg: list[list] = field(default_factory=list)
+    cost: ca.SX = field(default_factory=lambda: ca.SX(0))
+
+    def __post_init__(self) -> None:
+        for name in ("x", "lbx", "ubx", "g", "lbg", "ubg"):
+            setattr(self, name, [[] for _ in range(self.n_nodes)])
+
+    def var(self, k: int, name: str, lb: np.ndarray, ub: np.ndarray) -> ca.SX:
+        lb, ub = np.asarray(lb, dtype=float), np.asarray(ub, dtype=float)
+        sym = ca.SX.sym(f"{name}_{k}", len(lb))
+        self.x[k].append(sym)
+        self.lbx[k].append(lb)
+        self.ubx[k].append(ub)
+        return sym
+
+    def con(self, k: int, expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> None:
+        self.g[k].append(expr)
+        self.lbg[k].append(np.broadcast_to(np.asarray(lb, dtype=float), (expr.shape[0],)))
+        self.ubg[k].append(np.broadcast_to(np.asarray(ub, dtype=float), (expr.shape[0],)))
+
+    def assemble(self) -> tuple[dict, Layout]:
+        x = ca.vertcat(*[ca.vertcat(*blk) for blk in self.x])
+        g = ca.vertcat(*[ca.vertcat(*blk) for blk in self.g])
+        x_sizes = {sum(s.shape[0] for s in blk) for blk in self.x}
+        g_sizes = {sum(e.shape[0] for e in blk) for blk in self.g}
+        if len(x_sizes) != 1 or len(g_sizes) != 1:
+            raise AssertionError(f"node blocks differ in size: x {x_sizes}, g {g_sizes}")
+        layout = Layout(
+            n_nodes=self.n_nodes, x_block=x_sizes.pop(), g_block=g_sizes.pop(),
+            lbx=np.concatenate([np.concatenate(b) for b in self.lbx]),
+            ubx=np.concatenate([np.concatenate(b) for b in self.ubx]),
+            lbg=np.concatenate([np.concatenate(b) for b in self.lbg]),
+            ubg=np.concatenate([np.concatenate(b) for b in self.ubg]),
+        )
+        return {"x": x, "g": g, "f": self.cost}, layout
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Sizes and bounds of an assembled NodeProgram."""
+
+    n_nodes: int
+    x_block: int
+    g_block: int
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+    def blocks(self, flat: np.ndarray, kind: str) -> np.ndarray:
+        """A flat x- or g-vector as (n_nodes, block) rows."""
+        return np.asarray(flat, dtype=float).reshape(self.n_nodes, self.x_block if kind == "x" else self.g_block)
+
+    @staticmethod
+    def shift(blocks: np.ndarray, last: np.ndarray | None = None) -> np.ndarray:
+        """Blocks one node ahead; the last block repeats (or is `last`)."""
+        out = np.vstack([blocks[1:], blocks[-1:] if last is None else last[None, :]])
+        return out
+
+
+@dataclass(frozen=True)
+class VehicleSymbols:
+    """One vehicle's symbols per node k = 0..N (index 0 is the measured state)."""
+
+    z: list  # z_k, 5-vectors; z[0] is a parameter
+    u: list  # u_k for k = 0..N-1
+    body: list  # (G, g) of the body at z_k; body[0] is unused
+
+
+def add_vehicle(prog: NodeProgram, spec: VehicleSpec, cfg: MpcConfig, z0: ca.SX, z_ref: ca.SX, name: str,
+                geofence: Polytope | None) -> VehicleSymbols:
+    """Dynamics, limits, cost and geofence of one vehicle; z_ref is (N, 5) symbolic (nodes 1..N)."""
+    f_dt = rk4_casadi(spec.wheelbase, cfg.tau)
+    z, u, body = [z0], [], [None]
+    fence = geofence.normalized() if geofence is not None else None
+    fence_margin = cfg.obstacle_margin(spec)
+    for k in range(1, cfg.horizon + 1):
+        node = k - 1
+        u_prev = prog.var(node, f"{name}_u", spec.input_lower, spec.input_upper)
+        z_k = prog.var(node, f"{name}_z", spec.state_lower, spec.state_upper)
+        prog.con(node, z_k - f_dt(z[-1], u_prev), 0.0, 0.0)
+        ref = z_ref[node, :].T
+        dpsi = z_k[2] - ref[2]
+        prog.cost += (cfg.position_weight * ((z_k[0] - ref[0]) ** 2 + (z_k[1] - ref[1]) ** 2)
+                      + cfg.heading_weight * (2 - 2 * ca.cos(dpsi))
+                      + cfg.steer_weight * z_k[4] ** 2
+                      + cfg.steer_rate_weight * (z[-1][3] * u_prev[1]) ** 2
+                      + cfg.accel_weight * u_prev[0] ** 2)
+        if fence is not None:
+            corners = _body_corners_sym(z_k, spec)
+            rows = [ca.mtimes(fence.A, c) for c in corners]
+            prog.con(node, ca.vertcat(*rows), -np.inf, np.tile(fence.b - fence_margin, len(corners)))
+        z.append(z_k)
+        u.append(u_prev)
+        body.append(body_G_g(z_k, spec))
+    return VehicleSymbols(z, u, body)
+
+
+def _body_corners_sym(z: ca.SX, spec: VehicleSpec) -> list:
+    c, s = ca.cos(z[2]), ca.sin(z[2])
+    half = spec.width / 2
+    local = [(spec.front_length, -half), (spec.front_length, half), (-spec.rear_overhang, half),
+             (-spec.rear_overhang, -half)]
+    return [ca.vertcat(z[0] + c * lx - s * ly, z[1] + s * lx + c * ly) for lx, ly in local]
+
+
+def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.SX, b: ca.SX, d: float) -> None:
+    """OBCA between a body (G, g) and a polytope (A, b) at one node; duals become variables of that node."""
+    lam = prog.var(node, f"{name}_lam", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
+    mu = prog.var(node, f"{name}_mu", np.zeros(A.shape[0]), np.full(A.shape[0], np.inf))
+    pair = obca_pair(G, g, A, b, lam, mu, d)
+    prog.con(node, pair.expr, pair.lb, pair.ub)
+
+
+def pose_polytope_sym(pose: ca.SX, spec: VehicleSpec) -> tuple[ca.SX, ca.SX]:
+    """Body polytope of a parametric pose (x, y, psi)."""
+    G, g = body_halfspaces(pose[0], pose[1], pose[2], spec, lib=ca)
+    return ca.vertcat(*[ca.horzcat(*row) for row in G]), ca.vertcat(*g)
+
+
+def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
+    opts = {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        "ipopt.linear_solver": cfg.linear_solver, "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter,
+        "ipopt.max_wall_time": cfg.max_wall_time,
+        "ipopt.acceptable_tol": 10 * cfg.tol, "ipopt.acceptable_iter": 5,
+        "expand": True,
+    }
+    if warm:
+        opts.update({
+            "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": cfg.mu_init,
+            "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.warm_start_slack_bound_push": 1e-6,
+        })
+    if cfg.jit:
+        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
+    return opts
+
+
+def padded_obstacle(poly: Polytope, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-normal (A, b) of an obstacle with `rows` rows; extra rows repeat the last one (harmless for OBCA)."""
+    unit = poly.normalized()
+    m = len(unit.b)
+    if m > rows:
+        raise ValueError(f"obstacle has {m} faces, more than the {rows} rows of an obstacle slot")
+    idx = np.minimum(np.arange(rows), m - 1)
+    return unit.A[idx], unit.b[idx]
+
+
+PARKED_OFFSET = 1.0e4  # where an unused slot's polytope is put: far from everything, so its OBCA is slack
+
+
+def parked_obstacle(rows: int) -> tuple[np.ndarray, np.ndarray]:
+    return padded_obstacle(Polytope.box((PARKED_OFFSET, PARKED_OFFSET + 1), (PARKED_OFFSET, PARKED_OFFSET + 1)), rows)
+
+
+__all__ = ["MpcConfig", "NodeProgram", "Layout", "VehicleSymbols", "add_vehicle", "add_obca", "pose_polytope_sym",
+           "ipopt_options", "padded_obstacle", "parked_obstacle", "BODY_ROWS", "NX", "NU"]
