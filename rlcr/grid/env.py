@@ -54,7 +54,7 @@ class ParkingGridEnv(ParallelEnv):
         self.agents: list[str] = []
 
     def _set_scenario(self, scenario: Scenario | str) -> None:
-        self.scenario = load_scenario(scenario) if not isinstance(scenario, Scenario) else scenario
+        self.scenario = load_scenario(scenario)  # validates a Scenario passed in, too
         self.task = GridTask.from_scenario(self.scenario)
         self.possible_agents = list(self.task.vehicle_ids)
         obs_space = self.observer.space(self.task.walls)
