@@ -1,0 +1,189 @@
+"""The configuration of a DQN training run: a dataclass whose every field carries a docstring, and its TOML form.
+
+Kept apart from `rlcr.rl.dqn` so that the command line can build its flags from these fields without
+importing torch.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import tomllib
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import tomli_w
+
+from rlcr.grid.observe import OBS_MODES
+
+NETWORKS = ("grid-cnn", "nature-cnn")
+SCENARIO_SOURCES = ("paper-4v", "paper-mix", "random")
+PAPER_EVAL_SCENARIOS = ("paper-4v", "paper-3v", "paper-2v")
+# Random training scenarios use seeds below this bound; held-out evaluation (eval/eval_policy.py) uses seeds
+# from HELD_OUT_SEED_START on, so no evaluation scenario is ever seen in training.
+TRAIN_SEED_BOUND = 1_000_000
+HELD_OUT_SEED_START = 10_000_000
+
+
+class ConfigError(ValueError):
+    """A training configuration that cannot be used; the message names the field."""
+
+
+@dataclass
+class DQNConfig:
+    """Everything a training run depends on; the run is a function of this and the machine."""
+
+    seed: int = 0
+    """Seeds numpy, torch, Python's random, exploration and the scenario sampler."""
+    total_steps: int = 400_000
+    """Training budget in vehicle transitions (one per live vehicle per world step)."""
+    n_worlds: int = 16
+    """Parallel copies of the world; every vehicle of every copy is one slot sharing the network."""
+    scenarios: str = "paper-mix"
+    """Where episodes come from: `paper-4v` (the fixed scenario), `paper-mix` (paper-4v and its 1-3 vehicle
+    sub-scenarios), or `random` (random 1-4 vehicle scenarios, optionally with a curriculum)."""
+    paper_mix_weights: tuple[float, float, float, float] = (0.1, 0.2, 0.3, 0.4)
+    """paper-mix: probability of a sub-scenario of 1, 2, 3 and 4 of the paper's vehicles (subsets uniform)."""
+    random_start_fraction: float = 0.5
+    """paper-mix: fraction of episodes whose vehicles start from random free placements (goals kept), which
+    spreads the starts over the lot so that the goal reward is found early."""
+    random_max_vehicles: int = 4
+    """random: the most vehicles in a random scenario."""
+    curriculum_fraction: float = 0.3
+    """random: the vehicle count allowed grows linearly from 1 to random_max_vehicles over this fraction of
+    total_steps (0 disables the curriculum)."""
+    random_paper_fraction: float = 0.1
+    """random: fraction of episodes drawn from paper-mix instead, so the generalist also sees the paper scenario."""
+    obs_mode: str = "grid"
+    """Observation: `grid` (compact ego-relative channels) or `rgb` (the paper's image)."""
+    network: str = "grid-cnn"
+    """Q-network: `grid-cnn` (small CNN for the grid observation) or `nature-cnn` (the paper's, for rgb)."""
+    max_episode_steps: int = 100
+    """Episode cap in training (world steps); the paper's 500 is far more than any resolution needs."""
+    buffer_size: int = 100_000
+    """Replay buffer capacity in transitions (observations stored as uint8)."""
+    batch_size: int = 128
+    """Transitions per gradient step."""
+    learning_rate: float = 5e-4
+    """Adam step size."""
+    gamma: float = 0.97
+    """Discount factor."""
+    n_step: int = 3
+    """Steps of the multi-step return in the TD target (1 is one-step DQN); speeds up credit for the goal."""
+    reward_scale: float = 1e-3
+    """Multiplies the paper's rewards for learning (see the module docstring)."""
+    target_update_period: int = 250
+    """Gradient steps between target-network updates."""
+    tau: float = 1.0
+    """Target update: target <- tau * online + (1 - tau) * target (1.0 is a hard copy)."""
+    epsilon_start: float = 1.0
+    """Exploration probability at the start."""
+    epsilon_end: float = 0.05
+    """Exploration probability after the decay."""
+    epsilon_fraction: float = 0.4
+    """Fraction of total_steps over which epsilon decays linearly."""
+    learning_starts: int = 5_000
+    """Transitions collected before the first gradient step."""
+    train_frequency: int = 1
+    """World steps (of all n_worlds copies) between gradient steps."""
+    gradient_steps: int = 1
+    """Gradient steps per training call."""
+    max_grad_norm: float = 10.0
+    """Gradient clipping: the largest L2 norm of all gradients together."""
+    torch_threads: int = 1
+    """torch intra-op threads; with 2 shared cores one thread is often fastest (facts.md section 7)."""
+    eval_period: int = 10_000
+    """Transitions between greedy evaluations on the paper scenarios (0 disables)."""
+    eval_max_steps: int = 100
+    """Episode cap of the greedy evaluation roll-outs (world steps)."""
+    checkpoint_period: int = 50_000
+    """Transitions between checkpoints written to the output folder (0: only at the end)."""
+    stop_on_success: bool = False
+    """Stop as soon as the greedy policy resolves every evaluation scenario (the training bench uses it)."""
+    eval_scenarios: tuple[str, ...] = PAPER_EVAL_SCENARIOS
+    """Scenarios of the periodic greedy evaluation."""
+
+    def __post_init__(self) -> None:
+        self.paper_mix_weights = tuple(float(w) for w in self.paper_mix_weights)
+        self.eval_scenarios = tuple(self.eval_scenarios)
+        problems = []
+        for name in ("total_steps", "n_worlds", "buffer_size", "batch_size", "target_update_period",
+                     "train_frequency", "gradient_steps", "torch_threads", "max_episode_steps",
+                     "eval_max_steps", "random_max_vehicles", "n_step"):
+            if not getattr(self, name) >= 1:
+                problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("learning_starts", "eval_period", "checkpoint_period"):
+            if not getattr(self, name) >= 0:
+                problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("gamma", "tau", "epsilon_start", "epsilon_end", "epsilon_fraction", "curriculum_fraction",
+                     "random_paper_fraction", "random_start_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                problems.append(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("learning_rate", "reward_scale", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.scenarios not in SCENARIO_SOURCES:
+            problems.append(f"scenarios must be one of {', '.join(SCENARIO_SOURCES)}, got {self.scenarios!r}")
+        if self.obs_mode not in OBS_MODES:
+            problems.append(f"obs_mode must be one of {', '.join(OBS_MODES)}, got {self.obs_mode!r}")
+        if self.network not in NETWORKS:
+            problems.append(f"network must be one of {', '.join(NETWORKS)}, got {self.network!r}")
+        if len(self.paper_mix_weights) != 4 or min(self.paper_mix_weights) < 0 or sum(self.paper_mix_weights) <= 0:
+            problems.append(f"paper_mix_weights must be 4 weights >= 0 with a positive sum, got {self.paper_mix_weights}")
+        if not 1 <= self.random_max_vehicles <= 4:
+            problems.append(f"random_max_vehicles must be 1-4, got {self.random_max_vehicles}")
+        if self.batch_size > self.buffer_size:
+            problems.append(f"batch_size {self.batch_size} exceeds buffer_size {self.buffer_size}")
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "config") -> DQNConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown field{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}")
+        try:
+            return cls(**data)
+        except TypeError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+
+def field_help(name: str) -> str:
+    """The docstring of a DQNConfig field (attribute docstrings are read from this file's source)."""
+    return _FIELD_DOCS.get(name, "")
+
+
+def _read_field_docs() -> dict[str, str]:
+    tree = ast.parse(inspect.getsource(DQNConfig))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+_FIELD_DOCS = _read_field_docs()
+
+
+
+def save_config(config: DQNConfig, path: str | Path) -> Path:
+    path = Path(path)
+    path.write_text(tomli_w.dumps(config.to_dict()), encoding="utf-8")
+    return path
+
+
+def load_config(path: str | Path) -> DQNConfig:
+    """A DQNConfig from a TOML file of its fields (any subset; the others keep their defaults)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    return DQNConfig.from_dict(data, str(path))

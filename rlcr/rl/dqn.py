@@ -1,0 +1,647 @@
+"""Deep Q-learning of the shared grid-world policy, in one readable file (CleanRL style).
+
+One Q-network is shared by every vehicle of every parallel copy of the world (paper section III-D): each
+vehicle is one slot of a vector of worlds, it sees the world from its own point of view, and all slots'
+transitions go into one replay buffer. The learner is double DQN with a target network, a Huber loss, Adam
+and gradient clipping.
+
+Rewards: the environment reports the paper's values (+10000 goal, -1000 collision, -1 per step, -10 stop,
+minus the distance to the goal). The learner multiplies them by `reward_scale` (1e-3 by default) so that the
+Q-values stay of order 1-10; the greedy policy does not change under a positive scaling of the rewards.
+
+Steps: `env_steps` counts vehicle transitions (one per live slot per world step), the unit of the replay
+buffer and of the paper's 5e7-1e8 training steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import random
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from rlcr.grid.world import N_ACTIONS
+from rlcr.rl.config import NETWORKS, TRAIN_SEED_BOUND, ConfigError, DQNConfig, save_config
+from rlcr.scenario import (Scenario, axis_aligned_placements, load_scenario, random_scenario,
+                           task_from_placements)
+
+# ---------------------------------------------------------------- networks
+
+
+class GridCNN(nn.Module):
+    """Two 3x3 convolutions (the second with stride 2) and one hidden layer: small enough for a 2-core CPU."""
+
+    def __init__(self, obs_shape: Sequence[int], n_actions: int, channels: int = 32, hidden: int = 128):
+        super().__init__()
+        c, h, w = obs_shape
+        self.features = nn.Sequential(
+            nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(channels, 2 * channels, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            n_flat = self.features(torch.zeros(1, c, h, w)).shape[1]
+        self.head = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(obs.float()))
+
+
+class NatureCNN(nn.Module):
+    """The DQN network of Mnih et al. (2015), which the paper trains on its RGB images (8/4, 4/2, 3/1 convs)."""
+
+    def __init__(self, obs_shape: Sequence[int], n_actions: int):
+        super().__init__()
+        c, h, w = obs_shape
+        self.features = nn.Sequential(
+            nn.Conv2d(c, 32, 8, stride=4), nn.ReLU(),
+            nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            n_flat = self.features(torch.zeros(1, c, h, w)).shape[1]
+        self.head = nn.Sequential(nn.Linear(n_flat, 512), nn.ReLU(), nn.Linear(512, n_actions))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(obs.float() / 255.0))
+
+
+def build_network(name: str, obs_shape: Sequence[int], n_actions: int = N_ACTIONS) -> nn.Module:
+    """The network called `name` (one of NETWORKS) for channels-first observations of shape (C, H, W)."""
+    obs_shape = tuple(int(s) for s in obs_shape)
+    if len(obs_shape) != 3:
+        raise ConfigError(f"networks take channels-first images (C, H, W), got observation shape {obs_shape}")
+    if name == "grid-cnn":
+        return GridCNN(obs_shape, n_actions)
+    if name == "nature-cnn":
+        return NatureCNN(obs_shape, n_actions)
+    raise ConfigError(f"unknown network {name!r}; known: {', '.join(NETWORKS)}")
+
+
+# ---------------------------------------------------------------- replay buffer
+
+
+@dataclass(frozen=True)
+class Batch:
+    obs: torch.Tensor  # uint8 (B, C, H, W)
+    actions: torch.Tensor  # int64 (B,)
+    returns: torch.Tensor  # float32 (B,): scaled n-step return r_0 + gamma r_1 + ... + gamma^(m-1) r_(m-1)
+    next_obs: torch.Tensor  # uint8 (B, C, H, W): the true observation m steps later, also at episode ends
+    discount: torch.Tensor  # float32 (B,): gamma^m, or 0 where the vehicle reached its goal (no bootstrap)
+
+
+class ReplayBuffer:
+    """A ring buffer of vehicle transitions; observations are stored as uint8 to keep it small."""
+
+    def __init__(self, capacity: int, obs_shape: Sequence[int]):
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, *obs_shape), dtype=np.uint8)
+        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.uint8)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.returns = np.zeros(capacity, dtype=np.float32)
+        self.discount = np.zeros(capacity, dtype=np.float32)
+        self.size = 0
+        self.cursor = 0
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, returns: np.ndarray, next_obs: np.ndarray,
+            discount: np.ndarray) -> None:
+        """Append a batch of transitions (first axis), overwriting the oldest once full."""
+        n = len(actions)
+        idx = (self.cursor + np.arange(n)) % self.capacity
+        self.obs[idx] = obs
+        self.next_obs[idx] = next_obs
+        self.actions[idx] = actions
+        self.returns[idx] = returns
+        self.discount[idx] = discount
+        self.cursor = int((self.cursor + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        idx = rng.integers(0, self.size, size=batch_size)
+        return Batch(torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                     torch.from_numpy(self.returns[idx]), torch.from_numpy(self.next_obs[idx]),
+                     torch.from_numpy(self.discount[idx]))
+
+
+class NStepCollector:
+    """Turns every slot's stream of one-step transitions into n-step transitions (n = 1: plain DQN).
+
+    A slot's pending steps are emitted once n of them are in, and all at once when its vehicle's episode ends
+    (goal reached: no bootstrap; episode cap: bootstrap from the true last observation).
+    """
+
+    def __init__(self, n_slots: int, n: int, gamma: float):
+        self.n = n
+        self.gamma = gamma
+        self.pending: list[list[tuple[np.ndarray, int, float]]] = [[] for _ in range(n_slots)]
+
+    def _emit(self, items, next_obs: np.ndarray, reached: bool, out: list) -> None:
+        ret = 0.0
+        for k, (_, _, r) in enumerate(items):
+            ret += self.gamma ** k * r
+        obs, action, _ = items[0]
+        out.append((obs, action, ret, next_obs, 0.0 if reached else self.gamma ** len(items)))
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray,
+            active: np.ndarray, terminated: np.ndarray, truncated: np.ndarray) -> list:
+        """The transitions that are complete after this step, as (obs, action, return, next_obs, discount)."""
+        out: list = []
+        for s in np.flatnonzero(active):
+            queue = self.pending[s]
+            queue.append((obs[s], int(actions[s]), float(rewards[s])))
+            if terminated[s] or truncated[s]:
+                while queue:
+                    self._emit(queue, next_obs[s], bool(terminated[s]), out)
+                    queue.pop(0)
+            elif len(queue) == self.n:
+                self._emit(queue, next_obs[s], False, out)
+                queue.pop(0)
+        return out
+
+
+# ---------------------------------------------------------------- learning
+
+
+def double_dqn_loss(online: nn.Module, target: nn.Module, batch: Batch) -> torch.Tensor:
+    """Huber loss of Q(s, a) against R + gamma^m Q_target(s', argmax_a' Q_online(s', a')) (double DQN)."""
+    with torch.no_grad():
+        next_actions = online(batch.next_obs).argmax(dim=1, keepdim=True)
+        next_q = target(batch.next_obs).gather(1, next_actions).squeeze(1)
+        td_target = batch.returns + batch.discount * next_q
+    q = online(batch.obs).gather(1, batch.actions.unsqueeze(1)).squeeze(1)
+    return F.smooth_l1_loss(q, td_target)
+
+
+def gradient_step(online: nn.Module, target: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch,
+                  max_grad_norm: float) -> float:
+    """One Adam step on the double-DQN loss with clipped gradients; returns the loss before the step."""
+    loss = double_dqn_loss(online, target, batch)
+    optimizer.zero_grad()
+    loss.backward()
+    nn.utils.clip_grad_norm_(online.parameters(), max_grad_norm)
+    optimizer.step()
+    return float(loss.item())
+
+
+def update_target(online: nn.Module, target: nn.Module, tau: float) -> None:
+    with torch.no_grad():
+        for p_t, p in zip(target.parameters(), online.parameters()):
+            p_t.mul_(1.0 - tau).add_(p, alpha=tau)
+
+
+def linear_epsilon(config: DQNConfig, env_steps: int) -> float:
+    span = config.epsilon_fraction * config.total_steps
+    frac = 1.0 if span <= 0 else min(1.0, env_steps / span)
+    return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
+
+
+def epsilon_greedy(q_values: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+    """Greedy actions, each replaced by a uniform random one with probability epsilon."""
+    actions = q_values.argmax(axis=1)
+    explore = rng.random(len(actions)) < epsilon
+    actions[explore] = rng.integers(0, q_values.shape[1], size=int(explore.sum()))
+    return actions
+
+
+# ---------------------------------------------------------------- scenarios
+
+
+def paper_subsets() -> dict[int, list[Scenario]]:
+    """Every non-empty sub-scenario of paper-4v, by vehicle count (paper-3v and paper-2v are among them)."""
+    full = load_scenario("paper-4v")
+    out: dict[int, list[Scenario]] = {}
+    for k in range(1, len(full.vehicles) + 1):
+        out[k] = [full.subset(ids, name=f"paper-{'-'.join(ids)}")
+                  for ids in itertools.combinations(full.vehicle_ids, k)]
+    return out
+
+
+def with_random_starts(scenario: Scenario, rng: np.random.Generator) -> Scenario:
+    """The scenario's goals with random, cell-disjoint, axis-aligned grid starts (for grid training only: the
+    metric start poses follow the cells but are not checked for clearance)."""
+    lot = scenario.lot
+    candidates = axis_aligned_placements(lot)
+    used: set = set()
+    tasks = []
+    for v in scenario.vehicles:
+        start = next(p for p in (candidates[i] for i in rng.permutation(len(candidates)))
+                     if p != v.grid_goal and not used & set(p.cells))
+        used |= set(start.cells)
+        tasks.append(task_from_placements(v.id, lot, start, v.grid_goal))
+    return replace(scenario, name=f"{scenario.name}-random-starts", vehicles=tuple(tasks))
+
+
+class ScenarioSampler:
+    """Draws the scenario of each new training episode, as `config.scenarios` says, from the vector env's seeded
+    generator (so runs are reproducible). `progress` (0..1, the fraction of the training budget used) drives
+    the curriculum of random scenarios.
+    """
+
+    def __init__(self, config: DQNConfig):
+        self.config = config
+        self.progress = 0.0
+        self._paper = paper_subsets()
+        self._full = self._paper[4][0]
+
+    def max_vehicles(self) -> int:
+        c = self.config
+        if c.curriculum_fraction <= 0:
+            return c.random_max_vehicles
+        grown = 1 + math.floor(self.progress / c.curriculum_fraction * c.random_max_vehicles)
+        return int(min(c.random_max_vehicles, grown))
+
+    def _paper_mix(self, rng: np.random.Generator) -> Scenario:
+        w = np.array(self.config.paper_mix_weights)
+        k = int(rng.choice(4, p=w / w.sum())) + 1
+        options = self._paper[k]
+        scenario = options[int(rng.integers(len(options)))]
+        if rng.random() < self.config.random_start_fraction:
+            return with_random_starts(scenario, rng)
+        return scenario
+
+    def __call__(self, rng: np.random.Generator) -> Scenario:
+        source = self.config.scenarios
+        if source == "paper-4v":
+            return self._full
+        if source == "paper-mix" or rng.random() < self.config.random_paper_fraction:
+            return self._paper_mix(rng)
+        n = int(rng.integers(1, self.max_vehicles() + 1))
+        return random_scenario(n, int(rng.integers(TRAIN_SEED_BOUND)))
+
+
+# ---------------------------------------------------------------- greedy evaluation
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """A greedy roll-out of one scenario: resolved means every vehicle reached its goal with no bounce."""
+
+    scenario: str
+    reached: dict[str, int | None]  # vehicle id -> steps to its goal (None: never reached)
+    bounces: int  # moves undone for a wall hit or a collision, all vehicles together
+    steps: int  # world steps of the roll-out
+
+    @property
+    def all_reached(self) -> bool:
+        return all(v is not None for v in self.reached.values())
+
+    @property
+    def resolved(self) -> bool:
+        return self.all_reached and self.bounces == 0
+
+    def summary(self) -> str:
+        lengths = ", ".join(f"{k} {'-' if v is None else v}" for k, v in self.reached.items())
+        verdict = "resolved" if self.resolved else ("all goals, with bounces" if self.all_reached else "not resolved")
+        return f"{self.scenario}: {verdict} in {self.steps} steps (lengths {lengths}; bounces {self.bounces})"
+
+
+def greedy_evaluation(policy, scenario: Scenario | str, max_steps: int = 100) -> EvalResult:
+    """Roll `policy` (obs_mode, act) out greedily for all vehicles of `scenario` in the PettingZoo env."""
+    from rlcr.grid.env import ParkingGridEnv
+
+    env = ParkingGridEnv(scenario, obs_mode=policy.obs_mode, max_steps=max_steps)
+    observations, _ = env.reset()
+    reached: dict[str, int | None] = {a: None for a in env.possible_agents}
+    bounces = 0
+    while env.agents:
+        agents = list(env.agents)
+        actions = policy.act(np.stack([observations[a] for a in agents]))
+        observations, _, terminations, _, infos = env.step({a: int(x) for a, x in zip(agents, actions)})
+        for a in agents:
+            bounces += int(infos[a]["wall_hit"] or infos[a]["collided"])
+            if terminations[a]:
+                reached[a] = env.episode.t
+    return EvalResult(env.scenario.name, reached, bounces, env.episode.t)
+
+
+# ---------------------------------------------------------------- training run
+
+TRAIN_LOG_FIELDS = ("env_steps", "world_steps", "wall_time", "episode", "scenario", "n_vehicles", "episode_return",
+                    "success", "reached", "length", "epsilon", "loss")
+EVAL_LOG_FIELDS = ("env_steps", "wall_time", "scenario", "resolved", "all_reached", "bounces", "steps", "lengths")
+
+
+@dataclass
+class TrainResult:
+    """What a training run did; `first_resolved` maps a scenario to (env_steps, wall_time) of its first greedy
+    resolution."""
+
+    config: DQNConfig
+    env_steps: int
+    world_steps: int
+    gradient_steps: int
+    wall_time: float
+    episodes: int
+    first_resolved: dict[str, tuple[int, float]] = field(default_factory=dict)
+    final_evals: list[EvalResult] = field(default_factory=list)
+    net: nn.Module | None = None  # the trained online network
+    model_path: Path | None = None
+
+
+@dataclass
+class _Progress:
+    """The counters of a run, saved in checkpoints."""
+
+    env_steps: int = 0
+    world_steps: int = 0
+    gradient_steps: int = 0
+    episodes: int = 0
+    wall_time: float = 0.0
+    next_eval: int = 0
+    next_checkpoint: int = 0
+    first_resolved: dict = field(default_factory=dict)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = False, progress_bar: bool = True,
+          log: Callable[[str], None] | None = None) -> TrainResult:
+    """Train the shared Q-network; with `out_dir`, write logs, checkpoints, the curve and the model there.
+
+    `resume` continues from `out_dir/checkpoint.pt` (weights, optimizer, counters and generators; the replay
+    buffer is not saved, so it refills for `learning_starts` transitions before learning resumes).
+    """
+    from tqdm import tqdm
+
+    from rlcr.grid.gym import SharedPolicyVectorEnv
+    from rlcr.rl.policy import GreedyPolicy
+
+    torch.set_num_threads(config.torch_threads)
+    seed_everything(config.seed)
+    out = Path(out_dir) if out_dir is not None else None
+    say = log or (lambda message: tqdm.write(message))
+
+    sampler = ScenarioSampler(config)
+    env = SharedPolicyVectorEnv(sampler, n_worlds=config.n_worlds, max_vehicles=4, obs_mode=config.obs_mode,
+                                max_steps=config.max_episode_steps, seed=config.seed)
+    obs_shape = env.obs_shape
+    online = build_network(config.network, obs_shape)
+    target = build_network(config.network, obs_shape)
+    target.load_state_dict(online.state_dict())
+    optimizer = torch.optim.Adam(online.parameters(), lr=config.learning_rate)
+    buffer = ReplayBuffer(config.buffer_size, obs_shape)
+    collector = NStepCollector(env.n_slots, config.n_step, config.gamma)
+    explore_rng = np.random.default_rng([config.seed, 1])
+    batch_rng = np.random.default_rng([config.seed, 2])
+    state = _Progress()
+    reset_seed: int | None = config.seed
+
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    if resume:
+        if out is None:
+            raise ConfigError("resume needs an output folder holding checkpoint.pt")
+        ckpt = _load_checkpoint(out / "checkpoint.pt", config)
+        online.load_state_dict(ckpt["online"])
+        target.load_state_dict(ckpt["target"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        state = _Progress(**ckpt["progress"])
+        explore_rng.bit_generator.state = ckpt["explore_rng"]
+        batch_rng.bit_generator.state = ckpt["batch_rng"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        env.rng.bit_generator.state = ckpt["env_rng"]
+        reset_seed = None
+        say(f"resumed from {out / 'checkpoint.pt'} at {state.env_steps} env steps")
+    if out is not None:
+        save_config(config, out / "config.toml")
+    train_log = _CsvLog(out / "train.csv", TRAIN_LOG_FIELDS, append=resume) if out is not None else None
+    eval_log = _CsvLog(out / "eval.csv", EVAL_LOG_FIELDS, append=resume) if out is not None else None
+
+    policy = GreedyPolicy(online, config.obs_mode, tuple(obs_shape))
+    obs, alive = env.reset(seed=reset_seed)
+    learning_from = state.env_steps + config.learning_starts if resume else config.learning_starts
+    recent_losses: list[float] = []
+    evals: list[EvalResult] = []
+    started = time.perf_counter() - state.wall_time
+    bar = tqdm(total=config.total_steps, initial=min(state.env_steps, config.total_steps), unit="step",
+               disable=not progress_bar, dynamic_ncols=True)
+
+    def run_evaluation() -> bool:
+        nonlocal evals
+        online.eval()
+        evals = [greedy_evaluation(policy, name, config.eval_max_steps) for name in config.eval_scenarios]
+        online.train()
+        now = time.perf_counter() - started
+        for e in evals:
+            if e.resolved and e.scenario not in state.first_resolved:
+                state.first_resolved[e.scenario] = (state.env_steps, now)
+            if eval_log is not None:
+                eval_log.write(env_steps=state.env_steps, wall_time=round(now, 2), scenario=e.scenario,
+                               resolved=int(e.resolved), all_reached=int(e.all_reached), bounces=e.bounces,
+                               steps=e.steps, lengths=" ".join("-" if v is None else str(v) for v in e.reached.values()))
+        say(f"[{state.env_steps} steps, {now:.0f} s] " + " | ".join(e.summary() for e in evals))
+        return all(e.resolved for e in evals)
+
+    while state.env_steps < config.total_steps:
+        sampler.progress = state.env_steps / config.total_steps
+        epsilon = linear_epsilon(config, state.env_steps)
+        with torch.no_grad():
+            q = online(torch.from_numpy(obs)).numpy()
+        actions = epsilon_greedy(q, epsilon, explore_rng)
+        step = env.step(actions)
+        act = step.active
+        done = collector.add(obs, actions, step.reward * config.reward_scale, step.next_obs, act,
+                             step.terminated, step.truncated)
+        if done:
+            o, a, ret, nxt, disc = zip(*done)
+            buffer.add(np.stack(o).astype(np.uint8), np.array(a), np.array(ret), np.stack(nxt).astype(np.uint8),
+                       np.array(disc))
+        obs = step.obs
+        n_new = int(act.sum())
+        state.env_steps += n_new
+        state.world_steps += 1
+        bar.update(n_new)
+
+        learn = state.env_steps >= learning_from and buffer.size >= config.batch_size
+        if learn and state.world_steps % config.train_frequency == 0:
+            for _ in range(config.gradient_steps):
+                batch = buffer.sample(config.batch_size, batch_rng)
+                recent_losses.append(gradient_step(online, target, optimizer, batch, config.max_grad_norm))
+                state.gradient_steps += 1
+                if state.gradient_steps % config.target_update_period == 0:
+                    update_target(online, target, config.tau)
+
+        for ep in step.episodes:
+            state.episodes += 1
+            if train_log is not None:
+                train_log.write(env_steps=state.env_steps, world_steps=state.world_steps,
+                                wall_time=round(time.perf_counter() - started, 2), episode=state.episodes,
+                                scenario=ep.scenario, n_vehicles=len(ep.returns),
+                                episode_return=round(float(ep.returns.sum()), 2), success=int(ep.success),
+                                reached=round(float(np.mean(ep.reached)), 3),
+                                length=ep.length, epsilon=round(epsilon, 4),
+                                loss="" if not recent_losses else f"{np.mean(recent_losses):.5f}")
+            recent_losses = recent_losses[-100:]
+
+        if config.eval_period and state.env_steps >= state.next_eval:
+            state.next_eval = state.env_steps + config.eval_period
+            if run_evaluation() and config.stop_on_success:
+                say(f"every evaluation scenario resolved after {state.env_steps} env steps; stopping")
+                break
+        if out is not None and config.checkpoint_period and state.env_steps >= state.next_checkpoint:
+            state.next_checkpoint = state.env_steps + config.checkpoint_period
+            if state.env_steps > 0:
+                state.wall_time = time.perf_counter() - started
+                _save_checkpoint(out / "checkpoint.pt", config, online, target, optimizer, state,
+                                 explore_rng, batch_rng, env)
+    bar.close()
+    state.wall_time = time.perf_counter() - started
+    if not evals or state.env_steps >= config.total_steps:
+        run_evaluation()
+    result = TrainResult(config, state.env_steps, state.world_steps, state.gradient_steps, state.wall_time,
+                         state.episodes, dict(state.first_resolved), evals, online)
+    if out is not None:
+        for handle in (train_log, eval_log):
+            handle.close()
+        _save_checkpoint(out / "checkpoint.pt", config, online, target, optimizer, state, explore_rng,
+                         batch_rng, env)
+        plot_learning_curve(out / "train.csv", out / "eval.csv", out / "learning_curve.png")
+        result.model_path = _save_trained_model(out / "model.pt", online, config, result, tuple(obs_shape))
+    return result
+
+
+# ---------------------------------------------------------------- files of a run
+
+
+class _CsvLog:
+    def __init__(self, path: Path, columns: Sequence[str], append: bool):
+        exists = append and path.exists()
+        self._file = open(path, "a" if exists else "w", newline="", encoding="utf-8")
+        self._writer = csv.DictWriter(self._file, fieldnames=list(columns))
+        if not exists:
+            self._writer.writeheader()
+
+    def write(self, **row) -> None:
+        self._writer.writerow(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _save_checkpoint(path: Path, config: DQNConfig, online: nn.Module, target: nn.Module,
+                     optimizer: torch.optim.Optimizer, state: _Progress, explore_rng: np.random.Generator,
+                     batch_rng: np.random.Generator, env) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"config": config.to_dict(), "online": online.state_dict(), "target": target.state_dict(),
+                "optimizer": optimizer.state_dict(), "progress": asdict(state),
+                "explore_rng": explore_rng.bit_generator.state, "batch_rng": batch_rng.bit_generator.state,
+                "env_rng": env.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}, tmp)
+    tmp.replace(path)  # a crash mid-write never leaves a broken checkpoint behind
+
+
+def _load_checkpoint(path: Path, config: DQNConfig) -> dict:
+    if not path.is_file():
+        raise ConfigError(f"cannot resume: {path} does not exist")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)  # our own file, written by _save_checkpoint
+    saved = DQNConfig.from_dict(ckpt["config"], str(path))
+    changed = [f.name for f in fields(DQNConfig) if f.name != "total_steps"
+               and getattr(saved, f.name) != getattr(config, f.name)]
+    if changed:
+        raise ConfigError(f"cannot resume {path}: the config differs in {', '.join(changed)} (only total_steps "
+                          "may change on resume)")
+    return ckpt
+
+
+def plot_learning_curve(train_csv: Path, eval_csv: Path, png: Path) -> Path:
+    """Success rate and mean return of training episodes, the loss, and the greedy evaluations, over env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def read(path: Path) -> list[dict]:
+        with open(path, newline="", encoding="utf-8") as f:
+            return list(csv.DictReader(f))
+
+    rows, evals = read(train_csv), read(eval_csv)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    if rows:
+        steps = np.array([float(r["env_steps"]) for r in rows])
+        window = max(1, len(rows) // 50)
+        kernel = np.ones(window) / window
+
+        def smooth(v: np.ndarray) -> np.ndarray:
+            return np.convolve(v, kernel, mode="valid")
+
+        success = np.array([float(r["success"]) for r in rows])
+        returns = np.array([float(r["episode_return"]) / max(1, int(r["n_vehicles"])) for r in rows])
+        axes[0].plot(steps[window - 1:], smooth(success), label=f"training episodes (mean of {window})")
+        axes[1].plot(steps[window - 1:], smooth(returns))
+        with_loss = [(s, float(r["loss"])) for s, r in zip(steps, rows) if r["loss"]]
+        if with_loss:
+            axes[2].semilogy(*zip(*with_loss), lw=0.8)
+    for name in sorted({e["scenario"] for e in evals}):
+        pts = [(float(e["env_steps"]), float(e["resolved"])) for e in evals if e["scenario"] == name]
+        axes[0].plot(*zip(*pts), "o-", ms=3, lw=0.8, alpha=0.7, label=f"greedy {name} resolved")
+    axes[0].set_ylabel("success")
+    axes[0].legend(fontsize=8, loc="lower right")
+    axes[1].set_ylabel("return per vehicle\n(paper's rewards)")
+    axes[2].set_ylabel("Huber loss")
+    axes[2].set_xlabel("env steps (vehicle transitions)")
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return png
+
+
+def machine_summary(threads: int) -> str:
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} with {threads} thread(s), {platform.system()}"
+
+
+def model_card(result: TrainResult, title: str) -> str:
+    """The markdown model card of a trained model: config, seed, steps, wall time, machine, evaluations."""
+    c = result.config
+    lines = [f"# {title}", "",
+             f"Double DQN, {c.network} on the `{c.obs_mode}` observation, one network shared by all vehicles, "
+             f"trained on `{c.scenarios}` scenarios.", "",
+             "## Training", "",
+             f"- seed: {c.seed}",
+             f"- env steps (vehicle transitions): {result.env_steps}; world steps: {result.world_steps}; "
+             f"gradient steps: {result.gradient_steps}; episodes: {result.episodes}",
+             f"- wall time: {result.wall_time:.0f} s",
+             f"- machine: {machine_summary(c.torch_threads)}", ""]
+    if result.first_resolved:
+        lines += ["First greedy resolution during training:", ""]
+        lines += [f"- {name}: after {steps} env steps, {wall:.0f} s" for name, (steps, wall) in result.first_resolved.items()]
+        lines.append("")
+    lines += ["## Greedy evaluation at the end of training", ""]
+    lines += [f"- {e.summary()}" for e in result.final_evals]
+    lines += ["", "## Config", "", "```toml"]
+    import tomli_w
+
+    lines += [tomli_w.dumps(c.to_dict()).rstrip(), "```", ""]
+    return "\n".join(lines)
+
+
+def _save_trained_model(path: Path, net: nn.Module, config: DQNConfig, result: TrainResult,
+                        obs_shape: tuple[int, int, int]) -> Path:
+    from rlcr.rl.policy import save_model
+
+    card = model_card(result, f"rlcr DQN policy ({config.scenarios})")
+    path.with_suffix(".md").write_text(card, encoding="utf-8")
+    return save_model(path, net, config.to_dict(), card, obs_mode=config.obs_mode, obs_shape=obs_shape,
+                      network=config.network)

@@ -1,0 +1,130 @@
+"""A trained Q-network as a greedy policy, and the model file that ships it.
+
+A model file (`torch.save` of a plain dict, loaded with `weights_only=True`, so no code runs on load) holds:
+
+    format          "rlcr-dqn"
+    version         MODEL_FORMAT_VERSION
+    obs_mode        "grid" or "rgb"
+    obs_shape       (C, H, W) the network was trained on
+    n_actions       7
+    network         a name of rlcr.rl.dqn.NETWORKS
+    config          the DQNConfig of the training run, as a dict
+    card            the model card (markdown)
+    state_dict      the network's weights
+
+`load_policy` checks every entry and raises ModelError naming the problem for a missing, corrupt, truncated
+or incompatible file.
+"""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from rlcr.grid.observe import Observer
+from rlcr.grid.world import N_ACTIONS
+from rlcr.scenario import paper_lot
+
+MODEL_FORMAT = "rlcr-dqn"
+MODEL_FORMAT_VERSION = 1
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+PAPER_MODEL = MODELS_DIR / "paper-4v.pt"  # trained on paper-4v and its sub-scenarios
+GENERALIST_MODEL = MODELS_DIR / "generalist.pt"  # trained on random 1-4 vehicle scenarios
+_REQUIRED = {"format": str, "version": int, "obs_mode": str, "obs_shape": (list, tuple), "n_actions": int,
+             "network": str, "config": dict, "card": str, "state_dict": dict}
+
+
+class ModelError(ValueError):
+    """A model file that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class GreedyPolicy:
+    """argmax_a Q(o, a) for a batch of observations of one mode (the roll-out's policy protocol)."""
+
+    net: nn.Module
+    obs_mode: str
+    obs_shape: tuple[int, int, int]
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        if obs.ndim != 4 or tuple(obs.shape[1:]) != self.obs_shape:
+            raise ValueError(f"expected a batch of {self.obs_mode} observations of shape (B, {', '.join(map(str, self.obs_shape))}),"
+                             f" got {obs.shape}")
+        with torch.no_grad():
+            return self.net(torch.from_numpy(np.ascontiguousarray(obs))).numpy()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The greedy action (int64) of each observation of the batch."""
+        return self.q_values(obs).argmax(axis=1)
+
+
+def save_model(path: str | Path, net: nn.Module, config: dict, card: str, *, obs_mode: str,
+               obs_shape: tuple[int, int, int], network: str) -> Path:
+    """Write a model file (see the module docstring) and return its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({
+        "format": MODEL_FORMAT, "version": MODEL_FORMAT_VERSION, "obs_mode": obs_mode,
+        "obs_shape": [int(s) for s in obs_shape], "n_actions": N_ACTIONS, "network": network,
+        "config": dict(config), "card": card,
+        "state_dict": {k: v.detach().clone() for k, v in net.state_dict().items()},
+    }, path)
+    return path
+
+
+def read_model_file(path: str | Path) -> dict:
+    """The checked contents of a model file; raises ModelError naming the problem."""
+    from rlcr.rl.dqn import NETWORKS
+
+    path = Path(path)
+    if not path.exists():
+        raise ModelError(f"{path}: no such model file")
+    if path.is_dir():
+        raise ModelError(f"{path}: is a folder, not a model file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise ModelError(f"{path}: not a readable model file (corrupt or truncated: {exc})") from None
+    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+        raise ModelError(f"{path}: not an rlcr DQN model file (no format {MODEL_FORMAT!r})")
+    if data.get("version") != MODEL_FORMAT_VERSION:
+        raise ModelError(f"{path}: model format version {data.get('version')!r}, this rlcr reads version "
+                         f"{MODEL_FORMAT_VERSION}; retrain or convert the model")
+    for key, kind in _REQUIRED.items():
+        if not isinstance(data.get(key), kind):
+            raise ModelError(f"{path}: entry {key!r} is missing or not a {kind}")
+    if data["n_actions"] != N_ACTIONS:
+        raise ModelError(f"{path}: model has {data['n_actions']} actions, the grid world has {N_ACTIONS}")
+    if data["network"] not in NETWORKS:
+        raise ModelError(f"{path}: unknown network {data['network']!r} (known: {', '.join(NETWORKS)})")
+    try:
+        expected = Observer(data["obs_mode"]).shape(paper_lot().walls)
+    except ValueError as exc:
+        raise ModelError(f"{path}: {exc}") from None
+    if tuple(data["obs_shape"]) != expected:
+        raise ModelError(f"{path}: model takes {data['obs_mode']} observations of shape {tuple(data['obs_shape'])}, "
+                         f"the grid world gives {expected}")
+    return data
+
+
+def load_policy(path: str | Path = PAPER_MODEL) -> GreedyPolicy:
+    """The greedy policy of a model file; raises ModelError for a missing, corrupt or incompatible file."""
+    from rlcr.rl.dqn import build_network
+
+    data = read_model_file(path)
+    shape = tuple(int(s) for s in data["obs_shape"])
+    net = build_network(data["network"], shape, data["n_actions"])
+    try:
+        net.load_state_dict(data["state_dict"])
+    except (RuntimeError, KeyError) as exc:
+        raise ModelError(f"{path}: weights do not fit the {data['network']} network for {shape}: "
+                         f"{str(exc).splitlines()[0]}") from None
+    net.eval()
+    return GreedyPolicy(net, data["obs_mode"], shape)
