@@ -93,18 +93,21 @@ class GridFrames:
 
     @classmethod
     def from_episodes(cls, walls: np.ndarray, episodes: Sequence[GridEpisode], n_slots: int) -> GridFrames:
-        b = len(episodes)
-        cells = np.zeros((b, n_slots, 4), dtype=np.int64)
-        goals = np.zeros((b, n_slots, 4), dtype=np.int64)
-        present = np.zeros((b, n_slots), dtype=bool)
-        parked = np.zeros((b, n_slots), dtype=bool)
-        for w, ep in enumerate(episodes):
+        # One flat Python list per field, converted once: far cheaper than many small numpy writes.
+        cells, goals, present, parked = [], [], [], []
+        for ep in episodes:
             n = ep.n_vehicles
-            cells[w, :n] = [(*p.front, *p.back) for p in ep.placements]
-            goals[w, :n] = [(*g.front, *g.back) for g in ep.task.goals]
-            present[w, :n] = True
-            parked[w, :n] = ep.parked
-        return cls(walls, cells, goals, present, parked)
+            if n > n_slots:
+                raise ValueError(f"an episode has {n} vehicles, more than the {n_slots} slots of the frames")
+            pad = n_slots - n
+            cells += [(*p.front, *p.back) for p in ep.placements] + [(0, 0, 0, 0)] * pad
+            goals += [(*g.front, *g.back) for g in ep.task.goals] + [(0, 0, 0, 0)] * pad
+            present += [True] * n + [False] * pad
+            parked += [not d for d in ep.driving] + [False] * pad
+        shape = (len(episodes), n_slots)
+        return cls(walls, np.array(cells, dtype=np.int64).reshape(*shape, 4),
+                   np.array(goals, dtype=np.int64).reshape(*shape, 4), np.array(present).reshape(shape),
+                   np.array(parked, dtype=bool).reshape(shape))
 
     @property
     def grid_shape(self) -> tuple[int, int]:

@@ -30,31 +30,32 @@ GRID_CHANNELS = ("walls", "ego front", "ego back", "ego goal front", "ego goal b
 OBS_MODES = ("grid", "rgb")
 
 
+_EGO_CHANNELS = np.array([1, 2, 3, 4])  # channels of front, back, goal front, goal back
+_OTHER_CHANNELS = np.array([5, 6, 7, 8])
+_PARKED_CHANNEL = 9
+
+
 def grid_observations(frames: GridFrames) -> np.ndarray:
     """The `grid` observation of every slot: float32 (B, V, 10, ny, nx). Empty slots get the map without ego."""
     b, v = frames.present.shape
     h, w = frames.grid_shape
-    hw = h * w
-    front, back = frames.flat_index(frames.cells[..., 0:2]), frames.flat_index(frames.cells[..., 2:4])
-    goal_front, goal_back = frames.flat_index(frames.goals[..., 0:2]), frames.flat_index(frames.goals[..., 2:4])
-    out = np.zeros((b, v, len(GRID_CHANNELS), hw), dtype=np.float32)
+    hw, n_channels = h * w, len(GRID_CHANNELS)
+    # picture index of (front, back, goal front, goal back) of every vehicle: (B, V, 4)
+    points = np.concatenate([frames.cells, frames.goals], axis=-1)
+    where = (h - 1 - points[..., 1::2]) * w + points[..., 0::2]
+    out = np.zeros((b, v, n_channels, hw), dtype=np.float32)
     out[:, :, 0] = frames.wall_picture.reshape(hw)
-    pb, pv = np.nonzero(frames.present)
-    for channel, where in ((1, front), (2, back), (3, goal_front), (4, goal_back)):
-        out[pb, pv, channel, where[pb, pv]] = 1.0
-    # Per-world maps of all driving vehicles, then each ego's own entries taken out again.
-    driving = frames.present & ~frames.parked
-    db, dv = np.nonzero(driving)
-    world = np.zeros((b, 5, hw), dtype=np.float32)
-    for channel, where in ((0, front), (1, back), (2, goal_front), (3, goal_back)):
-        world[db, channel, where[db, dv]] = 1.0
-    kb, kv = np.nonzero(frames.parked)
-    world[kb, 4, front[kb, kv]] = 1.0
-    world[kb, 4, back[kb, kv]] = 1.0
-    out[:, :, 5:10] = world[:, None]
-    for channel, where in ((5, front), (6, back), (7, goal_front), (8, goal_back)):
-        out[db, dv, channel, where[db, dv]] = 0.0
-    return out.reshape(b, v, len(GRID_CHANNELS), h, w)
+    # Every entry as an index into the flat output, three scatters in all: small batches stay cheap too.
+    view = (np.arange(b * v) * (n_channels * hw)).reshape(b, v, 1, 1)  # start of each slot's observation
+    ego = (view[:, :, 0] + _EGO_CHANNELS * hw + where)[frames.present]
+    others = (view + _OTHER_CHANNELS * hw + where[:, None])[(frames.present & ~frames.parked)[:, None, :]
+                                                             & ~np.eye(v, dtype=bool)]
+    parked = (view + _PARKED_CHANNEL * hw + where[:, None, :, :2])[np.broadcast_to(frames.parked[:, None, :], (b, v, v))]
+    flat = out.reshape(-1)
+    flat[ego.ravel()] = 1.0
+    flat[others.ravel()] = 1.0
+    flat[parked.ravel()] = 1.0
+    return out.reshape(b, v, n_channels, h, w)
 
 
 @dataclass(frozen=True)
