@@ -177,6 +177,34 @@ def polygon_distance(P: np.ndarray, Q: np.ndarray) -> float:
     return min(_points_to_segments(P, Q), _points_to_segments(Q, P))
 
 
+def polygon_distances(Ps: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """`polygon_distance` of each of many polygons Ps (n, k, 2) to one polygon Q (m, 2), vectorised: shape (n,)."""
+    Ps, Q = np.asarray(Ps, dtype=float), np.asarray(Q, dtype=float)
+    separation = np.full(len(Ps), -np.inf)
+    q_edges = np.roll(Q, -1, axis=0) - Q
+    q_normals = np.stack([q_edges[:, 1], -q_edges[:, 0]], axis=1)
+    q_normals /= np.linalg.norm(q_normals, axis=1, keepdims=True)
+    p_edges = np.roll(Ps, -1, axis=1) - Ps
+    p_normals = np.stack([p_edges[..., 1], -p_edges[..., 0]], axis=-1)
+    p_normals /= np.linalg.norm(p_normals, axis=-1, keepdims=True)
+    for normals in (np.broadcast_to(q_normals, (len(Ps),) + q_normals.shape), p_normals):  # (n, edges, 2)
+        pp = np.einsum("nkj,nej->nke", Ps, normals)
+        qq = np.einsum("mj,nej->nme", Q, normals)
+        gap = np.maximum(qq.min(1) - pp.max(1), pp.min(1) - qq.max(1))  # (n, e)
+        separation = np.maximum(separation, gap.max(1))
+    Qs = np.broadcast_to(Q, (len(Ps),) + Q.shape)
+    gaps = np.minimum(_points_to_segments_batched(Ps, Qs), _points_to_segments_batched(Qs, Ps))
+    return np.where(separation <= 0, separation, gaps)
+
+
+def _points_to_segments_batched(points: np.ndarray, polygons: np.ndarray) -> np.ndarray:
+    """Per batch entry, the smallest distance from points (n, k, 2) to the boundary of polygons (n, m, 2)."""
+    ab = np.roll(polygons, -1, axis=1) - polygons  # (n, m, 2)
+    ap = points[:, :, None, :] - polygons[:, None, :, :]  # (n, k, m, 2)
+    t = np.clip(np.einsum("nkmj,nmj->nkm", ap, ab) / np.einsum("nmj,nmj->nm", ab, ab)[:, None, :], 0.0, 1.0)
+    return np.sqrt((((ap - t[..., None] * ab[:, None]) ** 2).sum(-1)).min(axis=(1, 2)))
+
+
 def polytope_distance(P: Polytope, Q: Polytope) -> float:
     """Exact signed distance between two polytopes."""
     return polygon_distance(P.vertices, Q.vertices)

@@ -1,7 +1,7 @@
 import casadi as ca
 import numpy as np
 
-from rlcr.control.obca import body_G_g, obca_dual_guess, obca_pair
+from rlcr.control.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
 from rlcr.geometry import body_polytope, polytope_distance
 from rlcr.scenario import VehicleSpec, paper_lot
 
@@ -39,3 +39,15 @@ def test_obca_constraints_are_satisfied_by_the_dual_guess_and_violated_when_too_
         value = np.array(f(pose, l, m)).ravel()
         inside = np.all(value >= con.lb - 1e-9) and np.all(value <= con.ub + 1e-9)
         assert inside == ok, (pose, value, polytope_distance(body, obstacle))
+
+
+def test_batched_body_dual_guesses_equal_the_single_guess():
+    spec, rng = VehicleSpec(), np.random.default_rng(5)
+    poses = np.column_stack([rng.uniform(3, 32, 100), rng.uniform(8, 27, 100), rng.uniform(-4, 4, 100)])
+    for obstacle in (o.polytope.normalized() for o in paper_lot().obstacles):
+        lam, mu = body_dual_guesses(poses, spec, obstacle.A, obstacle.b)
+        for pose, l_batch, m_batch in zip(poses, lam, mu):
+            body = body_polytope(pose, spec)
+            l_single, m_single = obca_dual_guess(body.A, body.b, obstacle.A, obstacle.b)
+            np.testing.assert_allclose(l_batch, l_single, atol=1e-9)
+            np.testing.assert_allclose(m_batch, m_single, atol=1e-9)

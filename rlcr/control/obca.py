@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import nnls
 
-from rlcr.geometry import Polytope, body_halfspaces, polygon_distance
+from rlcr.geometry import Polytope, body_corners, body_halfspaces, polygon_distance, polygon_distances
 from rlcr.scenario import VehicleSpec
 
 
@@ -67,6 +67,34 @@ def obca_dual_guess(G: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray) 
     direction = _separating_direction(P, Q)
     lam, _ = nnls(G.T, direction)  # G' lam: outward normals of the first polytope, towards the second
     mu, _ = nnls(A.T, -direction)
+    return lam, mu
+
+
+def body_dual_guesses(poses: np.ndarray, spec: VehicleSpec, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`obca_dual_guess` for the body at many poses (n, >=3) against one polytope (unit-normal rows), vectorised.
+
+    Returns lam (n, 4) in the row order of `body_halfspaces` and mu (n, len(b)). The body's normals are two
+    orthonormal pairs, so its cone decomposition is the positive parts of the direction's components.
+    """
+    poses = np.asarray(poses, dtype=float)
+    P, Q = body_corners(poses, spec), _vertices(A, b)
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    G = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1), np.stack([-c, -s], -1), np.stack([s, -c], -1)], 1)
+    q_edges = np.roll(Q, -1, axis=0) - Q
+    q_normals = np.stack([q_edges[:, 1], -q_edges[:, 0]], axis=1)
+    q_normals /= np.linalg.norm(q_normals, axis=1, keepdims=True)
+    candidates = np.concatenate([G, -np.broadcast_to(q_normals, (len(poses),) + q_normals.shape)], axis=1)
+    gaps = np.einsum("mj,ncj->nmc", Q, candidates).min(1) - np.einsum("nkj,ncj->nkc", P, candidates).max(1)
+    best = np.argmax(gaps, axis=1)
+    direction = candidates[np.arange(len(poses)), best]
+    best_gap = gaps[np.arange(len(poses)), best]
+    diffs = Q[None, None, :, :] - P[:, :, None, :]  # (n, 4, m, 2)
+    flat = (diffs**2).sum(-1).reshape(len(poses), -1)
+    pair = diffs.reshape(len(poses), -1, 2)[np.arange(len(poses)), np.argmin(flat, axis=1)]
+    vertex_pair = (best_gap > 0) & (polygon_distances(P, Q) > best_gap + 1e-9)
+    direction = np.where(vertex_pair[:, None], pair / np.linalg.norm(pair, axis=1, keepdims=True), direction)
+    lam = np.maximum(np.einsum("nkj,nj->nk", G, direction), 0.0)
+    mu = np.stack([nnls(A.T, -n)[0] for n in direction]) if len(poses) else np.zeros((0, len(b)))
     return lam, mu
 
 
