@@ -57,6 +57,7 @@ class ParkingGridEnv(ParallelEnv):
         self.scenario = load_scenario(scenario)  # validates a Scenario passed in, too
         self.task = GridTask.from_scenario(self.scenario)
         self.possible_agents = list(self.task.vehicle_ids)
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
         obs_space = self.observer.space(self.task.walls)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
@@ -91,14 +92,13 @@ class ParkingGridEnv(ParallelEnv):
         if missing or extra:
             raise ValueError(f"step needs one action for each live agent {self.agents}; "
                              f"missing {sorted(missing)}, not live {sorted(extra)}")
+        index = self._index
         joint = [0] * episode.n_vehicles
-        for i, agent in enumerate(self.possible_agents):
-            if agent in actions:
-                joint[i] = _checked_action(agent, actions[agent])
+        for agent, action in actions.items():
+            joint[index[agent]] = _checked_action(agent, action)
         result = episode.step(joint)
         acting = self.agents
         observations = self._observe(acting)
-        index = {a: i for i, a in enumerate(self.possible_agents)}
         rewards = {a: float(result.rewards[index[a]]) for a in acting}
         terminations = {a: bool(result.reached[index[a]]) for a in acting}
         truncations = {a: result.truncated and not terminations[a] for a in acting}

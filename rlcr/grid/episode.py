@@ -42,6 +42,7 @@ class GridEpisode:
         self.driving: list[bool] = [True] * len(task.starts)
         self.t = 0
         self.returns = np.zeros(len(task.starts))
+        self.goal_cells = [(*g.front, *g.back) for g in task.goals]  # for frames, built every step
 
     @property
     def n_vehicles(self) -> int:
@@ -101,7 +102,7 @@ class GridFrames:
                 raise ValueError(f"an episode has {n} vehicles, more than the {n_slots} slots of the frames")
             pad = n_slots - n
             cells += [(*p.front, *p.back) for p in ep.placements] + [(0, 0, 0, 0)] * pad
-            goals += [(*g.front, *g.back) for g in ep.task.goals] + [(0, 0, 0, 0)] * pad
+            goals += ep.goal_cells + [(0, 0, 0, 0)] * pad
             present += [True] * n + [False] * pad
             parked += [not d for d in ep.driving] + [False] * pad
         shape = (len(episodes), n_slots)
