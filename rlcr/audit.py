@@ -1,0 +1,274 @@
+"""Collision-margin audit of driven trajectories by two independent distance engines.
+
+For every vehicle pair and every vehicle-obstacle pair, at every sample (control steps plus at least
+`min_samples_per_period` samples per control period; coarser data is interpolated), python-fcl computes the
+signed distance of the collision boxes (negative: minus the penetration depth). FCL's GJK distance between
+separated boxes is wrong when faces are parallel (fcl issue #508; e.g. two cars one behind the other: 4.02 m
+instead of 3.6 m), the common case in a lot with axis-aligned rows. So FCL is used in three exact steps:
+`fcl.collide` on the boxes (a dedicated box-box SAT test) decides overlap; separated pairs get the distance
+between the boxes as triangle meshes (BVH, exact triangle-triangle distances); overlapping pairs get
+`fcl.distance` with `enable_signed_distance` (EPA; without that flag FCL returns -1 for any overlap). Per pair the audit keeps the minimum, its time,
+every interval spent below d_min, and the samples at which MuJoCo's collision detection finds a contact at
+the same poses (plus the contacts the plant reported during the run, when given).
+
+Cross-check: MuJoCo's `mj_geomDistance` on the same poses must agree with FCL to `engine_tolerance` (1e-6 m).
+Both engines see the boxes of `rlcr.sim.mjcf` (footprint x collision height). Measured on random poses the two
+agree to 2e-11 m for separated boxes and for overlaps up to about 1.3 m deep; deeper overlaps approach the
+box height (1.5 m), where the deepest axis becomes vertical and MuJoCo's EPA loses accuracy (errors of cm).
+So agreement is required where both distances are above -collision_height / 2; below that both engines must
+merely report an overlap. A disagreement raises `EngineDisagreement`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import fcl
+import mujoco
+import numpy as np
+
+from rlcr.runfiles import Trajectories, interpolate_states, load_run_scenario, load_trajectories
+from rlcr.scenario import Scenario
+from rlcr.sim.mjcf import VehiclePhysics, polytope_rectangle
+from rlcr.sim.mujoco_plant import MujocoWorld
+
+AUDIT_FILE = "audit.json"
+
+
+class EngineDisagreement(RuntimeError):
+    """FCL and MuJoCo disagree about a distance: one of them is wrong, the audit cannot be trusted."""
+
+
+@dataclass(frozen=True)
+class AuditConfig:
+    engine_tolerance: float = 1e-6  # m, largest allowed |FCL - MuJoCo| distance
+    min_samples_per_period: int = 10  # samples per control period; coarser trajectories are interpolated
+    distance_cap: float = 100.0  # m, MuJoCo reports distances up to this (larger than any lot)
+    physics: VehiclePhysics = VehiclePhysics()  # collision box heights shared with the MJCF
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A stretch of samples below d_min: first and last sample times and the smallest distance in it."""
+
+    start: float
+    end: float
+    min_distance: float
+
+
+@dataclass(frozen=True)
+class PairAudit:
+    first: str  # a vehicle id
+    second: str  # a vehicle id or an obstacle name
+    kind: str  # "vehicle-vehicle" or "vehicle-obstacle"
+    min_distance: float  # m, FCL signed distance
+    time_of_min: float  # s
+    below_d_min: tuple[Interval, ...]
+    contact_samples: int  # samples at which MuJoCo detects a contact at the sampled poses
+    plant_contacts: int  # contacts the plant reported during the run (MuJoCo: physics steps in contact)
+
+
+@dataclass(frozen=True)
+class Audit:
+    scenario: str
+    d_min: float
+    n_samples: int
+    max_sample_interval: float  # s
+    engine_max_disagreement: float  # m, over the samples where agreement is required
+    engine_tolerance: float
+    pairs: tuple[PairAudit, ...] = field(default_factory=tuple)
+
+    def _min(self, kind: str) -> float:
+        values = [p.min_distance for p in self.pairs if p.kind == kind]
+        return min(values) if values else math.inf
+
+    @property
+    def min_vehicle_vehicle(self) -> float:
+        return self._min("vehicle-vehicle")
+
+    @property
+    def min_vehicle_obstacle(self) -> float:
+        return self._min("vehicle-obstacle")
+
+    @property
+    def violations(self) -> int:
+        """Number of intervals below d_min over all pairs."""
+        return sum(len(p.below_d_min) for p in self.pairs)
+
+    @property
+    def contacts(self) -> int:
+        return sum(p.contact_samples + p.plant_contacts for p in self.pairs)
+
+    @property
+    def ok(self) -> bool:
+        return self.violations == 0 and self.contacts == 0
+
+    def summary(self) -> str:
+        lines = [f"audit of {self.scenario}: {self.n_samples} samples (max interval {self.max_sample_interval:.4f} s), "
+                 f"d_min {self.d_min} m, FCL vs MuJoCo max disagreement {self.engine_max_disagreement:.2e} m",
+                 f"  min distance vehicle-vehicle {self.min_vehicle_vehicle:.4f} m, vehicle-obstacle "
+                 f"{self.min_vehicle_obstacle:.4f} m, {self.violations} interval(s) below d_min, {self.contacts} contact(s)"]
+        for p in self.pairs:
+            if p.below_d_min or p.contact_samples or p.plant_contacts:
+                spans = ", ".join(f"[{i.start:.2f}, {i.end:.2f}] s min {i.min_distance:.4f} m" for i in p.below_d_min)
+                lines.append(f"  {p.first} / {p.second}: min {p.min_distance:.4f} m at {p.time_of_min:.2f} s; "
+                             f"below d_min {spans or 'never'}; contacts {p.contact_samples} sampled, {p.plant_contacts} in plant")
+        lines.append("  ok" if self.ok else "  NOT ok")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data.update(min_vehicle_vehicle=self.min_vehicle_vehicle, min_vehicle_obstacle=self.min_vehicle_obstacle,
+                    violations=self.violations, contacts=self.contacts, ok=self.ok)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Audit:
+        pairs = tuple(
+            PairAudit(**{**p, "below_d_min": tuple(Interval(**i) for i in p["below_d_min"])}) for p in data["pairs"]
+        )
+        keys = ("scenario", "d_min", "n_samples", "max_sample_interval", "engine_max_disagreement", "engine_tolerance")
+        return cls(**{k: data[k] for k in keys}, pairs=pairs)
+
+    def write(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2, allow_nan=False, default=_json_number) + "\n",
+                        encoding="utf-8")
+        return path
+
+    @classmethod
+    def read(cls, path: str | Path) -> Audit:
+        return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
+def _json_number(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def densify(t: np.ndarray, states: np.ndarray, max_interval: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples (t, states (V, T, 5)) refined so that no interval exceeds max_interval; new poses are linear
+    interpolations (heading unwrapped). Original samples are kept."""
+    t = np.asarray(t, dtype=float)
+    pieces = np.maximum(1, np.ceil(np.diff(t) / max_interval - 1e-9).astype(int))
+    if np.all(pieces == 1):
+        return t, states
+    fine = np.concatenate([t[k] + (t[k + 1] - t[k]) * np.arange(n) / n for k, n in enumerate(pieces)] + [t[-1:]])
+    return fine, interpolate_states(t, states, fine)
+
+
+def _box_mesh(lx: float, ly: float, lz: float) -> fcl.BVHModel:
+    """A centred box as a closed triangle mesh."""
+    corners = np.array([[sx * lx / 2, sy * ly / 2, sz * lz / 2]
+                        for sz in (-1, 1) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    triangles = np.array([t for q in quads for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
+    mesh = fcl.BVHModel()
+    mesh.beginModel(len(corners), len(triangles))
+    mesh.addSubModel(corners, triangles)
+    mesh.endModel()
+    return mesh
+
+
+def _rotation(psi: float) -> np.ndarray:
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scenario: Scenario, control_period: float,
+          plant_contacts: dict[tuple[str, str], int] | None = None, config: AuditConfig = AuditConfig()) -> Audit:
+    """The audit of trajectories (t (T,), states (V, T, 5) for `vehicle_ids`) in the scenario's lot."""
+    t, states = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
+    vehicle_ids = tuple(vehicle_ids)
+    if states.ndim != 3 or states.shape[0] != len(vehicle_ids) or states.shape[1] != t.shape[0] or states.shape[2] < 3:
+        raise ValueError(f"states must have shape ({len(vehicle_ids)}, {t.shape[0]}, 5), got {states.shape}")
+    if not (control_period > 0):
+        raise ValueError(f"control_period must be > 0, got {control_period}")
+    t, states = densify(t, states, control_period / config.min_samples_per_period)
+    world = MujocoWorld(scenario.subset(vehicle_ids), config.physics)
+    spec, H = scenario.vehicle, config.physics.collision_height
+    names = (*vehicle_ids, *world.obstacle_names)
+    V = len(vehicle_ids)
+    pairs = [(a, b) for a in range(V) for b in range(a + 1, len(names))]
+
+    centre_offset = (spec.front_length - spec.rear_overhang) / 2
+    shapes = [(spec.length, spec.width, None)] * V
+    for o in scenario.lot.obstacles:
+        r = polytope_rectangle(o.polytope, f"obstacle {o.name!r}")
+        shapes.append((2 * r.half_size[0], 2 * r.half_size[1], fcl.Transform(_rotation(r.angle), np.array([*r.center, H / 2]))))
+    boxes = [fcl.CollisionObject(fcl.Box(lx, ly, H)) for lx, ly, _ in shapes]
+    meshes = [fcl.CollisionObject(_box_mesh(lx, ly, H)) for lx, ly, _ in shapes]
+    for k, (_, _, pose) in enumerate(shapes[V:], start=V):
+        boxes[k].setTransform(pose)
+        meshes[k].setTransform(pose)
+    collide_request = fcl.CollisionRequest(num_max_contacts=1, enable_contact=False)
+    signed_request, mesh_request = fcl.DistanceRequest(enable_signed_distance=True), fcl.DistanceRequest()
+
+    distances = np.empty((len(pairs), t.shape[0]))
+    contact_samples = np.zeros(len(pairs), dtype=int)
+    pair_index = {(names[a], names[b]): k for k, (a, b) in enumerate(pairs)}
+    worst = 0.0
+    m, d, geoms = world.model, world.data, world.collision_geoms
+    for s in range(t.shape[0]):
+        poses = states[:, s, :3]
+        for v in range(V):
+            x, y, psi = poses[v]
+            centre = np.array([x + centre_offset * math.cos(psi), y + centre_offset * math.sin(psi), H / 2])
+            pose = fcl.Transform(_rotation(psi), centre)
+            boxes[v].setTransform(pose)
+            meshes[v].setTransform(pose)
+        world.set_poses(poses)
+        for k, (a, b) in enumerate(pairs):
+            if fcl.collide(boxes[a], boxes[b], collide_request, fcl.CollisionResult()):
+                d_fcl = fcl.distance(boxes[a], boxes[b], signed_request, fcl.DistanceResult())
+            else:
+                d_fcl = fcl.distance(meshes[a], meshes[b], mesh_request, fcl.DistanceResult())
+            d_mj = mujoco.mj_geomDistance(m, d, geoms[a], geoms[b], config.distance_cap, None)
+            distances[k, s] = d_fcl
+            if min(d_fcl, d_mj) >= -H / 2:
+                gap = abs(d_fcl - d_mj)
+                worst = max(worst, gap)
+                agree = gap <= config.engine_tolerance
+            else:
+                agree = d_fcl < 0 and d_mj < 0
+            if not agree:
+                raise EngineDisagreement(f"{names[a]} / {names[b]} at t = {t[s]:.4f} s: FCL says {d_fcl:.9f} m, "
+                                         f"MuJoCo {d_mj:.9f} m (tolerance {config.engine_tolerance} m)")
+        for pair in world.contact_pairs():
+            contact_samples[pair_index[pair]] += 1
+
+    reported = plant_contacts or {}
+    unknown = [p for p in reported if p not in pair_index and p[::-1] not in pair_index]
+    if unknown:
+        raise ValueError(f"plant contacts name unknown pairs {unknown}; bodies are {list(names)}")
+    results = []
+    for k, (a, b) in enumerate(pairs):
+        row = distances[k]
+        i = int(np.argmin(row))
+        plant = reported.get((names[a], names[b]), 0) + reported.get((names[b], names[a]), 0)
+        results.append(PairAudit(
+            names[a], names[b], "vehicle-vehicle" if b < V else "vehicle-obstacle", float(row[i]), float(t[i]),
+            _intervals_below(t, row, scenario.safety_distance), int(contact_samples[k]), int(plant)))
+    return Audit(scenario.name, scenario.safety_distance, int(t.shape[0]), float(np.diff(t).max()), worst,
+                 config.engine_tolerance, tuple(results))
+
+
+def _intervals_below(t: np.ndarray, distance: np.ndarray, d_min: float) -> tuple[Interval, ...]:
+    below = distance < d_min
+    edges = np.diff(np.concatenate([[0], below.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return tuple(Interval(float(t[s]), float(t[e - 1]), float(distance[s:e].min())) for s, e in zip(starts, ends))
+
+
+def audit_trajectories(trajectories: Trajectories, scenario: Scenario, config: AuditConfig = AuditConfig()) -> Audit:
+    return audit(trajectories.t, trajectories.states, trajectories.vehicles, scenario, trajectories.control_period,
+                 trajectories.contacts, config)
+
+
+def audit_run_dir(run_dir: str | Path, config: AuditConfig = AuditConfig()) -> Audit:
+    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`)."""
+    return audit_trajectories(load_trajectories(run_dir), load_run_scenario(run_dir), config)

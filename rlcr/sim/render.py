@@ -1,0 +1,233 @@
+"""Off-screen rendering of runs with MuJoCo's OpenGL renderer, and mp4 videos through imageio.
+
+The OpenGL backend is chosen automatically: MUJOCO_GL when it names egl or osmesa, else EGL if a test context
+opens in a subprocess, else OSMesa, else `RenderError` saying what to install. The context is created from
+the chosen backend's own module (`mujoco.egl` / `mujoco.osmesa`), so it does not matter which backend
+`import mujoco` picked up earlier in the process.
+
+Frames come from the orthographic top-down camera `top` of the MJCF, refitted to the image's aspect ratio.
+Speed (facts.md section 7, llvmpipe): shadows and multisampling cost most; both are off by default.
+Optional overlays: each vehicle's reference path (a thin line in its colour) and the latest broadcast
+prediction at the frame's time (dots in its colour).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import imageio.v2 as imageio
+import mujoco
+import numpy as np
+
+from rlcr.runfiles import interpolate_states
+from rlcr.scenario import Scenario
+from rlcr.sim.mjcf import vehicle_color
+from rlcr.sim.mujoco_plant import MujocoWorld
+
+BACKENDS = ("egl", "osmesa")
+INSTALL_HINT = ("no working off-screen OpenGL: install EGL (Debian: apt-get install libegl1 libegl-mesa0 "
+                "libgl1-mesa-dri) or OSMesa (Debian: apt-get install libosmesa6), or set MUJOCO_GL=egl|osmesa")
+_PROBE = ("import sys; from mujoco.{backend} import GLContext; c = GLContext(16, 16); c.make_current(); "
+          "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.MjrContext(m, 100); c.free()")
+
+
+class RenderError(RuntimeError):
+    """Rendering is not possible here; the message says why and what to install."""
+
+
+def probe_backend(backend: str) -> str | None:
+    """None when an off-screen context of `backend` opens (tested in a fresh subprocess), else the error."""
+    env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE.format(backend=backend)], env=env, capture_output=True,
+                              text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        return "timed out"
+    if proc.returncode == 0:
+        return None
+    lines = proc.stderr.strip().splitlines()
+    return lines[-1] if lines else f"exit code {proc.returncode}"
+
+
+@functools.lru_cache(maxsize=1)
+def gl_backend() -> str:
+    """The off-screen backend to use: MUJOCO_GL if it is egl or osmesa, else the first that works."""
+    requested = os.environ.get("MUJOCO_GL", "").strip().lower()
+    candidates = (requested,) if requested in BACKENDS else BACKENDS
+    errors = {}
+    for backend in candidates:
+        error = probe_backend(backend)
+        if error is None:
+            return backend
+        errors[backend] = error
+    details = "; ".join(f"{b}: {e}" for b, e in errors.items())
+    raise RenderError(f"{INSTALL_HINT} ({details})")
+
+
+def _gl_context_class(backend: str) -> type:
+    platform = os.environ.get("PYOPENGL_PLATFORM")
+    if platform and platform.lower() != backend:
+        raise RenderError(f"PYOPENGL_PLATFORM is {platform!r} in this process but the {backend} backend was chosen; "
+                          f"unset PYOPENGL_PLATFORM or set MUJOCO_GL={platform}")
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    else:
+        from mujoco.osmesa import GLContext
+    return GLContext
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    width: int = 640  # pixels
+    height: int = 480
+    fps: float = 20.0  # video frames per second
+    playback_speed: float = 1.0  # simulated seconds per video second
+    shadows: bool = False  # costs about 2x on llvmpipe
+    multisamples: int = 0  # anti-aliasing samples; 4 costs about 2x
+    time_label: bool = True  # "t = 12.3 s" in the corner
+    line_width: float = 0.06  # m, width of reference lines
+    prediction_dot: float = 0.09  # m, radius of prediction dots
+    max_overlay_geoms: int = 20000  # scene capacity beyond the model's geoms
+
+
+@dataclass(frozen=True)
+class Overlays:
+    """What to draw on top of the world. `references[v]` is a path (N, 2) of vehicle v's rear axle;
+    `prediction_times` (K,) and `predictions` (V, K, N, 2) are the broadcast predicted paths."""
+
+    references: tuple[np.ndarray, ...] = ()
+    prediction_times: np.ndarray | None = None
+    predictions: np.ndarray | None = None
+
+
+class OffscreenRenderer:
+    """Renders states of a scenario's vehicles to RGB images (H, W, 3) uint8."""
+
+    def __init__(self, scenario: Scenario, config: RenderConfig = RenderConfig()):
+        self.config = config
+        self.world = MujocoWorld(scenario)
+        self.colors = [vehicle_color(k) for k in range(len(scenario.vehicles))]
+        m = self.world.model
+        m.vis.global_.offwidth = max(m.vis.global_.offwidth, config.width)
+        m.vis.global_.offheight = max(m.vis.global_.offheight, config.height)
+        m.vis.quality.offsamples = config.multisamples
+        cam = m.camera("top").id
+        fence = scenario.lot.geofence.vertices
+        extent = fence.max(axis=0) - fence.min(axis=0)
+        m.cam_fovy[cam] = 1.08 * max(extent[1], extent[0] * config.height / config.width)
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.camera.fixedcamid = cam
+        self.option = mujoco.MjvOption()
+        self.scene = mujoco.MjvScene(m, maxgeom=m.ngeom + config.max_overlay_geoms)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = config.shadows
+        self.viewport = mujoco.MjrRect(0, 0, config.width, config.height)
+        self._gl = _gl_context_class(gl_backend())(config.width, config.height)
+        self._gl.make_current()
+        self._context = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._pixels = np.empty((config.height, config.width, 3), dtype=np.uint8)
+
+    def close(self) -> None:
+        if self._gl is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._gl.free()
+            self._gl = None
+
+    def __enter__(self) -> OffscreenRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def render(self, states: np.ndarray, time: float | None = None, references: tuple[np.ndarray, ...] = (),
+               predictions: np.ndarray | None = None) -> np.ndarray:
+        """One frame of vehicles at states (V, 5); `predictions` (V, N, 2) are paths drawn as dots."""
+        if self._gl is None:
+            raise RenderError("renderer is closed")
+        self.world.set_poses(states, detect_contacts=False)
+        m, scene = self.world.model, self.scene
+        mujoco.mj_camlight(m, self.world.data)  # camera and light poses (mj_kinematics does not set them)
+        mujoco.mjv_updateScene(m, self.world.data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
+        for v, path in enumerate(references):
+            self._add_path(np.asarray(path, dtype=float), self.colors[v % len(self.colors)], 0.03)
+        if predictions is not None:
+            for v, path in enumerate(predictions):
+                for point in np.asarray(path, dtype=float):
+                    self._add_sphere(point, self.colors[v % len(self.colors)], 1.6)
+        self._gl.make_current()
+        mujoco.mjr_render(self.viewport, scene, self._context)
+        if time is not None and self.config.time_label:
+            mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT, self.viewport,
+                               f"t = {time:5.1f} s", "", self._context)
+        mujoco.mjr_readPixels(self._pixels, None, self.viewport, self._context)
+        return np.flipud(self._pixels).copy()
+
+    def _new_geom(self) -> mujoco.MjvGeom | None:
+        if self.scene.ngeom >= self.scene.maxgeom:
+            raise RenderError(f"too many overlay geoms for the scene ({self.scene.maxgeom}); "
+                              "raise RenderConfig.max_overlay_geoms")
+        geom = self.scene.geoms[self.scene.ngeom]
+        self.scene.ngeom += 1
+        return geom
+
+    def _add_path(self, path: np.ndarray, color: tuple, z: float) -> None:
+        rgba = np.array([*color[:3], 0.9], dtype=np.float32)
+        for a, b in zip(path[:-1], path[1:]):
+            if np.allclose(a, b):
+                continue
+            geom = self._new_geom()
+            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba)
+            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, self.config.line_width / 2,
+                                 np.array([a[0], a[1], z]), np.array([b[0], b[1], z]))
+            geom.category = mujoco.mjtCatBit.mjCAT_DECOR
+
+    def _add_sphere(self, point: np.ndarray, color: tuple, z: float) -> None:
+        rgba = np.array([*color[:3], 1.0], dtype=np.float32)
+        r = self.config.prediction_dot
+        geom = self._new_geom()
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([r, r, r]), np.array([point[0], point[1], z]),
+                            np.eye(3).ravel(), rgba)
+        geom.category = mujoco.mjtCatBit.mjCAT_DECOR
+
+
+def frame_times(t_start: float, t_end: float, config: RenderConfig) -> np.ndarray:
+    """Simulated times of the video frames: frame k shows t_start + k * playback_speed / fps."""
+    if not (config.fps > 0 and config.playback_speed > 0):
+        raise ValueError(f"fps and playback_speed must be > 0, got {config.fps} and {config.playback_speed}")
+    step = config.playback_speed / config.fps
+    return t_start + step * np.arange(int(np.floor((t_end - t_start) / step + 1e-9)) + 1)
+
+
+def _latest_prediction(overlays: Overlays, time: float) -> np.ndarray | None:
+    if overlays.predictions is None or overlays.prediction_times is None:
+        return None
+    k = int(np.searchsorted(overlays.prediction_times, time, side="right")) - 1
+    return None if k < 0 else overlays.predictions[:, k]
+
+
+def render_video(scenario: Scenario, t: np.ndarray, states: np.ndarray, path: str | Path,
+                 config: RenderConfig = RenderConfig(), overlays: Overlays = Overlays(),
+                 vehicle_ids: tuple[str, ...] | None = None) -> int:
+    """Write an mp4 of trajectories (t (T,), states (V, T, 5)) and return the number of frames."""
+    scenario = scenario.subset(vehicle_ids) if vehicle_ids is not None else scenario
+    t, states = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
+    if states.shape[:2] != (len(scenario.vehicles), t.shape[0]):
+        raise ValueError(f"states must have shape ({len(scenario.vehicles)}, {t.shape[0]}, 5), got {states.shape}")
+    times = frame_times(float(t[0]), float(t[-1]), config)
+    frames = interpolate_states(t, states, times)  # (V, F, 5)
+    path = Path(path)
+    with OffscreenRenderer(scenario, config) as renderer, imageio.get_writer(
+        path, format="FFMPEG", fps=config.fps, codec="libx264", pixelformat="yuv420p", macro_block_size=8,
+        output_params=["-preset", "veryfast"],
+    ) as writer:
+        for k, time in enumerate(times):
+            writer.append_data(renderer.render(frames[:, k], float(time), overlays.references,
+                                               _latest_prediction(overlays, float(time))))
+    return len(times)
