@@ -1,0 +1,168 @@
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rlcr.dynamics import rk4
+from rlcr.geometry import front_axle
+from rlcr.grid.world import apply_action
+from rlcr.planning.reference import (
+    SUCCESS_STATUSES,
+    ReferenceConfig,
+    ReferenceError,
+    obstacle_clearance,
+    solve_reference,
+    solve_references,
+)
+from rlcr.planning.warm_start import nearest_equivalent, strategy_path, unwrapped_headings
+from rlcr.scenario import Placement, load_scenario
+from rlcr.strategy.core import Strategy, VehicleStrategy
+from rlcr.strategy.sets import strategy_sets
+
+CONFIG = ReferenceConfig()
+
+
+def _replay(start: Placement, actions: tuple[int, ...], vehicle_id: str) -> VehicleStrategy:
+    placements = [start]
+    for action in actions:
+        placements.append(apply_action(placements[-1], action))
+    return VehicleStrategy(vehicle_id, tuple(placements))
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("paper-2v")
+
+
+@pytest.fixture(scope="module")
+def v1_strategy(scenario):
+    """Paper-2v vehicle v1: west along the aisle, a left turn south, forward into bottom spot 6 (5 steps)."""
+    strategy = _replay(scenario.task("v1").grid_start, (2, 3, 3, 2, 2), "v1")
+    assert strategy.placements[-1] == scenario.task("v1").grid_goal
+    return strategy
+
+
+@pytest.fixture(scope="module")
+def v1_solution(scenario, v1_strategy):
+    return solve_reference(scenario, v1_strategy, CONFIG)
+
+
+def test_reference_meets_its_strategy_sets_at_the_step_times(scenario, v1_strategy, v1_solution):
+    ref = v1_solution.reference
+    np.testing.assert_allclose(ref.step_times, CONFIG.step_duration * np.arange(6))  # the shared clock
+    states = ref.sample(ref.step_times)
+    sets = strategy_sets(v1_strategy, scenario.lot.grid, CONFIG.shrink)
+    assert sets.satisfied(states[:, :2], front_axle(states, scenario.vehicle.wheelbase), tol=1e-6).all()
+
+
+def test_reference_respects_state_and_input_limits(scenario, v1_solution):
+    spec, ref = scenario.vehicle, v1_solution.reference
+    nodes = ref.states.values.reshape(-1, 5)
+    assert np.all(nodes[:, 3] >= spec.v_min - 1e-7) and np.all(nodes[:, 3] <= spec.v_max + 1e-7)
+    assert np.all(np.abs(nodes[:, 4]) <= spec.delta_max + 1e-7)
+    inputs = ref.inputs.values.reshape(-1, 2)
+    assert np.all(inputs >= spec.input_lower - 1e-7) and np.all(inputs <= spec.input_upper + 1e-7)
+    dense = ref.sample(np.linspace(0, ref.duration, 3001))  # between nodes the polynomials barely overshoot
+    assert np.all(np.abs(dense[:, 3]) <= spec.v_max + 1e-3) and np.all(np.abs(dense[:, 4]) <= spec.delta_max + 1e-3)
+    np.testing.assert_allclose(ref.sample(np.array([0.0]))[0], scenario.task("v1").start.as_state(), atol=1e-9)
+
+
+def test_reference_ends_in_the_target_at_rest_with_the_heading_reached_by_a_left_quarter_turn(scenario, v1_solution):
+    target = scenario.task("v1").target  # heading -pi/2, start heading pi
+    ref = v1_solution.reference
+    final = ref.sample(np.array([ref.duration]))[0]
+    assert target.contains(final, heading_tol=1e-6)
+    np.testing.assert_allclose(final[3:], 0.0, atol=1e-7)
+    assert final[2] == pytest.approx(1.5 * math.pi, abs=1e-6)  # -pi/2 + 2 pi: the turn the strategy takes
+    headings = ref.sample(np.linspace(0, ref.duration, 500))[:, 2]
+    assert headings.min() > math.pi - 0.3 and headings.max() < 1.5 * math.pi + 0.3  # no detour round the circle
+    np.testing.assert_allclose(ref.sample(np.array([ref.duration + 5.0]))[0], final)  # holds its end
+
+
+def test_reference_keeps_clear_of_obstacles_between_nodes(scenario, v1_solution):
+    clearance = obstacle_clearance(v1_solution.reference, scenario, 0.01)
+    assert clearance.distance >= scenario.safety_distance - 1e-3
+    assert v1_solution.record.clearance >= scenario.safety_distance - 1e-3
+
+
+def test_refinement_repairs_between_node_dips_or_raises(scenario, v1_strategy):
+    """With one element per step and no margin at the nodes, the body dips below d_min between nodes on this
+    strategy; check points added where it does must bring it back, and without refinement it must fail."""
+    coarse = ReferenceConfig(elements_per_step=1, obca_margin=0.0)
+    solution = solve_reference(scenario, v1_strategy, coarse)
+    assert solution.record.rounds >= 2
+    assert obstacle_clearance(solution.reference, scenario, 0.01).distance >= scenario.safety_distance - 1e-3
+    with pytest.raises(ReferenceError, match="between-node clearance"):
+        solve_reference(scenario, v1_strategy, replace(coarse, max_refinements=0))
+
+
+def test_sampling_is_continuous_across_elements_and_follows_the_dynamics(scenario, v1_solution):
+    ref, spec = v1_solution.reference, scenario.vehicle
+    inner = ref.states.breaks[1:-1]
+    np.testing.assert_allclose(ref.sample(inner - 1e-9), ref.sample(inner + 1e-9), atol=1e-6)
+    dt = 0.01
+    for t0 in np.arange(0.0, ref.duration - 1.0, 1.0):  # integrate the sampled inputs over one-second windows
+        z = ref.sample(np.array([t0]))[0]
+        for t in np.arange(t0, t0 + 1.0 - 1e-9, dt):
+            z = rk4(z, ref.sample_inputs(np.array([t + dt / 2]))[0], dt, spec.wheelbase)
+        np.testing.assert_allclose(z[:3], ref.sample(np.array([t0 + 1.0]))[0][:3], atol=1e-3)
+
+
+def test_solve_record_reports_a_successful_solve(v1_solution):
+    record = v1_solution.record
+    assert record.vehicle_id == "v1" and record.status in SUCCESS_STATUSES
+    assert record.iterations > 0 and record.rounds >= 1
+    np.testing.assert_allclose(record.step_durations, CONFIG.step_duration)
+    assert len(record.obstacles_per_step) == 5 and all(record.obstacles_per_step)
+
+
+def test_an_infeasible_strategy_raises_naming_the_vehicle_status_and_step(scenario):
+    task = scenario.task("v1")
+    jump = VehicleStrategy("v1", (task.grid_start, task.grid_goal))  # 8 m and a quarter turn in one 3 s step
+    with pytest.raises(ReferenceError) as info:
+        solve_reference(scenario, jump, CONFIG)
+    error = info.value
+    assert error.vehicle_id == "v1" and "'v1'" in str(error)
+    assert error.status not in SUCCESS_STATUSES and error.status in str(error)
+    assert "step 1" in error.detail
+
+
+def test_a_strategy_that_does_not_start_on_the_vehicles_cells_is_refused(scenario, v1_strategy):
+    shifted = VehicleStrategy("v1", v1_strategy.placements[1:])
+    with pytest.raises(ReferenceError, match="grid_start"):
+        solve_reference(scenario, shifted, CONFIG)
+
+
+def test_solve_references_checks_the_strategy_against_the_scenario(scenario, v1_strategy):
+    with pytest.raises(ValueError, match="vehicles"):
+        solve_references(scenario, Strategy("paper-2v", "search", (v1_strategy,)), CONFIG)
+
+
+def test_config_rejects_bad_values_by_name():
+    with pytest.raises(ValueError, match="elements_per_step"):
+        ReferenceConfig(elements_per_step=0)
+    with pytest.raises(ValueError, match="step_duration"):
+        ReferenceConfig(free_step_durations=True, step_duration=9.0)
+
+
+def test_headings_unwrap_along_the_cells_and_targets_take_the_nearest_equivalent():
+    # west, then south-west, then south: pi, 5 pi / 4, 3 pi / 2 (not -3 pi / 4, -pi / 2)
+    cells = (Placement((8, 7), (9, 7)), Placement((7, 6), (8, 7)), Placement((7, 5), (7, 6)))
+    np.testing.assert_allclose(unwrapped_headings(cells, -math.pi), [-math.pi, -0.75 * math.pi, -0.5 * math.pi])
+    np.testing.assert_allclose(unwrapped_headings(cells, math.pi), [math.pi, 1.25 * math.pi, 1.5 * math.pi])
+    assert nearest_equivalent(-math.pi / 2, 1.5 * math.pi) == pytest.approx(1.5 * math.pi)
+    assert nearest_equivalent(math.pi, -2.9) == pytest.approx(-math.pi)
+    assert nearest_equivalent(0.0, 4 * math.pi + 0.2) == pytest.approx(4 * math.pi)
+
+
+def test_warm_start_passes_through_the_strategy_poses_within_limits(scenario, v1_strategy):
+    task, spec = scenario.task("v1"), scenario.vehicle
+    times = 3.0 * np.arange(6)
+    path = strategy_path(v1_strategy.placements, task.start.as_state(), task.target, times, scenario.lot.grid, spec)
+    states, inputs = path.guess(np.linspace(0, 15, 301), spec)
+    np.testing.assert_allclose(states[0, :3], task.start.as_state()[:3])
+    assert task.target.contains(states[-1], heading_tol=1e-9) and states[-1, 2] == pytest.approx(1.5 * math.pi)
+    assert np.all(states[:, 3] <= spec.v_max) and np.all(np.abs(states[:, 4]) <= spec.delta_max)
+    assert np.all(inputs >= spec.input_lower) and np.all(inputs <= spec.input_upper)
+    assert np.all(states[:, 3] >= 0)  # the strategy only drives forward
