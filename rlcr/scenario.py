@@ -762,17 +762,40 @@ def random_scenario(n_vehicles: int, seed: int, lot: Lot | None = None, vehicle:
 def _pick_disjoint(rng: np.random.Generator, candidates: Sequence[Placement], n: int, lot: Lot, spec: VehicleSpec,
                    d_min: float) -> list[Placement] | None:
     chosen: list[Placement] = []
-    bodies = []
+    clearance = _body_clearance(lot, spec, d_min)
     for index in rng.permutation(len(candidates)):
         p = candidates[index]
         used = {c for q in chosen for c in q.cells}
         if used & set(p.cells):
             continue
-        body = body_polytope(np.array([*lot.grid.cell_center(p.back), p.heading]), spec)
-        if any(polytope_distance(body, b) < d_min for b in bodies):
+        if not all(clearance.clear(p, q) for q in chosen):
             continue
         chosen.append(p)
-        bodies.append(body)
         if len(chosen) == n:
             return chosen
     return None
+
+
+class _BodyClearance:
+    """Whether the bodies of two placements (rear axle at the back-cell centre) are at least d_min apart.
+
+    Memoised: random_scenario retries many draws over the same few candidate placements, and this distance was
+    nearly all of its time (hundreds of ms per scenario; the grid-world trainer draws one per episode).
+    """
+
+    def __init__(self, lot: Lot, spec: VehicleSpec, d_min: float):
+        self.lot, self.spec, self.d_min = lot, spec, d_min
+        self._known: dict[tuple[Placement, Placement], bool] = {}
+
+    def clear(self, p: Placement, q: Placement) -> bool:
+        key = (p, q)
+        if key not in self._known:
+            bodies = [body_polytope(np.array([*self.lot.grid.cell_center(x.back), x.heading]), self.spec)
+                      for x in (p, q)]
+            self._known[key] = polytope_distance(*bodies) >= self.d_min
+        return self._known[key]
+
+
+@lru_cache(maxsize=16)
+def _body_clearance(lot: Lot, spec: VehicleSpec, d_min: float) -> _BodyClearance:
+    return _BodyClearance(lot, spec, d_min)
