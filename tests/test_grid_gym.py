@@ -45,6 +45,10 @@ def test_others_stop_by_default_and_the_episode_is_the_egos():
     assert info["front"] == (6, 7) and not terminated and not truncated
     with pytest.raises(ScenarioError, match="not a vehicle"):
         ParkingGridEgoEnv("paper-2v", ego="v0")
+    obs, info = env.reset(options={"scenario": "paper-3v"})  # v2 is in paper-3v too
+    assert obs[1].sum() == 1 and env.world.possible_agents == ["v0", "v1", "v2"]
+    with pytest.raises(ScenarioError, match="not a vehicle"):
+        ParkingGridEgoEnv("paper-4v", ego="v3").reset(options={"scenario": "paper-2v"})
 
 
 def test_ego_env_with_random_others_is_seeded():

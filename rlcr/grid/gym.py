@@ -221,7 +221,8 @@ class ParkingGridEgoEnv(gymnasium.Env):
     `others_policy(observations, rng) -> actions` gets the observations of the other live agents and the env's
     seeded generator, and returns one action per agent. The episode ends when the ego reaches its goal
     (terminated) or at the step cap (truncated); others that reach their goal park there. Observations,
-    rewards and infos are the ego's, as in `ParkingGridEnv`.
+    rewards and infos are the ego's, as in `ParkingGridEnv`; `reset(options={"scenario": s})` switches
+    scenario as there (the ego must be one of its vehicles).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -244,7 +245,11 @@ class ParkingGridEgoEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        observations, infos = self.world.reset(seed=seed)
+        observations, infos = self.world.reset(seed=seed, options=options)
+        if self.ego not in observations:
+            raise ScenarioError(f"ego {self.ego!r} is not a vehicle of scenario {self.world.scenario.name!r}")
+        if self.world.observation_space(self.ego) != self.observation_space:
+            raise ScenarioError(f"scenario {self.world.scenario.name!r} has another grid shape than this env's")
         self._others_obs = {a: o for a, o in observations.items() if a != self.ego}
         return observations[self.ego], infos[self.ego]
 
