@@ -212,3 +212,12 @@ def test_episode_cap():
         ep.step([0])
     with pytest.raises(ValueError, match="max_steps"):
         GridEpisode(task, max_steps=0)
+
+
+def test_episode_refuses_starts_that_break_the_invariants():
+    goal = (P((12, 6), (11, 6)), P((2, 7), (3, 7)))
+    for starts, message in (((P((5, 6), (4, 6)), P((6, 6), (5, 6))), "in conflict"),
+                            ((P((6, 7), (5, 6)), P((5, 7), (6, 6))), "in conflict"),
+                            ((P((5, 6), (4, 6)), P((5, 9), (5, 8))), "on a wall")):
+        with pytest.raises(ValueError, match=message):
+            GridEpisode(GridTask(WALLS, ("a", "b"), starts, goal))

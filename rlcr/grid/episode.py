@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.grid.world import GridTask, Rewards, resolve, step_rewards
+from rlcr.grid.world import GridTask, Rewards, in_conflict, resolve, step_rewards
 from rlcr.scenario import Placement
 
 MAX_STEPS = 500  # the authors' episode cap (facts.md section 2)
@@ -35,6 +35,7 @@ class GridEpisode:
     def __init__(self, task: GridTask, rewards: Rewards = Rewards(), max_steps: int = MAX_STEPS):
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        _check_starts(task)
         self.task = task
         self.rewards = rewards
         self.max_steps = max_steps
@@ -80,6 +81,19 @@ class GridEpisode:
         self.returns += rewards
         return EpisodeStep(rewards, np.array(acted), reached, np.array(transition.wall_hit),
                            np.array(transition.collided), self.truncated)
+
+
+def _check_starts(task: GridTask) -> None:
+    """The world's invariants must hold at the start, or resolve() cannot keep them (samplers skip validation)."""
+    nx, ny = task.walls.shape
+    for vid, p in zip(task.vehicle_ids, task.starts):
+        if any(not (0 <= x < nx and 0 <= y < ny) or task.walls[x, y] for x, y in p.cells):
+            raise ValueError(f"vehicle {vid!r}: start {p.front}/{p.back} is on a wall or off the grid")
+    for i in range(len(task.starts)):
+        for j in range(i + 1, len(task.starts)):
+            if in_conflict(task.starts[i], task.starts[j]):
+                raise ValueError(f"vehicles {task.vehicle_ids[i]!r} and {task.vehicle_ids[j]!r} start in conflict "
+                                 f"(a shared cell or a diagonal crossing)")
 
 
 @dataclass(frozen=True)

@@ -100,7 +100,7 @@ class SharedPolicyVectorEnv:
             default_slots = DEFAULT_MAX_VEHICLES
         else:
             self._sampler = None
-            self._fixed = scenarios if isinstance(scenarios, Scenario) else load_scenario(scenarios)
+            self._fixed = load_scenario(scenarios)  # validates a Scenario passed in, too
             default_slots = len(self._fixed.vehicles)
         self.max_vehicles = default_slots if max_vehicles is None else max_vehicles
         if isinstance(self.max_vehicles, bool) or not isinstance(self.max_vehicles, int) or self.max_vehicles < 1:
