@@ -1,0 +1,59 @@
+"""Benchmark of the exact joint-space search: the paper scenarios and seeded random scenarios of 2-4 vehicles.
+
+Prints per scenario the per-vehicle lengths, makespan, total steps, expanded nodes and the median wall time
+over repeats; the last line is one JSON object with the figures. Target (issue 3): paper-4v under 10 s.
+
+    .venv/bin/python eval/bench_search.py [--repeats 5] [--random-seeds 0 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+from rlcr.scenario import load_scenario, random_scenario
+from rlcr.strategy.replay import replay_strategy
+from rlcr.strategy.search import SearchResult, search_strategy
+
+
+def timed(scenario, repeats: int) -> tuple[SearchResult, float]:
+    times, result = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = search_strategy(scenario)
+        times.append(time.perf_counter() - start)
+    return result, statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per scenario (median reported)")
+    parser.add_argument("--random-seeds", type=int, nargs="*", default=[0, 1, 2],
+                        help="seeds of the random scenarios, each with 2, 3 and 4 vehicles")
+    args = parser.parse_args()
+
+    scenarios = [load_scenario(name) for name in ("paper-2v", "paper-3v", "paper-4v")]
+    scenarios += [random_scenario(n, seed) for n in (2, 3, 4) for seed in args.random_seeds]
+    figures: dict = {"repeats": args.repeats, "scenarios": {}}
+    print(f"{'scenario':24s} {'lengths':28s} {'makespan':>8s} {'total':>5s} {'expanded':>9s} {'median s':>9s}")
+    for scenario in scenarios:
+        result, seconds = timed(scenario, args.repeats)
+        replay_strategy(scenario, result.strategy)  # every benchmarked strategy is also a checked one
+        s = result.strategy
+        lengths = [s.of(v).n_steps for v in scenario.vehicle_ids]
+        print(f"{scenario.name:24s} {str(lengths):28s} {s.makespan:8d} {s.total_steps:5d} {result.expanded:9d} "
+              f"{seconds:9.4f}")
+        figures["scenarios"][scenario.name] = {"lengths": lengths, "makespan": s.makespan, "total": s.total_steps,
+                                               "expanded": result.expanded, "seconds": round(seconds, 5)}
+    paper = figures["scenarios"]["paper-4v"]
+    figures["paper_4v_seconds"] = paper["seconds"]
+    figures["paper_4v_lengths"] = paper["lengths"]
+    figures["paper_4v_rl_lengths_in_paper"] = [10, 5, 6, 8]
+    figures["max_seconds"] = max(v["seconds"] for v in figures["scenarios"].values())
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()

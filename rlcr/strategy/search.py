@@ -1,0 +1,213 @@
+"""Exact joint-space search for a strategy: minimum makespan first, then minimum total of steps.
+
+The second strategy source next to the learned policy: it needs no training, measures the policy's optimality
+gap, and is the fallback when a policy fails on a new scenario.
+
+Why searching conflict-free joint moves is exact for the grid world of `rlcr.grid.world`: any outcome of
+`resolve` (wall hits undone, conflicting movers bounced back) equals the outcome of the joint move in which
+the undone and bounced vehicles chose Stop, and that outcome is conflict-free. Conversely, a joint move whose
+new placements hit no wall and are pairwise not `in_conflict` is exactly what `resolve` returns for it. So the
+reachable joint states and their step counts are the same in both views.
+
+Method: A* with operator decomposition (Standley 2010). A joint step is built one vehicle at a time, in
+scenario order; vehicles parked on their goal take no part. The cost is the pair (makespan, sum of per-vehicle
+lengths L), compared lexicographically; a step costs (1, 0) once plus (0, 1) for every vehicle still on its
+way. The heuristic is the pair (max, sum) of per-vehicle shortest distances to goal over placements with
+walls only (reverse BFS), adjusted inside a partly built step; it is consistent componentwise, hence
+lexicographically, so the first goal state popped is optimal. Ties break on the smaller remaining sum, then
+on insertion order: the same scenario always gives the same strategy.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
+from rlcr.scenario import Placement, Scenario
+from rlcr.strategy.core import Strategy, StrategyError, VehicleStrategy
+
+UNREACHABLE = 1 << 30
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    max_steps: int = 60
+    """Bound on the makespan (joint grid steps); states that cannot finish within it are pruned."""
+    max_expansions: int = 3_000_000
+    """Node budget: A* nodes (full or partly built joint steps) expanded before giving up."""
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    strategy: Strategy
+    expanded: int
+    """A* nodes expanded (including partly built joint steps)."""
+    generated: int
+    """A* nodes pushed on the open list."""
+
+
+@dataclass(frozen=True, eq=False)
+class PlacementGraph:
+    """Every placement on free cells, numbered, with its single-vehicle moves and pairwise conflicts."""
+
+    placements: tuple[Placement, ...]
+    index: dict[Placement, int]
+    successors: tuple[tuple[int, ...], ...]
+    """successors[p][a]: placement index after action a from placement p, or -1 if it hits a wall."""
+    conflicts: tuple[tuple[bool, ...], ...]
+    """conflicts[p][q]: two vehicles on placements p and q are in conflict."""
+
+    @classmethod
+    def from_walls(cls, walls: np.ndarray) -> PlacementGraph:
+        nx, ny = walls.shape
+        free = {(int(i), int(j)) for i, j in zip(*np.nonzero(~walls))}
+        placements = tuple(
+            Placement(front, back)
+            for back in sorted(free)
+            for front in sorted(free)
+            if front != back and max(abs(front[0] - back[0]), abs(front[1] - back[1])) == 1
+        )
+        index = {p: k for k, p in enumerate(placements)}
+        successors = tuple(
+            tuple(index.get(apply_action(p, a), -1) for a in range(N_ACTIONS)) for p in placements
+        )
+        conflicts = tuple(tuple(in_conflict(p, q) for q in placements) for p in placements)
+        return cls(placements, index, successors, conflicts)
+
+    def distances_to(self, goal: int) -> tuple[int, ...]:
+        """Fewest moves from every placement to `goal` alone in the lot (walls only); UNREACHABLE if none."""
+        predecessors: list[list[int]] = [[] for _ in self.placements]
+        for p, row in enumerate(self.successors):
+            for q in row:
+                if q >= 0 and q != p:
+                    predecessors[q].append(p)
+        dist = [UNREACHABLE] * len(self.placements)
+        dist[goal] = 0
+        queue = deque([goal])
+        while queue:
+            q = queue.popleft()
+            for p in predecessors[q]:
+                if dist[p] == UNREACHABLE:
+                    dist[p] = dist[q] + 1
+                    queue.append(p)
+        return tuple(dist)
+
+
+def _placement_index(graph: PlacementGraph, placement: Placement, what: str) -> int:
+    try:
+        return graph.index[placement]
+    except KeyError:
+        raise StrategyError(f"{what} {placement} is not two adjacent free cells of the grid") from None
+
+
+def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -> SearchResult:
+    """A minimum-makespan, then minimum-total conflict-free strategy for all vehicles of `scenario`.
+
+    Raises StrategyError when no strategy exists within `config.max_steps` steps, or when the node budget
+    runs out first; the message names the vehicles and the budget.
+    """
+    ids = scenario.vehicle_ids
+    n = len(ids)
+    graph = PlacementGraph.from_walls(scenario.lot.walls)
+    starts = tuple(_placement_index(graph, v.grid_start, f"vehicle {v.id!r} grid_start") for v in scenario.vehicles)
+    goals = tuple(_placement_index(graph, v.grid_goal, f"vehicle {v.id!r} grid_goal") for v in scenario.vehicles)
+    for (a, b) in itertools.combinations(range(n), 2):
+        if graph.conflicts[starts[a]][starts[b]]:
+            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} start in conflict")
+        if graph.conflicts[goals[a]][goals[b]]:
+            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} have conflicting goals: no strategy exists")
+    dist = tuple(graph.distances_to(g) for g in goals)
+    cut_off = [ids[i] for i in range(n) if dist[i][starts[i]] == UNREACHABLE]
+    if cut_off:
+        raise StrategyError(f"vehicles {cut_off} cannot reach their goals even alone in the lot")
+
+    succ, conflicts = graph.successors, graph.conflicts
+
+    def next_vehicle(pos: tuple[int, ...], after: int) -> int:
+        """The next vehicle after index `after` still on its way (not parked); n if none."""
+        for j in range(after + 1, n):
+            if pos[j] != goals[j]:
+                return j
+        return n
+
+    def heuristic(pos: tuple[int, ...], k: int) -> tuple[int, int]:
+        # Vehicles before k already moved in this step (or are parked); those from k on still move once in
+        # this step, whose makespan unit is already paid, so one step less counts for them.
+        d = [dist[i][pos[i]] for i in range(n)]
+        h_sum = sum(d)
+        if k == n:
+            return max(d), h_sum
+        return max(max(d[:k], default=0), max(d[k:]) - 1, 0), h_sum
+
+    # A node is (placements, k): vehicles < k hold their placement after the step being built, vehicles >= k
+    # their placement before it; k == n marks a full joint state.
+    root = (starts, n)
+    best_g: dict[tuple, tuple[int, int]] = {root: (0, 0)}
+    parent: dict[tuple, tuple | None] = {root: None}
+    counter = itertools.count()
+    h0 = heuristic(starts, n)
+    open_list = [(h0[0], h0[1], h0[1], next(counter), (0, 0), root)]
+    expanded = 0
+    while open_list:
+        *_, g, node = heapq.heappop(open_list)
+        if g != best_g[node]:
+            continue  # a stale entry: this node was reached more cheaply later
+        pos, k = node
+        if k == n and pos == goals:
+            return _result(scenario, graph, node, parent, expanded, next(counter))
+        if expanded >= config.max_expansions:
+            raise StrategyError(
+                f"search gave up on vehicles {list(ids)} of scenario {scenario.name!r}: node budget of "
+                f"{config.max_expansions} expansions used up (max_steps {config.max_steps})")
+        expanded += 1
+        mover = next_vehicle(pos, -1) if k == n else k
+        step_cost = 1 if k == n else 0
+        for action in range(N_ACTIONS):
+            q = succ[pos[mover]][action]
+            if q < 0 or dist[mover][q] == UNREACHABLE:
+                continue
+            row = conflicts[q]
+            # Compare with the vehicles that already hold their new placement: those before the mover and the
+            # parked ones after it. The others are checked when their own move is chosen.
+            if any(row[pos[i]] for i in range(n) if i != mover and (i < mover or pos[i] == goals[i])):
+                continue
+            child_pos = pos[:mover] + (q,) + pos[mover + 1:]
+            child = (child_pos, next_vehicle(child_pos, mover))
+            child_g = (g[0] + step_cost, g[1] + 1)
+            known = best_g.get(child)
+            if known is not None and known <= child_g:
+                continue
+            h_child = heuristic(*child)
+            if child_g[0] + h_child[0] > config.max_steps:
+                continue
+            best_g[child] = child_g
+            parent[child] = node
+            heapq.heappush(open_list, (child_g[0] + h_child[0], child_g[1] + h_child[1], h_child[1],
+                                       next(counter), child_g, child))
+    raise StrategyError(
+        f"no conflict-free strategy exists for vehicles {list(ids)} of scenario {scenario.name!r} within "
+        f"{config.max_steps} steps (searched exhaustively, {expanded} expansions)")
+
+
+def _result(scenario: Scenario, graph: PlacementGraph, goal_node: tuple, parent: dict, expanded: int,
+            generated: int) -> SearchResult:
+    """Walk back from the goal node through the full joint states and cut each vehicle's part at its arrival."""
+    n = len(scenario.vehicles)
+    states = []
+    node = goal_node
+    while node is not None:
+        if node[1] == n:
+            states.append(node[0])
+        node = parent[node]
+    states.reverse()
+    vehicles = []
+    for i, task in enumerate(scenario.vehicles):
+        goal = graph.index[task.grid_goal]
+        arrival = next(t for t, s in enumerate(states) if s[i] == goal)
+        vehicles.append(VehicleStrategy(task.id, tuple(graph.placements[s[i]] for s in states[:arrival + 1])))
+    return SearchResult(Strategy(scenario.name, "search", tuple(vehicles)), expanded, generated)
