@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test clean-venv
+.PHONY: demo test clean-venv gl-libs
 
 $(BIN)/python:
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; rlcr needs Python 3.11" >&2; exit 1; }
@@ -18,10 +18,28 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[test]'
 	@touch $@
 
-demo: $(STAMP)
+# Off-screen rendering (videos, render tests) needs EGL or OSMesa. Install EGL with apt-get when neither is
+# there and we may (root, Debian); otherwise say what to install. Not Debian: the renderer's own error says it.
+EGL_PACKAGES    := libegl1 libegl-mesa0 libgl1-mesa-dri
+OSMESA_PACKAGES := libosmesa6
+gl-libs:
+	@if ! command -v dpkg >/dev/null; then \
+		echo "note: no dpkg; cannot check for EGL/OSMesa, rendering will report what is missing"; \
+	elif dpkg -s $(EGL_PACKAGES) >/dev/null 2>&1 || dpkg -s $(OSMESA_PACKAGES) >/dev/null 2>&1; then \
+		true; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing off-screen OpenGL libraries: $(EGL_PACKAGES)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(EGL_PACKAGES) >/dev/null; \
+	else \
+		echo "error: off-screen rendering needs EGL or OSMesa; run (as root):" >&2; \
+		echo "  apt-get install $(EGL_PACKAGES)   (or: apt-get install $(OSMESA_PACKAGES))" >&2; \
+		exit 1; \
+	fi
+
+demo: $(STAMP) gl-libs
 	$(BIN)/rlcr demo --out results/paper-4v
 
-test: $(STAMP)
+test: $(STAMP) gl-libs
 	$(BIN)/python -m pytest -q
 
 clean-venv:

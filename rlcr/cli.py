@@ -163,8 +163,54 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     g.set_defaults(func=_cmd_grid_play)
 
 
+def _cmd_sim_export(args: argparse.Namespace) -> int:
+    from rlcr.sim.mjcf import MjcfError, write_mjcf
+
+    try:
+        path = write_mjcf(load_scenario(args.scenario), args.out)
+    except MjcfError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="the MuJoCo world of a scenario")
+    ssub = p.add_subparsers(dest="action", required=True)
+    e = ssub.add_parser("export", help="write the scenario's MJCF (loads in plain MuJoCo)")
+    e.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    e.add_argument("--out", required=True, help="the .xml file to write")
+    e.set_defaults(func=_cmd_sim_export)
+
+
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rlcr.audit import AUDIT_FILE, audit_run_dir
+    from rlcr.runfiles import RunFileError
+
+    if not Path(args.run_dir).is_dir():
+        raise UserError(f"{args.run_dir} is not a run folder")
+    try:
+        result = audit_run_dir(args.run_dir)
+    except RunFileError as exc:
+        raise UserError(str(exc)) from None
+    out = Path(args.out) if args.out else Path(args.run_dir) / AUDIT_FILE
+    result.write(out)
+    print(result.summary())
+    print(f"wrote {out}")
+    return 0 if result.ok else 1
+
+
+def _add_audit(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("audit", help="recompute the collision-margin audit of a saved run (FCL and MuJoCo)")
+    p.add_argument("run_dir", help="a run folder with trajectories.npz and scenario.toml")
+    p.add_argument("--out", help="where to write the audit JSON (default RUN_DIR/audit.json)")
+    p.set_defaults(func=_cmd_audit)
+
+
 # Each entry adds one subcommand; stages of the pipeline add theirs here.
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_grid]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_grid, _add_sim, _add_audit]
 
 
 def build_parser() -> argparse.ArgumentParser:
