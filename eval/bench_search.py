@@ -3,17 +3,22 @@
 Prints per scenario the per-vehicle lengths, makespan, total steps, expanded nodes and the median wall time
 over repeats; the last line is one JSON object with the figures. Target (issue 3): paper-4v under 10 s.
 
-    .venv/bin/python eval/bench_search.py [--repeats 5] [--random-seeds 0 1 2]
+    .venv/bin/python eval/bench_search.py [--repeats 5] [--random-per-size 3]
+
+Random scenarios are the first seeds from 0 on that have a strategy: `random_scenario` can place a car
+north-south in the 2-cell aisle, where it cannot turn; those seeds are listed as skipped with the reason.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import time
 
 from rlcr.scenario import load_scenario, random_scenario
+from rlcr.strategy.core import StrategyError
 from rlcr.strategy.replay import replay_strategy
 from rlcr.strategy.search import SearchResult, search_strategy
 
@@ -30,13 +35,28 @@ def timed(scenario, repeats: int) -> tuple[SearchResult, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per scenario (median reported)")
-    parser.add_argument("--random-seeds", type=int, nargs="*", default=[0, 1, 2],
-                        help="seeds of the random scenarios, each with 2, 3 and 4 vehicles")
+    parser.add_argument("--random-per-size", type=int, default=3,
+                        help="solvable random scenarios per vehicle count 2, 3 and 4")
     args = parser.parse_args()
 
     scenarios = [load_scenario(name) for name in ("paper-2v", "paper-3v", "paper-4v")]
-    scenarios += [random_scenario(n, seed) for n in (2, 3, 4) for seed in args.random_seeds]
-    figures: dict = {"repeats": args.repeats, "scenarios": {}}
+    skipped = {}
+    for n in (2, 3, 4):
+        found = 0
+        for seed in itertools.count():
+            if found == args.random_per_size:
+                break
+            scenario = random_scenario(n, seed)
+            try:
+                search_strategy(scenario)
+            except StrategyError as exc:
+                skipped[scenario.name] = str(exc)
+                continue
+            scenarios.append(scenario)
+            found += 1
+    for name, reason in skipped.items():
+        print(f"skipped {name}: {reason}")
+    figures: dict = {"repeats": args.repeats, "skipped": sorted(skipped), "scenarios": {}}
     print(f"{'scenario':24s} {'lengths':28s} {'makespan':>8s} {'total':>5s} {'expanded':>9s} {'median s':>9s}")
     for scenario in scenarios:
         result, seconds = timed(scenario, args.repeats)

@@ -1,0 +1,100 @@
+"""Strategies from a policy: roll it out greedily for all vehicles in the grid world (Algorithm 1 lines 1-6).
+
+Every vehicle's action comes from the same policy applied to that vehicle's own observation; the joint step is
+`rlcr.grid.episode.GridEpisode` (the mechanics of `rlcr.grid.world`), the observations those of
+`rlcr.grid.observe`. The world and the greedy policy are deterministic, so each vehicle building its own copy
+of the world and simulating everyone (`rollout_for_vehicle`) gets exactly the steps of the shared roll-out
+(`rollout_strategy`).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from rlcr.grid.episode import MAX_STEPS, GridEpisode, GridFrames
+from rlcr.grid.observe import OBS_MODES, Observer
+from rlcr.grid.world import N_ACTIONS, GridTask
+from rlcr.scenario import Placement, Scenario
+from rlcr.strategy.core import Strategy, StrategyError, VehicleStrategy
+
+
+class GridPolicy(Protocol):
+    """A policy for the grid world, shared by all vehicles (`rlcr.rl.policy.GreedyPolicy` is one).
+
+    `act` must depend on the observations only, as a greedy Q-network does: the roll-out stops at the first
+    repeated joint state, from which such a policy would loop forever.
+    """
+
+    obs_mode: str  # one of rlcr.grid.observe.OBS_MODES
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy actions (B,) in 0..6 for a batch of observations (B, *observation shape)."""
+        ...
+
+
+def _steps(t: int) -> str:
+    return f"{t} step" if t == 1 else f"{t} steps"
+
+
+def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int) -> list[list[Placement]]:
+    """Every vehicle's placements from start to its first arrival on its goal; StrategyError if any is stuck."""
+    if policy.obs_mode not in OBS_MODES:
+        raise StrategyError(f"policy observes {policy.obs_mode!r}; the grid world offers {OBS_MODES}")
+    task = GridTask.from_scenario(scenario)
+    ids = task.vehicle_ids
+    episode = GridEpisode(task, max_steps=max_steps)
+    observe = Observer(policy.obs_mode)
+    history = [[p] for p in episode.placements]
+    seen = {tuple(episode.placements): 0}  # a vehicle is parked exactly when it is on its goal
+    while not episode.success:
+        driving = np.flatnonzero(episode.driving)
+        obs = observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0]
+        actions = np.asarray(policy.act(obs[driving]))
+        if actions.shape != driving.shape or not np.all((0 <= actions) & (actions < N_ACTIONS)):
+            raise StrategyError(f"policy returned actions {actions.tolist()} for {len(driving)} observations; "
+                                f"it must give one action in 0..{N_ACTIONS - 1} per observation")
+        joint = [0] * episode.n_vehicles
+        for i, a in zip(driving, actions):
+            joint[i] = int(a)
+        episode.step(joint)
+        for i in driving:
+            history[i].append(episode.placements[i])
+        stuck = [ids[i] for i in range(len(ids)) if episode.driving[i]]
+        state = tuple(episode.placements)
+        if stuck and state in seen:
+            raise StrategyError(
+                f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at their goals after "
+                f"{_steps(episode.t)}; the joint state of step {episode.t} repeats that of step {seen[state]}, "
+                f"so the greedy policy would loop forever")
+        if stuck and episode.truncated:
+            raise StrategyError(f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at "
+                                f"their goals after {_steps(episode.t)} (the step cap)")
+        seen[state] = episode.t
+    return history
+
+
+def rollout_strategy(scenario: Scenario, policy: GridPolicy, max_steps: int = MAX_STEPS) -> Strategy:
+    """All vehicles' strategies from one greedy roll-out of `policy` until every vehicle has reached its goal.
+
+    Raises StrategyError naming the vehicles still stuck and the step count when the policy does not resolve
+    the scenario within `max_steps` steps, or as soon as the roll-out repeats a joint state.
+    """
+    history = _roll_out(scenario, policy, max_steps)
+    return Strategy(scenario.name, "policy",
+                    tuple(VehicleStrategy(vid, tuple(h)) for vid, h in zip(scenario.vehicle_ids, history)))
+
+
+def rollout_for_vehicle(scenario: Scenario, policy: GridPolicy, vehicle_id: str,
+                        max_steps: int = MAX_STEPS) -> VehicleStrategy:
+    """One vehicle's own strategy, from its own copy of the world in which it simulates everyone.
+
+    The copy runs until every vehicle has arrived, not just this one: the strategy is only worth following
+    if the others, simulated with the same policy, resolve too.
+    """
+    if vehicle_id not in scenario.vehicle_ids:
+        raise StrategyError(f"scenario {scenario.name!r} has no vehicle {vehicle_id!r}; it has "
+                            f"{list(scenario.vehicle_ids)}")
+    history = _roll_out(scenario, policy, max_steps)
+    return VehicleStrategy(vehicle_id, tuple(history[scenario.vehicle_ids.index(vehicle_id)]))

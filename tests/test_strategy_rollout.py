@@ -1,0 +1,111 @@
+"""Policy roll-outs: a scripted pure policy replays the search's strategy, every vehicle's own copy of the world
+gives the same steps, and stuck or broken policies fail with clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rlcr.grid.episode import GridEpisode, GridFrames
+from rlcr.grid.observe import Observer
+from rlcr.grid.world import GridTask
+from rlcr.scenario import Scenario, load_scenario, random_scenario
+from rlcr.strategy.core import Strategy, StrategyError
+from rlcr.strategy.replay import joint_actions, replay_strategy
+from rlcr.strategy.rollout import GridPolicy, rollout_for_vehicle, rollout_strategy
+from rlcr.strategy.search import search_strategy
+
+
+class LookupPolicy:
+    """A pure policy that maps each observation met along a given strategy to that vehicle's action there."""
+
+    def __init__(self, scenario: Scenario, strategy: Strategy, obs_mode: str = "grid"):
+        self.obs_mode = obs_mode
+        task = GridTask.from_scenario(scenario)
+        episode = GridEpisode(task)
+        observe = Observer(obs_mode)
+        self.table: dict[bytes, int] = {}
+        for actions in joint_actions(scenario, strategy):
+            obs = observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0]
+            for i in np.flatnonzero(episode.driving):
+                self.table[obs[i].tobytes()] = actions[i]
+            episode.step(actions)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.array([self.table.get(o.tobytes(), 0) for o in obs], dtype=np.int64)
+
+
+class ConstantPolicy:
+    def __init__(self, action: int, obs_mode: str = "grid"):
+        self.action, self.obs_mode = action, obs_mode
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.full(len(obs), self.action, dtype=np.int64)
+
+
+@pytest.mark.parametrize(("name", "obs_mode"), [("paper-4v", "grid"), ("paper-3v", "grid"), ("paper-2v", "rgb")])
+def test_rollout_of_a_scripted_policy_reproduces_the_search_strategy(name, obs_mode):
+    scenario = load_scenario(name)
+    searched = search_strategy(scenario).strategy
+    rolled = rollout_strategy(scenario, LookupPolicy(scenario, searched, obs_mode))
+    assert rolled.source == "policy"
+    assert rolled.vehicles == searched.vehicles
+    replay_strategy(scenario, rolled)
+
+
+@pytest.mark.parametrize("scenario", [load_scenario("paper-4v"), random_scenario(4, 1)], ids=lambda s: s.name)
+def test_every_vehicles_own_copy_gives_the_shared_rollout(scenario):
+    policy = LookupPolicy(scenario, search_strategy(scenario).strategy)
+    shared = rollout_strategy(scenario, policy)
+    for vid in scenario.vehicle_ids:
+        assert rollout_for_vehicle(scenario, policy, vid) == shared.of(vid)
+
+
+def test_copies_agree_for_an_untrained_network_too():
+    from rlcr.rl.config import NETWORKS
+    from rlcr.rl.dqn import build_network
+    from rlcr.rl.policy import GreedyPolicy
+
+    scenario = load_scenario("paper-3v")
+    shape = Observer("grid").shape(scenario.lot.walls)
+    torch.manual_seed(0)
+    policy: GridPolicy = GreedyPolicy(build_network(next(iter(NETWORKS)), shape, 7).eval(), "grid", shape)
+    outcomes = []
+    for vid in (None, *scenario.vehicle_ids):
+        try:
+            result = rollout_strategy(scenario, policy) if vid is None else rollout_for_vehicle(scenario, policy, vid)
+            outcomes.append(result if vid is None else ("ok", result))
+        except StrategyError as exc:
+            outcomes.append(("error", str(exc)))
+    first = outcomes[0]
+    if isinstance(first, Strategy):
+        assert all(o == ("ok", first.of(v)) for o, v in zip(outcomes[1:], scenario.vehicle_ids))
+    else:
+        assert all(o == first for o in outcomes[1:])
+
+
+def test_policy_that_only_stops_fails_naming_every_stuck_vehicle():
+    scenario = load_scenario("paper-4v")
+    with pytest.raises(StrategyError, match=r"vehicles \['v0', 'v1', 'v2', 'v3'\] still not at their goals "
+                                            r"after 1 step;.*repeats that of step 0"):
+        rollout_strategy(scenario, ConstantPolicy(0))
+
+
+def test_step_cap_names_the_vehicles_still_driving():
+    scenario = load_scenario("paper-4v")
+    policy = LookupPolicy(scenario, search_strategy(scenario).strategy)
+    # After 5 of the 7 steps, v1 (4 steps) is parked and the other three still drive.
+    with pytest.raises(StrategyError, match=r"vehicles \['v0', 'v2', 'v3'\] still not at their goals after 5 steps "
+                                            r"\(the step cap\)"):
+        rollout_strategy(scenario, policy, max_steps=5)
+
+
+def test_policy_with_bad_actions_or_observation_mode_is_rejected():
+    scenario = load_scenario("paper-2v")
+    with pytest.raises(StrategyError, match=r"policy returned actions \[9, 9\]"):
+        rollout_strategy(scenario, ConstantPolicy(9))
+    with pytest.raises(StrategyError, match="policy observes 'pixels'"):
+        rollout_strategy(scenario, ConstantPolicy(0, obs_mode="pixels"))
+    with pytest.raises(StrategyError, match="no vehicle 'v7'"):
+        rollout_for_vehicle(scenario, ConstantPolicy(0), "v7")
