@@ -209,8 +209,71 @@ def _add_audit(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_audit)
 
 
+def _strategy_from_policy(scenario, model: str | None):
+    from pathlib import Path
+
+    from rlcr.rl.policy import PAPER_MODEL, ModelError, load_policy
+    from rlcr.strategy.rollout import rollout_strategy
+
+    path = Path(model) if model else PAPER_MODEL
+    try:
+        policy = load_policy(path)
+    except ModelError as exc:
+        raise UserError(f"{exc} (--source search needs no model)") from None
+    return rollout_strategy(scenario, policy), f"the policy {path}"
+
+
+def _cmd_strategy(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from rlcr.figures import plot_strategy_steps
+    from rlcr.strategy.core import StrategyError
+    from rlcr.strategy.replay import replay_strategy
+    from rlcr.strategy.search import search_strategy
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".json":
+        raise UserError(f"--out must be a .json file, got {args.out}")
+    if not out.parent.is_dir():
+        raise UserError(f"folder {out.parent} does not exist")
+    if args.model is not None and args.source != "policy":
+        raise UserError("--model goes with --source policy only")
+    scenario = load_scenario(args.scenario)
+    start = time.perf_counter()
+    try:
+        if args.source == "search":
+            result = search_strategy(scenario)
+            strategy, how = result.strategy, f"exact search ({result.expanded} nodes expanded)"
+        else:
+            strategy, how = _strategy_from_policy(scenario, args.model)
+        replay_strategy(scenario, strategy)  # whatever the source, the grid world must reproduce it
+    except StrategyError as exc:
+        raise UserError(str(exc)) from None
+    seconds = time.perf_counter() - start
+    strategy.save(out)
+    picture = plot_strategy_steps(scenario, strategy, out.with_suffix(".png"))
+    print(f"{scenario.name}: strategy from {how} in {seconds:.2f} s: makespan {strategy.makespan}, "
+          f"total {strategy.total_steps} steps")
+    for vid in scenario.vehicle_ids:
+        print(f"  {vid}: L = {strategy.of(vid).n_steps}")
+    print(f"wrote {out} and {picture}")
+    return 0
+
+
+def _add_strategy(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("strategy", help="a scenario's strategy (per vehicle its grid cells per step) as JSON and PNG")
+    p.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    p.add_argument("--out", required=True, help="the .json file to write; the picture of the steps goes next to it (.png)")
+    p.add_argument("--source", choices=("policy", "search"), default="policy",
+                   help="roll out the trained policy (default) or run the exact joint search")
+    p.add_argument("--model", help="model file for --source policy (default models/paper-4v.pt)")
+    p.set_defaults(func=_cmd_strategy)
+
+
 # Each entry adds one subcommand; stages of the pipeline add theirs here.
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_grid, _add_sim, _add_audit]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_grid, _add_sim, _add_audit,
+                                                                   _add_strategy]
 
 
 def build_parser() -> argparse.ArgumentParser:

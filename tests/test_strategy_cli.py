@@ -1,0 +1,39 @@
+"""`rlcr strategy`: JSON and picture of a scenario's strategy."""
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from rlcr.cli import main
+from rlcr.grid.render import VEHICLE_COLOURS
+from rlcr.scenario import load_scenario
+from rlcr.strategy.core import Strategy
+from rlcr.strategy.replay import replay_strategy
+
+
+def test_search_strategy_of_paper_2v_is_written_with_its_picture(tmp_path, capsys):
+    out = tmp_path / "paper-2v.json"
+    assert main(["strategy", "paper-2v", "--out", str(out), "--source", "search"]) == 0
+    strategy = Strategy.load(out)
+    assert strategy.source == "search" and strategy.lengths == {"v1": 4, "v2": 5}
+    replay_strategy(load_scenario("paper-2v"), strategy)
+    picture = iio.imread(tmp_path / "paper-2v.png")[..., :3]
+    for front, back in VEHICLE_COLOURS[:2]:  # both vehicles drawn, front and back
+        assert np.all(picture == front, axis=-1).any() and np.all(picture == back, axis=-1).any()
+    printed = capsys.readouterr().out
+    assert "makespan 5, total 9 steps" in printed and "v1: L = 4" in printed and "v2: L = 5" in printed
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["strategy", "paper-2v", "--out", "s.txt", "--source", "search"], "must be a .json file"),
+    (["strategy", "paper-2v", "--out", "missing/s.json", "--source", "search"], "does not exist"),
+    (["strategy", "paper-2v", "--out", "s.json", "--source", "search", "--model", "m.pt"], "--source policy only"),
+    (["strategy", "paper-2v", "--out", "s.json", "--source", "policy", "--model", "nothere.pt"],
+     "no such model file"),
+    (["strategy", "no-such", "--out", "s.json", "--source", "search"], "no built-in scenario"),
+])
+def test_bad_input_is_one_line_error(tmp_path, monkeypatch, capsys, argv, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rlcr: error:") and message in err and err.count("\n") == 1
