@@ -1,5 +1,8 @@
 """Strategy-guided reference trajectories: problem (9) of the paper, one vehicle at a time.
 
+    solutions = solve_references(scenario, strategy)          # {vehicle id: ReferenceSolution}
+    solutions["v1"].reference.sample(times)                    # states (x, y, psi, v, delta) at any times
+
 Bicycle dynamics, state and input limits, the start state at rest, the target box and heading at the end
 (speed and steering zero), the strategy-guided sets (8) at the strategy step times, and OBCA (7) against the
 obstacles with d_min, discretised by Radau collocation on finite elements and solved by IPOPT (MUMPS).
@@ -78,7 +81,9 @@ class ReferenceConfig:
     step_duration_bounds: tuple[float, float] = (1.0, 6.0)
     """Bounds on a free step duration, seconds."""
     elements_per_step: int = 3
-    """Finite elements per strategy step (the paper: 1; the authors' code: 5)."""
+    """Finite elements per strategy step (the paper: 1; the authors' code: 5). With 1, paper-4v's v0 reference
+    drifts 0.08 m per second from its own inputs integrated exactly (a degree-5 polynomial cannot follow a
+    3 s manoeuvre); with 3 the drift is below 0.1 mm and the solve still takes about a second."""
     degree: int = 5
     """Degree of the Radau collocation polynomials (paper: 5)."""
     shrink: float = 0.25
