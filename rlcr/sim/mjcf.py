@@ -278,9 +278,11 @@ def scenario_mjcf(scenario: Scenario, physics: VehiclePhysics = VehiclePhysics()
     world = _sub(root, "worldbody")
     _sub(world, "light", name="sun", pos=_fmt(cx, cy, 40), dir="0.2 0.3 -1", directional="true",
          diffuse="0.35 0.35 0.35", castshadow="false")
-    # Orthographic top-down view of the geofence with a margin, for a 4:3 image (the renderer refits it).
+    # Orthographic top-down view of the geofence with a margin, for a 4:3 image. MuJoCo's compiler rejects
+    # fovy >= 180 even for orthographic cameras (where it is a length): larger lots get a cropped view in the
+    # file, and the renderer refits the view to the lot and the image at run time anyway.
     _sub(world, "camera", name="top", pos=_fmt(cx, cy, 60), xyaxes="1 0 0 0 1 0", projection="orthographic",
-         fovy=_fmt(1.08 * 2 * max(half_h, half_w * 3 / 4)))
+         fovy=_fmt(min(1.08 * 2 * max(half_h, half_w * 3 / 4), 179.0)))
     _sub(world, "geom", name="ground", type="plane", pos=_fmt(cx, cy, 0), size=_fmt(2 * half_w, 2 * half_h, 1),
          rgba="0.25 0.42 0.25 1", contype=0, conaffinity=0, group=1)
     _sub(world, "geom", name="asphalt", type="box", pos=_fmt(cx, cy, 0.001), size=_fmt(half_w, half_h, 0.001),

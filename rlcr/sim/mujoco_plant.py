@@ -9,7 +9,9 @@ How the no-slip kinematic bicycle comes out of MuJoCo (all of it native actuator
   its force kv (act - v_long) (limited to mu m g) servoes the rear axle's longitudinal speed to that
   set-point with time constant `drive_time_constant` (5 ms). So v' = a up to that lag.
 - Steering. A velocity actuator on the steering hinge, ctrl = omega: the hinge turns at omega with time
-  constant `steer_time_constant` (1 ms); the joint range is [-delta_max, delta_max].
+  constant `steer_time_constant` (1 ms). End stop: before each physics step the plant limits the commanded
+  rate so that the hinge cannot pass +-delta_max within the step (as the kinematic model clips delta); the
+  joint's range (a soft MuJoCo limit that the servo could push a few centiradians into) only backs it up.
 - No slip. Two velocity actuators with target 0 act sideways at the rear axle (body frame) and at the front
   axle (steered frame): stiff lateral dampers, kv = m / 0.1 ms, like tyres with a huge cornering stiffness.
   With zero lateral speed at both axles the motion is exactly x' = v cos psi, y' = v sin psi,
@@ -145,12 +147,17 @@ class MujocoPlant:
         if n_steps < self.samples_per_period or n_steps % self.samples_per_period or abs(n_steps * timestep - duration) > 1e-9:
             raise ValueError(f"duration {duration} s must be a multiple of {self.samples_per_period} physics steps "
                              f"of {timestep} s")
+        spec = w.scenario.vehicle
         w.data.ctrl[w.drive] = inputs[:, 0]  # MuJoCo clamps to the actuators' ctrlrange = the input limits
-        w.data.ctrl[w.steer] = inputs[:, 1]
+        omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max)
+        steer_qpos = w.qpos_steer[:, 0]
         per_sample = n_steps // self.samples_per_period
         contacts: Counter[tuple[str, str]] = Counter()
         states = []
         for k in range(1, n_steps + 1):
+            # Steering end stop: never command a rate that passes +-delta_max within this physics step.
+            delta = w.data.qpos[steer_qpos]
+            w.data.ctrl[w.steer] = np.clip(omega, (-spec.delta_max - delta) / timestep, (spec.delta_max - delta) / timestep)
             mujoco.mj_step(w.model, w.data)
             contacts.update(w.contact_pairs())
             if k % per_sample == 0:
@@ -179,11 +186,13 @@ class PredictionError:
 
 
 def prediction_error(states: np.ndarray, inputs: np.ndarray, period: float, spec: VehicleSpec,
-                     horizon_steps: int = 1, substeps: int = 4) -> PredictionError:
+                     horizon_steps: int = 1, samples: int = 10, substeps: int = 4) -> PredictionError:
     """Compare plant states at control steps (K+1, V, 5) with the kinematic prediction for inputs (K, V, 2).
 
-    From every step k, the bicycle model (RK4, inputs clipped to the limits as in the MPC) is rolled forward
-    `horizon_steps` periods with the applied inputs and compared with the plant's state at k + horizon_steps.
+    From every step k, the bicycle model is rolled forward `horizon_steps` periods with the applied inputs
+    and compared with the plant's state at k + horizon_steps. As in `KinematicPlant`, inputs are clipped to
+    their limits and speed and steering saturate at theirs, checked `samples` times per period (RK4 with
+    `substeps` steps in between): without that, inputs that push against a limit would show up as mismatch.
     """
     states, inputs = np.asarray(states, dtype=float), np.asarray(inputs, dtype=float)
     K = inputs.shape[0]
@@ -195,8 +204,9 @@ def prediction_error(states: np.ndarray, inputs: np.ndarray, period: float, spec
     z = states[:starts].copy()  # (starts, V, 5)
     u = np.clip(inputs, spec.input_lower, spec.input_upper)
     for h in range(horizon_steps):
-        z = rk4(z, u[h: h + starts], period, spec.wheelbase, substeps)
-        z[..., 3:] = np.clip(z[..., 3:], spec.state_lower[3:], spec.state_upper[3:])
+        for _ in range(samples):
+            z = rk4(z, u[h: h + starts], period / samples, spec.wheelbase, substeps)
+            z[..., 3:] = np.clip(z[..., 3:], spec.state_lower[3:], spec.state_upper[3:])
     err = states[horizon_steps:] - z
     pos = np.linalg.norm(err[..., :2], axis=-1)
     heading = np.abs((err[..., 2] + np.pi) % (2 * np.pi) - np.pi)
