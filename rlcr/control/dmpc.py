@@ -10,7 +10,6 @@ plan (rlcr.control.fallback), counted in the record.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -19,11 +18,10 @@ import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.fallback import braking_plan
-from rlcr.control.mpc_problem import (BODY_ROWS, Layout, MpcConfig, NodeProgram, add_obca, add_vehicle,
-                                      ipopt_options, padded_obstacle, parked_obstacle, pose_polytope_sym)
-from rlcr.control.obca import obca_dual_guess
+from rlcr.control.mpc_problem import (BODY_ROWS, OBCA_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
+                                      add_vehicle, build_solver, dual_guesses, pose_polytope_sym,
+                                      slot_param_vector, slot_symbols)
 from rlcr.dynamics import NU, NX, rk4
-from rlcr.geometry import body_halfspaces
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 
@@ -75,15 +73,8 @@ class VehicleController:
         self.spec = scenario.vehicle
         self.d_min = scenario.safety_distance
         self.others = tuple(v for v in scenario.vehicle_ids if v != vehicle_id)
-        obstacles = scenario.lot.obstacle_polytopes
-        self._rows = max([4] + [len(p.b) for p in obstacles])
-        self._obstacles = [padded_obstacle(p, self._rows) for p in obstacles]
-        self._obstacle_vertices = [p.vertices for p in obstacles]
-        self._parked = parked_obstacle(self._rows)
-        self._n_slots = min(config.obstacle_slots, len(obstacles)) if obstacles else 0
+        self._obstacles = ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec)
         self._build(scenario)
-        self._slots: list[int | None] = [None] * self._n_slots  # obstacle index in each slot
-        self._pending_new: set[int] = set()  # slots filled anew this period: their duals need a guess
         self._guess: _Solution | None = None
 
     # ------------------------------------------------------------ problem
@@ -92,8 +83,8 @@ class VehicleController:
         cfg, spec, N = self.config, self.spec, self.config.horizon
         z0 = ca.SX.sym("z0", NX)
         z_ref = ca.SX.sym("z_ref", N, NX)
-        obs_A = [ca.SX.sym(f"A{s}", self._rows, 2) for s in range(self._n_slots)]
-        obs_b = [ca.SX.sym(f"b{s}", self._rows) for s in range(self._n_slots)]
+        n_slots, rows = self._obstacles.n_slots, self._obstacles.rows
+        obs_A, obs_b = slot_symbols(n_slots, rows)
         poses = [ca.SX.sym(f"pose_{j}", N, 3) for j in self.others]
         prog = NodeProgram(N)
         fence = scenario.lot.geofence if cfg.geofence else None
@@ -102,19 +93,21 @@ class VehicleController:
         d_veh = self.d_min + cfg.vehicle_margin(spec)
         for k in range(1, N + 1):
             G, g = me.body[k]
-            for s in range(self._n_slots):
+            for s in range(n_slots):
                 add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], d_obs)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
                 add_obca(prog, k - 1, f"v{j}", G, g, A, b, d_veh)
         nlp, self._layout = prog.assemble()
-        p = ca.vertcat(z0, ca.vec(z_ref.T), *[ca.vec(A.T) for A in obs_A], *obs_b, *[ca.vec(P.T) for P in poses])
+        p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses])
         nlp["p"] = p
-        self._solver = ca.nlpsol(f"dmpc_{self.vehicle_id}", "ipopt", nlp, ipopt_options(cfg, warm=True))
+        self._solver = build_solver("dmpc", nlp, cfg, warm=True)
         # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu) per slot
         self._dual_offset = NU + NX
-        self._slot_width = BODY_ROWS + self._rows
-        self._vehicle_slot_width = 2 * BODY_ROWS
+        self._slot_width = BODY_ROWS + rows
+        self._vehicle_offset = self._dual_offset + n_slots * self._slot_width
+        # constraint rows of a node block: dynamics, geofence, then OBCA_ROWS per slot
+        self._obca_rows = self._layout.g_block - (n_slots + len(self.others)) * OBCA_ROWS
 
     # ------------------------------------------------------------ messages
 
@@ -137,16 +130,11 @@ class VehicleController:
         others = [inbox[j].shifted(step) for j in self.others]  # (N + 1, 5) each, entry k for period step + k
         times = (step + np.arange(1, N + 1)) * cfg.tau
         z_ref = self.reference.sample(times)
-        guess = self._guess or self._reference_guess(state, times, others)
+        guess = self._guess or self._reference_guess(times)
         path = guess.x[:, NU:NU + NX]
-        overflow = self._assign_obstacles(np.vstack([state, path]))
+        overflow = self._obstacles.assign(np.vstack([state, path]))
         guess = self._fill_slot_duals(guess, path, others)
-        params = np.concatenate([
-            state, z_ref.ravel(),
-            *[self._slot_polytope(s)[0].ravel() for s in range(self._n_slots)],
-            *[self._slot_polytope(s)[1] for s in range(self._n_slots)],
-            *[o[1:, :3].ravel() for o in others],
-        ])
+        params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others]])
         lay = self._layout
         sol = self._solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
                            lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
@@ -161,7 +149,7 @@ class VehicleController:
             solution = _Solution(x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
             self._guess = self._shifted(solution)
         else:
-            plan = braking_plan(state, self.spec, cfg.tau, N, [self._obstacle_vertices[i] for i in self._slots if i is not None], others)
+            plan = braking_plan(state, self.spec, cfg.tau, N, self._obstacles.active_vertices(), others)
             plan_states, u0 = plan.states, plan.inputs[0].copy()
             self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
@@ -185,65 +173,28 @@ class VehicleController:
         x = np.zeros((lay.n_nodes, lay.x_block))
         x[:, :NU], x[:, NU:NU + NX] = inputs, states
         guess = _Solution(x, np.zeros_like(x), np.zeros((lay.n_nodes, lay.g_block)))
-        self._slots = [None] * self._n_slots  # all duals must be recomputed
+        self._obstacles.reset()  # all duals must be guessed again
         return self._shifted(guess) if shift else guess
 
-    def _reference_guess(self, state: np.ndarray, times: np.ndarray, others: list[np.ndarray]) -> _Solution:
+    def _reference_guess(self, times: np.ndarray) -> _Solution:
         states = self.reference.sample(times)
         inputs = self.reference.sample_inputs(times - self.config.tau)
         return self._plan_guess(states, inputs, shift=False)
 
-    def _assign_obstacles(self, path: np.ndarray) -> int:
-        """Put the K obstacles nearest to the predicted path in the slots, keeping slots of those that stay.
-
-        Returns how many obstacles within reach of the path got no slot. Slots whose obstacle changed are
-        marked by setting them to None first, so their duals get re-guessed.
-        """
-        if not self._obstacles:
-            return 0
-        gaps = np.array([_path_gap(path[:, :2], A, b) for A, b in self._obstacles])
-        order = [int(i) for i in np.argsort(gaps)]
-        wanted = set(order[:self._n_slots])
-        # the body reaches this far from the rear axle; 1 m more covers the plan moving within a period
-        reach = math.hypot(max(self.spec.front_length, self.spec.rear_overhang), self.spec.width / 2) + 1.0
-        overflow = sum(1 for i in order[self._n_slots:] if gaps[i] < reach)
-        keep = [i if i in wanted else None for i in self._slots]
-        free = [i for i in order[:self._n_slots] if i not in keep]
-        self._pending_new = set()
-        for s, i in enumerate(keep):
-            if i is None and free:
-                keep[s] = free.pop(0)
-                self._pending_new.add(s)
-        self._slots = keep
-        return overflow
-
-    def _slot_polytope(self, s: int) -> tuple[np.ndarray, np.ndarray]:
-        i = self._slots[s]
-        return self._parked if i is None else self._obstacles[i]
-
     def _fill_slot_duals(self, guess: _Solution, path: np.ndarray, others: list[np.ndarray]) -> _Solution:
         """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start, vehicles."""
         cold = not np.any(guess.x[:, self._dual_offset:])
-        slots = set(range(self._n_slots)) if cold else self._pending_new
-        if not slots and not cold:
+        if not cold and not self._obstacles.fresh:
             return guess
-        x, lam_g = guess.x.copy(), guess.lam_g.copy()
-        for k in range(len(path)):
-            G, g = (np.array(a, dtype=float) for a in body_halfspaces(*path[k, :3], self.spec))
-            for s in slots:
-                A, b = self._slot_polytope(s)
-                lam, mu = obca_dual_guess(G, g, A, b)
-                off = self._dual_offset + s * self._slot_width
-                x[k, off:off + self._slot_width] = np.concatenate([lam, mu])
-            if cold:
-                for j, other in enumerate(others):
-                    A, b = (np.array(a, dtype=float) for a in body_halfspaces(*other[k + 1, :3], self.spec))
-                    lam, mu = obca_dual_guess(G, g, A, b)
-                    off = self._dual_offset + self._n_slots * self._slot_width + j * self._vehicle_slot_width
-                    x[k, off:off + self._vehicle_slot_width] = np.concatenate([lam, mu])
-        return _Solution(x, guess.lam_x, lam_g)
-
-
-def _path_gap(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> float:
-    """A lower bound on the distance from the path's points (M, 2) to the polytope (unit rows): max row gap."""
-    return float((points @ A.T - b).max(axis=1).min())
+        x, lam_x, lam_g = guess.x.copy(), guess.lam_x.copy(), guess.lam_g.copy()
+        for s in (range(self._obstacles.n_slots) if cold else self._obstacles.fresh):
+            off = self._dual_offset + s * self._slot_width
+            x[:, off:off + self._slot_width] = dual_guesses(path, self.spec, self._obstacles.polytope(s))
+            lam_x[:, off:off + self._slot_width] = 0.0  # multipliers of the previous obstacle mean nothing here
+            rows = self._obca_rows + s * OBCA_ROWS
+            lam_g[:, rows:rows + OBCA_ROWS] = 0.0
+        if cold:
+            for j, other in enumerate(others):
+                off = self._vehicle_offset + j * 2 * BODY_ROWS
+                x[:, off:off + 2 * BODY_ROWS] = dual_guesses(path, self.spec, other[1:])
+        return _Solution(x, lam_x, lam_g)

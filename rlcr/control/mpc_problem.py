@@ -14,18 +14,20 @@ towards east; the authors' reference code uses delta^2, and so do we (weight `st
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from rlcr.control.clearance import intersample_deviation
-from rlcr.control.obca import body_G_g, obca_pair
+from rlcr.control.obca import body_G_g, obca_dual_guess, obca_pair
 from rlcr.dynamics import NU, NX, rk4_casadi
 from rlcr.geometry import Polytope, body_halfspaces
 from rlcr.scenario import VehicleSpec
 
 BODY_ROWS = 4  # the body polytope: front, left, rear, right
+OBCA_ROWS = 4  # constraint rows of one OBCA pair: separation, balance (2), dual norm
 
 
 @dataclass(frozen=True)
@@ -45,8 +47,7 @@ class MpcConfig:
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
     max_wall_time: float = 1.0  # IPOPT wall-time cap (s); exceeding it is a failure
-    mu_init: float = 1e-3  # IPOPT barrier start when warm started (not paper: speed)
-    jit: bool = False  # compile the NLP's functions with gcc (CasADi JIT)
+    mu_init: float = 1e-5  # IPOPT barrier start when warm started (not paper: measured, 1e-3 needs ~5 iterations, 1e-5 ~1)
     linear_solver: str = "mumps"  # no HSL on this platform
 
     def __post_init__(self) -> None:
@@ -208,9 +209,13 @@ def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
             "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
             "ipopt.warm_start_slack_bound_push": 1e-6,
         })
-    if cfg.jit:
-        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
     return opts
+
+
+def build_solver(name: str, nlp: dict, cfg: MpcConfig, warm: bool) -> ca.Function:
+    """The IPOPT nlpsol of an assembled program. (Compiling its functions with gcc was measured: the function
+    evaluations are under a tenth of a solve's CPU time, so it saved nothing worth a 50 s compile.)"""
+    return ca.nlpsol(name, "ipopt", nlp, ipopt_options(cfg, warm))
 
 
 def padded_obstacle(poly: Polytope, rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -230,5 +235,82 @@ def parked_obstacle(rows: int) -> tuple[np.ndarray, np.ndarray]:
     return padded_obstacle(Polytope.box((PARKED_OFFSET, PARKED_OFFSET + 1), (PARKED_OFFSET, PARKED_OFFSET + 1)), rows)
 
 
-__all__ = ["MpcConfig", "NodeProgram", "Layout", "VehicleSymbols", "add_vehicle", "add_obca", "pose_polytope_sym",
-           "ipopt_options", "padded_obstacle", "parked_obstacle", "BODY_ROWS", "NX", "NU"]
+class ObstacleSlots:
+    """Which obstacle sits in each of K slots: the K nearest to a predicted path, slots kept while they stay.
+
+    An unused slot holds a parked box far away (its OBCA constraint is slack). `fresh` lists the slots whose
+    obstacle changed at the last assignment: their duals need a new guess.
+    """
+
+    def __init__(self, obstacles: tuple[Polytope, ...], n_slots: int, spec: VehicleSpec):
+        self.rows = max([4] + [len(p.b) for p in obstacles])
+        self.polytopes = [padded_obstacle(p, self.rows) for p in obstacles]
+        self.vertices = [p.vertices for p in obstacles]
+        self.parked = parked_obstacle(self.rows)
+        self.n_slots = min(n_slots, len(obstacles))
+        self.slots: list[int | None] = [None] * self.n_slots
+        self.fresh: set[int] = set(range(self.n_slots))
+        # the body reaches this far from the rear axle; 1 m more covers the plan moving within a period
+        self.reach = math.hypot(max(spec.front_length, spec.rear_overhang), spec.width / 2) + 1.0
+
+    def reset(self) -> None:
+        self.slots = [None] * self.n_slots
+
+    def assign(self, path: np.ndarray) -> int:
+        """Fill the slots for rear-axle positions path (M, >=2); returns how many obstacles within reach of
+        the path found no slot."""
+        if not self.polytopes:
+            self.fresh = set()
+            return 0
+        gaps = np.array([_path_gap(path[:, :2], A, b) for A, b in self.polytopes])
+        order = [int(i) for i in np.argsort(gaps)]
+        wanted = order[:self.n_slots]
+        overflow = sum(1 for i in order[self.n_slots:] if gaps[i] < self.reach)
+        keep = [i if i in wanted else None for i in self.slots]
+        free = [i for i in wanted if i not in keep]
+        self.fresh = set()
+        for s, i in enumerate(keep):
+            if i is None and free:
+                keep[s] = free.pop(0)
+                self.fresh.add(s)
+        self.slots = keep
+        return overflow
+
+    def polytope(self, s: int) -> tuple[np.ndarray, np.ndarray]:
+        i = self.slots[s]
+        return self.parked if i is None else self.polytopes[i]
+
+    def params(self) -> list[np.ndarray]:
+        """Slot parameters in NLP order: every A (row-major), then every b."""
+        return [self.polytope(s)[0].ravel() for s in range(self.n_slots)] + \
+               [self.polytope(s)[1] for s in range(self.n_slots)]
+
+    def active_vertices(self) -> list[np.ndarray]:
+        return [self.vertices[i] for i in self.slots if i is not None]
+
+
+def _path_gap(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> float:
+    """A lower bound on the distance from the path's points (M, 2) to the polytope (unit rows): max row gap."""
+    return float((points @ A.T - b).max(axis=1).min())
+
+
+def slot_symbols(n_slots: int, rows: int) -> tuple[list, list]:
+    return ([ca.SX.sym(f"A{s}", rows, 2) for s in range(n_slots)], [ca.SX.sym(f"b{s}", rows) for s in range(n_slots)])
+
+
+def slot_param_vector(A: list, b: list) -> ca.SX:
+    return ca.vertcat(*[ca.vec(a.T) for a in A], *b)
+
+
+def dual_guesses(poses: np.ndarray, spec: VehicleSpec, others: np.ndarray | tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """OBCA duals (lam, mu) per node for bodies at poses (M, >=3) against a fixed polytope (A, b) or against
+    another body at poses (M, >=3): shape (M, 4 + rows)."""
+    out = []
+    for k, pose in enumerate(poses):
+        G, g = (np.array(a, dtype=float) for a in body_halfspaces(*pose[:3], spec))
+        if isinstance(others, tuple):
+            A, b = others
+        else:
+            A, b = (np.array(a, dtype=float) for a in body_halfspaces(*others[k, :3], spec))
+        out.append(np.concatenate(obca_dual_guess(G, g, A, b)))
+    return np.array(out)

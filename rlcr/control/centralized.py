@@ -1,0 +1,150 @@
+"""The centralized MPC baseline, problem (3): every vehicle in one NLP, with the distributed MPC's horizon,
+costs and constraints, and OBCA between every pair of vehicles with both bodies as decision variables.
+
+It exists to measure the paper's claim that the distributed form is cheaper; `run_centralized` drives the
+same plant for a number of periods and records every solve like the distributed loop does.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from rlcr.control.dmpc import SUCCESS_STATUSES
+from rlcr.control.fallback import braking_plan
+from rlcr.control.mpc_problem import (BODY_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
+                                      add_vehicle, build_solver, dual_guesses, slot_param_vector, slot_symbols)
+from rlcr.dynamics import NU, NX
+from rlcr.planning.trajectory import Reference
+from rlcr.scenario import Scenario
+from rlcr.sim.plant import KinematicPlant, Plant
+
+
+@dataclass(frozen=True)
+class CentralSolveRecord:
+    step: int
+    wall_time: float  # s, parameters, solve and readout
+    iterations: int
+    status: str
+    success: bool  # False: every vehicle applied its braking plan
+
+
+@dataclass(frozen=True, eq=False)
+class CentralizedResult:
+    states: np.ndarray  # (V, T + 1, 5)
+    inputs: np.ndarray  # (V, T, 2)
+    records: tuple[CentralSolveRecord, ...]
+
+    def solve_times(self) -> np.ndarray:
+        return np.array([r.wall_time for r in self.records])
+
+
+class CentralizedController:
+    """Problem (3) for all vehicles of `scenario`; node block: (u, z) per vehicle, obstacle duals per vehicle,
+    then pair duals."""
+
+    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], config: MpcConfig = MpcConfig()):
+        self.ids = scenario.vehicle_ids
+        self.references = [references[v] for v in self.ids]
+        self.config, self.spec = config, scenario.vehicle
+        self.pairs = [(i, j) for i in range(len(self.ids)) for j in range(i + 1, len(self.ids))]
+        self._obstacles = [ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec)
+                           for _ in self.ids]
+        cfg, spec, N, V = config, self.spec, config.horizon, len(self.ids)
+        n_slots, rows = self._obstacles[0].n_slots, self._obstacles[0].rows
+        z0 = [ca.SX.sym(f"z0_{i}", NX) for i in range(V)]
+        z_ref = [ca.SX.sym(f"z_ref_{i}", N, NX) for i in range(V)]
+        slots = [slot_symbols(n_slots, rows) for _ in range(V)]
+        prog = NodeProgram(N)
+        fence = scenario.lot.geofence if cfg.geofence else None
+        cars = [add_vehicle(prog, spec, cfg, z0[i], z_ref[i], f"car{i}", fence) for i in range(V)]
+        d_obs = scenario.safety_distance + cfg.obstacle_margin(spec)
+        d_veh = scenario.safety_distance + cfg.vehicle_margin(spec)
+        for k in range(1, N + 1):
+            for i, car in enumerate(cars):
+                G, g = car.body[k]
+                for s in range(n_slots):
+                    add_obca(prog, k - 1, f"o{i}_{s}", G, g, slots[i][0][s], slots[i][1][s], d_obs)
+            for i, j in self.pairs:
+                (G, g), (A, b) = cars[i].body[k], cars[j].body[k]
+                add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_veh)
+        nlp, self._layout = prog.assemble()
+        nlp["p"] = ca.vertcat(*z0, *[ca.vec(r.T) for r in z_ref], *[slot_param_vector(*s) for s in slots])
+        self._solver = build_solver("central", nlp, cfg, warm=True)
+        self._car_width = NU + NX
+        self._slot_width = BODY_ROWS + rows
+        self._obstacle_offset = V * self._car_width
+        self._pair_offset = self._obstacle_offset + V * n_slots * self._slot_width
+        self._guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _car(self, x: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Inputs (N, 2) and states (N, 5) of vehicle i in node blocks x."""
+        off = i * self._car_width
+        return x[:, off:off + NU], x[:, off + NU:off + NU + NX]
+
+    def _initial_guess(self, times: np.ndarray) -> np.ndarray:
+        x = np.zeros((self._layout.n_nodes, self._layout.x_block))
+        for i, ref in enumerate(self.references):
+            off = i * self._car_width
+            x[:, off:off + NU] = ref.sample_inputs(times - self.config.tau)
+            x[:, off + NU:off + NU + NX] = ref.sample(times)
+        for p, (i, j) in enumerate(self.pairs):
+            off = self._pair_offset + p * 2 * BODY_ROWS
+            x[:, off:off + 2 * BODY_ROWS] = dual_guesses(self._car(x, i)[1], self.spec, self._car(x, j)[1])
+        return x
+
+    def step(self, states: np.ndarray, step: int) -> tuple[np.ndarray, CentralSolveRecord]:
+        """Inputs (V, 2) for period `step` from the measured states (V, 5)."""
+        start = time.perf_counter()
+        cfg, N = self.config, self.config.horizon
+        times = (step + np.arange(1, N + 1)) * cfg.tau
+        if self._guess is None:
+            x = self._initial_guess(times)
+            lam_x, lam_g = np.zeros_like(x), np.zeros((self._layout.n_nodes, self._layout.g_block))
+        else:
+            x, lam_x, lam_g = (a.copy() for a in self._guess)
+        for i, slots in enumerate(self._obstacles):
+            path = self._car(x, i)[1]
+            slots.assign(np.vstack([states[i], path]))
+            for s in (range(slots.n_slots) if self._guess is None else slots.fresh):
+                off = self._obstacle_offset + (i * slots.n_slots + s) * self._slot_width
+                x[:, off:off + self._slot_width] = dual_guesses(path, self.spec, slots.polytope(s))
+                lam_x[:, off:off + self._slot_width] = 0.0
+        params = np.concatenate([*states, *[r.sample(times).ravel() for r in self.references],
+                                 *[np.concatenate(s.params()) for s in self._obstacles]])
+        lay = self._layout
+        sol = self._solver(x0=x.ravel(), lam_x0=lam_x.ravel(), lam_g0=lam_g.ravel(), p=params,
+                           lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
+        stats = self._solver.stats()
+        status = str(stats["return_status"])
+        success = bool(stats["success"]) and status in SUCCESS_STATUSES
+        if success:
+            x = lay.blocks(sol["x"].full().ravel(), "x")
+            blocks = (x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
+            self._guess = tuple(Layout.shift(b) for b in blocks)
+            u = np.stack([self._car(x, i)[0][0] for i in range(len(self.ids))])
+        else:
+            others = [np.repeat(s[None], N + 1, axis=0) for s in states]
+            u = np.stack([braking_plan(states[i], self.spec, cfg.tau, N, self._obstacles[i].active_vertices(),
+                                       others[:i] + others[i + 1:]).inputs[0] for i in range(len(self.ids))])
+            self._guess = None
+        return u, CentralSolveRecord(step, time.perf_counter() - start, int(stats["iter_count"]), status, success)
+
+
+def run_centralized(scenario: Scenario, references: Mapping[str, Reference], steps: int,
+                    config: MpcConfig = MpcConfig(), plant: Plant | None = None) -> CentralizedResult:
+    """`steps` periods of the centralized MPC on the plant (a baseline for solve times, not a full run)."""
+    plant = plant or KinematicPlant(scenario)
+    plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
+    controller = CentralizedController(scenario, references, config)
+    states, inputs, records = [plant.states], [], []
+    for step in range(steps):
+        u, record = controller.step(states[-1], step)
+        records.append(record)
+        inputs.append(u)
+        states.append(plant.step(u, config.tau).final)
+    return CentralizedResult(np.stack(states, axis=1), np.stack(inputs, axis=1), tuple(records))
