@@ -37,3 +37,25 @@ def test_bad_input_is_one_line_error(tmp_path, monkeypatch, capsys, argv, messag
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("rlcr: error:") and message in err and err.count("\n") == 1
+
+
+def test_policy_source_rolls_out_the_given_model(tmp_path, capsys):
+    import torch
+
+    from rlcr.grid.observe import Observer
+    from rlcr.rl.config import NETWORKS
+    from rlcr.rl.dqn import build_network
+    from rlcr.rl.policy import save_model
+
+    shape = Observer("grid").shape(load_scenario("paper-2v").lot.walls)
+    torch.manual_seed(0)
+    model = save_model(tmp_path / "untrained.pt", build_network(NETWORKS[0], shape), {}, "untrained, for a test",
+                       obs_mode="grid", obs_shape=shape, network=NETWORKS[0])
+    code = main(["strategy", "paper-2v", "--out", str(tmp_path / "s.json"), "--model", str(model)])
+    captured = capsys.readouterr()
+    # An untrained network most likely gets stuck; either way the roll-out ran and reported in the right form.
+    if code == 0:
+        assert f"strategy from the policy {model}" in captured.out
+        assert Strategy.load(tmp_path / "s.json").source == "policy"
+    else:
+        assert code == 2 and "policy roll-out in scenario 'paper-2v': vehicles [" in captured.err
