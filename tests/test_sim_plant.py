@@ -113,3 +113,12 @@ def test_vehicles_driven_together_collide_and_are_stopped():
     assert contacts.get(("car0", "car1"), 0) > 0
     front_gap = plant.states[1, 0] - plant.states[0, 0] - 2 * scenario.vehicle.front_length
     assert -0.1 < front_gap < 0.0  # overlapping a little (soft contact), not driven through each other
+
+
+def test_steering_stops_at_its_limit_like_the_kinematic_plant():
+    scenario = open_field((0, 0, 0))
+    inputs = np.array([[[0.5, 1.0]]] * 15)  # 1.5 s at full steering rate: would reach 1.5 rad unclipped
+    mj, kin = drive(MujocoPlant(scenario), inputs), drive(KinematicPlant(scenario), inputs)
+    assert kin[-1, 0, 4] == pytest.approx(scenario.vehicle.delta_max)
+    assert np.abs(mj[:, 0, 4]).max() <= scenario.vehicle.delta_max + 1e-4
+    np.testing.assert_allclose(mj[..., :3], kin[..., :3], atol=0.01)
