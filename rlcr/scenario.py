@@ -706,6 +706,48 @@ def axis_aligned_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(), d_min: 
     return tuple(out)
 
 
+@lru_cache(maxsize=16)
+def drivable_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(), d_min: float = 0.05) -> tuple[Placement, ...]:
+    """The axis-aligned clear placements from which a lone vehicle can reach every other one and come back.
+
+    A car standing crosswise in a two-cell aisle can neither turn nor leave; random scenarios only use
+    placements of the largest strongly connected set of the grid's single-vehicle moves.
+    """
+    from rlcr.grid.world import N_ACTIONS, apply_action  # the grid's move rules; imported late: grid imports us
+
+    def moves(p: Placement) -> list[Placement]:
+        out = []
+        for action in range(1, N_ACTIONS):
+            q = apply_action(p, action)
+            if lot.is_free(q.front) and lot.is_free(q.back):
+                out.append(q)
+        return out
+
+    def reach(start: Placement, step) -> set[Placement]:
+        seen, todo = {start}, [start]
+        while todo:
+            for q in step(todo.pop()):
+                if q not in seen:
+                    seen.add(q)
+                    todo.append(q)
+        return seen
+
+    free = lot.free_cells
+    every = [Placement(f, b) for b in free for f in free if Placement(f, b).is_adjacent]
+    predecessors: dict[Placement, list[Placement]] = {p: [] for p in every}
+    for p in every:
+        for q in moves(p):
+            predecessors[q].append(p)
+    candidates = axis_aligned_placements(lot, spec, d_min)
+    best: set[Placement] = set()
+    for p in candidates:
+        if p not in best:
+            component = reach(p, moves) & reach(p, lambda q: predecessors[q])
+            if len(component & set(candidates)) > len(best & set(candidates)):
+                best = component
+    return tuple(p for p in candidates if p in best)
+
+
 def _connected(cells: set[Cell]) -> bool:
     if not cells:
         return True
@@ -736,14 +778,14 @@ def random_scenario(n_vehicles: int, seed: int, lot: Lot | None = None, vehicle:
                     safety_distance: float = 0.05, max_tries: int = 2000) -> Scenario:
     """A seeded random scenario: distinct axis-aligned start and goal placements in spots, aisle and exits.
 
-    Goals never cut the lot in two: the free cells that remain once every goal is occupied stay connected, so
+    Placements come from `drivable_placements`, so every vehicle could reach its goal if it were alone. Goals never cut the lot in two: the free cells that remain once every goal is occupied stay connected, so
     a vehicle parked on its goal never walls the others off. Same arguments, same scenario.
     """
     if isinstance(n_vehicles, bool) or not isinstance(n_vehicles, int) or n_vehicles < 1:
         raise ScenarioError(f"n_vehicles must be a positive integer, got {n_vehicles!r}")
     lot = lot or paper_lot()
     rng = np.random.default_rng(seed)
-    candidates = axis_aligned_placements(lot, vehicle, safety_distance)
+    candidates = drivable_placements(lot, vehicle, safety_distance)
     free = set(lot.free_cells)
     for _ in range(max_tries):
         starts = _pick_disjoint(rng, candidates, n_vehicles, lot, vehicle, safety_distance)

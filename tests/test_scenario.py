@@ -11,6 +11,7 @@ from rlcr.geometry import body_polytope, polytope_distance
 from rlcr.scenario import (
     Placement,
     ScenarioError,
+    drivable_placements,
     load_scenario,
     paper_lot,
     random_scenario,
@@ -112,6 +113,19 @@ def test_random_scenario_is_seeded_and_valid():
                 body = body_polytope(v.start.as_state(), a.vehicle)
                 assert all(polytope_distance(body, o.polytope) >= a.safety_distance for o in a.lot.obstacles)
     assert random_scenario(4, 1) != random_scenario(4, 2)
+
+
+def test_random_scenarios_are_solvable():
+    from rlcr.strategy.search import search_strategy
+
+    drivable = set(drivable_placements(paper_lot()))
+    assert len(drivable) == 80  # the 92 clear axis-aligned placements less the 12 crosswise in the aisle ends
+    for n in (2, 3, 4):
+        for seed in range(6):
+            s = random_scenario(n, seed)
+            assert all(v.grid_start in drivable and v.grid_goal in drivable for v in s.vehicles)
+            strategy = search_strategy(s).strategy
+            assert strategy.vehicle_ids == s.vehicle_ids
 
 
 def test_random_scenario_rejects_bad_counts():
