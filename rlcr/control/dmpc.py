@@ -45,7 +45,8 @@ class SolveRecord:
 @dataclass(frozen=True, eq=False)
 class ControlOutput:
     vehicle_id: str
-    input: np.ndarray  # (2,): u_{0|t}
+    input: np.ndarray  # (2,): u_{0|t}, the input to apply
+    plan_inputs: np.ndarray  # (N, 2): the whole planned (or braking) input sequence
     message: PredictionMessage  # the prediction to broadcast
     record: SolveRecord
 
@@ -145,17 +146,17 @@ class VehicleController:
         if success:
             x = lay.blocks(sol["x"].full().ravel(), "x")
             plan_states = np.vstack([state, x[:, NU:NU + NX]])
-            u0 = x[0, :NU].copy()
+            plan_inputs = x[:, :NU].copy()
             solution = _Solution(x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
             self._guess = self._shifted(solution)
         else:
             plan = braking_plan(state, self.spec, cfg.tau, N, self._obstacles.active_vertices(), others)
-            plan_states, u0 = plan.states, plan.inputs[0].copy()
+            plan_states, plan_inputs = plan.states, plan.inputs
             self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
         record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start, iterations, status, success,
                              not success, overflow)
-        return ControlOutput(self.vehicle_id, u0, message, record)
+        return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     # ------------------------------------------------------------ warm start
 

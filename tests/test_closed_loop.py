@@ -1,0 +1,60 @@
+"""The closed loop: a two-vehicle swap that must make room for each other, sequential and parallel stepping,
+deadlock and timeout endings."""
+
+from __future__ import annotations
+
+import numpy as np
+from dmpc_fixtures import straight_reference, swap_scenario
+
+from rlcr.control.clearance import sampled_clearances
+from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
+from rlcr.control.mpc_problem import MpcConfig
+
+SHORT = MpcConfig(horizon=12)
+
+
+def test_two_vehicle_swap_reaches_both_targets_and_keeps_d_min_between_samples():
+    scenario, refs = swap_scenario(lane_gap=1.85)  # references pass 0.05 m apart: the MPC must make room
+    result = run_closed_loop(scenario, refs, SHORT, ClosedLoopConfig(max_time=30.0))
+    assert result.status == "success" and all(result.reached.values())
+    assert all(t is not None and t <= 30.0 for t in result.time_to_goal.values())
+    assert sum(result.fallbacks.values()) == 0
+    assert all(r.success for r in result.records)
+    clear = sampled_clearances(scenario, result.sub_states)
+    d_min = scenario.safety_distance
+    assert clear.vehicle_vehicle >= d_min - 1e-3
+    assert clear.vehicle_vehicle < 0.2  # they did pass close: the test exercises the vehicle constraints
+    assert clear.vehicle_obstacle >= d_min - 1e-3 and clear.geofence >= -1e-3
+    V, T = 2, len(result.times) - 1
+    assert result.states.shape == (V, T + 1, 5) and result.inputs.shape == (V, T, 2)
+    assert result.sub_states.shape == (V, 1 + 10 * T, 5) and len(result.records) == V * T
+    np.testing.assert_array_equal(result.sub_states[:, ::10], result.states)
+
+
+def test_sequential_and_parallel_stepping_give_identical_runs():
+    scenario, refs = swap_scenario(lane_gap=1.85)
+    loop = ClosedLoopConfig(max_time=2.0)
+    mpc = MpcConfig(horizon=8)
+    sequential = run_closed_loop(scenario, refs, mpc, loop)
+    parallel = run_closed_loop(scenario, refs, mpc, ClosedLoopConfig(max_time=2.0, parallel=True))
+    np.testing.assert_array_equal(sequential.states, parallel.states)
+    np.testing.assert_array_equal(sequential.inputs, parallel.inputs)
+    assert [r.iterations for r in sequential.records] == [r.iterations for r in parallel.records]
+    assert sequential.status == parallel.status == "timeout"
+
+
+def test_nobody_moving_ends_the_run_as_deadlock():
+    scenario, _ = swap_scenario()
+    parked = {v: straight_reference(v, (t.start.x, t.start.y), (t.start.x, t.start.y), t.start.psi)
+              for v, t in zip(scenario.vehicle_ids, scenario.vehicles)}
+    result = run_closed_loop(scenario, parked, MpcConfig(horizon=6), ClosedLoopConfig(deadlock_time=1.0))
+    assert result.status == "deadlock" and not any(result.reached.values())
+    assert result.times[-1] <= 1.2
+    assert set(result.time_to_goal.values()) == {None}
+
+
+def test_running_out_of_time_ends_the_run_as_timeout():
+    scenario, refs = swap_scenario()
+    result = run_closed_loop(scenario, refs, MpcConfig(horizon=6), ClosedLoopConfig(max_time=0.5))
+    assert result.status == "timeout" and not result.success
+    assert result.inputs.shape == (2, 5, 2)

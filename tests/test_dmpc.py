@@ -1,0 +1,176 @@
+"""One vehicle's MPC step, its braking fallback, the bus, the inter-sample bound and the centralized step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from dmpc_fixtures import straight_reference, swap_scenario
+
+from rlcr.control.bus import Bus, PredictionMessage
+from rlcr.control.centralized import CentralizedController
+from rlcr.control.clearance import intersample_deviation
+from rlcr.control.dmpc import VehicleController
+from rlcr.control.fallback import braking_plan
+from rlcr.control.mpc_problem import MpcConfig
+from rlcr.dynamics import rk4
+from rlcr.geometry import body_corners, polygon_distance
+
+SHORT = MpcConfig(horizon=10)
+TOL = 1e-4  # IPOPT's constraint tolerance
+
+
+def _message(sender: str, step: int, states: np.ndarray) -> PredictionMessage:
+    return PredictionMessage(sender, step, step * 0.1, states)
+
+
+# ---------------------------------------------------------------- bus
+
+
+def test_bus_delivers_only_when_the_period_closes_and_never_to_the_sender():
+    bus = Bus(("a", "b", "c"))
+    states = np.zeros((4, 5))
+    bus.publish(_message("a", 0, states))
+    assert bus.inbox("b") == {}
+    bus.close_period()
+    assert set(bus.inbox("b")) == {"a"} and bus.inbox("a") == {}
+    bus.publish(_message("a", 1, states + 1))
+    assert bus.inbox("c")["a"].step == 0  # period 1's message is not visible during period 1
+    bus.close_period()
+    assert bus.inbox("c")["a"].step == 1
+
+
+def test_bus_rejects_unknown_vehicles_and_double_publishing():
+    bus = Bus(("a", "b"))
+    with pytest.raises(ValueError, match="unknown sender 'z'"):
+        bus.publish(_message("z", 0, np.zeros((3, 5))))
+    bus.publish(_message("a", 0, np.zeros((3, 5))))
+    with pytest.raises(ValueError, match="already published"):
+        bus.publish(_message("a", 0, np.zeros((3, 5))))
+    with pytest.raises(ValueError, match="unknown receiver"):
+        bus.inbox("q")
+
+
+def test_message_shift_moves_the_prediction_and_repeats_its_end():
+    states = np.arange(4 * 5, dtype=float).reshape(4, 5)
+    m = _message("a", 3, states)
+    np.testing.assert_array_equal(m.shifted(3), states)
+    np.testing.assert_array_equal(m.shifted(4), states[[1, 2, 3, 3]])
+    np.testing.assert_array_equal(m.shifted(9), states[[3, 3, 3, 3]])
+    assert m.age(5) == 2
+    with pytest.raises(ValueError, match="earlier period"):
+        m.shifted(2)
+    assert not m.states.flags.writeable
+
+
+# ---------------------------------------------------------------- one MPC step
+
+
+def _plan_checks(out, state, spec, tau):
+    states, inputs = out.message.states, out.plan_inputs
+    np.testing.assert_array_equal(states[0], state)
+    assert np.all(inputs >= spec.input_lower - 1e-8) and np.all(inputs <= spec.input_upper + 1e-8)
+    assert np.all(np.abs(states[:, 3]) <= spec.v_max + 1e-8) and np.all(np.abs(states[:, 4]) <= spec.delta_max + 1e-8)
+    for k in range(len(inputs)):
+        np.testing.assert_allclose(states[k + 1], rk4(states[k], inputs[k], tau, spec.wheelbase), atol=1e-6)
+
+
+def test_one_mpc_step_meets_limits_dynamics_and_obca_distances_at_the_nodes():
+    scenario, refs = swap_scenario(lane_gap=1.85)
+    spec, d_min = scenario.vehicle, scenario.safety_distance
+    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    step = 60  # both cruise at 1.5 m/s towards each other, 2.6 m apart lengthwise, 0.05 m sideways
+    state = refs["a"].sample([step * 0.1])[0]
+    b_pred = refs["b"].sample((step - 1 + np.arange(SHORT.horizon + 1)) * 0.1)
+    b_pred[:, 0] += 2.0  # the bodies start to overlap lengthwise within the horizon
+    out = controller.step(state, {"b": _message("b", step - 1, b_pred)}, step)
+    assert out.record.success and not out.record.fallback and out.record.iterations > 0
+    _plan_checks(out, state, spec, 0.1)
+    corners = body_corners(out.message.states[1:], spec)
+    others = body_corners(_message("b", step - 1, b_pred).shifted(step)[1:], spec)
+    vehicle_gap = min(polygon_distance(c, o) for c, o in zip(corners, others))
+    obstacle_gap = min(polygon_distance(c, p.vertices) for c in corners for p in scenario.lot.obstacle_polytopes)
+    assert vehicle_gap >= d_min + SHORT.vehicle_margin(spec) - TOL
+    assert vehicle_gap < d_min + SHORT.vehicle_margin(spec) + 0.05  # the constraint was needed and binds
+    assert obstacle_gap >= d_min + SHORT.obstacle_margin(spec) - TOL
+    fence = scenario.lot.geofence.normalized()
+    assert np.all(np.einsum("nck,mk->ncm", corners, fence.A) <= fence.b + TOL)
+
+
+def test_a_failed_solve_applies_a_feasible_braking_plan_and_says_so():
+    scenario, refs = swap_scenario()
+    spec = scenario.vehicle
+    controller = VehicleController(scenario, "a", refs["a"], MpcConfig(horizon=20, max_iter=0))
+    state = np.array([10.0, 16.55, 0.0, 2.0, 0.3])
+    b = refs["b"].sample(np.arange(21) * 0.1)
+    out = controller.step(state, {"b": _message("b", 49, b)}, 50)
+    assert out.record.fallback and not out.record.success
+    assert out.record.status == "Maximum_Iterations_Exceeded"
+    _plan_checks(out, state, spec, 0.1)
+    speeds = out.message.states[:, 3]
+    assert np.all(np.diff(speeds) <= 1e-12) and np.all(speeds >= 0) and speeds[-1] == 0.0
+    assert out.input[0] == pytest.approx(-spec.a_max)
+    assert out.message.step == 50  # a fresh plan for this period, not an old one replayed
+
+
+def test_braking_plan_steers_away_from_the_nearest_hazard():
+    scenario, _ = swap_scenario()
+    spec = scenario.vehicle
+    state = np.array([10.0, 17.5, 0.0, 2.5, 0.0])
+    wall_left = np.array([[14.0, 18.6], [20.0, 18.6], [20.0, 25.0], [14.0, 25.0]])  # ahead on the left
+    plan = braking_plan(state, spec, 0.1, 30, [wall_left], [])
+    assert plan.steering == "right"
+    assert plan.clearance == pytest.approx(min(polygon_distance(c, wall_left)
+                                               for c in body_corners(plan.states[1:], spec)))
+    stop = math.ceil(2.5 / spec.a_max / 0.1)
+    assert np.all(plan.states[stop:, 3] == 0.0) and plan.states[stop - 1, 3] > 0
+
+
+# ---------------------------------------------------------------- between nodes
+
+
+def test_intersample_deviation_bounds_body_points_against_their_chords():
+    scenario, _ = swap_scenario()
+    spec, tau = scenario.vehicle, 0.1
+    bound = intersample_deviation(spec, tau)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(200):
+        z = np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi), rng.uniform(spec.v_min, spec.v_max),
+                      rng.uniform(-spec.delta_max, spec.delta_max)])
+        u = rng.uniform(spec.input_lower, spec.input_upper)
+        fine = [z]
+        for _ in range(20):
+            fine.append(rk4(fine[-1], u, tau / 20, spec.wheelbase))
+        fine = np.array(fine)
+        fine[:, 3:] = np.clip(fine[:, 3:], spec.state_lower[3:], spec.state_upper[3:])
+        corners = body_corners(fine, spec)  # (21, 4, 2)
+        s = np.linspace(0, 1, 21)[:, None, None]
+        chord = (1 - s) * corners[0] + s * corners[-1]
+        worst = max(worst, float(np.linalg.norm(corners - chord, axis=-1).max()))
+    assert 0 < worst <= bound
+    assert bound < 0.02  # small enough to be a margin in a parking lot
+
+
+# ---------------------------------------------------------------- centralized
+
+
+def test_centralized_step_keeps_both_vehicles_apart_at_the_nodes():
+    scenario, refs = swap_scenario(lane_gap=1.85)
+    spec, d_min = scenario.vehicle, scenario.safety_distance
+    controller = CentralizedController(scenario, refs, SHORT)
+    step = 60
+    states = np.stack([refs["a"].sample([step * 0.1])[0], refs["b"].sample([step * 0.1])[0]])
+    states[1, 0] += 2.0
+    u, record = controller.step(states, step)
+    assert record.success and u.shape == (2, 2)
+    x = controller._guess[0]  # the solution, shifted one node: nodes 2..N (and N repeated)
+    za, zb = controller._car(x, 0)[1][:-1], controller._car(x, 1)[1][:-1]
+    gaps = [polygon_distance(a, b) for a, b in zip(body_corners(za, spec), body_corners(zb, spec))]
+    assert min(gaps) >= d_min + SHORT.vehicle_margin(spec) - TOL
+
+
+def test_straight_reference_fixture_ends_at_rest_on_its_target():
+    ref = straight_reference("a", (6.0, 16.0), (12.0, 16.0), 0.0)
+    np.testing.assert_allclose(ref.sample([0.0, ref.duration])[:, [0, 3]], [[6.0, 0.0], [12.0, 0.0]], atol=1e-9)
