@@ -18,7 +18,7 @@ from dataclasses import replace
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from rlcr.planning.reference import ReferenceConfig, ReferenceError, obstacle_clearance, solve_reference  # noqa: E402
+from rlcr.planning.reference import ReferenceConfig, ReferenceSolveError, obstacle_clearance, solve_reference  # noqa: E402
 from rlcr.scenario import load_scenario  # noqa: E402
 from rlcr.strategy.search import search_strategy  # noqa: E402
 
@@ -67,7 +67,7 @@ def main() -> None:
     for vid in scenario.vehicle_ids:
         try:
             solve_reference(scenario, strategy.of(vid), replace(config, shrink=0.5))
-        except ReferenceError as exc:
+        except ReferenceSolveError as exc:
             authors_failures[vid] = exc.status
             print(f"with the authors' shrink 0.5 m: {exc}")
 

@@ -34,11 +34,12 @@ from rlcr.runfiles import Trajectories, interpolate_states, load_run_scenario, l
 from rlcr.scenario import Scenario
 from rlcr.sim.mjcf import VehiclePhysics, polytope_rectangle
 from rlcr.sim.mujoco_plant import MujocoWorld
+from rlcr.errors import RlcrFailure
 
 AUDIT_FILE = "audit.json"
 
 
-class EngineDisagreement(RuntimeError):
+class EngineDisagreement(RlcrFailure):
     """FCL and MuJoCo disagree about a distance: one of them is wrong, the audit cannot be trusted."""
 
 

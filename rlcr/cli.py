@@ -11,12 +11,14 @@ import sys
 from collections.abc import Callable, Sequence
 
 from rlcr.scenario import ScenarioError, check_scenario_file, load_scenario, save_scenario
+from rlcr.errors import RlcrError
 
-# Exceptions that mean "the user asked for something that cannot be done", reported without a traceback.
-USER_ERRORS: tuple[type[BaseException], ...] = (ScenarioError, FileNotFoundError, PermissionError, IsADirectoryError)
+# Errors of the operating system that mean "the user asked for something that cannot be done"; rlcr's own
+# errors derive from RlcrError. Both are reported in one line, without a traceback.
+USER_ERRORS: tuple[type[BaseException], ...] = (FileNotFoundError, PermissionError, IsADirectoryError)
 
 
-class UserError(Exception):
+class UserError(RlcrError):
     """An error in what the user asked for, worded for the user."""
 
 
@@ -272,6 +274,88 @@ def _add_strategy(sub: argparse._SubParsersAction) -> None:
 
 
 # Each entry adds one subcommand; stages of the pipeline add theirs here.
+def _cmd_run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from rlcr.run import RunConfig, run, summary_table, write_run
+
+    config = RunConfig(scenario=args.scenario, strategy=args.strategy, model=args.model or "", plant=args.plant,
+                       video=not args.no_video, figures=not args.no_figures)
+    if args.max_time is not None:
+        config = replace(config, closed_loop=replace(config.closed_loop, max_time=args.max_time))
+    out = _writable_folder(args.out)
+    with _StageBars(enabled=not args.no_progress) as bars:
+        outcome = run(config, progress=bars)
+        write_run(outcome, out, progress=bars)
+    print(summary_table(outcome))
+    print(f"wrote {out}/ (config.toml, metrics.json, audit.json, trajectories.npz, references.npz, strategy.json"
+          f"{', video.mp4' if config.video else ''}{', figures/' if config.figures else ''})")
+    return 0 if outcome.success else 1
+
+
+def _writable_folder(path: str):
+    from pathlib import Path
+
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".rlcr-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"cannot write to output folder {path}: {exc.strerror}") from None
+    return folder
+
+
+class _StageBars:
+    """One tqdm bar per pipeline stage, fed by `progress(stage, done, total)` calls."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled, self.stage, self.bar = enabled, None, None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if stage != self.stage:
+            self.close()
+            # off a terminal (CI logs, pipes) a bar line every few seconds is enough
+            self.stage, self.bar = stage, tqdm(total=total, desc=f"{stage:<12}", unit="", leave=True,
+                                               dynamic_ncols=True, mininterval=0.1 if sys.stderr.isatty() else 10)
+        self.bar.update(min(done + (1 if stage == "closed loop" else 0), total) - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    from rlcr.run import PLANTS, STRATEGY_SOURCES
+
+    p = sub.add_parser("run", help="Algorithm 1 end to end: strategy, references, distributed MPC, audit, video",
+                       description="Run a scenario end to end and write a run folder (config, metrics, audit, "
+                                   "trajectories, references, strategy, video, figures).")
+    p.add_argument("scenario", nargs="?", default="paper-4v", help="built-in name or TOML file (default paper-4v)")
+    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--plant", choices=PLANTS, default="mujoco", help="simulator driven by the MPC (default mujoco)")
+    p.add_argument("--strategy", choices=STRATEGY_SOURCES, default="policy",
+                   help="strategy source: the shipped DQN policy (default) or the exact search")
+    p.add_argument("--model", help="policy model file (default: the shipped paper-scenario model)")
+    p.add_argument("--max-time", type=float, help="simulated seconds before the closed loop times out")
+    p.add_argument("--no-video", action="store_true", help="skip video.mp4")
+    p.add_argument("--no-figures", action="store_true", help="skip figures/")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_run)
+
+
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_grid, _add_sim, _add_audit,
                                                                    _add_strategy]
 
@@ -289,7 +373,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (UserError, *USER_ERRORS) as exc:
+    except RlcrError as exc:
+        print(f"rlcr: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except USER_ERRORS as exc:
         print(f"rlcr: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

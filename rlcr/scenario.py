@@ -20,6 +20,7 @@ import numpy as np
 import tomli_w
 
 from rlcr.geometry import Polytope, body_polytope, front_axle, interiors_overlap, polytope_distance
+from rlcr.errors import RlcrError
 
 Cell = tuple[int, int]
 
@@ -27,7 +28,7 @@ Cell = tuple[int, int]
 HEADING_TOLERANCE = math.pi / 8
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ValueError, RlcrError):
     """A scenario that cannot be used; `problems` lists every problem found, each naming its vehicle and field."""
 
     def __init__(self, problems: Sequence[str] | str, source: str | None = None):

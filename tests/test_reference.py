@@ -10,7 +10,7 @@ from rlcr.grid.world import apply_action
 from rlcr.planning.reference import (
     SUCCESS_STATUSES,
     ReferenceConfig,
-    ReferenceError,
+    ReferenceSolveError,
     obstacle_clearance,
     solve_reference,
     solve_references,
@@ -93,7 +93,7 @@ def test_refinement_repairs_between_node_dips_or_raises(scenario, v1_strategy):
     solution = solve_reference(scenario, v1_strategy, coarse)
     assert solution.record.rounds >= 2
     assert obstacle_clearance(solution.reference, scenario, 0.01).distance >= scenario.safety_distance - 1e-3
-    with pytest.raises(ReferenceError, match="between-node clearance"):
+    with pytest.raises(ReferenceSolveError, match="between-node clearance"):
         solve_reference(scenario, v1_strategy, replace(coarse, max_refinements=0))
 
 
@@ -120,7 +120,7 @@ def test_solve_record_reports_a_successful_solve(v1_solution):
 def test_an_infeasible_strategy_raises_naming_the_vehicle_status_and_step(scenario):
     task = scenario.task("v1")
     jump = VehicleStrategy("v1", (task.grid_start, task.grid_goal))  # 8 m and a quarter turn in one 3 s step
-    with pytest.raises(ReferenceError) as info:
+    with pytest.raises(ReferenceSolveError) as info:
         solve_reference(scenario, jump, CONFIG)
     error = info.value
     assert error.vehicle_id == "v1" and "'v1'" in str(error)
@@ -130,7 +130,7 @@ def test_an_infeasible_strategy_raises_naming_the_vehicle_status_and_step(scenar
 
 def test_a_strategy_that_does_not_start_on_the_vehicles_cells_is_refused(scenario, v1_strategy):
     shifted = VehicleStrategy("v1", v1_strategy.placements[1:])
-    with pytest.raises(ReferenceError, match="grid_start"):
+    with pytest.raises(ReferenceSolveError, match="grid_start"):
         solve_reference(scenario, shifted, CONFIG)
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
-from collections.abc import Mapping
+from collections import Counter
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,14 @@ class ClosedLoopResult:
     records: tuple[SolveRecord, ...]  # one per vehicle and period
     reached: dict[str, bool]  # whether the vehicle was at rest in its target set at the end
     time_to_goal: dict[str, float | None]  # first time the vehicle was at rest in its target set
+    predictions: np.ndarray  # (V, T, N + 1, 2): the rear-axle path each vehicle broadcast in each period
+    contacts: dict[tuple[str, str], int]  # contacts the plant reported, per pair of bodies, over the run
+
+    @property
+    def sub_inputs(self) -> np.ndarray:
+        """(V, 1 + T S, 2): the input held at each sub-sample (the period's input; the start takes the first)."""
+        period = np.clip(np.searchsorted(self.times, self.sub_times, side="left") - 1, 0, self.inputs.shape[1] - 1)
+        return self.inputs[:, period]
 
     @property
     def success(self) -> bool:
@@ -68,8 +77,11 @@ def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) ->
 
 
 def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
-                    config: ClosedLoopConfig = ClosedLoopConfig(), plant: Plant | None = None) -> ClosedLoopResult:
-    """Drive every vehicle of `scenario` along its reference with its own distributed MPC."""
+                    config: ClosedLoopConfig = ClosedLoopConfig(), plant: Plant | None = None,
+                    progress: Callable[[int], None] | None = None) -> ClosedLoopResult:
+    """Drive every vehicle of `scenario` along its reference with its own distributed MPC.
+
+    `progress(k)` is called after each control period k (for progress bars)."""
     ids = scenario.vehicle_ids
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
@@ -77,19 +89,20 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
     stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc)
     try:
-        return _loop(scenario, mpc, config, plant, stepper)
+        return _loop(scenario, mpc, config, plant, stepper, progress or (lambda k: None))
     finally:
         stepper.close()
 
 
 def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: Plant,
-          stepper: SequentialStepper | ProcessStepper) -> ClosedLoopResult:
+          stepper: SequentialStepper | ProcessStepper, progress: Callable[[int], None]) -> ClosedLoopResult:
     ids, tau = scenario.vehicle_ids, mpc.tau
     bus = Bus(ids)
     for message in stepper.initial_messages():
         bus.publish(message)
     bus.close_period()
-    states, inputs, records = [plant.states], [], []
+    states, inputs, records, predictions = [plant.states], [], [], []
+    contacts: Counter[tuple[str, str]] = Counter()
     sub_times, sub_states = [np.array([plant.time])], [plant.states[None]]
     first_arrival: dict[str, float | None] = {v: None for v in ids}
     window = max(1, round(config.deadlock_time / tau))
@@ -99,9 +112,12 @@ def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: P
         for out in outputs:
             bus.publish(out.message)
             records.append(out.record)
+        predictions.append(np.stack([out.message.states[:, :2] for out in outputs]))
         bus.close_period()
         u = np.stack([out.input for out in outputs])
         result = plant.step(u, tau)
+        contacts.update(result.contacts)
+        progress(step)
         inputs.append(u)
         states.append(result.final)
         sub_times.append(result.times)
@@ -125,6 +141,7 @@ def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: P
         states=np.stack(states, axis=1), inputs=np.stack(inputs, axis=1),
         sub_times=np.concatenate(sub_times), sub_states=np.concatenate(sub_states, axis=0).transpose(1, 0, 2),
         records=tuple(records), reached={v: bool(ok) for v, ok in zip(ids, final)}, time_to_goal=first_arrival,
+        predictions=np.stack(predictions, axis=1), contacts=dict(contacts),
     )
 
 

@@ -42,11 +42,12 @@ from rlcr.planning.warm_start import StrategyPath, strategy_path
 from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.strategy.core import Strategy, VehicleStrategy
 from rlcr.strategy.sets import StrategySets, strategy_sets
+from rlcr.errors import RlcrFailure
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
-class ReferenceError(RuntimeError):  # noqa: A001 - the name the project uses; shadows the builtin here only
+class ReferenceSolveError(RlcrFailure):
     """A reference that could not be computed: names the vehicle, the IPOPT status and the worst strategy steps."""
 
     def __init__(self, vehicle_id: str, status: str, detail: str):
@@ -241,9 +242,9 @@ def _layout(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConf
     task = scenario.task(strategy.vehicle_id)
     vid, spec, grid = task.id, scenario.vehicle, scenario.lot.grid
     if strategy.n_steps < 1:
-        raise ReferenceError(vid, "not solved", "the strategy has no steps")
+        raise ReferenceSolveError(vid, "not solved", "the strategy has no steps")
     if strategy.placements[0] != task.grid_start or strategy.placements[-1] != task.grid_goal:
-        raise ReferenceError(vid, "not solved", f"the strategy runs from {strategy.placements[0]} to "
+        raise ReferenceSolveError(vid, "not solved", f"the strategy runs from {strategy.placements[0]} to "
                              f"{strategy.placements[-1]}, not from the vehicle's grid_start to its grid_goal")
     sets = strategy_sets(strategy, grid, config.shrink)
     L, K = strategy.n_steps, config.elements_per_step
@@ -253,7 +254,7 @@ def _layout(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConf
     end_box = np.stack([np.maximum(target_box[:, 0], sets.back[-1][:, 0]),
                         np.minimum(target_box[:, 1], sets.back[-1][:, 1])], axis=1)
     if np.any(end_box[:, 0] > end_box[:, 1]):
-        raise ReferenceError(vid, "not solved", f"the target box {target_box.tolist()} does not meet the last "
+        raise ReferenceSolveError(vid, "not solved", f"the target box {target_box.tolist()} does not meet the last "
                              f"strategy set {sets.back[-1].tolist()} of step {L}")
 
     corridors = np.empty((L, 2, 2))
@@ -547,7 +548,7 @@ def _refine(check_points: dict[int, list[tuple[float, int]]], dips: dict[tuple[i
 
 def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
                     config: ReferenceConfig = ReferenceConfig()) -> ReferenceSolution:
-    """Problem (9) for one vehicle's strategy; raises ReferenceError unless IPOPT solved it and it is safe
+    """Problem (9) for one vehicle's strategy; raises ReferenceSolveError unless IPOPT solved it and it is safe
     between nodes."""
     started = time.perf_counter()
     layout = _layout(scenario, strategy, config)
@@ -568,7 +569,7 @@ def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
         x, g = np.asarray(result["x"]).ravel(), np.asarray(result["g"]).ravel()
         worst = float(_violations(nlp, g).max(initial=0.0))
         if status not in SUCCESS_STATUSES or worst > config.constraint_tolerance:
-            raise ReferenceError(layout.vehicle_id, status, f"largest violation {worst:.3g}; "
+            raise ReferenceSolveError(layout.vehicle_id, status, f"largest violation {worst:.3g}; "
                                  + _diagnosis(nlp, g, np.asarray(result["lam_g"]).ravel(), config.constraint_tolerance))
         reference = _reference(layout, config, nlp, x)
         dips = _clearance_dips(layout, reference, config.check_dt, layout.d_min - config.check_tolerance / 2)
@@ -576,7 +577,7 @@ def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
             break
         if round_ == config.max_refinements:
             clearance = obstacle_clearance(reference, scenario, config.check_dt)
-            raise ReferenceError(layout.vehicle_id, "between-node clearance",
+            raise ReferenceSolveError(layout.vehicle_id, "between-node clearance",
                                  f"after {round_ + 1} solves the body still comes {clearance.distance:.4f} m from "
                                  f"{clearance.obstacle!r} at t = {clearance.time:.2f} s "
                                  f"(step {int(np.searchsorted(reference.step_times, clearance.time))})")

@@ -30,6 +30,7 @@ import numpy as np
 
 from rlcr.geometry import Polytope
 from rlcr.scenario import Scenario, VehicleSpec
+from rlcr.errors import RlcrError
 
 RGBA = tuple[float, float, float, float]
 
@@ -54,7 +55,7 @@ COLLISION_GROUP = 3  # hidden by default in MuJoCo's renderer
 WHEEL_HEIGHT = 0.55
 
 
-class MjcfError(ValueError):
+class MjcfError(ValueError, RlcrError):
     """A scenario that cannot be turned into MJCF."""
 
 

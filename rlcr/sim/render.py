@@ -28,6 +28,7 @@ from rlcr.runfiles import interpolate_states
 from rlcr.scenario import Scenario
 from rlcr.sim.mjcf import vehicle_color
 from rlcr.sim.mujoco_plant import MujocoWorld
+from rlcr.errors import RlcrFailure
 
 BACKENDS = ("egl", "osmesa")
 INSTALL_HINT = ("no working off-screen OpenGL: install EGL (Debian: apt-get install libegl1 libegl-mesa0 "
@@ -36,7 +37,7 @@ _PROBE = ("import sys; from mujoco.{backend} import GLContext; c = GLContext(16,
           "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.MjrContext(m, 100); c.free()")
 
 
-class RenderError(RuntimeError):
+class RenderError(RlcrFailure):
     """Rendering is not possible here; the message says why and what to install."""
 
 

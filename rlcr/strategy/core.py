@@ -12,11 +12,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rlcr.scenario import Placement, Scenario
+from rlcr.errors import RlcrFailure
 
 STRATEGY_FORMAT_VERSION = 1
 
 
-class StrategyError(ValueError):
+class StrategyError(ValueError, RlcrFailure):
     """A strategy that cannot be built, read or used; the message names the vehicles concerned."""
 
 

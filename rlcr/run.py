@@ -1,0 +1,284 @@
+"""Algorithm 1 end to end: scenario -> strategy -> references -> distributed MPC in a plant -> audit -> files.
+
+`run(config)` computes; `write_run(outcome, out_dir)` writes the run folder; `rlcr run` does both with
+progress bars and prints a summary table. A run folder holds:
+
+- `config.toml`: everything the run used (the scenario in full, every stage's settings);
+- `scenario.toml`, `strategy.json`, `references.npz`, `trajectories.npz`, `solves.csv`;
+- `audit.json` (FCL distances cross-checked with MuJoCo), `metrics.json` (the headline numbers);
+- `video.mp4` (unless disabled) and `figures/`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from rlcr.audit import Audit, AuditConfig, audit
+from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
+from rlcr.control.mpc_problem import MpcConfig
+from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_reference
+from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
+from rlcr.strategy.core import Strategy, StrategyError
+from rlcr.strategy.search import SearchConfig, search_strategy
+from rlcr.errors import RlcrError
+
+PLANTS = ("mujoco", "kinematic")
+STRATEGY_SOURCES = ("policy", "search")
+
+
+class RunError(ValueError, RlcrError):
+    """A run that cannot start or go on, worded for the user."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything one run of Algorithm 1 uses; written to `config.toml` next to the results."""
+
+    scenario: str = "paper-4v"
+    """A built-in scenario name or a scenario TOML file."""
+    strategy: str = "policy"
+    """Where the strategy comes from: `policy` (the shipped DQN, rolled out greedily) or `search` (exact)."""
+    model: str = ""
+    """Model file for `strategy = policy`; empty means the shipped paper-scenario model."""
+    search_if_policy_fails: bool = True
+    """When the policy does not resolve the scenario, use the exact search instead (reported, not silent)."""
+    plant: str = "mujoco"
+    """`mujoco` (physics, contacts) or `kinematic` (the bicycle model integrated accurately)."""
+    video: bool = True
+    """Render `video.mp4` off-screen."""
+    figures: bool = True
+    """Write the paper's figures to `figures/`."""
+    search: SearchConfig = field(default_factory=SearchConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+    closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    audit: AuditConfig = field(default_factory=AuditConfig)
+
+    def __post_init__(self) -> None:
+        if self.plant not in PLANTS:
+            raise RunError(f"unknown plant {self.plant!r}; choose one of {', '.join(PLANTS)}")
+        if self.strategy not in STRATEGY_SOURCES:
+            raise RunError(f"unknown strategy source {self.strategy!r}; choose one of {', '.join(STRATEGY_SOURCES)}")
+
+
+@dataclass(frozen=True, eq=False)
+class RunOutcome:
+    config: RunConfig
+    scenario: Scenario
+    strategy: Strategy
+    strategy_note: str  # how the strategy was obtained, e.g. why the search replaced the policy
+    references: dict[str, ReferenceSolution]
+    closed_loop: ClosedLoopResult
+    audit: Audit
+    timings: dict[str, float]  # wall seconds per stage
+
+    @property
+    def success(self) -> bool:
+        return self.closed_loop.success and self.audit.ok
+
+
+Progress = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    return None
+
+
+def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, str]:
+    """The strategy of Algorithm 1 lines 1-6, and a note on how it was obtained."""
+    if config.strategy == "search":
+        return search_strategy(scenario, config.search).strategy, "exact joint search"
+    from rlcr.rl.policy import PAPER_MODEL, load_policy
+    from rlcr.strategy.rollout import rollout_strategy
+
+    model = Path(config.model) if config.model else PAPER_MODEL
+    policy = load_policy(model)
+    try:
+        return rollout_strategy(scenario, policy), f"policy {model.name}"
+    except StrategyError as exc:
+        if not config.search_if_policy_fails:
+            raise
+        return search_strategy(scenario, config.search).strategy, f"exact joint search (policy {model.name} failed: {exc})"
+
+
+def make_plant(scenario: Scenario, config: RunConfig):
+    if config.plant == "kinematic":
+        from rlcr.sim.plant import KinematicPlant
+
+        return KinematicPlant(scenario, samples_per_period=config.audit.min_samples_per_period)
+    from rlcr.sim.mujoco_plant import MujocoPlant
+
+    return MujocoPlant(scenario, physics=config.audit.physics, samples_per_period=config.audit.min_samples_per_period)
+
+
+def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
+    """Run Algorithm 1 on the configured scenario; raises on failures of the strategy or the references."""
+    timings: dict[str, float] = {}
+    scenario = load_scenario(config.scenario)
+    n = len(scenario.vehicles)
+
+    t0 = time.perf_counter()
+    progress("strategy", 0, 1)
+    strategy, note = compute_strategy(scenario, config)
+    progress("strategy", 1, 1)
+    timings["strategy_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    strategy.check_against(scenario)
+    references: dict[str, ReferenceSolution] = {}
+    for k, vid in enumerate(scenario.vehicle_ids):
+        progress("references", k, n)
+        references[vid] = solve_reference(scenario, strategy.of(vid), config.reference)
+    progress("references", n, n)
+    timings["references_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    plant = make_plant(scenario, config)
+    steps = math.ceil(config.closed_loop.max_time / config.mpc.tau - 1e-9)
+    closed = run_closed_loop(scenario, {v: r.reference for v, r in references.items()}, config.mpc,
+                             config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps))
+    timings["closed_loop_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    progress("audit", 0, 1)
+    result = audit(closed.sub_times, closed.sub_states, closed.vehicle_ids, scenario, config.mpc.tau,
+                   closed.contacts, config.audit)
+    progress("audit", 1, 1)
+    timings["audit_s"] = time.perf_counter() - t0
+    return RunOutcome(config, scenario, strategy, note, references, closed, result, timings)
+
+
+# ---------------------------------------------------------------- files
+
+
+def _plain(value: Any) -> Any:
+    """A value TOML can hold: dataclasses as tables, tuples as arrays, numpy as numbers; None is left out."""
+    if is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in fields(value) if getattr(value, f.name) is not None}
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+def config_document(outcome_or_config: RunConfig, scenario: Scenario) -> dict:
+    """The `config.toml` document: every setting and the scenario itself."""
+    return {"rlcr_version": _version(), **_plain(outcome_or_config), "scenario_definition": scenario_to_dict(scenario)}
+
+
+def _version() -> str:
+    from rlcr import __version__
+
+    return __version__
+
+
+def metrics(outcome: RunOutcome) -> dict:
+    """The headline numbers of a run (`metrics.json`)."""
+    closed, result = outcome.closed_loop, outcome.audit
+    solve = closed.solve_times()
+    percentile = (lambda q: float(np.percentile(solve, q))) if solve.size else (lambda q: math.nan)
+    fallbacks = closed.fallbacks
+    return {
+        "scenario": outcome.scenario.name,
+        "success": bool(outcome.success),
+        "status": closed.status,
+        "strategy_source": outcome.strategy_note,
+        "strategy_lengths": outcome.strategy.lengths,
+        "vehicles": {
+            vid: {
+                "reached": bool(closed.reached[vid]),
+                "time_to_goal_s": closed.time_to_goal[vid],
+                "reference_duration_s": float(outcome.references[vid].reference.duration),
+                "reference_solve_s": float(outcome.references[vid].record.wall_s),
+                "fallbacks": int(fallbacks.get(vid, 0)),
+            }
+            for vid in outcome.scenario.vehicle_ids
+        },
+        "min_distance_vehicle_vehicle_m": _finite_or_none(result.min_vehicle_vehicle),
+        "min_distance_vehicle_obstacle_m": _finite_or_none(result.min_vehicle_obstacle),
+        "intervals_below_d_min": result.violations,
+        "contacts": result.contacts,
+        "engines_max_disagreement_m": result.engine_max_disagreement,
+        "solve_time_s": {"median": percentile(50), "p95": percentile(95), "p99": percentile(99),
+                         "max": float(solve.max()) if solve.size else math.nan, "count": int(solve.size)},
+        "fallbacks": int(sum(fallbacks.values())),
+        "plant": outcome.config.plant,
+        "timings_s": outcome.timings,
+    }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no_progress) -> Path:
+    """Write the run folder; the video and figures last, so a failure there leaves the numbers on disk."""
+    from rlcr.runfiles import (Trajectories, save_references, save_run_scenario, save_solve_records,
+                               save_trajectories)
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config = outcome.config
+    (out / "config.toml").write_text(tomli_w.dumps(config_document(config, outcome.scenario)), encoding="utf-8")
+    save_run_scenario(outcome.scenario, out)
+    outcome.strategy.save(out / "strategy.json")
+    save_references({v: r.reference for v, r in outcome.references.items()}, out / "references.npz")
+    closed = outcome.closed_loop
+    save_trajectories(Trajectories(t=closed.sub_times, states=closed.sub_states, inputs=closed.sub_inputs,
+                                   vehicles=closed.vehicle_ids, control_period=config.mpc.tau,
+                                   contacts=dict(closed.contacts)), out)
+    save_solve_records(closed.records, out / "solves.csv", config.mpc.tau)
+    outcome.audit.write(out / "audit.json")
+    (out / "metrics.json").write_text(json.dumps(metrics(outcome), indent=1) + "\n", encoding="utf-8")
+    if config.video:
+        from rlcr.sim.render import Overlays, render_video
+
+        progress("video", 0, 1)
+        paths = tuple(r.reference.sample(np.arange(0.0, r.reference.duration, 0.1))[:, :2]
+                      for r in outcome.references.values())
+        render_video(outcome.scenario, closed.sub_times, closed.sub_states, out / "video.mp4",
+                     overlays=Overlays(references=paths, prediction_times=closed.times[:-1],
+                                       predictions=closed.predictions))
+        progress("video", 1, 1)
+    if config.figures:
+        from rlcr.figures import write_run_figures
+
+        progress("figures", 0, 1)
+        write_run_figures(out)
+        progress("figures", 1, 1)
+    return out
+
+
+def summary_table(outcome: RunOutcome) -> str:
+    """The end-of-run table: one line per vehicle, then the safety and timing figures."""
+    m = metrics(outcome)
+    rows = [f"{'vehicle':<8} {'steps':>5} {'reached':>8} {'time to goal':>13} {'ref solve':>10} {'fallbacks':>9}"]
+    for vid, v in m["vehicles"].items():
+        ttg = f"{v['time_to_goal_s']:.1f} s" if v["time_to_goal_s"] is not None else "-"
+        rows.append(f"{vid:<8} {m['strategy_lengths'][vid]:>5} {'yes' if v['reached'] else 'NO':>8} {ttg:>13} "
+                    f"{v['reference_solve_s']:>8.2f} s {v['fallbacks']:>9}")
+    st = m["solve_time_s"]
+    vv, vo = m["min_distance_vehicle_vehicle_m"], m["min_distance_vehicle_obstacle_m"]
+    rows += [
+        f"status: {m['status']}   success: {'yes' if m['success'] else 'NO'}   strategy: {m['strategy_source']}",
+        f"min distance (FCL, d_min {outcome.scenario.safety_distance} m): vehicle-vehicle "
+        f"{'-' if vv is None else f'{vv:.3f} m'}, vehicle-obstacle {'-' if vo is None else f'{vo:.3f} m'}; "
+        f"intervals below d_min {m['intervals_below_d_min']}; contacts {m['contacts']}",
+        f"MPC solve time: median {1e3 * st['median']:.1f} ms, p95 {1e3 * st['p95']:.1f} ms, "
+        f"p99 {1e3 * st['p99']:.1f} ms, max {1e3 * st['max']:.1f} ms over {st['count']} solves; fallbacks {m['fallbacks']}",
+    ]
+    return "\n".join(rows)
