@@ -73,6 +73,104 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(func=_cmd_scenario_random)
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from dataclasses import fields as dc_fields
+    from pathlib import Path
+
+    from rlcr.rl.config import ConfigError, DQNConfig, load_config
+    from rlcr.rl.dqn import train
+    from rlcr.rl.policy import ModelError
+
+    out = Path(args.out)
+    if args.resume and not (out / "checkpoint.pt").is_file():
+        raise UserError(f"cannot resume: {out / 'checkpoint.pt'} does not exist")
+    try:
+        config_file = args.config or (out / "config.toml" if args.resume else None)
+        base = load_config(config_file).to_dict() if config_file else {}
+        base.update({f.name: getattr(args, f.name) for f in dc_fields(DQNConfig)
+                     if getattr(args, f.name, None) is not None})
+        config = DQNConfig.from_dict(base, "rlcr train")
+        result = train(config, out, resume=args.resume, progress_bar=not args.no_progress)
+    except (ConfigError, ModelError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"trained {result.env_steps} env steps ({result.world_steps} world steps, {result.gradient_steps} "
+          f"gradient steps) in {result.wall_time:.0f} s")
+    for e in result.final_evals:
+        print(f"  {e.summary()}")
+    print(f"wrote {result.model_path}, {out / 'train.csv'}, {out / 'eval.csv'}, {out / 'learning_curve.png'}, "
+          f"{out / 'checkpoint.pt'}, {out / 'config.toml'}")
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from dataclasses import fields as dc_fields
+
+    from rlcr.rl.config import DQNConfig, field_help
+
+    p = sub.add_parser("train", help="train the shared DQN policy on the grid world",
+                       description="Train the shared DQN. Settings: defaults < --config FILE.toml < flags.")
+    p.add_argument("--out", required=True, help="folder for the logs, curve, checkpoint, config and model")
+    p.add_argument("--config", help="TOML file of DQNConfig fields")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUT/checkpoint.pt (config from OUT/config.toml unless --config is given)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    for f in dc_fields(DQNConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("int", "float", "str"):
+            p.add_argument(flag, dest=f.name, type={"int": int, "float": float, "str": str}[f.type], default=None,
+                           help=field_help(f.name))
+        elif f.type == "bool":
+            p.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
+                           help=field_help(f.name))
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_sim_export(args: argparse.Namespace) -> int:
+    from rlcr.sim.mjcf import MjcfError, write_mjcf
+
+    try:
+        path = write_mjcf(load_scenario(args.scenario), args.out)
+    except MjcfError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="the MuJoCo world of a scenario")
+    ssub = p.add_subparsers(dest="action", required=True)
+    e = ssub.add_parser("export", help="write the scenario's MJCF (loads in plain MuJoCo)")
+    e.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    e.add_argument("--out", required=True, help="the .xml file to write")
+    e.set_defaults(func=_cmd_sim_export)
+
+
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rlcr.audit import AUDIT_FILE, audit_run_dir
+    from rlcr.runfiles import RunFileError
+
+    if not Path(args.run_dir).is_dir():
+        raise UserError(f"{args.run_dir} is not a run folder")
+    try:
+        result = audit_run_dir(args.run_dir)
+    except RunFileError as exc:
+        raise UserError(str(exc)) from None
+    out = Path(args.out) if args.out else Path(args.run_dir) / AUDIT_FILE
+    result.write(out)
+    print(result.summary())
+    print(f"wrote {out}")
+    return 0 if result.ok else 1
+
+
+def _add_audit(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("audit", help="recompute the collision-margin audit of a saved run (FCL and MuJoCo)")
+    p.add_argument("run_dir", help="a run folder with trajectories.npz and scenario.toml")
+    p.add_argument("--out", help="where to write the audit JSON (default RUN_DIR/audit.json)")
+    p.set_defaults(func=_cmd_audit)
+
+
 def _write_picture(picture, path) -> None:
     import imageio.v3 as iio
 
@@ -163,52 +261,6 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--pixels-per-cell", type=int, default=20, help="picture scale (default 20)")
     g.add_argument("--strip", type=int, default=12, help="pictures in strip.png, from the start (default 12)")
     g.set_defaults(func=_cmd_grid_play)
-
-
-def _cmd_sim_export(args: argparse.Namespace) -> int:
-    from rlcr.sim.mjcf import MjcfError, write_mjcf
-
-    try:
-        path = write_mjcf(load_scenario(args.scenario), args.out)
-    except MjcfError as exc:
-        raise UserError(str(exc)) from None
-    print(f"wrote {path}")
-    return 0
-
-
-def _add_sim(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="the MuJoCo world of a scenario")
-    ssub = p.add_subparsers(dest="action", required=True)
-    e = ssub.add_parser("export", help="write the scenario's MJCF (loads in plain MuJoCo)")
-    e.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
-    e.add_argument("--out", required=True, help="the .xml file to write")
-    e.set_defaults(func=_cmd_sim_export)
-
-
-def _cmd_audit(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from rlcr.audit import AUDIT_FILE, audit_run_dir
-    from rlcr.runfiles import RunFileError
-
-    if not Path(args.run_dir).is_dir():
-        raise UserError(f"{args.run_dir} is not a run folder")
-    try:
-        result = audit_run_dir(args.run_dir)
-    except RunFileError as exc:
-        raise UserError(str(exc)) from None
-    out = Path(args.out) if args.out else Path(args.run_dir) / AUDIT_FILE
-    result.write(out)
-    print(result.summary())
-    print(f"wrote {out}")
-    return 0 if result.ok else 1
-
-
-def _add_audit(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("audit", help="recompute the collision-margin audit of a saved run (FCL and MuJoCo)")
-    p.add_argument("run_dir", help="a run folder with trajectories.npz and scenario.toml")
-    p.add_argument("--out", help="where to write the audit JSON (default RUN_DIR/audit.json)")
-    p.set_defaults(func=_cmd_audit)
 
 
 def _strategy_from_policy(scenario, model: str | None):
@@ -356,8 +408,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_run)
 
 
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_grid, _add_sim, _add_audit,
-                                                                   _add_strategy]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_train, _add_sim, _add_audit,
+                                                                   _add_grid, _add_strategy, _add_run]
 
 
 def build_parser() -> argparse.ArgumentParser:

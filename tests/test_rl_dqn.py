@@ -81,6 +81,21 @@ def test_n_step_collector_sums_discounted_rewards_and_stops_at_the_goal():
     assert all(nxt[0] == 30 for _, _, _, nxt, _ in out)
 
 
+def test_shaping_potential_is_the_rewards_goal_distance_and_vanishes_at_the_goal():
+    from rlcr.grid.env import ParkingGridEnv
+    from rlcr.grid.world import goal_distance
+    from rlcr.rl.dqn import ego_goal_distance, shaping_bonus
+
+    env = ParkingGridEnv("paper-4v")
+    obs, _ = env.reset()
+    batch = np.stack([obs[a] for a in env.possible_agents])
+    expected = [goal_distance(v.grid_start, v.grid_goal) for v in env.scenario.vehicles]
+    assert ego_goal_distance(batch) == pytest.approx(expected)
+    bonus = shaping_bonus(0.1, 0.9, batch, batch, np.array([True, False, False, False]))
+    assert bonus[0] == pytest.approx(0.1 * expected[0])  # reaching the goal pays back the whole potential
+    assert bonus[1] == pytest.approx(0.1 * expected[1] * (1 - 0.9))
+
+
 def test_epsilon_schedule_and_exploration():
     config = DQNConfig(total_steps=1000, epsilon_start=1.0, epsilon_end=0.1, epsilon_fraction=0.5)
     assert linear_epsilon(config, 0) == 1.0
@@ -92,18 +107,22 @@ def test_epsilon_schedule_and_exploration():
     assert 0.3 < (epsilon_greedy(q, 0.5, rng) != 6).mean() < 0.6
 
 
-def test_random_starts_keep_the_goals_and_never_share_a_cell():
+def test_walk_starts_keep_the_goals_and_never_conflict():
+    from rlcr.grid.world import in_conflict
     from rlcr.rl.dqn import with_random_starts
     from rlcr.scenario import load_scenario
 
     paper = load_scenario("paper-4v")
     rng = np.random.default_rng(0)
     for _ in range(20):
-        s = with_random_starts(paper, rng)
+        s = with_random_starts(paper, rng, max_walk=12)
         assert [v.grid_goal for v in s.vehicles] == [v.grid_goal for v in paper.vehicles]
-        cells = [c for v in s.vehicles for c in v.grid_start.cells]
-        assert len(set(cells)) == len(cells)
-        assert all(v.grid_start != v.grid_goal and not paper.lot.walls[v.grid_start.front] for v in s.vehicles)
+        starts = [v.grid_start for v in s.vehicles]
+        assert not any(in_conflict(p, q) for k, p in enumerate(starts) for q in starts[k + 1:])
+        assert all(v.grid_start != v.grid_goal and v.grid_start.is_adjacent for v in s.vehicles)
+        assert not any(paper.lot.walls[c] for v in s.vehicles for c in v.grid_start.cells)
+    one_step = with_random_starts(paper.subset(["v1"]), rng, max_walk=1).vehicles[0]
+    assert max(abs(a - b) for c, g in zip(one_step.grid_start.cells, one_step.grid_goal.cells) for a, b in zip(c, g)) <= 2
 
 
 def test_paper_mix_sampler_draws_the_paper_scenario_and_its_sub_scenarios():

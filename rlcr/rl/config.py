@@ -42,11 +42,13 @@ class DQNConfig:
     scenarios: str = "paper-mix"
     """Where episodes come from: `paper-4v` (the fixed scenario), `paper-mix` (paper-4v and its 1-3 vehicle
     sub-scenarios), or `random` (random 1-4 vehicle scenarios, optionally with a curriculum)."""
-    paper_mix_weights: tuple[float, float, float, float] = (0.1, 0.2, 0.3, 0.4)
+    paper_mix_weights: tuple[float, float, float, float] = (0.2, 0.2, 0.3, 0.3)
     """paper-mix: probability of a sub-scenario of 1, 2, 3 and 4 of the paper's vehicles (subsets uniform)."""
     random_start_fraction: float = 0.5
-    """paper-mix: fraction of episodes whose vehicles start from random free placements (goals kept), which
-    spreads the starts over the lot so that the goal reward is found early."""
+    """paper-mix: fraction of episodes whose vehicles start a random walk away from their goals (goals kept),
+    so that the goal reward is found early and the starts spread over the lot."""
+    start_walk_max: int = 12
+    """paper-mix: the longest of those random walks, in grid moves (lengths are uniform in 1..start_walk_max)."""
     random_max_vehicles: int = 4
     """random: the most vehicles in a random scenario."""
     curriculum_fraction: float = 0.3
@@ -58,21 +60,25 @@ class DQNConfig:
     """Observation: `grid` (compact ego-relative channels) or `rgb` (the paper's image)."""
     network: str = "grid-cnn"
     """Q-network: `grid-cnn` (small CNN for the grid observation) or `nature-cnn` (the paper's, for rgb)."""
-    max_episode_steps: int = 100
+    max_episode_steps: int = 60
     """Episode cap in training (world steps); the paper's 500 is far more than any resolution needs."""
     buffer_size: int = 100_000
     """Replay buffer capacity in transitions (observations stored as uint8)."""
     batch_size: int = 128
     """Transitions per gradient step."""
-    learning_rate: float = 5e-4
+    learning_rate: float = 1e-3
     """Adam step size."""
     gamma: float = 0.97
     """Discount factor."""
-    n_step: int = 3
-    """Steps of the multi-step return in the TD target (1 is one-step DQN); speeds up credit for the goal."""
+    n_step: int = 1
+    """Steps of the multi-step return in the TD target (1 is one-step DQN). Larger n speeds up credit for the
+    goal but carries the exploring policy's bumps into the targets (measured: n = 5 learned nothing here)."""
     reward_scale: float = 1e-3
     """Multiplies the paper's rewards for learning (see the module docstring)."""
-    target_update_period: int = 250
+    potential_shaping: float = 0.1
+    """Weight w of the learning-only shaping gamma * phi(o') - phi(o), phi = -w * grid distance from the ego's
+    centre to its goal's (0 at the goal): policy-invariant (Ng et al. 1999). 0 disables; `grid` only."""
+    target_update_period: int = 100
     """Gradient steps between target-network updates."""
     tau: float = 1.0
     """Target update: target <- tau * online + (1 - tau) * target (1.0 is a hard copy)."""
@@ -80,7 +86,7 @@ class DQNConfig:
     """Exploration probability at the start."""
     epsilon_end: float = 0.05
     """Exploration probability after the decay."""
-    epsilon_fraction: float = 0.4
+    epsilon_fraction: float = 0.2
     """Fraction of total_steps over which epsilon decays linearly."""
     learning_starts: int = 5_000
     """Transitions collected before the first gradient step."""
@@ -109,7 +115,7 @@ class DQNConfig:
         problems = []
         for name in ("total_steps", "n_worlds", "buffer_size", "batch_size", "target_update_period",
                      "train_frequency", "gradient_steps", "torch_threads", "max_episode_steps",
-                     "eval_max_steps", "random_max_vehicles", "n_step"):
+                     "eval_max_steps", "random_max_vehicles", "n_step", "start_walk_max"):
             if not getattr(self, name) >= 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("learning_starts", "eval_period", "checkpoint_period"):
@@ -132,6 +138,11 @@ class DQNConfig:
             problems.append(f"paper_mix_weights must be 4 weights >= 0 with a positive sum, got {self.paper_mix_weights}")
         if not 1 <= self.random_max_vehicles <= 4:
             problems.append(f"random_max_vehicles must be 1-4, got {self.random_max_vehicles}")
+        if not self.potential_shaping >= 0:
+            problems.append(f"potential_shaping must be >= 0, got {self.potential_shaping}")
+        if self.potential_shaping and self.obs_mode != "grid":
+            problems.append("potential_shaping reads the ego and goal cells from the grid observation; set it to 0 "
+                            f"for obs_mode {self.obs_mode!r}")
         if self.batch_size > self.buffer_size:
             problems.append(f"batch_size {self.batch_size} exceeds buffer_size {self.buffer_size}")
         if problems:

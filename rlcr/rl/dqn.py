@@ -9,6 +9,9 @@ Rewards: the environment reports the paper's values (+10000 goal, -1000 collisio
 minus the distance to the goal). The learner multiplies them by `reward_scale` (1e-3 by default) so that the
 Q-values stay of order 1-10; the greedy policy does not change under a positive scaling of the rewards.
 
+For learning only, a potential-based shaping term (`potential_shaping`) rewards progress towards the goal; it
+leaves the optimal policy unchanged and gives a signal long before the first goal is reached.
+
 Steps: `env_steps` counts vehicle transitions (one per live slot per world step), the unit of the replay
 buffer and of the paper's 5e7-1e8 training steps.
 """
@@ -29,10 +32,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from rlcr.grid.world import N_ACTIONS
+from rlcr.grid.observe import GRID_CHANNELS
+from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
 from rlcr.rl.config import NETWORKS, TRAIN_SEED_BOUND, ConfigError, DQNConfig, save_config
-from rlcr.scenario import (Scenario, axis_aligned_placements, load_scenario, random_scenario,
-                           task_from_placements)
+from rlcr.scenario import Placement, Scenario, load_scenario, random_scenario, task_from_placements
 
 # ---------------------------------------------------------------- networks
 
@@ -40,7 +43,7 @@ from rlcr.scenario import (Scenario, axis_aligned_placements, load_scenario, ran
 class GridCNN(nn.Module):
     """Two 3x3 convolutions (the second with stride 2) and one hidden layer: small enough for a 2-core CPU."""
 
-    def __init__(self, obs_shape: Sequence[int], n_actions: int, channels: int = 32, hidden: int = 128):
+    def __init__(self, obs_shape: Sequence[int], n_actions: int, channels: int = 16, hidden: int = 128):
         super().__init__()
         c, h, w = obs_shape
         self.features = nn.Sequential(
@@ -199,6 +202,28 @@ def update_target(online: nn.Module, target: nn.Module, tau: float) -> None:
             p_t.mul_(1.0 - tau).add_(p, alpha=tau)
 
 
+_EGO = [GRID_CHANNELS.index(name) for name in ("ego front", "ego back", "ego goal front", "ego goal back")]
+
+
+def ego_goal_distance(obs: np.ndarray) -> np.ndarray:
+    """Per `grid` observation, the grid distance from the ego's centre to its goal's centre (as in the reward)."""
+    b, _, h, w = obs.shape
+    flat = obs[:, _EGO].reshape(b, 4, h * w).argmax(axis=2)
+    rows, cols = np.divmod(flat, w)
+    ego = np.stack([rows[:, 0] + rows[:, 1], cols[:, 0] + cols[:, 1]], axis=1) / 2
+    goal = np.stack([rows[:, 2] + rows[:, 3], cols[:, 2] + cols[:, 3]], axis=1) / 2
+    return np.hypot(*(ego - goal).T)
+
+
+def shaping_bonus(weight: float, gamma: float, obs: np.ndarray, next_obs: np.ndarray,
+                  terminated: np.ndarray) -> np.ndarray:
+    """Potential-based shaping gamma * phi(o') - phi(o) with phi = -weight * ego_goal_distance, phi = 0 at the
+    goal. Adding it to the rewards leaves the optimal policy unchanged (Ng, Harada and Russell, 1999)."""
+    phi = -weight * ego_goal_distance(obs)
+    phi_next = np.where(terminated, 0.0, -weight * ego_goal_distance(next_obs))
+    return gamma * phi_next - phi
+
+
 def linear_epsilon(config: DQNConfig, env_steps: int) -> float:
     span = config.epsilon_fraction * config.total_steps
     frac = 1.0 if span <= 0 else min(1.0, env_steps / span)
@@ -226,19 +251,34 @@ def paper_subsets() -> dict[int, list[Scenario]]:
     return out
 
 
-def with_random_starts(scenario: Scenario, rng: np.random.Generator) -> Scenario:
-    """The scenario's goals with random, cell-disjoint, axis-aligned grid starts (for grid training only: the
-    metric start poses follow the cells but are not checked for clearance)."""
-    lot = scenario.lot
-    candidates = axis_aligned_placements(lot)
-    used: set = set()
+def with_random_starts(scenario: Scenario, rng: np.random.Generator, max_walk: int) -> Scenario:
+    """The scenario's goals with starts a random walk of 1..max_walk grid moves away from them.
+
+    Near-goal starts let the learner find the goal reward early, and the walk lengths spread the starts
+    over the lot; the walks stay off walls and never conflict with the starts of earlier vehicles. For grid
+    training only: the metric start poses follow the cells but are not checked for clearance.
+    """
+    walls = scenario.lot.walls
+    nx, ny = walls.shape
+    placed: list[Placement] = []
+
+    def free(q: Placement) -> bool:
+        return (all(0 <= c[0] < nx and 0 <= c[1] < ny and not walls[c] for c in q.cells)
+                and not any(in_conflict(q, other) for other in placed))
+
     tasks = []
     for v in scenario.vehicles:
-        start = next(p for p in (candidates[i] for i in rng.permutation(len(candidates)))
-                     if p != v.grid_goal and not used & set(p.cells))
-        used |= set(start.cells)
-        tasks.append(task_from_placements(v.id, lot, start, v.grid_goal))
-    return replace(scenario, name=f"{scenario.name}-random-starts", vehicles=tuple(tasks))
+        p = v.grid_goal
+        for _ in range(int(rng.integers(1, max_walk + 1))):
+            moves = [q for q in (apply_action(p, a) for a in range(1, N_ACTIONS)) if free(q)]
+            if not moves:
+                break
+            p = moves[int(rng.integers(len(moves)))]
+        if p == v.grid_goal or not free(p):
+            return scenario  # no free start near this goal: keep the scenario's own starts
+        placed.append(p)
+        tasks.append(task_from_placements(v.id, scenario.lot, p, v.grid_goal))
+    return replace(scenario, name=f"{scenario.name}-walk-starts", vehicles=tuple(tasks))
 
 
 class ScenarioSampler:
@@ -266,7 +306,7 @@ class ScenarioSampler:
         options = self._paper[k]
         scenario = options[int(rng.integers(len(options)))]
         if rng.random() < self.config.random_start_fraction:
-            return with_random_starts(scenario, rng)
+            return with_random_starts(scenario, rng, self.config.start_walk_max)
         return scenario
 
     def __call__(self, rng: np.random.Generator) -> Scenario:
@@ -284,51 +324,44 @@ class ScenarioSampler:
 
 @dataclass(frozen=True)
 class EvalResult:
-    """A greedy roll-out of one scenario: resolved means every vehicle reached its goal with no bounce."""
+    """A greedy roll-out of one scenario (`rlcr.strategy.rollout`): resolved when every vehicle reached its goal
+    and the strategy replays through the grid world without a wall hit or a bounce."""
 
     scenario: str
-    reached: dict[str, int | None]  # vehicle id -> steps to its goal (None: never reached)
-    bounces: int  # moves undone for a wall hit or a collision, all vehicles together
-    steps: int  # world steps of the roll-out
-
-    @property
-    def all_reached(self) -> bool:
-        return all(v is not None for v in self.reached.values())
+    lengths: dict[str, int] | None  # vehicle id -> strategy length L; None when not resolved
+    problem: str | None = None  # why it was not resolved
 
     @property
     def resolved(self) -> bool:
-        return self.all_reached and self.bounces == 0
+        return self.lengths is not None
 
-    def summary(self) -> str:
-        lengths = ", ".join(f"{k} {'-' if v is None else v}" for k, v in self.reached.items())
-        verdict = "resolved" if self.resolved else ("all goals, with bounces" if self.all_reached else "not resolved")
-        return f"{self.scenario}: {verdict} in {self.steps} steps (lengths {lengths}; bounces {self.bounces})"
+    def summary(self, detail: bool = False) -> str:
+        if self.lengths is None:
+            return f"{self.scenario}: not resolved" + (f" ({self.problem})" if detail else "")
+        lengths = ", ".join(f"{k} {v}" for k, v in self.lengths.items())
+        return f"{self.scenario}: resolved, makespan {max(self.lengths.values())} (lengths {lengths})"
 
 
 def greedy_evaluation(policy, scenario: Scenario | str, max_steps: int = 100) -> EvalResult:
-    """Roll `policy` (obs_mode, act) out greedily for all vehicles of `scenario` in the PettingZoo env."""
-    from rlcr.grid.env import ParkingGridEnv
+    """Roll `policy` (obs_mode, act) out greedily for all vehicles of `scenario` and check the strategy."""
+    from rlcr.strategy.core import StrategyError
+    from rlcr.strategy.replay import replay_strategy
+    from rlcr.strategy.rollout import rollout_strategy
 
-    env = ParkingGridEnv(scenario, obs_mode=policy.obs_mode, max_steps=max_steps)
-    observations, _ = env.reset()
-    reached: dict[str, int | None] = {a: None for a in env.possible_agents}
-    bounces = 0
-    while env.agents:
-        agents = list(env.agents)
-        actions = policy.act(np.stack([observations[a] for a in agents]))
-        observations, _, terminations, _, infos = env.step({a: int(x) for a, x in zip(agents, actions)})
-        for a in agents:
-            bounces += int(infos[a]["wall_hit"] or infos[a]["collided"])
-            if terminations[a]:
-                reached[a] = env.episode.t
-    return EvalResult(env.scenario.name, reached, bounces, env.episode.t)
+    scenario = load_scenario(scenario)
+    try:
+        strategy = rollout_strategy(scenario, policy, max_steps)
+        replay_strategy(scenario, strategy)
+    except StrategyError as exc:
+        return EvalResult(scenario.name, None, str(exc))
+    return EvalResult(scenario.name, dict(strategy.lengths))
 
 
 # ---------------------------------------------------------------- training run
 
 TRAIN_LOG_FIELDS = ("env_steps", "world_steps", "wall_time", "episode", "scenario", "n_vehicles", "episode_return",
                     "success", "reached", "length", "epsilon", "loss")
-EVAL_LOG_FIELDS = ("env_steps", "wall_time", "scenario", "resolved", "all_reached", "bounces", "steps", "lengths")
+EVAL_LOG_FIELDS = ("env_steps", "wall_time", "scenario", "resolved", "lengths", "problem")
 
 
 @dataclass
@@ -441,8 +474,8 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
                 state.first_resolved[e.scenario] = (state.env_steps, now)
             if eval_log is not None:
                 eval_log.write(env_steps=state.env_steps, wall_time=round(now, 2), scenario=e.scenario,
-                               resolved=int(e.resolved), all_reached=int(e.all_reached), bounces=e.bounces,
-                               steps=e.steps, lengths=" ".join("-" if v is None else str(v) for v in e.reached.values()))
+                               resolved=int(e.resolved), problem=e.problem or "",
+                               lengths=" ".join(map(str, e.lengths.values())) if e.lengths else "")
         say(f"[{state.env_steps} steps, {now:.0f} s] " + " | ".join(e.summary() for e in evals))
         return all(e.resolved for e in evals)
 
@@ -454,8 +487,11 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
         actions = epsilon_greedy(q, epsilon, explore_rng)
         step = env.step(actions)
         act = step.active
-        done = collector.add(obs, actions, step.reward * config.reward_scale, step.next_obs, act,
-                             step.terminated, step.truncated)
+        rewards = step.reward * config.reward_scale
+        if config.potential_shaping:
+            rewards[act] += shaping_bonus(config.potential_shaping, config.gamma, obs[act], step.next_obs[act],
+                                          step.terminated[act])
+        done = collector.add(obs, actions, rewards, step.next_obs, act, step.terminated, step.truncated)
         if done:
             o, a, ret, nxt, disc = zip(*done)
             buffer.add(np.stack(o).astype(np.uint8), np.array(a), np.array(ret), np.stack(nxt).astype(np.uint8),
@@ -629,7 +665,7 @@ def model_card(result: TrainResult, title: str) -> str:
         lines += [f"- {name}: after {steps} env steps, {wall:.0f} s" for name, (steps, wall) in result.first_resolved.items()]
         lines.append("")
     lines += ["## Greedy evaluation at the end of training", ""]
-    lines += [f"- {e.summary()}" for e in result.final_evals]
+    lines += [f"- {e.summary(detail=True)}" for e in result.final_evals]
     lines += ["", "## Config", "", "```toml"]
     import tomli_w
 
