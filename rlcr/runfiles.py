@@ -1,4 +1,4 @@
-"""Files of a run folder that several stages read: the sampled trajectories and the scenario.
+"""Files of a run folder that several stages read: trajectories, scenario, references and solve records.
 
 `trajectories.npz` holds
 - `t` (T,): sample times in s, increasing, control steps and the plant's sub-samples between them;
@@ -9,22 +9,44 @@
 - `contact_pairs` (K, 2) and `contact_counts` (K,): contacts the plant reported, per pair of bodies
   (for MuJoCo: physics steps in contact); K = 0 when there were none or the plant does not detect contacts.
 The scenario is `scenario.toml` (`rlcr.scenario.save_scenario`).
+
+`references.npz` holds every vehicle's reference exactly, as its collocation polynomials: for vehicle k (in the
+order of `vehicles`) `ref{k}_state_breaks` (E+1,), `ref{k}_state_nodes` (n,), `ref{k}_state_values` (E, n, 5),
+the same three for the inputs (`ref{k}_input_*`, dimension 2), and `ref{k}_step_times` (L+1,). For quick
+plotting it also holds a dense sampling: `t_dense` (M,) from 0 to the longest duration, and `states_dense`
+(V, M, 5) (a reference holds its final state after its end).
+
+`solves.csv` holds one row per vehicle and control period: vehicle, step, time_s (start of the period),
+wall_time_s, iterations, status (IPOPT's), fallback (1 when the braking plan was applied).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import csv
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from rlcr.errors import RlcrError
+from rlcr.planning.trajectory import PiecewisePolynomial, Reference
 from rlcr.scenario import Scenario, load_scenario, save_scenario
+
+if TYPE_CHECKING:  # only for the annotation: reading run files needs no optimiser
+    from rlcr.control.dmpc import SolveRecord
 
 TRAJECTORIES_FILE = "trajectories.npz"
 SCENARIO_FILE = "scenario.toml"
+REFERENCES_FILE = "references.npz"
+SOLVES_FILE = "solves.csv"
+DENSE_REFERENCE_DT = 0.05  # s, spacing of the dense reference sampling in references.npz
+PAPER_CONTROL_PERIOD = 0.1  # s, the paper's tau: the default for the period start times in solves.csv
 
 
-class RunFileError(ValueError):
+class RunFileError(ValueError, RlcrError):
     """A run file that is missing or malformed."""
 
 
@@ -123,3 +145,141 @@ def load_run_scenario(run_dir: str | Path) -> Scenario:
     if not path.exists():
         raise RunFileError(f"{path}: no such file (a run folder holds the scenario as {SCENARIO_FILE})")
     return load_scenario(path)
+
+
+# ---------------------------------------------------------------- references
+
+
+_POLYNOMIAL_PARTS = ("breaks", "nodes", "values")
+
+
+def _file_in(path: str | Path, default_name: str) -> Path:
+    path = Path(path)
+    return path / default_name if path.is_dir() else path
+
+
+def save_references(references: Mapping[str, Reference], path: str | Path,
+                    dense_dt: float = DENSE_REFERENCE_DT) -> Path:
+    """Write `references.npz` (into `path` if it is a folder): the polynomials, and a sampling every `dense_dt` s."""
+    if not references:
+        raise RunFileError("save_references: no references given")
+    if not dense_dt > 0:
+        raise RunFileError(f"save_references: dense_dt must be > 0, got {dense_dt}")
+    for vid, ref in references.items():
+        if ref.vehicle_id != vid:
+            raise RunFileError(f"save_references: the reference under {vid!r} is vehicle {ref.vehicle_id!r}'s")
+    ids = tuple(references)
+    end = max(ref.duration for ref in references.values())
+    t_dense = np.linspace(0.0, end, max(2, math.ceil(end / dense_dt - 1e-9) + 1))
+    arrays: dict[str, np.ndarray] = {
+        "vehicles": np.array(ids, dtype=str),
+        "t_dense": t_dense,
+        "states_dense": np.stack([references[v].sample(t_dense) for v in ids]),
+    }
+    for k, vid in enumerate(ids):
+        ref = references[vid]
+        for kind, poly in (("state", ref.states), ("input", ref.inputs)):
+            for part in _POLYNOMIAL_PARTS:
+                arrays[f"ref{k}_{kind}_{part}"] = getattr(poly, part)
+        arrays[f"ref{k}_step_times"] = np.asarray(ref.step_times, dtype=float)
+    path = _file_in(path, REFERENCES_FILE)
+    np.savez_compressed(path, **arrays)
+    return path
+
+
+def load_references(path: str | Path) -> dict[str, Reference]:
+    """Read `references.npz` (from `path` or the folder `path`): the references, exactly as saved, in file order."""
+    path = _file_in(path, REFERENCES_FILE)
+    if not path.exists():
+        raise RunFileError(f"{path}: no such file")
+    with np.load(path, allow_pickle=False) as data:
+        if "vehicles" not in data:
+            raise RunFileError(f"{path}: missing array 'vehicles'")
+        ids = tuple(str(v) for v in data["vehicles"])
+        references = {}
+        for k, vid in enumerate(ids):
+            keys = [f"ref{k}_{kind}_{part}" for kind in ("state", "input") for part in _POLYNOMIAL_PARTS]
+            keys.append(f"ref{k}_step_times")
+            missing = [key for key in keys if key not in data]
+            if missing:
+                raise RunFileError(f"{path}: vehicle {vid!r} lacks arrays {missing}")
+            try:
+                states, inputs = (PiecewisePolynomial(*(data[f"ref{k}_{kind}_{part}"] for part in _POLYNOMIAL_PARTS))
+                                  for kind in ("state", "input"))
+            except ValueError as exc:
+                raise RunFileError(f"{path}: vehicle {vid!r}: {exc}") from None
+            if states.dim != 5 or inputs.dim != 2:
+                raise RunFileError(f"{path}: vehicle {vid!r}: states must have 5 and inputs 2 components, "
+                                   f"got {states.dim} and {inputs.dim}")
+            references[vid] = Reference(vid, states, inputs, np.array(data[f"ref{k}_step_times"], dtype=float))
+    return references
+
+
+# ---------------------------------------------------------------- solve records
+
+
+@dataclass(frozen=True)
+class SolveEntry:
+    """One control period of one vehicle, as a row of `solves.csv`."""
+
+    vehicle: str
+    step: int  # control period index
+    time_s: float  # start of the period, step * control period
+    wall_time_s: float  # measured state to input and message
+    iterations: int  # IPOPT iterations
+    status: str  # IPOPT's return status
+    fallback: bool  # the braking plan was applied instead of the MPC solution
+
+
+_SOLVE_COLUMNS = tuple(f.name for f in fields(SolveEntry))
+
+
+def solve_entries(records: Iterable[SolveRecord], control_period: float = PAPER_CONTROL_PERIOD) -> tuple[SolveEntry, ...]:
+    """The rows of `solves.csv` for the closed loop's solve records."""
+    if not control_period > 0:
+        raise RunFileError(f"control_period must be > 0, got {control_period}")
+    return tuple(SolveEntry(vehicle=r.vehicle_id, step=int(r.step), time_s=r.step * control_period,
+                            wall_time_s=float(r.wall_time), iterations=int(r.iterations), status=str(r.status),
+                            fallback=bool(r.fallback)) for r in records)
+
+
+def save_solves(entries: Iterable[SolveEntry], path: str | Path) -> Path:
+    """Write `solves.csv` (into `path` if it is a folder); floats in their shortest exact form."""
+    path = _file_in(path, SOLVES_FILE)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(_SOLVE_COLUMNS)
+        for e in entries:
+            writer.writerow([e.vehicle, e.step, repr(e.time_s), repr(e.wall_time_s), e.iterations, e.status,
+                             int(e.fallback)])
+    return path
+
+
+def save_solve_records(records: Iterable[SolveRecord], path: str | Path,
+                       control_period: float = PAPER_CONTROL_PERIOD) -> Path:
+    """Write the closed loop's solve records as `solves.csv`; pass the run's control period (MpcConfig.tau)."""
+    return save_solves(solve_entries(records, control_period), path)
+
+
+def load_solves(path: str | Path) -> tuple[SolveEntry, ...]:
+    """Read `solves.csv` (from `path` or the folder `path`)."""
+    path = _file_in(path, SOLVES_FILE)
+    if not path.exists():
+        raise RunFileError(f"{path}: no such file")
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    if not rows or tuple(rows[0]) != _SOLVE_COLUMNS:
+        raise RunFileError(f"{path}: the header must be {','.join(_SOLVE_COLUMNS)}")
+    entries = []
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(_SOLVE_COLUMNS):
+            raise RunFileError(f"{path}:{line}: {len(row)} fields, expected {len(_SOLVE_COLUMNS)}")
+        vehicle, step, time_s, wall, iterations, status, fallback = row
+        try:
+            if fallback not in ("0", "1"):
+                raise ValueError(f"fallback must be 0 or 1, got {fallback!r}")
+            entries.append(SolveEntry(vehicle, int(step), float(time_s), float(wall), int(iterations), status,
+                                      fallback == "1"))
+        except ValueError as exc:
+            raise RunFileError(f"{path}:{line}: {exc}") from None
+    return tuple(entries)
