@@ -442,6 +442,7 @@ def plot_solve_times(scenario: Scenario, entries: Sequence[SolveEntry], control_
         ax.annotate(f"control period {control_period:g} s", (0.55, control_period), xytext=(0, 3),
                     textcoords="offset points", fontsize=7, va="bottom")
         ax.set_yscale("log")
+        ax.set_ylim(0.7 * everything.min(), 1.8 * max(everything.max(), control_period))  # room for the label
         ax.set_xlim(0.4, len(data) + 0.9)
         ax.set_ylabel("MPC wall time per control period [s]")
         ax.grid(True, axis="y", which="both", color=(0.92, 0.92, 0.92), linewidth=0.5)
