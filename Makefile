@@ -36,8 +36,9 @@ gl-libs:
 		exit 1; \
 	fi
 
+# Algorithm 1 on the paper's scenario with the shipped policy and the MuJoCo plant; prints the summary table.
 demo: $(STAMP) gl-libs
-	$(BIN)/rlcr demo --out results/paper-4v
+	$(BIN)/rlcr run paper-4v --out results/paper-4v
 
 test: $(STAMP) gl-libs
 	$(BIN)/python -m pytest -q
