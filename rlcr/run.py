@@ -24,6 +24,7 @@ import tomli_w
 
 from rlcr.audit import Audit, AuditConfig, audit
 from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
+from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_reference
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
@@ -62,6 +63,8 @@ class RunConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     audit: AuditConfig = field(default_factory=AuditConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    """Injected communication, actuation and state-estimation faults (none by default)."""
 
     def __post_init__(self) -> None:
         if self.plant not in PLANTS:
@@ -145,7 +148,8 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     plant = make_plant(scenario, config)
     steps = math.ceil(config.closed_loop.max_time / config.mpc.tau - 1e-9)
     closed = run_closed_loop(scenario, {v: r.reference for v, r in references.items()}, config.mpc,
-                             config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps))
+                             config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps),
+                             faults=config.faults)
     timings["closed_loop_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -217,6 +221,7 @@ def metrics(outcome: RunOutcome) -> dict:
                          "max": float(solve.max()) if solve.size else math.nan, "count": int(solve.size)},
         "fallbacks": int(sum(fallbacks.values())),
         "plant": outcome.config.plant,
+        "messages": closed.bus_counts,
         "timings_s": outcome.timings,
     }
 

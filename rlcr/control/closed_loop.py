@@ -11,12 +11,13 @@ import math
 import multiprocessing as mp
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.dmpc import ControlOutput, SolveRecord, VehicleController
+from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
@@ -51,6 +52,7 @@ class ClosedLoopResult:
     time_to_goal: dict[str, float | None]  # first time the vehicle was at rest in its target set
     predictions: np.ndarray  # (V, T, N + 1, 2): the rear-axle path each vehicle broadcast in each period
     contacts: dict[tuple[str, str], int]  # contacts the plant reported, per pair of bodies, over the run
+    bus_counts: dict[str, int] = field(default_factory=dict)  # with communication faults: delivered, dropped, silenced
 
     @property
     def sub_inputs(self) -> np.ndarray:
@@ -78,26 +80,33 @@ def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) ->
 
 def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
                     config: ClosedLoopConfig = ClosedLoopConfig(), plant: Plant | None = None,
-                    progress: Callable[[int], None] | None = None) -> ClosedLoopResult:
+                    progress: Callable[[int], None] | None = None,
+                    faults: FaultConfig = FaultConfig()) -> ClosedLoopResult:
     """Drive every vehicle of `scenario` along its reference with its own distributed MPC.
 
-    `progress(k)` is called after each control period k (for progress bars)."""
+    `progress(k)` is called after each control period k (for progress bars). `faults` injects communication,
+    actuation and state-estimation faults (rlcr.control.faults); the returned states are the plant's truth."""
     ids = scenario.vehicle_ids
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
+    faults.check_against(scenario)
     plant = plant or KinematicPlant(scenario)
+    if any(faults.actuation_noise):
+        plant = NoisyPlant(plant, faults)
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
     stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc)
     try:
-        return _loop(scenario, mpc, config, plant, stepper, progress or (lambda k: None))
+        return _loop(scenario, mpc, config, plant, stepper, progress or (lambda k: None), faults)
     finally:
         stepper.close()
 
 
 def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: Plant,
-          stepper: SequentialStepper | ProcessStepper, progress: Callable[[int], None]) -> ClosedLoopResult:
+          stepper: SequentialStepper | ProcessStepper, progress: Callable[[int], None],
+          faults: FaultConfig) -> ClosedLoopResult:
     ids, tau = scenario.vehicle_ids, mpc.tau
-    bus = Bus(ids)
+    bus = FaultyBus(ids, faults) if faults.communication else Bus(ids)
+    estimator = StateEstimator(scenario.vehicle, faults)
     for message in stepper.initial_messages():
         bus.publish(message)
     bus.close_period()
@@ -108,7 +117,7 @@ def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: P
     window = max(1, round(config.deadlock_time / tau))
     status = "timeout"
     for step in range(math.ceil(config.max_time / tau - 1e-9)):
-        outputs = stepper.step(states[-1], {v: bus.inbox(v) for v in ids}, step)
+        outputs = stepper.step(estimator.measure(states[-1]), {v: bus.inbox(v) for v in ids}, step)
         for out in outputs:
             bus.publish(out.message)
             records.append(out.record)
@@ -142,6 +151,7 @@ def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: P
         sub_times=np.concatenate(sub_times), sub_states=np.concatenate(sub_states, axis=0).transpose(1, 0, 2),
         records=tuple(records), reached={v: bool(ok) for v, ok in zip(ids, final)}, time_to_goal=first_arrival,
         predictions=np.stack(predictions, axis=1), contacts=dict(contacts),
+        bus_counts=bus.counts.as_dict() if isinstance(bus, FaultyBus) else {},
     )
 
 
