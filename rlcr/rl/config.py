@@ -45,10 +45,10 @@ class DQNConfig:
     paper_mix_weights: tuple[float, float, float, float] = (0.2, 0.2, 0.3, 0.3)
     """paper-mix: probability of a sub-scenario of 1, 2, 3 and 4 of the paper's vehicles (subsets uniform)."""
     random_start_fraction: float = 0.5
-    """paper-mix: fraction of episodes whose vehicles start a random walk away from their goals (goals kept),
+    """paper-mix and random: fraction of episodes whose vehicles start a random walk away from their goals,
     so that the goal reward is found early and the starts spread over the lot."""
     start_walk_max: int = 12
-    """paper-mix: the longest of those random walks, in grid moves (lengths are uniform in 1..start_walk_max)."""
+    """The longest of those random walks, in grid moves (lengths are uniform in 1..start_walk_max)."""
     random_max_vehicles: int = 4
     """random: the most vehicles in a random scenario."""
     curriculum_fraction: float = 0.3

@@ -316,7 +316,10 @@ class ScenarioSampler:
         if source == "paper-mix" or rng.random() < self.config.random_paper_fraction:
             return self._paper_mix(rng)
         n = int(rng.integers(1, self.max_vehicles() + 1))
-        return random_scenario(n, int(rng.integers(TRAIN_SEED_BOUND)))
+        scenario = random_scenario(n, int(rng.integers(TRAIN_SEED_BOUND)))
+        if rng.random() < self.config.random_start_fraction:
+            return with_random_starts(scenario, rng, self.config.start_walk_max)
+        return scenario
 
 
 # ---------------------------------------------------------------- greedy evaluation

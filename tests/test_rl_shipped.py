@@ -1,0 +1,29 @@
+"""The shipped paper-scenario model resolves paper-4v, paper-3v and paper-2v when rolled out greedily."""
+
+import pytest
+
+from rlcr.rl.policy import PAPER_MODEL, load_policy
+from rlcr.scenario import load_scenario
+from rlcr.strategy.replay import replay_strategy
+from rlcr.strategy.rollout import rollout_for_vehicle, rollout_strategy
+
+
+@pytest.fixture(scope="module")
+def paper_policy():
+    return load_policy(PAPER_MODEL)
+
+
+@pytest.mark.parametrize("name", ["paper-4v", "paper-3v", "paper-2v"])
+def test_shipped_paper_model_resolves_the_paper_scenarios(paper_policy, name):
+    scenario = load_scenario(name)
+    strategy = rollout_strategy(scenario, paper_policy)  # raises StrategyError naming stuck vehicles
+    strategy.check_against(scenario)  # every vehicle from its start to its goal
+    replay_strategy(scenario, strategy)  # no wall hit, no bounce: conflict-free
+    assert all(n >= 1 for n in strategy.lengths.values())
+
+
+def test_each_vehicle_of_paper_4v_gets_the_shared_roll_out(paper_policy):
+    scenario = load_scenario("paper-4v")
+    shared = rollout_strategy(scenario, paper_policy)
+    for vid in scenario.vehicle_ids:
+        assert rollout_for_vehicle(scenario, paper_policy, vid) == shared.of(vid)
