@@ -8,6 +8,7 @@ The metric map and the grid therefore cannot disagree.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields, replace
@@ -599,16 +600,22 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
 
 
 BUILTIN_SCENARIOS = ("paper-4v", "paper-3v", "paper-2v")
+# `random-3v-seed42` loads random_scenario(3, 42) in the paper's lot, the name that scenario carries.
+RANDOM_SCENARIO_NAME = re.compile(r"random-(?P<vehicles>[1-9][0-9]?)v-seed(?P<seed>[0-9]{1,18})")
 
 
 def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
-    """A built-in scenario by name (`paper-4v`, `paper-3v`, `paper-2v`), or a TOML file."""
+    """A built-in scenario by name (`paper-4v`, `paper-3v`, `paper-2v`), a random one by its name
+    (`random-3v-seed42`: `random_scenario(3, 42)`), or a TOML file."""
     if isinstance(name_or_path, Scenario):
         return validate_scenario(name_or_path)
     text = str(name_or_path)
     if text in BUILTIN_SCENARIOS:
         source = resources.files("rlcr.scenarios").joinpath(f"{text}.toml")
         return _parse_toml(source.read_text(encoding="utf-8"), text)
+    random_name = RANDOM_SCENARIO_NAME.fullmatch(text)
+    if random_name:  # the name random_scenario gives its scenarios names the scenario
+        return random_scenario(int(random_name["vehicles"]), int(random_name["seed"]))
     path = Path(text)
     if not path.exists():
         raise ScenarioError(f"no built-in scenario or file named {text!r} (built-ins: {', '.join(BUILTIN_SCENARIOS)})")

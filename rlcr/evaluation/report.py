@@ -1,0 +1,233 @@
+"""The report of a suite: `metrics.csv` (one row per scenario), `summary.json`, `summary.md` and `plots/`.
+
+Collisions are counted by FCL: `collisions` is the number of vehicle-vehicle and vehicle-obstacle pairs whose
+signed distance went negative in some scenario; `intervals_below_d_min` counts the stretches any pair spent
+closer than d_min; `contacts` are MuJoCo's (sampled poses and the plant's own). A scenario that failed or
+crashed counts as not successful. Solve-time percentiles pool every MPC solve of every completed scenario.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from rlcr.evaluation.suite import Suite
+
+CSV_COLUMNS = ("key", "outcome", "success", "status", "vehicles", "strategy_source", "policy_failed",
+               "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m", "intervals_below_d_min",
+               "collision_pairs", "contacts", "fallbacks", "max_time_to_goal_s", "solve_median_ms", "solve_p95_ms",
+               "solve_max_ms", "solves", "stale_solves", "messages_dropped", "messages_silenced", "wall_s", "error")
+# rlcr.run.compute_strategy's note when the exact search stood in for a policy that failed
+POLICY_FAILED_PREFIX = "exact joint search (policy"
+
+
+def _percentiles(values, qs=(50, 95, 99)) -> dict:
+    values = np.asarray(values, dtype=float)
+    if not values.size:
+        return {**{("median" if q == 50 else f"p{q}"): None for q in qs}, "max": None, "count": 0}
+    out = {("median" if q == 50 else f"p{q}"): float(np.percentile(values, q)) for q in qs}
+    return {**out, "max": float(values.max()), "count": int(values.size)}
+
+
+def scenario_row(result: dict) -> dict:
+    """The CSV row of one scenario's result."""
+    row = dict.fromkeys(CSV_COLUMNS, "")
+    row |= {"key": result["key"], "outcome": result["outcome"], "success": False,
+            "wall_s": _round(result.get("wall_s"), 3), "error": (result.get("error") or "").splitlines()[0:1]}
+    row["error"] = row["error"][0] if row["error"] else ""
+    m = result.get("metrics")
+    if m is None:
+        return row
+    ttg = [v["time_to_goal_s"] for v in m["vehicles"].values()]
+    solve = m["solve_time_s"]
+    messages = m.get("messages") or {}
+    row |= {
+        "success": m["success"], "status": m["status"], "vehicles": len(m["vehicles"]),
+        "strategy_source": m["strategy_source"], "policy_failed": m["strategy_source"].startswith(POLICY_FAILED_PREFIX),
+        "min_distance_vehicle_vehicle_m": _round(m["min_distance_vehicle_vehicle_m"], 4),
+        "min_distance_vehicle_obstacle_m": _round(m["min_distance_vehicle_obstacle_m"], 4),
+        "intervals_below_d_min": m["intervals_below_d_min"], "collision_pairs": result["collision_pairs"],
+        "contacts": m["contacts"], "fallbacks": m["fallbacks"],
+        "max_time_to_goal_s": _round(max(ttg), 2) if None not in ttg else "",
+        "solve_median_ms": _round(_ms(solve["median"]), 2), "solve_p95_ms": _round(_ms(solve["p95"]), 2),
+        "solve_max_ms": _round(_ms(solve["max"]), 2), "solves": solve["count"],
+        "stale_solves": result.get("stale_solves", 0),
+        "messages_dropped": messages.get("dropped", 0), "messages_silenced": messages.get("silenced", 0),
+    }
+    return row
+
+
+def _ms(seconds):
+    return None if seconds is None or not math.isfinite(seconds) else 1e3 * seconds
+
+
+def _round(x, digits):
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else round(x, digits)
+
+
+def summarize(suite: Suite, results: list[dict]) -> dict:
+    """`summary.json`: the suite's headline numbers (wall times aside, a function of the suite alone)."""
+    completed = [r for r in results if r["outcome"] == "completed"]
+    ms = [r["metrics"] for r in completed]
+    rows = [scenario_row(r) for r in results]
+    times = [v["time_to_goal_s"] for m in ms for v in m["vehicles"].values()]
+    reached = [t for t in times if t is not None]
+    vv = [m["min_distance_vehicle_vehicle_m"] for m in ms if m["min_distance_vehicle_vehicle_m"] is not None]
+    vo = [m["min_distance_vehicle_obstacle_m"] for m in ms if m["min_distance_vehicle_obstacle_m"] is not None]
+    strategy_failures = [r["key"] for r in results if r["outcome"] == "failed"
+                         and r.get("error", "").startswith("StrategyError")]
+    outcomes = Counter(r["outcome"] for r in results)
+    return {
+        "suite": suite.name,
+        "scenarios": len(results),
+        "completed": outcomes["completed"], "failed": outcomes["failed"], "crashed": outcomes["crashed"],
+        "successes": sum(m["success"] for m in ms),
+        "success_rate": sum(m["success"] for m in ms) / len(results) if results else None,
+        "collisions": sum(r["collision_pairs"] for r in completed),
+        "scenarios_with_collisions": sum(r["collision_pairs"] > 0 for r in completed),
+        "intervals_below_d_min": sum(m["intervals_below_d_min"] for m in ms),
+        "scenarios_below_d_min": sum(m["intervals_below_d_min"] > 0 for m in ms),
+        "contacts": sum(m["contacts"] for m in ms),
+        "fallbacks": sum(m["fallbacks"] for m in ms),
+        "solve_time_s": _percentiles([t for r in completed for t in r["solve_times_s"]]),
+        "time_to_goal_s": {**_percentiles(reached, (50, 95)), "vehicles": len(times), "reached": len(reached)},
+        "min_distance_vehicle_vehicle_m": _distribution(vv),
+        "min_distance_vehicle_obstacle_m": _distribution(vo),
+        "status": dict(Counter(m["status"] for m in ms)),
+        "strategy_sources": dict(Counter(m["strategy_source"] for m in ms)),
+        "policy_failures": sum(row["policy_failed"] is True for row in rows),
+        "strategy_failures": strategy_failures,
+        "stale_solves": sum(r.get("stale_solves", 0) for r in completed),
+        "messages": dict(sum((Counter(m.get("messages") or {}) for m in ms), Counter())),
+        "failed_scenarios": {r["key"]: r["error"] for r in results if r["outcome"] != "completed"},
+        "unsuccessful_scenarios": [r["key"] for r in completed if not r["metrics"]["success"]],
+        "wall_s": sum(r["wall_s"] or 0.0 for r in results),
+    }
+
+
+def _distribution(values) -> dict:
+    values = np.asarray(values, dtype=float)
+    if not values.size:
+        return {"min": None, "p5": None, "median": None, "count": 0}
+    return {"min": float(values.min()), "p5": float(np.percentile(values, 5)), "median": float(np.median(values)),
+            "count": int(values.size)}
+
+
+def write_report(suite: Suite, results: list[dict], out_dir: str | Path) -> dict:
+    """Write metrics.csv, summary.json, summary.md, plots/*.png and suite.toml; return the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "suite.toml").write_text(suite.text, encoding="utf-8")
+    with (out / "metrics.csv").open("w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        writer.writerows(scenario_row(r) for r in results)
+    summary = summarize(suite, results)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    plots = write_plots(results, out / "plots")
+    (out / "summary.md").write_text(summary_markdown(suite, summary, results, plots, out), encoding="utf-8")
+    return summary
+
+
+def _fmt(x, scale=1.0, digits=3, unit="") -> str:
+    return "-" if x is None else f"{scale * x:.{digits}f}{unit}"
+
+
+def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Path], out: Path) -> str:
+    st, ttg = s["solve_time_s"], s["time_to_goal_s"]
+    vv, vo = s["min_distance_vehicle_vehicle_m"], s["min_distance_vehicle_obstacle_m"]
+    config = suite.jobs[0].config
+    faults = config.faults
+    lines = [
+        f"# Suite `{suite.name}`", "", suite.description, "",
+        f"{s['scenarios']} scenarios; plant `{config.plant}`, strategy `{config.strategy}`"
+        f"{', faults ' + str(faults) if faults.any else ', no faults'}.", "",
+        "| figure | value |", "| --- | --- |",
+        f"| success rate | {_fmt(s['success_rate'], 100, 1, ' %')} ({s['successes']} of {s['scenarios']}) |",
+        f"| completed / failed / crashed | {s['completed']} / {s['failed']} / {s['crashed']} |",
+        f"| end status | {', '.join(f'{k} {v}' for k, v in sorted(s['status'].items())) or '-'} |",
+        f"| collisions (FCL pairs with negative distance) | {s['collisions']} in {s['scenarios_with_collisions']} scenarios |",
+        f"| intervals below d_min (FCL) | {s['intervals_below_d_min']} in {s['scenarios_below_d_min']} scenarios |",
+        f"| contacts (MuJoCo) | {s['contacts']} |",
+        f"| min distance vehicle-vehicle: min / p5 / median | {_fmt(vv['min'])} / {_fmt(vv['p5'])} / {_fmt(vv['median'])} m |",
+        f"| min distance vehicle-obstacle: min / p5 / median | {_fmt(vo['min'])} / {_fmt(vo['p5'])} / {_fmt(vo['median'])} m |",
+        f"| time to goal: median / p95 / max | {_fmt(ttg['median'], 1, 1)} / {_fmt(ttg['p95'], 1, 1)} / "
+        f"{_fmt(ttg['max'], 1, 1)} s ({ttg['reached']} of {ttg['vehicles']} vehicles reached) |",
+        f"| MPC solve time: median / p95 / p99 / max | {_fmt(st['median'], 1e3, 1)} / {_fmt(st['p95'], 1e3, 1)} / "
+        f"{_fmt(st['p99'], 1e3, 1)} / {_fmt(st['max'], 1e3, 1)} ms over {st['count']} solves |",
+        f"| braking fallbacks | {s['fallbacks']} |",
+        f"| stale predictions used (solves) | {s['stale_solves']} |",
+        f"| messages delivered / dropped / silenced | {s['messages'].get('delivered', '-')} / "
+        f"{s['messages'].get('dropped', '-')} / {s['messages'].get('silenced', '-')} |",
+        f"| strategy sources | {'; '.join(f'{k}: {v}' for k, v in sorted(s['strategy_sources'].items())) or '-'} |",
+        f"| policy failures (search stood in) | {s['policy_failures']} |",
+        f"| strategy failures | {len(s['strategy_failures'])} |",
+        f"| worker wall time (sum) | {s['wall_s']:.0f} s |", "",
+        "## Scenarios", "",
+        "| scenario | outcome | success | status | min veh-veh (m) | min veh-obs (m) | below d_min | contacts | fallbacks | max time to goal (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in results:
+        row = scenario_row(r)
+        lines.append(f"| {row['key']} | {row['outcome']} | {'yes' if row['success'] else 'no'} | {row['status'] or '-'} | "
+                     f"{row['min_distance_vehicle_vehicle_m']} | {row['min_distance_vehicle_obstacle_m']} | "
+                     f"{row['intervals_below_d_min']} | {row['contacts']} | {row['fallbacks']} | {row['max_time_to_goal_s']} |")
+    if s["failed_scenarios"]:
+        lines += ["", "## Failed and crashed", ""]
+        lines += [f"- `{k}`: {e.splitlines()[0] if e else '-'}" for k, e in s["failed_scenarios"].items()]
+        lines += ["", f"Tracebacks of crashes are in `{out.name}/results/KEY.json`."]
+    if plots:
+        lines += ["", "## Distributions", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots]
+    return "\n".join(lines) + "\n"
+
+
+def write_plots(results: list[dict], folder: Path) -> list[Path]:
+    """Histograms of the margins, times to goal and solve times of the completed scenarios."""
+    from matplotlib.figure import Figure
+
+    folder.mkdir(parents=True, exist_ok=True)
+    ms = [r["metrics"] for r in results if r["outcome"] == "completed"]
+    paths = []
+
+    def save(fig, name):
+        path = folder / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+
+    fig = Figure(figsize=(8, 3.2))
+    for ax, key, title in zip(fig.subplots(1, 2), ("min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m"),
+                              ("vehicle-vehicle", "vehicle-obstacle")):
+        values = [m[key] for m in ms if m[key] is not None]
+        ax.hist(values, bins=20, color="tab:blue")
+        for d_min in sorted({r["d_min"] for r in results if r["outcome"] == "completed"}):
+            ax.axvline(d_min, color="tab:red", ls="--", label=f"d_min {d_min} m")
+        ax.set(title=f"min distance {title} (FCL)", xlabel="m", ylabel="scenarios")
+        if values:
+            ax.legend()
+    save(fig, "margins.png")
+
+    fig = Figure(figsize=(5, 3.2))
+    ax = fig.subplots()
+    ax.hist([v["time_to_goal_s"] for m in ms for v in m["vehicles"].values() if v["time_to_goal_s"] is not None],
+            bins=20, color="tab:green")
+    ax.set(title="time to goal", xlabel="s", ylabel="vehicles")
+    save(fig, "time_to_goal.png")
+
+    fig = Figure(figsize=(5, 3.2))
+    ax = fig.subplots()
+    solves = np.array([t for r in results if r["outcome"] == "completed" for t in r["solve_times_s"]]) * 1e3
+    if solves.size:
+        ax.hist(solves, bins=np.geomspace(max(solves.min(), 1e-2), max(solves.max(), 1e-1), 40), color="tab:purple")
+        ax.set_xscale("log")
+        for q, ls in ((50, "-"), (95, "--"), (99, ":")):
+            ax.axvline(np.percentile(solves, q), color="k", ls=ls, label=f"p{q}")
+        ax.legend()
+    ax.set(title="MPC solve time", xlabel="ms", ylabel="solves")
+    save(fig, "solve_times.png")
+    return paths

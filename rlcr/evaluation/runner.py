@@ -1,0 +1,242 @@
+"""Running a suite: each scenario in its own worker, its result written atomically, a progress bar over all.
+
+- Crash isolation: `execute_job` never raises. An rlcr error (the method could not deliver, e.g. no strategy)
+  is recorded as `failed`; any other exception as `crashed`, with its traceback. On the local backend every
+  scenario runs in a fresh spawned process, so even a worker that dies (a segfault, the OOM killer) is recorded
+  as `crashed` with its exit code, and no scenario inherits another's solver caches.
+- Resume: the result of a scenario is `results/KEY.json`, written by rename once complete. A rerun skips the
+  scenarios whose result exists with the same settings (a fingerprint of the RunConfig); crashed ones are run
+  again (a crash may be a lack of memory; the failed ones are deterministic and kept).
+- Determinism: a scenario's metrics depend only on its RunConfig (seeded faults, deterministic solvers), the
+  same on either backend and any number of workers; wall times excepted.
+- Threads: one per worker (OMP, MKL, OpenBLAS and torch), so N workers use N cores.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import multiprocessing as mp
+import multiprocessing.connection
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import asdict
+from pathlib import Path
+
+from rlcr.errors import RlcrError
+from rlcr.evaluation.suite import Suite, SuiteError, SuiteJob
+
+BACKENDS = ("local", "ray")
+RESULTS_DIR = "results"
+RUNS_DIR = "runs"
+OUTCOMES = ("completed", "failed", "crashed")
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def fingerprint(job: SuiteJob) -> str:
+    """Identifies the settings of a job: a stored result with another fingerprint is out of date."""
+    text = json.dumps({"key": job.key, "config": asdict(job.config)}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def result_path(out_dir: str | Path, key: str) -> Path:
+    return Path(out_dir) / RESULTS_DIR / f"{key}.json"
+
+
+def store_result(out_dir: str | Path, result: dict) -> Path:
+    """Write a scenario's result atomically (a reader sees the whole file or none)."""
+    path = result_path(out_dir, result["key"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(result, indent=1, allow_nan=True) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def load_result(out_dir: str | Path, job: SuiteJob) -> dict | None:
+    """The stored result of `job`, or None when there is none, it is unreadable, or its settings differ."""
+    path = result_path(out_dir, job.key)
+    try:
+        result = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(result, dict) or result.get("fingerprint") != fingerprint(job):
+        return None
+    return result
+
+
+def is_finished(result: dict | None) -> bool:
+    return result is not None and result.get("outcome") in ("completed", "failed")
+
+
+def _limit_threads() -> None:
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def execute_job(job: SuiteJob, out_dir: str, keep_run: bool) -> dict:
+    """Run one scenario and return its result; never raises (failures and crashes are results)."""
+    from rlcr.run import metrics, run, write_run
+
+    _limit_threads()
+    start = time.perf_counter()
+    result: dict = {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario}
+    try:
+        outcome = run(job.config)
+        _limit_threads()  # the policy imports torch
+        result |= {"outcome": "completed", "metrics": metrics(outcome), "d_min": outcome.scenario.safety_distance,
+                   "collision_pairs": sum(p.min_distance < 0 for p in outcome.audit.pairs),
+                   "solve_times_s": [round(float(t), 6) for t in outcome.closed_loop.solve_times()],
+                   "stale_solves": sum(bool(getattr(r, "stale", "")) for r in outcome.closed_loop.records)}
+        if keep_run:
+            try:
+                write_run(outcome, Path(out_dir) / RUNS_DIR / job.key)
+            except Exception as exc:  # the metrics stand; the folder is reported missing
+                result["run_folder_error"] = f"{type(exc).__name__}: {exc}"
+    except RlcrError as exc:
+        result |= {"outcome": "failed", "error": f"{type(exc).__name__}: {exc}"}
+    except Exception as exc:
+        result |= {"outcome": "crashed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+    result["wall_s"] = time.perf_counter() - start
+    return result
+
+
+def crashed_result(job: SuiteJob, error: str, trace: str = "") -> dict:
+    return {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario, "outcome": "crashed",
+            "error": error, "traceback": trace, "wall_s": None}
+
+
+def _child(job: SuiteJob, out_dir: str, keep_run: bool) -> None:
+    store_result(out_dir, execute_job(job, out_dir, keep_run))
+
+
+@contextlib.contextmanager
+def one_thread_per_process() -> Iterator[None]:
+    """Children inherit one-thread settings for the native libraries; the parent's environment is restored."""
+    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, "1"))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+Done = Callable[[dict], None]
+
+
+def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done) -> None:
+    """Each job in a fresh spawned process, at most `workers` at a time."""
+    ctx = mp.get_context("spawn")
+    pending = list(jobs)
+    running: dict[int, tuple[mp.process.BaseProcess, SuiteJob]] = {}
+    try:
+        with one_thread_per_process():
+            while pending or running:
+                while pending and len(running) < workers:
+                    job = pending.pop(0)
+                    proc = ctx.Process(target=_child, args=(job, str(out_dir), keep_runs), name=f"rlcr-eval-{job.key}")
+                    proc.start()
+                    running[proc.sentinel] = (proc, job)
+                for sentinel in mp.connection.wait(list(running)):
+                    proc, job = running.pop(sentinel)
+                    proc.join()
+                    result = load_result(out_dir, job)
+                    if result is None or proc.exitcode != 0:
+                        result = crashed_result(job, f"worker process ended with exit code {proc.exitcode} "
+                                                     "before writing a result")
+                        store_result(out_dir, result)
+                    done(result)
+    finally:
+        for proc, _ in running.values():
+            proc.terminate()
+            proc.join(timeout=10)
+
+
+def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done,
+            address: str | None) -> None:
+    """The same jobs as Ray tasks (one CPU each); the driver writes the results.
+
+    With `address` None a local Ray instance with `workers` CPUs is started (or the cluster in RAY_ADDRESS is
+    used). On a cluster of several machines, `keep_runs` writes run folders on the machine that ran the task.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise SuiteError("--backend ray needs Ray: pip install 'rlcr[ray]'") from None
+    started = not ray.is_initialized()
+    with one_thread_per_process():
+        if started:
+            options = {"num_cpus": workers} if address is None and not os.environ.get("RAY_ADDRESS") else {}
+            try:
+                ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
+                         **options)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise SuiteError(f"cannot start or reach Ray{f' at {address}' if address else ''}: {exc}") from None
+        try:
+            task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
+            refs = {task.remote(job, str(out_dir), keep_runs): job for job in jobs}
+            while refs:
+                ready, _ = ray.wait(list(refs), num_returns=1)
+                for ref in ready:
+                    job = refs.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as exc:  # the worker died or Ray failed the task
+                        result = crashed_result(job, f"Ray task failed: {type(exc).__name__}: {exc}",
+                                                traceback.format_exc())
+                    store_result(out_dir, result)
+                    done(result)
+        finally:
+            if started:
+                ray.shutdown()
+
+
+def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str = "local",
+              ray_address: str | None = None, progress: bool = True) -> list[dict]:
+    """Run the suite's unfinished scenarios into `out_dir` and return every scenario's result, in suite order."""
+    if backend not in BACKENDS:
+        raise SuiteError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise SuiteError(f"workers must be a whole number >= 1, got {workers!r}")
+    out = Path(out_dir)
+    finished = {j.key: r for j in suite.jobs if is_finished(r := load_result(out, j))}
+    todo = [j for j in suite.jobs if j.key not in finished]
+    counts = dict.fromkeys(OUTCOMES, 0)
+    for r in finished.values():
+        counts[r["outcome"]] += 1
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(suite.jobs), initial=len(finished), desc=f"suite {suite.name}", unit="scenario",
+                   dynamic_ncols=True)
+        bar.set_postfix(counts)
+
+    def done(result: dict) -> None:
+        counts[result["outcome"]] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(counts)
+
+    try:
+        if todo and backend == "local":
+            run_local(todo, out, workers, suite.keep_runs, done)
+        elif todo:
+            run_ray(todo, out, workers, suite.keep_runs, done, ray_address)
+    finally:
+        if bar is not None:
+            bar.close()
+    results = []
+    for job in suite.jobs:
+        result = load_result(out, job)
+        results.append(result if result is not None else crashed_result(job, "no result was written"))
+    return results

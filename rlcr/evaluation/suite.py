@@ -1,0 +1,239 @@
+"""Evaluation suites: which scenarios to run, and with which run settings and faults, read from TOML.
+
+A suite file:
+
+    name = "paper"                      # names the report
+    description = "..."                 # optional
+    keep_runs = false                   # keep each scenario's run folder (runs/KEY/) or only its metrics
+
+    [scenarios]
+    names = ["paper-2v", "paper-3v"]    # built-in names, random names (random-3v-seed42) or TOML files
+                                        # (relative to the suite file)
+    random_first_seed = 20000000        # random scenarios: seeds first_seed, first_seed + 1, ...
+    random_count = 100                  # how many (0: none)
+    random_vehicles = [2, 3, 4]         # random scenario k has random_vehicles[k % len] vehicles
+
+    [run]                               # RunConfig settings: plant, strategy, model, search_if_policy_fails,
+    plant = "kinematic"                 # video, figures (video and figures are off in suites by default)
+    [mpc]                               # MpcConfig fields
+    [closed_loop]                       # ClosedLoopConfig fields (parallel is refused: workers run scenarios)
+    [reference]  [search]  [audit]  [faults]   # ReferenceConfig, SearchConfig, AuditConfig, FaultConfig fields
+
+Every key is checked: unknown keys, wrong types, NaN and infinite numbers are errors that name the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, fields, is_dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rlcr.audit import AuditConfig
+from rlcr.control.closed_loop import ClosedLoopConfig
+from rlcr.control.faults import FaultConfig
+from rlcr.control.mpc_problem import MpcConfig
+from rlcr.errors import RlcrError
+from rlcr.planning.reference import ReferenceConfig
+from rlcr.run import RunConfig
+from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME
+from rlcr.strategy.search import SearchConfig
+
+BUILTIN_SUITES = ("paper", "random-100")
+# RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
+RUN_KEYS = ("strategy", "model", "search_if_policy_fails", "plant", "video", "figures")
+# Tables of nested settings and the RunConfig field each fills.
+SECTIONS: dict[str, type] = {"mpc": MpcConfig, "closed_loop": ClosedLoopConfig, "reference": ReferenceConfig,
+                             "search": SearchConfig, "audit": AuditConfig, "faults": FaultConfig}
+SCENARIO_KEYS = ("names", "random_first_seed", "random_count", "random_vehicles")
+TOP_KEYS = ("name", "description", "keep_runs", "scenarios", "run", *SECTIONS)
+MAX_RANDOM_VEHICLES = 4  # the grid strategies are built for at most four vehicles in the paper's lot
+
+
+class SuiteError(ValueError, RlcrError):
+    """A suite that cannot be run; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class SuiteJob:
+    """One scenario of a suite with the run settings it gets."""
+
+    key: str  # unique in the suite: names the result file and the run folder
+    config: RunConfig
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    keep_runs: bool
+    jobs: tuple[SuiteJob, ...]
+    source: str  # the file or built-in name it was read from
+    text: str  # the suite file as read (copied into the report folder)
+
+
+def load_suite(name_or_path: str | Path) -> Suite:
+    """A built-in suite (`paper`, `random-100`) or a suite TOML file."""
+    text = str(name_or_path)
+    if text in BUILTIN_SUITES:
+        content = resources.files("rlcr.evaluation").joinpath("suites", f"{text}.toml").read_text(encoding="utf-8")
+        return suite_from_toml(content, text, base=None)
+    path = Path(text)
+    if not path.is_file():
+        what = "a folder" if path.is_dir() else "no such file"
+        raise SuiteError(f"no built-in suite or suite file named {text!r} ({what}; built-ins: {', '.join(BUILTIN_SUITES)})")
+    try:
+        content = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise SuiteError(f"{text}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise SuiteError(f"{text}: cannot read: {exc.strerror}") from None
+    return suite_from_toml(content, text, base=path.parent)
+
+
+def suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
+    try:
+        data = tomllib.loads(content)
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{source}: invalid TOML: {exc}") from None
+    _unknown(data, TOP_KEYS, source, "the suite")
+    name = _typed(data.get("name", Path(source).stem), str, f"{source}: name")
+    if not name or any(c in name for c in "/\\\0"):
+        raise SuiteError(f"{source}: name must be a non-empty name without slashes, got {name!r}")
+    description = _typed(data.get("description", ""), str, f"{source}: description")
+    keep_runs = _typed(data.get("keep_runs", False), bool, f"{source}: keep_runs")
+
+    run_table = _table(data, "run", source)
+    _unknown(run_table, RUN_KEYS, source, "[run]")
+    run_values = {"video": False, "figures": False} | {
+        k: _typed(v, _field_type(RunConfig, k), f"{source}: [run] {k}") for k, v in run_table.items()}
+    sections = {key: config_from_table(cls, _table(data, key, source), f"{source}: [{key}]")
+                for key, cls in SECTIONS.items()}
+    if sections["closed_loop"].parallel:
+        raise SuiteError(f"{source}: [closed_loop] parallel = true is not for suites (the workers run scenarios "
+                         "in parallel already)")
+    if run_values.get("model") and base is not None and not Path(run_values["model"]).is_absolute():
+        run_values["model"] = str(base / run_values["model"])
+    try:
+        template = RunConfig(**run_values, **sections)
+    except (ValueError, TypeError) as exc:
+        raise SuiteError(f"{source}: [run]: {exc}") from None
+
+    jobs = []
+    for key, scenario in _scenarios(_table(data, "scenarios", source), source, base):
+        jobs.append(SuiteJob(key, replace(template, scenario=scenario)))
+    if not jobs:
+        raise SuiteError(f"{source}: the suite has no scenarios ([scenarios] names or random_count)")
+    keys = [j.key for j in jobs]
+    duplicates = sorted({k for k in keys if keys.count(k) > 1})
+    if duplicates:
+        raise SuiteError(f"{source}: scenarios listed twice: {', '.join(duplicates)}")
+    return Suite(name, description, keep_runs, tuple(jobs), source, content)
+
+
+def _scenarios(table: dict, source: str, base: Path | None) -> list[tuple[str, str]]:
+    _unknown(table, SCENARIO_KEYS, source, "[scenarios]")
+    out = []
+    names = _typed(table.get("names", []), list, f"{source}: [scenarios] names")
+    for k, name in enumerate(names):
+        name = _typed(name, str, f"{source}: [scenarios] names[{k}]")
+        if name in BUILTIN_SCENARIOS or RANDOM_SCENARIO_NAME.fullmatch(name):
+            out.append((name, name))
+            continue
+        path = Path(name) if base is None or Path(name).is_absolute() else base / name
+        if not path.is_file():
+            raise SuiteError(f"{source}: [scenarios] names[{k}]: no built-in scenario or file named {name!r} "
+                             f"(built-ins: {', '.join(BUILTIN_SCENARIOS)}, random-Nv-seedS)")
+        out.append((path.stem, str(path)))
+    count = _typed(table.get("random_count", 0), int, f"{source}: [scenarios] random_count")
+    first = _typed(table.get("random_first_seed", 0), int, f"{source}: [scenarios] random_first_seed")
+    vehicles = _typed(table.get("random_vehicles", [2, 3, 4]), list, f"{source}: [scenarios] random_vehicles")
+    if count < 0 or first < 0 or first + count > 10**18:
+        raise SuiteError(f"{source}: [scenarios] random_count and random_first_seed must be >= 0 (seeds below 1e18), "
+                         f"got {count} and {first}")
+    if count:
+        if not vehicles or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_RANDOM_VEHICLES
+                                   for n in vehicles):
+            raise SuiteError(f"{source}: [scenarios] random_vehicles must be a non-empty list of vehicle counts "
+                             f"1-{MAX_RANDOM_VEHICLES}, got {vehicles!r}")
+        for k in range(count):
+            name = f"random-{vehicles[k % len(vehicles)]}v-seed{first + k}"
+            out.append((name, name))
+    return out
+
+
+# ---------------------------------------------------------------- checked tables -> dataclasses
+
+
+def config_from_table(cls: type, table: dict, where: str) -> Any:
+    """`cls(**table)` after checking every key is a field and every value has the field's type (numbers finite)."""
+    if not isinstance(table, dict):
+        raise SuiteError(f"{where} must be a table, got {type(table).__name__}")
+    names = [f.name for f in fields(cls)]
+    _unknown(table, names, where.split(": ")[0], where.split(": ", 1)[-1])
+    values = {}
+    for key, value in table.items():
+        kind = _field_type(cls, key)
+        if is_dataclass(kind):
+            values[key] = config_from_table(kind, value, f"{where}.{key}")
+        else:
+            values[key] = _typed(value, kind, f"{where} {key}")
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as exc:
+        raise SuiteError(f"{where}: {exc}") from None
+
+
+def _field_type(cls: type, name: str) -> Any:
+    return typing.get_type_hints(cls)[name]
+
+
+def _typed(value: Any, kind: Any, where: str) -> Any:
+    """`value` checked against a field type: bool, int, float (ints accepted, finite), str, list, tuple[...]."""
+    origin = typing.get_origin(kind)
+    if origin is tuple:
+        items = typing.get_args(kind)
+        if not isinstance(value, list):
+            raise SuiteError(f"{where} must be an array, got {value!r}")
+        if len(items) == 2 and items[1] is Ellipsis:
+            return tuple(_typed(v, items[0], f"{where}[{k}]") for k, v in enumerate(value))
+        if len(value) != len(items):
+            raise SuiteError(f"{where} must have {len(items)} entries, got {len(value)}")
+        return tuple(_typed(v, t, f"{where}[{k}]") for k, (v, t) in enumerate(zip(value, items)))
+    if origin in (typing.Union, types.UnionType):
+        raise SuiteError(f"{where}: optional settings cannot be set in a suite")
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SuiteError(f"{where} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise SuiteError(f"{where} must be a finite number, got {value!r}")
+        return float(value)
+    if kind is int and isinstance(value, float) and value.is_integer() and abs(value) < 2**53:
+        return int(value)
+    if kind in (bool, int, str, list):
+        if kind is int and isinstance(value, bool) or not isinstance(value, kind):
+            raise SuiteError(f"{where} must be {_KIND_NAMES[kind]}, got {value!r}")
+        return value
+    raise SuiteError(f"{where}: a setting of type {kind} cannot be set in a suite")
+
+
+_KIND_NAMES = {bool: "true or false", int: "a whole number", str: "a string", list: "an array"}
+
+
+def _table(data: dict, key: str, source: str) -> dict:
+    table = data.get(key, {})
+    if not isinstance(table, dict):
+        raise SuiteError(f"{source}: {key} must be a table ([{key}]), got {table!r}")
+    return table
+
+
+def _unknown(table: dict, known, source: str, where: str) -> None:
+    extra = sorted(set(table) - set(known))
+    if extra:
+        raise SuiteError(f"{source}: unknown key{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))} in "
+                         f"{where} (known: {', '.join(known)})")
+
