@@ -133,8 +133,9 @@ def one_thread_per_process() -> Iterator[None]:
 Done = Callable[[dict], None]
 
 
-def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done) -> None:
-    """Each job in a fresh spawned process, at most `workers` at a time."""
+def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done,
+              worker: Callable[[SuiteJob, str, bool], None] = _child) -> None:
+    """Each job in a fresh spawned process running `worker(job, out_dir, keep_runs)`, at most `workers` at a time."""
     ctx = mp.get_context("spawn")
     pending = list(jobs)
     running: dict[int, tuple[mp.process.BaseProcess, SuiteJob]] = {}
@@ -143,7 +144,7 @@ def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool
             while pending or running:
                 while pending and len(running) < workers:
                     job = pending.pop(0)
-                    proc = ctx.Process(target=_child, args=(job, str(out_dir), keep_runs), name=f"rlcr-eval-{job.key}")
+                    proc = ctx.Process(target=worker, args=(job, str(out_dir), keep_runs), name=f"rlcr-eval-{job.key}")
                     proc.start()
                     running[proc.sentinel] = (proc, job)
                 for sentinel in mp.connection.wait(list(running)):

@@ -1,0 +1,198 @@
+"""rlcr eval: suite files, crash isolation, resume, determinism, the report, and Ray against the local backend.
+
+The runs are short (kinematic plant, exact search, horizon 8, 4 s of closed loop): what is checked is the
+machinery around a run, not whether the MPC reaches the goals.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from rlcr.cli import main
+from rlcr.evaluation import runner
+from rlcr.evaluation.report import write_report
+from rlcr.evaluation.runner import execute_job, load_result, result_path, run_local, run_suite, store_result
+from rlcr.evaluation.suite import BUILTIN_SUITES, SuiteError, load_suite, suite_from_toml
+from rlcr.rl.config import HELD_OUT_SEED_START, TRAIN_SEED_BOUND
+
+SHORT = """
+name = "short"
+[scenarios]
+names = ["paper-2v"]
+random_first_seed = 20000000
+random_count = 1
+random_vehicles = [2]
+[run]
+plant = "kinematic"
+strategy = "search"
+[mpc]
+horizon = 8
+[closed_loop]
+max_time = 4.0
+"""
+
+
+def short_suite(extra: str = ""):
+    return suite_from_toml(SHORT + extra, "short.toml", base=None)
+
+
+def comparable(result: dict) -> dict:
+    """A result without its wall times (the only thing allowed to differ between identical runs)."""
+    result = json.loads(json.dumps(result))
+    for key in ("wall_s", "solve_times_s"):
+        result.pop(key, None)
+    m = result["metrics"]
+    m.pop("timings_s")
+    m["solve_time_s"] = m["solve_time_s"]["count"]
+    for v in m["vehicles"].values():
+        v.pop("reference_solve_s")
+    return result
+
+
+def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_policy_evaluation():
+    paper = load_suite("paper")
+    assert [j.key for j in paper.jobs] == ["paper-2v", "paper-3v", "paper-4v"]
+    random = load_suite("random-100")
+    assert len(random.jobs) == 100
+    seeds = [int(j.key.rsplit("seed", 1)[1]) for j in random.jobs]
+    assert len(set(seeds)) == 100 and min(seeds) >= TRAIN_SEED_BOUND
+    assert min(seeds) > HELD_OUT_SEED_START + 1_000_000  # far from eval/eval_policy.py's held-out seeds
+    assert {j.key.split("-")[1] for j in random.jobs} == {"2v", "3v", "4v"}
+    for suite in (paper, random):
+        assert all(not j.config.video and not j.config.figures for j in suite.jobs)
+    assert set(BUILTIN_SUITES) == {"paper", "random-100"}
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("\n[mpc]\nhorizont = 3\n", "unknown key 'horizont' in [mpc]"),
+    ("\nbogus = 1\n", "unknown key 'bogus'"),
+    ("\n[faults]\ndrop_probability = nan\n", "drop_probability must be a finite number"),
+    ("\n[faults]\ndrop_probability = 1.5\n", "drop_probability must be in [0, 1]"),
+    ("\n[faults]\ndelay_periods = \"two\"\n", "delay_periods must be a whole number"),
+    ("\n[faults]\nactuation_noise = [0.1]\n", "actuation_noise must have 2 entries"),
+    ("\n[audit.physics]\nmass = inf\n", "mass must be a finite number"),
+    ("\n[faults]\nsilent_vehicle = 3\n", "silent_vehicle must be a string"),
+])
+def test_suite_settings_are_checked_key_by_key(extra, message):
+    # the duplicate [mpc] / [faults] tables of SHORT + extra are TOML errors; put extra settings in fresh tables
+    text = SHORT.replace("[mpc]\nhorizon = 8\n", "") + extra if "[mpc]" in extra else SHORT + extra
+    with pytest.raises(SuiteError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        suite_from_toml(text, "short.toml", base=None)
+
+
+def test_suite_file_errors_name_the_problem(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \"x\"\n[scenarios\n")
+    with pytest.raises(SuiteError, match="invalid TOML"):
+        load_suite(bad)
+    with pytest.raises(SuiteError, match="no built-in suite or suite file"):
+        load_suite(tmp_path / "missing.toml")
+    with pytest.raises(SuiteError, match="no built-in scenario or file named 'paper-9v'"):
+        suite_from_toml('[scenarios]\nnames = ["paper-9v"]\n', "s.toml", base=None)
+    with pytest.raises(SuiteError, match="listed twice"):
+        suite_from_toml('[scenarios]\nnames = ["paper-2v", "paper-2v"]\n', "s.toml", base=None)
+    with pytest.raises(SuiteError, match="no scenarios"):
+        suite_from_toml('name = "empty"\n', "s.toml", base=None)
+    with pytest.raises(SuiteError, match="random_vehicles"):
+        suite_from_toml('[scenarios]\nrandom_count = 2\nrandom_vehicles = [9]\n', "s.toml", base=None)
+    with pytest.raises(SuiteError, match="unknown plant"):
+        suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nplant = "lego"\n', "s.toml", base=None)
+
+
+def test_a_crash_is_recorded_with_its_traceback_and_the_others_go_on(monkeypatch, tmp_path):
+    suite = short_suite()
+    job = suite.jobs[0]
+
+    def explode(config, progress=None):
+        raise ZeroDivisionError("boom in the pipeline")
+
+    monkeypatch.setattr("rlcr.run.run", explode)
+    result = execute_job(job, str(tmp_path), keep_run=False)
+    assert result["outcome"] == "crashed" and "ZeroDivisionError: boom" in result["error"]
+    assert "Traceback" in result["traceback"] and "explode" in result["traceback"]
+
+
+def die_on_random(job, out_dir, keep_run):
+    """A worker that dies hard (no Python exception) on the random scenario, as a segfault would."""
+    if job.key.startswith("random"):
+        os._exit(7)
+    runner._child(job, out_dir, keep_run)
+
+
+def test_a_worker_process_that_dies_is_recorded_as_crashed_and_the_suite_goes_on(tmp_path):
+    suite = short_suite()
+    seen = []
+    run_local(list(suite.jobs), tmp_path, workers=2, keep_runs=False, done=seen.append, worker=die_on_random)
+    by_key = {r["key"]: r for r in seen}
+    assert by_key["paper-2v"]["outcome"] == "completed"
+    assert by_key["random-2v-seed20000000"]["outcome"] == "crashed"
+    assert "exit code 7" in by_key["random-2v-seed20000000"]["error"]
+    # both are on disk; a rerun retries the crash only
+    assert load_result(tmp_path, suite.jobs[1])["outcome"] == "crashed"
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    suite = short_suite("\n[faults]\ndrop_probability = 0.3\nseed = 4\n")
+    results = run_suite(suite, out, workers=2, progress=False)
+    return suite, out, results
+
+
+def test_suite_run_writes_results_and_report(local_run):
+    suite, out, results = local_run
+    assert [r["key"] for r in results] == ["paper-2v", "random-2v-seed20000000"]
+    assert all(r["outcome"] == "completed" for r in results)
+    summary = write_report(suite, results, out)
+    for key in ("success_rate", "collisions", "contacts", "fallbacks"):
+        assert key in summary
+    assert set(summary["solve_time_s"]) >= {"median", "p95", "p99", "max", "count"}
+    assert summary["solve_time_s"]["count"] == sum(len(r["solve_times_s"]) for r in results) > 0
+    assert summary["messages"]["dropped"] > 0  # the suite's fault reached the runs
+    assert json.loads((out / "summary.json").read_text()) == summary
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [r["key"] for r in rows] == ["paper-2v", "random-2v-seed20000000"]
+    text = (out / "summary.md").read_text()
+    assert "success rate" in text and "collisions" in text and "solve time" in text
+    for name in ("margins", "time_to_goal", "solve_times"):
+        assert (out / "plots" / f"{name}.png").stat().st_size > 1000
+
+
+def test_rerun_skips_finished_scenarios_and_redoes_broken_or_outdated_results(local_run, tmp_path):
+    suite, out, results = local_run
+    for r in results:
+        store_result(tmp_path, r)
+    stamps = {j.key: result_path(tmp_path, j.key).stat().st_mtime_ns for j in suite.jobs}
+    again = run_suite(suite, tmp_path, workers=2, progress=False)
+    assert [r["wall_s"] for r in again] == [r["wall_s"] for r in results]  # read back, not rerun
+    assert {j.key: result_path(tmp_path, j.key).stat().st_mtime_ns for j in suite.jobs} == stamps
+    # a truncated result file and a result of other settings are run again
+    result_path(tmp_path, "paper-2v").write_text('{"key": "paper-2v", "outco')
+    changed = short_suite("\n[faults]\ndrop_probability = 0.3\nseed = 5\n")
+    assert load_result(tmp_path, changed.jobs[1]) is None
+
+
+def test_same_suite_same_metrics_and_ray_agrees_with_local(local_run, tmp_path):
+    """The CI check: the suite on a local Ray instance gives the local backend's metrics (wall times aside)."""
+    pytest.importorskip("ray", reason="ray is not installed (pip install 'rlcr[ray]')")
+    suite, _, results = local_run
+    on_ray = run_suite(suite, tmp_path, workers=2, backend="ray", progress=False)
+    assert [comparable(r) for r in on_ray] == [comparable(r) for r in results]
+
+
+def test_rlcr_eval_command_runs_a_suite_file_and_rejects_bad_ones(tmp_path, capsys):
+    suite_file = tmp_path / "one.toml"
+    suite_file.write_text(SHORT.replace("random_count = 1", "random_count = 0"))
+    assert main(["eval", str(suite_file), "--out", str(tmp_path / "report"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "suite short: 1 scenarios" in out and (tmp_path / "report" / "summary.md").exists()
+    assert main(["eval", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rlcr: error: no built-in suite") and "Traceback" not in err
+    assert main(["eval", str(suite_file), "--out", str(tmp_path / "r3"), "--workers", "0"]) == 2
+    assert "workers must be" in capsys.readouterr().err
