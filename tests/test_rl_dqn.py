@@ -168,3 +168,17 @@ def test_same_seed_gives_the_same_weights():
         assert torch.equal(wa, wb), name
     c = train(DQNConfig(**{**config.to_dict(), "seed": 4}), progress_bar=False, log=lambda m: None)
     assert not all(torch.equal(x, y) for x, y in zip(a.net.state_dict().values(), c.net.state_dict().values()))
+
+
+def test_rgb_observations_train_the_nature_cnn():
+    config = DQNConfig(obs_mode="rgb", network="nature-cnn", potential_shaping=0.0, total_steps=60, n_worlds=1,
+                       buffer_size=200, batch_size=8, learning_starts=40, eval_period=0, eval_max_steps=3,
+                       scenarios="paper-4v")
+    result = train(config, progress_bar=False, log=lambda m: None)
+    assert result.gradient_steps > 0
+    assert next(result.net.parameters()).shape[1] == 3  # the first convolution reads the 3 colour channels
+
+
+def test_shaping_needs_the_grid_observation():
+    with pytest.raises(ConfigError, match="potential_shaping"):
+        DQNConfig(obs_mode="rgb", network="nature-cnn")
