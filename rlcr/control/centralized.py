@@ -62,21 +62,22 @@ class CentralizedController:
         prog = NodeProgram(N)
         fence = scenario.lot.geofence if cfg.geofence else None
         cars = [add_vehicle(prog, spec, cfg, z0[i], z_ref[i], f"car{i}", fence) for i in range(V)]
-        d_obs = scenario.safety_distance + cfg.obstacle_margin(spec)
-        d_veh = scenario.safety_distance + cfg.vehicle_margin(spec)
+        d_min, rho = scenario.safety_distance, cfg.margin_penalty
+        m_obs, m_veh = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec)
         for k in range(1, N + 1):
             for i, car in enumerate(cars):
                 G, g = car.body[k]
                 for s in range(n_slots):
-                    add_obca(prog, k - 1, f"o{i}_{s}", G, g, slots[i][0][s], slots[i][1][s], d_obs)
+                    add_obca(prog, k - 1, f"o{i}_{s}", G, g, slots[i][0][s], slots[i][1][s], d_min, m_obs, rho)
             for i, j in self.pairs:
                 (G, g), (A, b) = cars[i].body[k], cars[j].body[k]
-                add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_veh)
+                add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_min, m_veh, rho)
         nlp, self._layout = prog.assemble()
         nlp["p"] = ca.vertcat(*z0, *[ca.vec(r.T) for r in z_ref], *[slot_param_vector(*s) for s in slots])
         self._solver = build_solver("central", nlp, cfg, warm=True)
         self._car_width = NU + NX
-        self._slot_width = BODY_ROWS + rows
+        self._slot_width = BODY_ROWS + rows + 1  # lam, mu, sigma
+        self._pair_width = 2 * BODY_ROWS + 1
         self._obstacle_offset = V * self._car_width
         self._pair_offset = self._obstacle_offset + V * n_slots * self._slot_width
         self._guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -93,7 +94,7 @@ class CentralizedController:
             x[:, off:off + NU] = ref.sample_inputs(times - self.config.tau)
             x[:, off + NU:off + NU + NX] = ref.sample(times)
         for p, (i, j) in enumerate(self.pairs):
-            off = self._pair_offset + p * 2 * BODY_ROWS
+            off = self._pair_offset + p * self._pair_width
             x[:, off:off + 2 * BODY_ROWS] = dual_guesses(self._car(x, i)[1], self.spec, self._car(x, j)[1])
         return x
 
@@ -112,7 +113,7 @@ class CentralizedController:
             slots.assign(np.vstack([states[i], path]))
             for s in (range(slots.n_slots) if self._guess is None else slots.fresh):
                 off = self._obstacle_offset + (i * slots.n_slots + s) * self._slot_width
-                x[:, off:off + self._slot_width] = dual_guesses(path, self.spec, slots.polytope(s))
+                x[:, off:off + self._slot_width - 1] = dual_guesses(path, self.spec, slots.polytope(s))
                 lam_x[:, off:off + self._slot_width] = 0.0
         params = np.concatenate([*states, *[r.sample(times).ravel() for r in self.references],
                                  *[np.concatenate(s.params()) for s in self._obstacles]])

@@ -77,6 +77,8 @@ class VehicleController:
         self._obstacles = ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec)
         self._build(scenario)
         self._guess: _Solution | None = None
+        self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
+        self._clock: tuple[int, float] | None = None  # (period, reference time) of the last step
 
     # ------------------------------------------------------------ problem
 
@@ -90,22 +92,25 @@ class VehicleController:
         prog = NodeProgram(N)
         fence = scenario.lot.geofence if cfg.geofence else None
         me = add_vehicle(prog, spec, cfg, z0, z_ref, "ego", fence)
-        d_obs = self.d_min + cfg.obstacle_margin(spec)
-        d_veh = self.d_min + cfg.vehicle_margin(spec)
+        m_obs, m_veh, rho = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec), cfg.margin_penalty
         for k in range(1, N + 1):
             G, g = me.body[k]
             for s in range(n_slots):
-                add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], d_obs)
+                add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
-                add_obca(prog, k - 1, f"v{j}", G, g, A, b, d_veh)
+                add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min, m_veh, rho)
         nlp, self._layout = prog.assemble()
         p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses])
         nlp["p"] = p
+        # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
+        # guesses without multipliers: the first period and the period after a braking plan
         self._solver = build_solver("dmpc", nlp, cfg, warm=True)
-        # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu) per slot
+        self._cold_solver = build_solver("dmpc_cold", nlp, cfg, warm=False)
+        # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu, sigma) per slot
         self._dual_offset = NU + NX
-        self._slot_width = BODY_ROWS + rows
+        self._slot_width = BODY_ROWS + rows + 1
+        self._vehicle_width = 2 * BODY_ROWS + 1
         self._vehicle_offset = self._dual_offset + n_slots * self._slot_width
         # constraint rows of a node block: dynamics, geofence, then OBCA_ROWS per slot
         self._obca_rows = self._layout.g_block - (n_slots + len(self.others)) * OBCA_ROWS
@@ -129,34 +134,60 @@ class VehicleController:
         if missing:
             raise ValueError(f"vehicle {self.vehicle_id!r} at period {step} has no prediction from {missing}")
         others = [inbox[j].shifted(step) for j in self.others]  # (N + 1, 5) each, entry k for period step + k
-        times = (step + np.arange(1, N + 1)) * cfg.tau
+        times = self._reference_time(state, step) + np.arange(1, N + 1) * cfg.tau
         z_ref = self.reference.sample(times)
+        warm = self._guess is not None and self._guess_is_solution
         guess = self._guess or self._reference_guess(times)
         path = guess.x[:, NU:NU + NX]
         overflow = self._obstacles.assign(np.vstack([state, path]))
         guess = self._fill_slot_duals(guess, path, others)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others]])
         lay = self._layout
-        sol = self._solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
-                           lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
-        stats = self._solver.stats()
-        status = str(stats["return_status"])
-        success = bool(stats["success"]) and status in SUCCESS_STATUSES
-        iterations = int(stats["iter_count"])
+        solver = self._solver if warm else self._cold_solver
+        sol, status, success, iterations = self._solve(solver, guess, params)
+        if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
+            cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
+            sol, status, success, more = self._solve(self._cold_solver, cold, params)
+            iterations += more
         if success:
             x = lay.blocks(sol["x"].full().ravel(), "x")
             plan_states = np.vstack([state, x[:, NU:NU + NX]])
             plan_inputs = x[:, :NU].copy()
             solution = _Solution(x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
             self._guess = self._shifted(solution)
+            self._guess_is_solution = True
         else:
             plan = braking_plan(state, self.spec, cfg.tau, N, self._obstacles.active_vertices(), others)
             plan_states, plan_inputs = plan.states, plan.inputs
             self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
+            self._guess_is_solution = False
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
         record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start, iterations, status, success,
                              not success, overflow)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
+
+    def _reference_time(self, state: np.ndarray, step: int) -> float:
+        """The reference time of period `step`: step * tau (paper), except that with `reference_hold` the
+        clock stops while the vehicle is farther than that from where the reference was last period."""
+        tau, hold = self.config.tau, self.config.reference_hold
+        if hold is None:
+            return step * tau
+        if self._clock is None:
+            now = step * tau
+        else:
+            last_step, last = self._clock
+            lag = float(np.hypot(*(state[:2] - self.reference.sample([last])[0, :2])))
+            now = last if lag > hold else last + (step - last_step) * tau
+        self._clock = (step, now)
+        return now
+
+    def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray) -> tuple[dict, str, bool, int]:
+        lay = self._layout
+        sol = solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
+                     lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
+        stats = solver.stats()
+        status = str(stats["return_status"])
+        return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
     # ------------------------------------------------------------ warm start
 
@@ -190,12 +221,12 @@ class VehicleController:
         x, lam_x, lam_g = guess.x.copy(), guess.lam_x.copy(), guess.lam_g.copy()
         for s in (range(self._obstacles.n_slots) if cold else self._obstacles.fresh):
             off = self._dual_offset + s * self._slot_width
-            x[:, off:off + self._slot_width] = dual_guesses(path, self.spec, self._obstacles.polytope(s))
+            x[:, off:off + self._slot_width - 1] = dual_guesses(path, self.spec, self._obstacles.polytope(s))
             lam_x[:, off:off + self._slot_width] = 0.0  # multipliers of the previous obstacle mean nothing here
             rows = self._obca_rows + s * OBCA_ROWS
             lam_g[:, rows:rows + OBCA_ROWS] = 0.0
         if cold:
             for j, other in enumerate(others):
-                off = self._vehicle_offset + j * 2 * BODY_ROWS
+                off = self._vehicle_offset + j * self._vehicle_width
                 x[:, off:off + 2 * BODY_ROWS] = dual_guesses(path, self.spec, other[1:])
         return _Solution(x, lam_x, lam_g)

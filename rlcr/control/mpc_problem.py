@@ -43,6 +43,10 @@ class MpcConfig:
     accel_weight: float = 1.0  # on a^2
     obstacle_slots: int = 3  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed)
     vehicle_allowance: float = 0.02  # extra node margin (m) for another vehicle straying from its broadcast
+    margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
+    reference_hold: float | None = None  # m: if set, the reference clock waits while the vehicle lags this far
+    # behind (None: the paper's clock, z_ref sampled at t + k tau). Tried at 0.5 m on paper-4v: every delayed
+    # vehicle kept claiming the same region and the run jammed, so it is off by default.
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
@@ -181,12 +185,21 @@ def _body_corners_sym(z: ca.SX, spec: VehicleSpec) -> list:
     return [ca.vertcat(z[0] + c * lx - s * ly, z[1] + s * lx + c * ly) for lx, ly in local]
 
 
-def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.SX, b: ca.SX, d: float) -> None:
-    """OBCA between a body (G, g) and a polytope (A, b) at one node; duals become variables of that node."""
+def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.SX, b: ca.SX, d_min: float,
+             margin: float, penalty: float) -> None:
+    """OBCA dist >= d_min + margin between a body (G, g) and a polytope (A, b) at one node.
+
+    d_min is hard; the margin is soft (slack sigma in [0, margin], cost penalty * sigma): a state already
+    inside the margin (after a braking plan, or a plant that strays) leaves the problem feasible instead of
+    trapping the vehicle in failures. (Softening d_min too at the later nodes was tried: two vehicles then
+    planned through each other, each trusting the other to give way, and collided.) Variables: lam, mu, sigma.
+    """
     lam = prog.var(node, f"{name}_lam", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
     mu = prog.var(node, f"{name}_mu", np.zeros(A.shape[0]), np.full(A.shape[0], np.inf))
-    pair = obca_pair(G, g, A, b, lam, mu, d)
+    sigma = prog.var(node, f"{name}_sigma", np.zeros(1), np.full(1, margin))
+    pair = obca_pair(G, g, A, b, lam, mu, d_min + margin - sigma)
     prog.con(node, pair.expr, pair.lb, pair.ub)
+    prog.cost += penalty * sigma
 
 
 def pose_polytope_sym(pose: ca.SX, spec: VehicleSpec) -> tuple[ca.SX, ca.SX]:

@@ -1,0 +1,107 @@
+"""Benchmark: the distributed MPC on paper-4v, closed loop on the kinematic plant, beside the centralized MPC.
+
+Strategy from the exact grid search, references from problem (9), then Algorithm 1's loop until every
+vehicle rests in its target set (or deadlock / timeout). Prints per vehicle and overall the solve times as the
+control loop sees them (median, p95, p99, max), IPOPT iterations and failures, the sampled clearances, and the
+centralized baseline's solve times over its first periods; ends with one JSON line.
+
+    .venv/bin/python eval/bench_dmpc.py [--scenario paper-4v] [--parallel] [--central-steps 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from rlcr.control.centralized import run_centralized
+from rlcr.control.clearance import sampled_clearances
+from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
+from rlcr.control.mpc_problem import MpcConfig
+from rlcr.planning.reference import solve_references
+from rlcr.scenario import load_scenario
+from rlcr.strategy.search import search_strategy
+
+
+def _stats(ms: np.ndarray) -> dict[str, float]:
+    if len(ms) == 0:
+        return {"median_ms": float("nan"), "p95_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
+    p50, p95, p99, top = np.percentile(ms, [50, 95, 99, 100])
+    return {"median_ms": float(p50), "p95_ms": float(p95), "p99_ms": float(p99), "max_ms": float(top)}
+
+
+def _line(name: str, ms: np.ndarray, iters: np.ndarray, failures: int) -> str:
+    s = _stats(ms)
+    return (f"  {name:8s} solves {len(ms):4d}  median {s['median_ms']:7.1f} ms  p95 {s['p95_ms']:7.1f}  "
+            f"p99 {s['p99_ms']:7.1f}  max {s['max_ms']:7.1f}  iterations median {np.median(iters):4.0f} "
+            f"max {iters.max(initial=0):4d}  failures {failures}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="paper-4v")
+    parser.add_argument("--parallel", action="store_true", help="one process per vehicle")
+    parser.add_argument("--max-time", type=float, default=90.0, help="simulated seconds before timeout")
+    parser.add_argument("--central-steps", type=int, default=40, help="periods of the centralized baseline (0: skip)")
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+    scenario = load_scenario(args.scenario)
+    t0 = time.perf_counter()
+    strategy = search_strategy(scenario).strategy
+    solutions = solve_references(scenario, strategy)
+    references = {v: s.reference for v, s in solutions.items()}
+    print(f"{scenario.name}: strategy lengths {strategy.lengths}, references in {time.perf_counter() - t0:.1f} s")
+
+    mpc = MpcConfig()
+    t0 = time.perf_counter()
+    result = run_closed_loop(scenario, references, mpc, ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel))
+    run_s = time.perf_counter() - t0
+    clear = sampled_clearances(scenario, result.sub_states)
+    print(f"closed loop: {result.status} after {result.times[-1]:.1f} s simulated ({run_s:.0f} s wall, "
+          f"{'parallel' if args.parallel else 'sequential'}); N={mpc.horizon}, tau={mpc.tau}, "
+          f"K={mpc.obstacle_slots} obstacle slots, linear solver {mpc.linear_solver}")
+    print("distributed MPC, solve time as the loop sees it:")
+    for v in result.vehicle_ids:
+        recs = [r for r in result.records if r.vehicle_id == v]
+        ttg = result.time_to_goal[v]
+        print(_line(v, 1000 * result.solve_times(v), np.array([r.iterations for r in recs]), result.fallbacks[v])
+              + f"  reached {result.reached[v]} at {'-' if ttg is None else f'{ttg:.1f} s'}")
+    all_ms = 1000 * result.solve_times()
+    failures = sum(result.fallbacks.values())
+    print(_line("all", all_ms, np.array([r.iterations for r in result.records]), failures))
+    statuses: dict[str, int] = {}
+    for r in result.records:
+        statuses[r.status] = statuses.get(r.status, 0) + 1
+    print(f"  statuses {statuses}; periods with more obstacles in reach than slots: "
+          f"{sum(r.obstacle_overflow > 0 for r in result.records)}")
+    print(f"clearances sampled {len(result.sub_times) - 1} times ({mpc.tau / (result.sub_times[1] - result.sub_times[0]):.0f}"
+          f" per tau), exact polygon distance: vehicle-vehicle {clear.vehicle_vehicle:.4f} m at {clear.vehicle_vehicle_at}, "
+          f"vehicle-obstacle {clear.vehicle_obstacle:.4f} m at {clear.vehicle_obstacle_at}, geofence {clear.geofence:.4f} m "
+          f"(d_min {scenario.safety_distance} m)")
+
+    central = {}
+    if args.central_steps > 0:
+        t0 = time.perf_counter()
+        cres = run_centralized(scenario, references, args.central_steps, mpc)
+        cms = 1000 * cres.solve_times()
+        dist_first = 1000 * np.array([r.wall_time for r in result.records if r.step < args.central_steps])
+        print(f"centralized MPC (problem 3), first {args.central_steps} periods ({time.perf_counter() - t0:.0f} s wall):")
+        print(_line("central", cms, np.array([r.iterations for r in cres.records]), sum(not r.success for r in cres.records)))
+        print(_line("dmpc", dist_first, np.array([r.iterations for r in result.records if r.step < args.central_steps]),
+                    sum(r.fallback for r in result.records if r.step < args.central_steps))
+              + "  (same periods, per vehicle)")
+        central = {f"central_{k}": v for k, v in _stats(cms).items()}
+
+    summary = {**_stats(all_ms), "failures": failures, "success": result.success,
+               "min_distance_m": float(clear.minimum), "vehicle_vehicle_m": float(clear.vehicle_vehicle),
+               "vehicle_obstacle_m": float(clear.vehicle_obstacle), "status": result.status,
+               "sim_time_s": float(result.times[-1]), **central}
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
