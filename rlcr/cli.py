@@ -13,9 +13,10 @@ from collections.abc import Callable, Sequence
 from rlcr.scenario import ScenarioError, check_scenario_file, load_scenario, save_scenario
 from rlcr.errors import RlcrError
 
-# Errors of the operating system that mean "the user asked for something that cannot be done"; rlcr's own
-# errors derive from RlcrError. Both are reported in one line, without a traceback.
-USER_ERRORS: tuple[type[BaseException], ...] = (FileNotFoundError, PermissionError, IsADirectoryError)
+# Errors of the operating system mean "the user asked for something that cannot be done here" (a missing file,
+# a folder that cannot be written, a full disk); rlcr's own errors derive from RlcrError. Both are reported in
+# one line, without a traceback.
+USER_ERRORS: tuple[type[BaseException], ...] = (OSError,)
 
 
 class UserError(RlcrError):
@@ -185,6 +186,8 @@ def _checked_grid_args(args: argparse.Namespace) -> None:
         raise UserError(f"--pixels-per-cell must be at least 1, got {args.pixels_per_cell}")
     if getattr(args, "steps", 1) < 1:
         raise UserError(f"--steps must be at least 1, got {args.steps}")
+    if getattr(args, "strip", 1) < 1:
+        raise UserError(f"--strip must be at least 1, got {args.strip}")
 
 
 def _cmd_grid_render(args: argparse.Namespace) -> int:
@@ -475,7 +478,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rlcr: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except USER_ERRORS as exc:
-        print(f"rlcr: error: {exc}", file=sys.stderr)
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"rlcr: error: {exc.strerror or exc}{where}" if exc.strerror else f"rlcr: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rlcr: interrupted", file=sys.stderr)

@@ -441,6 +441,9 @@ class _Table:
         if not math.isfinite(value):
             self.problems.append(f"{self.where}.{key} must be finite, got {value}")
             return None
+        if abs(value) > MAX_MAGNITUDE:
+            self.problems.append(f"{self.where}.{key} = {value:g} is beyond any lot (|value| <= {MAX_MAGNITUDE:g})")
+            return None
         return float(value)
 
     def string(self, key: str, default: str | None = None) -> str | None:
@@ -600,6 +603,9 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
 
 
 BUILTIN_SCENARIOS = ("paper-4v", "paper-3v", "paper-2v")
+# Largest magnitude of a number in a scenario file (metres, degrees, seconds): larger ones are typing errors,
+# and their squares overflow in the geometry.
+MAX_MAGNITUDE = 1e6
 # `random-3v-seed42` loads random_scenario(3, 42) in the paper's lot, the name that scenario carries.
 RANDOM_SCENARIO_NAME = re.compile(r"random-(?P<vehicles>[1-9][0-9]?)v-seed(?P<seed>[0-9]{1,18})")
 
@@ -791,6 +797,8 @@ def random_scenario(n_vehicles: int, seed: int, lot: Lot | None = None, vehicle:
     """
     if isinstance(n_vehicles, bool) or not isinstance(n_vehicles, int) or n_vehicles < 1:
         raise ScenarioError(f"n_vehicles must be a positive integer, got {n_vehicles!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"seed must be a whole number >= 0, got {seed!r}")
     lot = lot or paper_lot()
     rng = np.random.default_rng(seed)
     candidates = drivable_placements(lot, vehicle, safety_distance)

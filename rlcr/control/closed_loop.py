@@ -19,9 +19,14 @@ from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.dmpc import ControlOutput, SolveRecord, VehicleController
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_problem import MpcConfig
+from rlcr.errors import RlcrError
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 from rlcr.sim.plant import KinematicPlant, Plant
+
+
+class ClosedLoopConfigError(ValueError, RlcrError):
+    """Closed-loop settings that cannot be used."""
 
 
 @dataclass(frozen=True)
@@ -34,8 +39,9 @@ class ClosedLoopConfig:
     parallel: bool = False  # step the vehicles in one process each
 
     def __post_init__(self) -> None:
-        if self.max_time <= 0 or self.deadlock_time <= 0:
-            raise ValueError("max_time and deadlock_time must be positive")
+        if not (0 < self.max_time < math.inf and 0 < self.deadlock_time < math.inf):
+            raise ClosedLoopConfigError(f"max_time and deadlock_time must be positive and finite, got "
+                                        f"{self.max_time} and {self.deadlock_time}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from rlcr.errors import RlcrError
 from rlcr.grid.observe import Observer
 from rlcr.grid.world import N_ACTIONS
 from rlcr.scenario import paper_lot
@@ -40,7 +41,7 @@ _REQUIRED = {"format": str, "version": int, "obs_mode": str, "obs_shape": (list,
              "network": str, "config": dict, "card": str, "state_dict": dict}
 
 
-class ModelError(ValueError):
+class ModelError(ValueError, RlcrError):
     """A model file that cannot be used; the message names the file and the problem."""
 
 
@@ -91,7 +92,8 @@ def read_model_file(path: str | Path) -> dict:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as exc:
-        raise ModelError(f"{path}: not a readable model file (corrupt or truncated: {exc})") from None
+        reason = str(exc).strip().splitlines()[0].split(". ")[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(f"{path}: not a readable model file (corrupt or truncated: {reason})") from None
     if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
         raise ModelError(f"{path}: not an rlcr DQN model file (no format {MODEL_FORMAT!r})")
     if data.get("version") != MODEL_FORMAT_VERSION:

@@ -1,0 +1,101 @@
+"""Fault sweep: a suite under each fault level (drop rates 0, 10, 30 %; delays 0, 1, 3 periods; one noise level).
+
+Each level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
+(crash-isolated, resumable: a rerun skips finished scenarios); the table of success and FCL collisions per
+level goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
+
+    .venv/bin/python eval/fault_sweep.py --suite paper --plant kinematic --workers 2 --out eval/reports/fault-sweep
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from rlcr.control.faults import FaultConfig
+from rlcr.evaluation.report import write_report
+from rlcr.evaluation.runner import run_suite
+from rlcr.evaluation.suite import Suite, load_suite
+
+# One noise level: RTK-GNSS-grade estimates and actuators a few percent off their command.
+NOISE = {"actuation_noise": (0.05, 0.02), "state_noise": (0.01, 0.01, 0.005, 0.02, 0.005)}
+LEVELS: dict[str, dict] = {
+    "none": {},
+    "drop-10": {"drop_probability": 0.1},
+    "drop-30": {"drop_probability": 0.3},
+    "delay-1": {"delay_periods": 1},
+    "delay-3": {"delay_periods": 3},
+    "noise": NOISE,
+}
+
+
+def with_faults(suite: Suite, level: str, settings: dict, seed: int) -> Suite:
+    faults = FaultConfig(seed=seed, **settings)
+    jobs = tuple(replace(j, config=replace(j.config, faults=faults)) for j in suite.jobs)
+    return replace(suite, name=f"{suite.name}-{level}", jobs=jobs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--suite", default="paper", help="built-in suite or suite file (default paper)")
+    p.add_argument("--out", default="eval/reports/fault-sweep", help="report folder")
+    p.add_argument("--plant", choices=("mujoco", "kinematic"), help="override the suite's plant")
+    p.add_argument("--strategy", choices=("policy", "search"), help="override the suite's strategy source")
+    p.add_argument("--levels", nargs="+", choices=tuple(LEVELS), default=tuple(LEVELS), help="levels to run")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0, help="seed of the fault draws")
+    args = p.parse_args(argv)
+
+    base = load_suite(args.suite)
+    overrides = {k: v for k, v in (("plant", args.plant), ("strategy", args.strategy)) if v is not None}
+    if overrides:
+        base = replace(base, jobs=tuple(replace(j, config=replace(j.config, **overrides)) for j in base.jobs))
+    out = Path(args.out)
+    rows = []
+    for level in args.levels:
+        suite = with_faults(base, level, LEVELS[level], args.seed)
+        start = time.perf_counter()
+        results = run_suite(suite, out / level, workers=args.workers)
+        s = write_report(suite, results, out / level)
+        rows.append({"level": level, "faults": LEVELS[level], "scenarios": s["scenarios"],
+                     "success_rate": s["success_rate"], "collisions": s["collisions"],
+                     "intervals_below_d_min": s["intervals_below_d_min"], "contacts": s["contacts"],
+                     "fallbacks": s["fallbacks"], "stale_solves": s["stale_solves"],
+                     "min_distance_vehicle_vehicle_m": s["min_distance_vehicle_vehicle_m"]["min"],
+                     "crashed": s["crashed"], "failed": s["failed"], "status": s["status"],
+                     "wall_s": round(time.perf_counter() - start, 1)})
+        print(f"{level:8} success {_pct(rows[-1]['success_rate'])}, collisions {s['collisions']}, "
+              f"below d_min {s['intervals_below_d_min']}, contacts {s['contacts']}, fallbacks {s['fallbacks']}",
+              file=sys.stderr)
+    table = ["| level | faults | success | FCL collisions | intervals below d_min | contacts | fallbacks | "
+             "stale solves | min veh-veh (m) | end status |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        vv = r["min_distance_vehicle_vehicle_m"]
+        table.append(f"| {r['level']} | {_settings(r['faults'])} | {_pct(r['success_rate'])} | {r['collisions']} | "
+                     f"{r['intervals_below_d_min']} | {r['contacts']} | {r['fallbacks']} | {r['stale_solves']} | "
+                     f"{'-' if vv is None else f'{vv:.3f}'} | "
+                     f"{', '.join(f'{k} {v}' for k, v in sorted(r['status'].items()))} |")
+    plant = base.jobs[0].config.plant
+    text = (f"# Fault sweep: suite `{base.name}`, plant `{plant}`, strategy `{base.jobs[0].config.strategy}`, "
+            f"fault seed {args.seed}\n\n" + "\n".join(table) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fault_sweep.md").write_text(text, encoding="utf-8")
+    print(text)
+    print(json.dumps({"bench": "fault_sweep", "suite": base.name, "plant": plant, "levels": rows}))
+    return 0
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
+def _settings(faults: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in faults.items()) or "none"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
