@@ -22,10 +22,12 @@ from rlcr.control.mpc_problem import (BODY_ROWS, OBCA_ROWS, Layout, MpcConfig, N
                                       add_vehicle, build_solver, dual_guesses, pose_polytope_sym,
                                       slot_param_vector, slot_symbols)
 from rlcr.dynamics import NU, NX, rk4
+from rlcr.geometry import body_corners, polygon_distance
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before the margin is relaxed
 
 
 @dataclass(frozen=True)
@@ -143,6 +145,7 @@ class VehicleController:
         guess = self._fill_slot_duals(guess, path, others)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others]])
         lay = self._layout
+        self._ubx = self._margin_slack(path, others)
         solver = self._solver if warm else self._cold_solver
         sol, status, success, iterations = self._solve(solver, guess, params)
         if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
@@ -184,10 +187,44 @@ class VehicleController:
     def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray) -> tuple[dict, str, bool, int]:
         lay = self._layout
         sol = solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
-                     lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
+                     lbx=lay.lbx, ubx=self._ubx, lbg=lay.lbg, ubg=lay.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
+
+    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
+        """Upper bounds of the variables, with each node's margin slack set from the guess.
+
+        The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
+        keeps them. Where it does not (another vehicle's new prediction came closer than the one the guess
+        was planned against, or a braking plan left the vehicle inside a margin), the margin is relaxed to
+        what the guess achieves, never below d_min: the problem stays feasible, yet the vehicle never gives
+        up margin to track its reference better.
+        """
+        ubx = self._layout.blocks(self._layout.ubx, "x").copy()
+        bodies = body_corners(path, self.spec)  # (N, 4, 2)
+        centres = bodies.mean(axis=1)
+        radius = 0.5 * np.hypot(self.spec.length, self.spec.width)
+        m_obs, m_veh = self.config.obstacle_margin(self.spec), self.config.vehicle_margin(self.spec)
+        columns: list[tuple[int, float, list[np.ndarray], float]] = []
+        for s in range(self._obstacles.n_slots):
+            i = self._obstacles.slots[s]
+            hazard = [] if i is None else [self._obstacles.vertices[i]] * len(path)
+            reach = 0.0 if i is None else float(np.linalg.norm(hazard[0] - hazard[0].mean(0), axis=1).max())
+            columns.append((self._dual_offset + (s + 1) * self._slot_width - 1, m_obs, hazard, reach))
+        for j, other in enumerate(others):
+            columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh,
+                            list(body_corners(other[1:], self.spec)), radius))
+        for column, margin, hazard, reach in columns:
+            ubx[:, column] = 0.0
+            for k, poly in enumerate(hazard):
+                if np.linalg.norm(centres[k] - poly.mean(axis=0)) - radius - reach > self.d_min + margin:
+                    continue  # too far apart to be inside the margin
+                lack = self.d_min + margin - polygon_distance(bodies[k], poly)
+                # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
+                # that much every period would let the distance creep down
+                ubx[k, column] = float(min(lack, margin)) if lack > RELAX_THRESHOLD else 0.0
+        return ubx.ravel()
 
     # ------------------------------------------------------------ warm start
 
@@ -230,3 +267,4 @@ class VehicleController:
                 off = self._vehicle_offset + j * self._vehicle_width
                 x[:, off:off + 2 * BODY_ROWS] = dual_guesses(path, self.spec, other[1:])
         return _Solution(x, lam_x, lam_g)
+

@@ -41,7 +41,8 @@ class MpcConfig:
     steer_weight: float = 1.0  # on delta^2, in place of the paper's psi^2 (see module docstring)
     steer_rate_weight: float = 1.0  # on (v omega)^2
     accel_weight: float = 1.0  # on a^2
-    obstacle_slots: int = 3  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed)
+    obstacle_slots: int = 4  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed;
+    # with 3, paper-4v had hundreds of periods with a 4th obstacle within reach)
     vehicle_allowance: float = 0.02  # extra node margin (m) for another vehicle straying from its broadcast
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
     reference_hold: float | None = None  # m: if set, the reference clock waits while the vehicle lags this far
@@ -191,7 +192,8 @@ def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.
 
     d_min is hard; the margin is soft (slack sigma in [0, margin], cost penalty * sigma): a state already
     inside the margin (after a braking plan, or a plant that strays) leaves the problem feasible instead of
-    trapping the vehicle in failures. (Softening d_min too at the later nodes was tried: two vehicles then
+    trapping the vehicle in failures. (The distributed MPC tightens the slack bounds
+    per solve from its guess: see VehicleController._margin_slack.) (Softening d_min too at the later nodes was tried: two vehicles then
     planned through each other, each trusting the other to give way, and collided.) Variables: lam, mu, sigma.
     """
     lam = prog.var(node, f"{name}_lam", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
@@ -214,6 +216,8 @@ def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
         "ipopt.linear_solver": cfg.linear_solver, "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter,
         "ipopt.max_wall_time": cfg.max_wall_time,
         "ipopt.acceptable_tol": 10 * cfg.tol, "ipopt.acceptable_iter": 5,
+        # an "acceptable" solution may still miss constraints by IPOPT's default 1 cm: not in a parking lot
+        "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4,
         "expand": True,
     }
     if warm:
