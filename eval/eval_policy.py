@@ -38,8 +38,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=200, help="number of held-out scenarios")
     parser.add_argument("--no-search", action="store_true", help="skip the optimality gap")
     args = parser.parse_args(argv)
-    assert HELD_OUT_SEED_START >= TRAIN_SEED_BOUND
+    if HELD_OUT_SEED_START < TRAIN_SEED_BOUND:
+        raise SystemExit("held-out seeds overlap the training seeds")
     policy = load_policy(args.model)
+    from rlcr.strategy.core import StrategyError
     from rlcr.strategy.search import search_strategy
 
     by_count: dict[int, list[bool]] = {2: [], 3: [], 4: []}
@@ -51,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         if result.resolved and not args.no_search:
             try:
                 optimum = search_strategy(scenario).strategy
-            except Exception as exc:  # a search that runs out of budget is counted, not fatal
+            except StrategyError as exc:  # a search that runs out of budget is counted, not fatal
                 search_failures += 1
                 print(f"  search failed on {scenario.name}: {exc}")
                 continue
