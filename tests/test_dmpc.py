@@ -174,3 +174,20 @@ def test_centralized_step_keeps_both_vehicles_apart_at_the_nodes():
 def test_straight_reference_fixture_ends_at_rest_on_its_target():
     ref = straight_reference("a", (6.0, 16.0), (12.0, 16.0), 0.0)
     np.testing.assert_allclose(ref.sample([0.0, ref.duration])[:, [0, 3]], [[6.0, 0.0], [12.0, 0.0]], atol=1e-9)
+
+
+def test_a_neighbour_already_inside_the_margin_relaxes_it_only_to_the_current_gap():
+    scenario, refs = swap_scenario(lane_gap=1.87)  # lanes 0.07 m apart: inside the vehicle margin, above d_min
+    spec, d_min = scenario.vehicle, scenario.safety_distance
+    assert d_min < 0.07 < d_min + SHORT.vehicle_margin(spec)
+    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    step = 60
+    state = refs["a"].sample([step * 0.1])[0]
+    alongside = refs["a"].sample((step - 1 + np.arange(SHORT.horizon + 1)) * 0.1)
+    alongside[:, 1] += 1.87  # b drives beside a, in the same direction, 0.07 m away
+    out = controller.step(state, {"b": _message("b", step - 1, alongside)}, step)
+    assert out.record.success
+    corners = body_corners(out.message.states[1:], spec)
+    others = body_corners(_message("b", step - 1, alongside).shifted(step)[1:], spec)
+    gaps = np.array([polygon_distance(c, o) for c, o in zip(corners, others)])
+    assert gaps.min() >= 0.07 - 2 * TOL  # it may not trade the gap it has for better tracking
