@@ -3,9 +3,14 @@ reference, its solver and warm start, and the messages it received.
 
 The NLP is built once (one `nlpsol` with a parameter vector). Its structure is fixed: K obstacle slots, filled
 each period with the obstacles nearest to the predicted path (unused slots parked far away), and one slot per
-other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period. Every
-solve is timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking
-plan (rlcr.control.fallback), counted in the record.
+other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period. A warm
+solver starts from the shifted solution, duals included; a cold one (IPOPT's own barrier start) serves the
+first period, the period after a braking plan, and as one retry when the warm solve fails. Every solve is
+timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking plan
+(rlcr.control.fallback), counted in the record.
+
+Safety between samples: OBCA requires d_min plus a margin at every node (rlcr.control.clearance); the margin
+is hard wherever the guess keeps it and relaxed, per node and solve, only by what the guess lacks.
 """
 
 from __future__ import annotations
@@ -145,12 +150,12 @@ class VehicleController:
         guess = self._fill_slot_duals(guess, path, others)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others]])
         lay = self._layout
-        self._ubx = self._margin_slack(path, others)
+        ubx = self._margin_slack(path, others)
         solver = self._solver if warm else self._cold_solver
-        sol, status, success, iterations = self._solve(solver, guess, params)
+        sol, status, success, iterations = self._solve(solver, guess, params, ubx)
         if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
             cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
-            sol, status, success, more = self._solve(self._cold_solver, cold, params)
+            sol, status, success, more = self._solve(self._cold_solver, cold, params, ubx)
             iterations += more
         if success:
             x = lay.blocks(sol["x"].full().ravel(), "x")
@@ -184,10 +189,11 @@ class VehicleController:
         self._clock = (step, now)
         return now
 
-    def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray) -> tuple[dict, str, bool, int]:
+    def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray,
+               ubx: np.ndarray) -> tuple[dict, str, bool, int]:
         lay = self._layout
         sol = solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
-                     lbx=lay.lbx, ubx=self._ubx, lbg=lay.lbg, ubg=lay.ubg)
+                     lbx=lay.lbx, ubx=ubx, lbg=lay.lbg, ubg=lay.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
