@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
+from rlcr.control.faults import stale_inflation
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_problem import (BODY_ROWS, OBCA_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
                                       add_vehicle, build_solver, dual_guesses, pose_polytope_sym,
@@ -47,6 +48,7 @@ class SolveRecord:
     success: bool
     fallback: bool  # True when the braking plan was applied instead of the MPC solution
     obstacle_overflow: int  # obstacles near the predicted path that found no slot (0 when K suffices)
+    stale: str = ""  # other vehicles whose prediction was older than one period: "b 3 periods +0.50 m, ..."
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +98,7 @@ class VehicleController:
         n_slots, rows = self._obstacles.n_slots, self._obstacles.rows
         obs_A, obs_b = slot_symbols(n_slots, rows)
         poses = [ca.SX.sym(f"pose_{j}", N, 3) for j in self.others]
+        stale = ca.SX.sym("stale", len(self.others))  # extra margin (m) against an old prediction, per vehicle
         prog = NodeProgram(N)
         fence = scenario.lot.geofence if cfg.geofence else None
         me = add_vehicle(prog, spec, cfg, z0, z_ref, "ego", fence)
@@ -106,9 +109,9 @@ class VehicleController:
                 add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
-                add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min, m_veh, rho)
+                add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + stale[j], m_veh, rho)
         nlp, self._layout = prog.assemble()
-        p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses])
+        p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses], stale)
         nlp["p"] = p
         # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
         # guesses without multipliers: the first period and the period after a braking plan
@@ -141,6 +144,9 @@ class VehicleController:
         if missing:
             raise ValueError(f"vehicle {self.vehicle_id!r} at period {step} has no prediction from {missing}")
         others = [inbox[j].shifted(step) for j in self.others]  # (N + 1, 5) each, entry k for period step + k
+        # an old prediction (lost or late messages) is held and inflated by how far the other could have gone
+        ages = [inbox[j].age(step) for j in self.others]
+        inflation = np.array([stale_inflation(a, self.spec, cfg.tau) for a in ages])
         times = self._reference_time(state, step) + np.arange(1, N + 1) * cfg.tau
         z_ref = self.reference.sample(times)
         warm = self._guess is not None and self._guess_is_solution
@@ -148,9 +154,10 @@ class VehicleController:
         path = guess.x[:, NU:NU + NX]
         overflow = self._obstacles.assign(np.vstack([state, path]))
         guess = self._fill_slot_duals(guess, path, others)
-        params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others]])
+        params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
+                                 inflation])
         lay = self._layout
-        ubx = self._margin_slack(path, others)
+        ubx = self._margin_slack(path, others, inflation)
         solver = self._solver if warm else self._cold_solver
         sol, status, success, iterations = self._solve(solver, guess, params, ubx)
         if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
@@ -170,8 +177,9 @@ class VehicleController:
             self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
             self._guess_is_solution = False
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
+        stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m" for j, a, e in zip(self.others, ages, inflation) if e > 0)
         record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start, iterations, status, success,
-                             not success, overflow)
+                             not success, overflow, stale_note)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     def _reference_time(self, state: np.ndarray, step: int) -> float:
@@ -198,8 +206,10 @@ class VehicleController:
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
-    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray]) -> np.ndarray:
+    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], inflation: np.ndarray) -> np.ndarray:
         """Upper bounds of the variables, with each node's margin slack set from the guess.
+
+        Against another vehicle the margin includes `inflation` (an old prediction's), relaxed like the rest.
 
         The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
         keeps them. Where it does not (another vehicle's new prediction came closer than the one the guess
@@ -219,7 +229,7 @@ class VehicleController:
             reach = 0.0 if i is None else float(np.linalg.norm(hazard[0] - hazard[0].mean(0), axis=1).max())
             columns.append((self._dual_offset + (s + 1) * self._slot_width - 1, m_obs, hazard, reach))
         for j, other in enumerate(others):
-            columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh,
+            columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh + inflation[j],
                             list(body_corners(other[1:], self.spec)), radius))
         for column, margin, hazard, reach in columns:
             ubx[:, column] = 0.0
