@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -86,10 +87,13 @@ def main() -> None:
     central = {}
     if args.central_steps > 0:
         t0 = time.perf_counter()
-        cres = run_centralized(scenario, references, args.central_steps, mpc)
+        # the same problem settings, but room to finish: the distributed caps would fail every central solve
+        central_mpc = replace(mpc, max_wall_time=60.0, max_iter=1000)
+        cres = run_centralized(scenario, references, args.central_steps, central_mpc)
         cms = 1000 * cres.solve_times()
         dist_first = 1000 * np.array([r.wall_time for r in result.records if r.step < args.central_steps])
-        print(f"centralized MPC (problem 3), first {args.central_steps} periods ({time.perf_counter() - t0:.0f} s wall):")
+        print(f"centralized MPC (problem 3), first {args.central_steps} periods ({time.perf_counter() - t0:.0f} s wall, "
+              f"IPOPT caps {central_mpc.max_iter} iterations / {central_mpc.max_wall_time:.0f} s):")
         print(_line("central", cms, np.array([r.iterations for r in cres.records]), sum(not r.success for r in cres.records)))
         print(_line("dmpc", dist_first, np.array([r.iterations for r in result.records if r.step < args.central_steps]),
                     sum(r.fallback for r in result.records if r.step < args.central_steps))

@@ -75,6 +75,7 @@ class CentralizedController:
         nlp, self._layout = prog.assemble()
         nlp["p"] = ca.vertcat(*z0, *[ca.vec(r.T) for r in z_ref], *[slot_param_vector(*s) for s in slots])
         self._solver = build_solver("central", nlp, cfg, warm=True)
+        self._cold_solver = build_solver("central_cold", nlp, cfg, warm=False)  # no multipliers to start from
         self._car_width = NU + NX
         self._slot_width = BODY_ROWS + rows + 1  # lam, mu, sigma
         self._pair_width = 2 * BODY_ROWS + 1
@@ -118,9 +119,10 @@ class CentralizedController:
         params = np.concatenate([*states, *[r.sample(times).ravel() for r in self.references],
                                  *[np.concatenate(s.params()) for s in self._obstacles]])
         lay = self._layout
-        sol = self._solver(x0=x.ravel(), lam_x0=lam_x.ravel(), lam_g0=lam_g.ravel(), p=params,
-                           lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
-        stats = self._solver.stats()
+        solver = self._cold_solver if self._guess is None else self._solver
+        sol = solver(x0=x.ravel(), lam_x0=lam_x.ravel(), lam_g0=lam_g.ravel(), p=params,
+                     lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
+        stats = solver.stats()
         status = str(stats["return_status"])
         success = bool(stats["success"]) and status in SUCCESS_STATUSES
         if success:
