@@ -153,7 +153,7 @@ def test_suite_run_writes_results_and_report(local_run):
         assert key in summary
     assert set(summary["solve_time_s"]) >= {"median", "p95", "p99", "max", "count"}
     assert summary["solve_time_s"]["count"] == sum(len(r["solve_times_s"]) for r in results) > 0
-    assert summary["messages"]["dropped"] > 0  # the suite's fault reached the runs
+    assert summary["messages"]["dropped"] > 0 and summary["stale_solves"] > 0  # the suite's fault reached the runs
     assert json.loads((out / "summary.json").read_text()) == summary
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [r["key"] for r in rows] == ["paper-2v", "random-2v-seed20000000"]

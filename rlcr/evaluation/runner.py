@@ -92,7 +92,7 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool) -> dict:
         result |= {"outcome": "completed", "metrics": metrics(outcome), "d_min": outcome.scenario.safety_distance,
                    "collision_pairs": sum(p.min_distance < 0 for p in outcome.audit.pairs),
                    "solve_times_s": [round(float(t), 6) for t in outcome.closed_loop.solve_times()],
-                   "stale_solves": sum(bool(getattr(r, "stale", "")) for r in outcome.closed_loop.records)}
+                   "stale_solves": sum(bool(r.stale) for r in outcome.closed_loop.records)}
         if keep_run:
             try:
                 write_run(outcome, Path(out_dir) / RUNS_DIR / job.key)
