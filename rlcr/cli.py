@@ -338,6 +338,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                        video=not args.no_video, figures=not args.no_figures)
     if args.max_time is not None:
         config = replace(config, closed_loop=replace(config.closed_loop, max_time=args.max_time))
+    config = replace(config, faults=_faults_from_args(args))
     out = _writable_folder(args.out)
     with _StageBars(enabled=not args.no_progress) as bars:
         outcome = run(config, progress=bars)
@@ -346,6 +347,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"wrote {out}/ (config.toml, metrics.json, audit.json, trajectories.npz, references.npz, strategy.json"
           f"{', video.mp4' if config.video else ''}{', figures/' if config.figures else ''})")
     return 0 if outcome.success else 1
+
+
+def _faults_from_args(args: argparse.Namespace):
+    from rlcr.control.faults import FaultConfig
+
+    silent, silent_from = "", 0.0
+    if args.silent:
+        silent, _, when = args.silent.partition("@")
+        try:
+            silent_from = float(when) if when else 0.0
+        except ValueError:
+            raise UserError(f"--silent takes VEHICLE or VEHICLE@SECONDS, got {args.silent!r}") from None
+    return FaultConfig(drop_probability=args.drop_probability, delay_periods=args.delay_periods,
+                       silent_vehicle=silent, silent_from=silent_from,
+                       actuation_noise=tuple(args.actuation_noise), state_noise=tuple(args.state_noise),
+                       seed=args.fault_seed)
 
 
 def _writable_folder(path: str):
@@ -408,6 +425,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-video", action="store_true", help="skip video.mp4")
     p.add_argument("--no-figures", action="store_true", help="skip figures/")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    f = p.add_argument_group("faults", "injected faults (rlcr.control.faults); none by default")
+    f.add_argument("--drop-probability", type=float, default=0.0, metavar="P",
+                   help="each prediction is lost for each receiver with probability P")
+    f.add_argument("--delay-periods", type=int, default=0, metavar="K", help="predictions arrive K periods late")
+    f.add_argument("--silent", metavar="VEHICLE[@SECONDS]", help="this vehicle stops broadcasting (from SECONDS)")
+    f.add_argument("--actuation-noise", type=float, nargs=2, default=(0.0, 0.0), metavar=("ACCEL", "STEER_RATE"),
+                   help="standard deviations of the input noise (m/s^2, rad/s)")
+    f.add_argument("--state-noise", type=float, nargs=5, default=(0.0,) * 5, metavar=("X", "Y", "PSI", "V", "DELTA"),
+                   help="standard deviations of the state-estimation noise (m, m, rad, m/s, rad)")
+    f.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws (default 0)")
     p.set_defaults(func=_cmd_run)
 
 

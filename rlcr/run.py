@@ -127,6 +127,7 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     """Run Algorithm 1 on the configured scenario; raises on failures of the strategy or the references."""
     timings: dict[str, float] = {}
     scenario = load_scenario(config.scenario)
+    config.faults.check_against(scenario)  # before the strategy and references are paid for
     n = len(scenario.vehicles)
 
     t0 = time.perf_counter()

@@ -143,6 +143,22 @@ def test_the_closed_loop_runs_under_each_fault_reproducibly(faults, swap):
         assert faulty.bus_counts == {}
 
 
+def test_rlcr_run_takes_faults_and_records_them(tmp_path, capsys):
+    import json
+    import tomllib
+
+    from rlcr.cli import main
+
+    code = main(["run", "paper-2v", "--out", str(tmp_path), "--plant", "kinematic", "--strategy", "search",
+                 "--max-time", "1", "--no-video", "--no-figures", "--no-progress", "--drop-probability", "0.5",
+                 "--silent", "v2@0.5", "--actuation-noise", "0.05", "0.02", "--fault-seed", "3"])
+    assert code in (0, 1) and "Traceback" not in capsys.readouterr().err
+    faults = tomllib.loads((tmp_path / "config.toml").read_text())["faults"]
+    assert faults["drop_probability"] == 0.5 and faults["silent_vehicle"] == "v2" and faults["seed"] == 3
+    messages = json.loads((tmp_path / "metrics.json").read_text())["messages"]
+    assert messages["dropped"] > 0 and messages["silenced"] > 0
+
+
 def test_a_silent_vehicle_unknown_to_the_scenario_is_refused(swap):
     scenario, refs, _ = swap
     with pytest.raises(FaultError, match="silent_vehicle 'z'"):
