@@ -136,6 +136,31 @@ def test_a_worker_process_that_dies_is_recorded_as_crashed_and_the_suite_goes_on
     assert load_result(tmp_path, suite.jobs[1])["outcome"] == "crashed"
 
 
+def finish_paper_hang_on_random(job, out_dir, keep_run):
+    """A quick worker: a `failed` result for paper-2v at once; the random scenario never finishes."""
+    if job.key.startswith("random"):
+        import time
+
+        time.sleep(600)
+    store_result(out_dir, {**runner.crashed_result(job, "StrategyError: made up"), "outcome": "failed"})
+
+
+def test_an_interrupted_suite_keeps_the_results_written_so_far_and_stops_its_workers(tmp_path):
+    suite = short_suite()
+
+    def interrupt(result):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_local(list(suite.jobs), tmp_path, workers=2, keep_runs=False, done=interrupt,
+                  worker=finish_paper_hang_on_random)
+    assert load_result(tmp_path, suite.jobs[0])["outcome"] == "failed"
+    assert load_result(tmp_path, suite.jobs[1]) is None
+    import multiprocessing
+
+    assert not [p for p in multiprocessing.active_children() if p.name.startswith("rlcr-eval-")]
+
+
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("local")
@@ -187,10 +212,13 @@ def test_same_suite_same_metrics_and_ray_agrees_with_local(local_run, tmp_path):
 
 def test_rlcr_eval_command_runs_a_suite_file_and_rejects_bad_ones(tmp_path, capsys):
     suite_file = tmp_path / "one.toml"
-    suite_file.write_text(SHORT.replace("random_count = 1", "random_count = 0"))
+    suite_file.write_text("keep_runs = true\n" + SHORT.replace("random_count = 1", "random_count = 0"))
     assert main(["eval", str(suite_file), "--out", str(tmp_path / "report"), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "suite short: 1 scenarios" in out and (tmp_path / "report" / "summary.md").exists()
+    kept = tmp_path / "report" / "runs" / "paper-2v"
+    assert (kept / "metrics.json").exists() and (kept / "trajectories.npz").exists()
+    assert not (kept / "video.mp4").exists()  # videos are off in suites
     assert main(["eval", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "r2")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("rlcr: error: no built-in suite") and "Traceback" not in err

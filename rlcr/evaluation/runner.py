@@ -216,10 +216,13 @@ def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str 
         counts[r["outcome"]] += 1
     bar = None
     if progress:
+        import sys
+
         from tqdm import tqdm
 
+        # off a terminal (CI logs, pipes) a line every half minute is enough
         bar = tqdm(total=len(suite.jobs), initial=len(finished), desc=f"suite {suite.name}", unit="scenario",
-                   dynamic_ncols=True)
+                   dynamic_ncols=True, mininterval=0.1 if sys.stderr.isatty() else 30)
         bar.set_postfix(counts)
 
     def done(result: dict) -> None:
