@@ -18,6 +18,7 @@ import os
 import subprocess
 import sys
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -92,6 +93,7 @@ class RenderConfig:
     multisamples: int = 0  # anti-aliasing samples; 4 costs about 2x
     time_label: bool = True  # "t = 12.3 s" in the corner
     line_width: float = 0.06  # m, width of reference lines
+    path_spacing: float = 0.3  # m, reference lines are drawn as straight pieces about this long
     prediction_dot: float = 0.09  # m, radius of prediction dots
     max_overlay_geoms: int = 20000  # scene capacity beyond the model's geoms
 
@@ -104,6 +106,18 @@ class Overlays:
     references: tuple[np.ndarray, ...] = ()
     prediction_times: np.ndarray | None = None
     predictions: np.ndarray | None = None
+
+
+def _thinned(path: np.ndarray, spacing: float) -> np.ndarray:
+    """The points of a path at least `spacing` apart along it, keeping both ends."""
+    keep, last = [0], path[0]
+    for k in range(1, len(path)):
+        if np.hypot(*(path[k] - last)) >= spacing:
+            keep.append(k)
+            last = path[k]
+    if keep[-1] != len(path) - 1 and np.hypot(*(path[-1] - path[keep[-1]])) > 1e-9:
+        keep.append(len(path) - 1)
+    return path[keep]
 
 
 class OffscreenRenderer:
@@ -179,21 +193,24 @@ class OffscreenRenderer:
         return geom
 
     def _add_path(self, path: np.ndarray, color: tuple, z: float) -> None:
-        rgba = np.array([*color[:3], 0.9], dtype=np.float32)
-        for a, b in zip(path[:-1], path[1:]):
-            if np.allclose(a, b):
-                continue
+        # Opaque flat boxes on a path thinned to `path_spacing`: transparent capsules per sample cost ~30x the
+        # whole frame on a software rasteriser.
+        rgba = np.array([*color[:3], 1.0], dtype=np.float32)
+        for a, b in pairwise(_thinned(path, self.config.path_spacing)):
+            (dx, dy), (mx, my) = b - a, (a + b) / 2
+            length = float(np.hypot(dx, dy))
+            c, s = dx / length, dy / length
+            rotation = np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0])
+            size = np.array([length / 2 + self.config.line_width / 4, self.config.line_width / 2, 0.005])
             geom = self._new_geom()
-            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba)
-            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, self.config.line_width / 2,
-                                 np.array([a[0], a[1], z]), np.array([b[0], b[1], z]))
+            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, size, np.array([mx, my, z]), rotation, rgba)
             geom.category = mujoco.mjtCatBit.mjCAT_DECOR
 
     def _add_sphere(self, point: np.ndarray, color: tuple, z: float) -> None:
         rgba = np.array([*color[:3], 1.0], dtype=np.float32)
         r = self.config.prediction_dot
-        geom = self._new_geom()
-        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([r, r, r]), np.array([point[0], point[1], z]),
+        geom = self._new_geom()  # a flat square: seen from above like a dot, at a fraction of a sphere's cost
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, np.array([r, r, 0.005]), np.array([point[0], point[1], z]),
                             np.eye(3).ravel(), rgba)
         geom.category = mujoco.mjtCatBit.mjCAT_DECOR
 
