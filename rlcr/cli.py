@@ -10,7 +10,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
-from rlcr.scenario import ScenarioError, check_scenario_file, load_scenario, save_scenario
+from rlcr.scenario import check_scenario_file, load_scenario, save_scenario
 from rlcr.errors import RlcrError
 
 # Errors of the operating system mean "the user asked for something that cannot be done here" (a missing file,
