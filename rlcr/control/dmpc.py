@@ -27,7 +27,7 @@ from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_problem import (BODY_ROWS, OBCA_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
                                       add_vehicle, build_solver, dual_guesses, pose_polytope_sym,
                                       slot_param_vector, slot_symbols)
-from rlcr.dynamics import NU, NX, rk4
+from rlcr.dynamics import NU, NX
 from rlcr.geometry import body_corners, polygon_distance
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
@@ -245,11 +245,14 @@ class VehicleController:
     # ------------------------------------------------------------ warm start
 
     def _shifted(self, sol: _Solution) -> _Solution:
-        """Algorithm 1, line 16: the solution one period ahead; the new last node coasts with zero input."""
+        """Algorithm 1, line 16: the solution one period ahead; the new last node repeats the old last pose
+        (like the shifted predictions of the others) with zero input.
+
+        Letting it coast on instead was tried: the coasted node could lie inside an obstacle's margin, the
+        margin was relaxed there, and period by period the relaxation crept forward to the first node.
+        """
         last = sol.x[-1].copy()
-        z_last = last[NU:NU + NX]
         last[:NU] = 0.0
-        last[NU:NU + NX] = rk4(z_last, np.zeros(NU), self.config.tau, self.spec.wheelbase)
         return _Solution(Layout.shift(sol.x, last), Layout.shift(sol.lam_x), Layout.shift(sol.lam_g))
 
     def _plan_guess(self, states: np.ndarray, inputs: np.ndarray, shift: bool) -> _Solution:

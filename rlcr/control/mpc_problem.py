@@ -43,7 +43,8 @@ class MpcConfig:
     accel_weight: float = 1.0  # on a^2
     obstacle_slots: int = 4  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed;
     # with 3, paper-4v had hundreds of periods with a 4th obstacle within reach)
-    vehicle_allowance: float = 0.02  # extra node margin (m) for another vehicle straying from its broadcast
+    vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
+    # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
     reference_hold: float | None = None  # m: if set, the reference clock waits while the vehicle lags this far
     # behind (None: the paper's clock, z_ref sampled at t + k tau). Tried at 0.5 m on paper-4v: every delayed
