@@ -94,6 +94,11 @@ def test_suite_file_errors_name_the_problem(tmp_path):
         load_suite(tmp_path / "missing.toml")
     with pytest.raises(SuiteError, match="no built-in scenario or file named 'paper-9v'"):
         suite_from_toml('[scenarios]\nnames = ["paper-9v"]\n', "s.toml", base=None)
+    broken = tmp_path / "broken.toml"
+    broken.write_text("name = 'b'\nlot = 'paper'\n[[vehicles]]\nid = 3\n")
+    with pytest.raises(SuiteError, match=r"names\[0\]: .*broken.toml"):
+        load_suite(_suite_file(tmp_path, '[scenarios]\nnames = ["broken.toml"]\n'))
+    assert load_suite(_suite_file(tmp_path, '[scenarios]\nnames = ["../good.toml"]\n', "sub", good=True)).jobs
     with pytest.raises(SuiteError, match="listed twice"):
         suite_from_toml('[scenarios]\nnames = ["paper-2v", "paper-2v"]\n', "s.toml", base=None)
     with pytest.raises(SuiteError, match="no scenarios"):
@@ -102,6 +107,16 @@ def test_suite_file_errors_name_the_problem(tmp_path):
         suite_from_toml('[scenarios]\nrandom_count = 2\nrandom_vehicles = [9]\n', "s.toml", base=None)
     with pytest.raises(SuiteError, match="unknown plant"):
         suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nplant = "lego"\n', "s.toml", base=None)
+
+
+def _suite_file(folder: Path, text: str, sub: str = "", good: bool = False) -> Path:
+    """A suite file in folder/sub; scenario files are found relative to it."""
+    if good:
+        (folder / "good.toml").write_text((Path(__file__).parents[1] / "rlcr/scenarios/paper-2v.toml").read_text())
+    (folder / sub).mkdir(exist_ok=True)
+    path = folder / sub / "suite.toml"
+    path.write_text(text)
+    return path
 
 
 def test_a_crash_is_recorded_with_its_traceback_and_the_others_go_on(monkeypatch, tmp_path):
@@ -200,6 +215,12 @@ def test_rerun_skips_finished_scenarios_and_redoes_broken_or_outdated_results(lo
     result_path(tmp_path, "paper-2v").write_text('{"key": "paper-2v", "outco')
     changed = short_suite("\n[faults]\ndrop_probability = 0.3\nseed = 5\n")
     assert load_result(tmp_path, changed.jobs[1]) is None
+
+
+def test_same_job_same_metrics_in_this_process_as_in_a_fresh_worker(local_run, tmp_path):
+    suite, _, results = local_run
+    again = execute_job(suite.jobs[0], str(tmp_path), keep_run=False)
+    assert comparable(again) == comparable(results[0])
 
 
 def test_same_suite_same_metrics_and_ray_agrees_with_local(local_run, tmp_path):

@@ -40,7 +40,7 @@ from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
 from rlcr.planning.reference import ReferenceConfig
 from rlcr.run import RunConfig
-from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME
+from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME, ScenarioError, load_scenario
 from rlcr.strategy.search import SearchConfig
 
 BUILTIN_SUITES = ("paper", "random-100")
@@ -148,6 +148,10 @@ def _scenarios(table: dict, source: str, base: Path | None) -> list[tuple[str, s
         if not path.is_file():
             raise SuiteError(f"{source}: [scenarios] names[{k}]: no built-in scenario or file named {name!r} "
                              f"(built-ins: {', '.join(BUILTIN_SCENARIOS)}, random-Nv-seedS)")
+        try:  # a broken file is reported now, not after the suite has run
+            load_scenario(path)
+        except ScenarioError as exc:
+            raise SuiteError(f"{source}: [scenarios] names[{k}]: {exc}") from None
         out.append((path.stem, str(path)))
     count = _typed(table.get("random_count", 0), int, f"{source}: [scenarios] random_count")
     first = _typed(table.get("random_first_seed", 0), int, f"{source}: [scenarios] random_first_seed")
