@@ -24,7 +24,10 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterable, Mapping
+import zipfile
+import zlib
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -111,6 +114,19 @@ def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
     return path
 
 
+@contextmanager
+def _npz(path: Path) -> Iterator:
+    """np.load of a run's .npz; a truncated or foreign file is a RunFileError, whenever it shows."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            yield data
+    except RunFileError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        reason = str(exc).strip().split(". ")[0] or type(exc).__name__
+        raise RunFileError(f"{path}: not a readable .npz file (corrupt or truncated: {reason})") from None
+
+
 def load_trajectories(path: str | Path) -> Trajectories:
     """Read `trajectories.npz` (from `path` or from the folder `path`)."""
     path = Path(path)
@@ -119,7 +135,7 @@ def load_trajectories(path: str | Path) -> Trajectories:
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
     required = ("t", "states", "inputs", "vehicles", "control_period", "contact_pairs", "contact_counts")
-    with np.load(path, allow_pickle=False) as data:
+    with _npz(path) as data:
         missing = [k for k in required if k not in data]
         if missing:
             raise RunFileError(f"{path}: missing arrays {missing}")
@@ -192,7 +208,7 @@ def load_references(path: str | Path) -> dict[str, Reference]:
     path = _file_in(path, REFERENCES_FILE)
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
-    with np.load(path, allow_pickle=False) as data:
+    with _npz(path) as data:
         if "vehicles" not in data:
             raise RunFileError(f"{path}: missing array 'vehicles'")
         ids = tuple(str(v) for v in data["vehicles"])

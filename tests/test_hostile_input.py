@@ -172,6 +172,26 @@ def test_an_unreachable_goal_is_a_one_line_error(files, tmp_path, capsys):
         assert_one_line_error(code, err, "cannot reach their goals")
 
 
+def test_audit_of_a_run_folder_with_corrupt_files_is_a_one_line_error(tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    code, _, _ = run_cli(["run", "paper-2v", "--out", run, "--plant", "kinematic", "--strategy", "search",
+                          "--max-time", "0.3", "--no-video", "--no-figures", "--no-progress"], capsys)
+    assert code in (0, 1) and run_cli(["audit", run], capsys)[0] in (0, 1)
+    good = (run / "trajectories.npz").read_bytes()
+    for k, (name, damage, phrase) in enumerate([
+        ("trajectories.npz", good[:len(good) // 2], "not a readable .npz file"),
+        ("trajectories.npz", b"garbage", "not a readable .npz file"),
+        ("scenario.toml", b"name = ", "invalid TOML"),
+    ]):
+        broken = tmp_path / f"broken-{k}"
+        shutil.copytree(run, broken)
+        (broken / name).write_bytes(damage)
+        code, _, err = run_cli(["audit", broken], capsys)
+        assert_one_line_error(code, err, phrase)
+
+
 def mutate(text: str, data) -> str:
     kind = data.draw(st.sampled_from(["truncate", "flip", "delete_line", "swap_number", "duplicate_line"]))
     if kind == "truncate":
