@@ -108,6 +108,19 @@ class DQNConfig:
     """Stop as soon as the greedy policy resolves every evaluation scenario (the training bench uses it)."""
     eval_scenarios: tuple[str, ...] = PAPER_EVAL_SCENARIOS
     """Scenarios of the periodic greedy evaluation."""
+    demo_scenarios: int = 0
+    """Demonstrations (DQfD, Hester et al. 2018): random training scenarios (seeds below TRAIN_SEED_BOUND, 1 to
+    random_max_vehicles vehicles) solved by the exact search `rlcr.strategy.search`; every vehicle's step of the
+    optimal joint plan (waits included) is one expert transition. 0 disables demonstrations (plain DQN)."""
+    demo_pretrain_steps: int = 0
+    """Gradient steps on demonstrations only, before any interaction with the world."""
+    demo_batch_fraction: float = 0.25
+    """After pre-training: fraction of every batch drawn from the demonstrations (the rest from the replay)."""
+    demo_margin: float = 0.8
+    """Margin l of the large-margin loss J_E = max_a [Q(s, a) + l [a != a_E]] - Q(s, a_E), in scaled reward
+    units; it makes the expert action the greedy one by at least this much."""
+    demo_loss_weight: float = 1.0
+    """Weight of J_E next to the TD loss on the demonstration rows of a batch."""
 
     def __post_init__(self) -> None:
         self.paper_mix_weights = tuple(float(w) for w in self.paper_mix_weights)
@@ -118,14 +131,14 @@ class DQNConfig:
                      "eval_max_steps", "random_max_vehicles", "n_step", "start_walk_max"):
             if not getattr(self, name) >= 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("learning_starts", "eval_period", "checkpoint_period"):
+        for name in ("learning_starts", "eval_period", "checkpoint_period", "demo_scenarios", "demo_pretrain_steps"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("gamma", "tau", "epsilon_start", "epsilon_end", "epsilon_fraction", "curriculum_fraction",
-                     "random_paper_fraction", "random_start_fraction"):
+                     "random_paper_fraction", "random_start_fraction", "demo_batch_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 problems.append(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        for name in ("learning_rate", "reward_scale", "max_grad_norm"):
+        for name in ("learning_rate", "reward_scale", "max_grad_norm", "demo_margin"):
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be > 0, got {getattr(self, name)}")
         if self.scenarios not in SCENARIO_SOURCES:
@@ -143,6 +156,10 @@ class DQNConfig:
         if self.potential_shaping and self.obs_mode != "grid":
             problems.append("potential_shaping reads the ego and goal cells from the grid observation; set it to 0 "
                             f"for obs_mode {self.obs_mode!r}")
+        if not self.demo_loss_weight >= 0:
+            problems.append(f"demo_loss_weight must be >= 0, got {self.demo_loss_weight}")
+        if self.demo_pretrain_steps and not self.demo_scenarios:
+            problems.append("demo_pretrain_steps needs demonstrations: set demo_scenarios >= 1")
         if self.batch_size > self.buffer_size:
             problems.append(f"batch_size {self.batch_size} exceeds buffer_size {self.buffer_size}")
         if problems:

@@ -185,10 +185,27 @@ def double_dqn_loss(online: nn.Module, target: nn.Module, batch: Batch) -> torch
     return F.smooth_l1_loss(q, td_target)
 
 
+def large_margin_loss(q: torch.Tensor, expert_actions: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's supervised loss J_E = max_a [Q(s, a) + margin [a != a_E]] - Q(s, a_E), averaged over the batch.
+
+    It is 0 exactly when the expert's action beats every other by at least `margin`, so the greedy policy
+    copies the expert on its states while the Q-values stay free to follow the TD targets.
+    """
+    margins = torch.full_like(q, margin).scatter_(1, expert_actions.unsqueeze(1), 0.0)
+    return ((q + margins).max(dim=1).values - q.gather(1, expert_actions.unsqueeze(1)).squeeze(1)).mean()
+
+
 def gradient_step(online: nn.Module, target: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch,
-                  max_grad_norm: float) -> float:
-    """One Adam step on the double-DQN loss with clipped gradients; returns the loss before the step."""
+                  max_grad_norm: float, n_expert: int = 0, margin: float = 0.8, expert_weight: float = 1.0) -> float:
+    """One Adam step on the double-DQN loss with clipped gradients; returns the loss before the step.
+
+    The first `n_expert` rows of the batch are demonstrations: they add `expert_weight` times the large-margin
+    loss on their actions (DQfD).
+    """
     loss = double_dqn_loss(online, target, batch)
+    if n_expert:
+        loss = loss + expert_weight * large_margin_loss(online(batch.obs[:n_expert]), batch.actions[:n_expert],
+                                                        margin)
     optimizer.zero_grad()
     loss.backward()
     nn.utils.clip_grad_norm_(online.parameters(), max_grad_norm)
@@ -320,6 +337,84 @@ class ScenarioSampler:
         if rng.random() < self.config.random_start_fraction:
             return with_random_starts(scenario, rng, self.config.start_walk_max)
         return scenario
+
+
+# ---------------------------------------------------------------- demonstrations from the exact search
+
+
+def expert_transitions(scenario: Scenario, config: DQNConfig) -> tuple[np.ndarray, ...]:
+    """Every driving vehicle's transitions along the exact search's optimal joint plan of `scenario`.
+
+    Returns (obs, actions, returns, next_obs, discount) as the replay buffer stores them: observations of
+    `config.obs_mode` as uint8, the one-step reward scaled and shaped as in training, discount 0 at the goal.
+    The actions are those of `rlcr.strategy.replay.joint_actions` (Stop where the plan waits); raises
+    StrategyError if the search finds no plan, or if the plan does not replay without a bounce.
+    """
+    from rlcr.grid.episode import GridEpisode, GridFrames
+    from rlcr.grid.observe import Observer
+    from rlcr.grid.world import GridTask
+    from rlcr.strategy.core import StrategyError
+    from rlcr.strategy.replay import joint_actions
+    from rlcr.strategy.search import search_strategy
+
+    plan = joint_actions(scenario, search_strategy(scenario).strategy)
+    task = GridTask.from_scenario(scenario)
+    episode = GridEpisode(task)
+    observe = Observer(config.obs_mode)
+
+    def observations() -> np.ndarray:
+        return observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0].astype(np.uint8)
+
+    obs, rows = observations(), []
+    for joint in plan:
+        driving = np.flatnonzero(episode.driving)
+        step = episode.step(list(joint))
+        if step.wall_hit.any() or step.collided.any():
+            raise StrategyError(f"scenario {scenario.name!r}: the search's plan bounces in the grid world")
+        next_obs = observations()
+        rows += [(obs[i], joint[i], step.rewards[i], next_obs[i], step.reached[i]) for i in driving]
+        obs = next_obs
+    if not episode.success:
+        raise StrategyError(f"scenario {scenario.name!r}: the search's plan leaves vehicles short of their goals")
+    o, a, r, nxt, reached = (np.array(column) for column in zip(*rows))
+    returns = r * config.reward_scale
+    if config.potential_shaping:
+        returns = returns + shaping_bonus(config.potential_shaping, config.gamma, o, nxt, reached)
+    return o, a.astype(np.int64), returns.astype(np.float32), nxt, np.where(reached, 0.0, config.gamma)
+
+
+def generate_demonstrations(config: DQNConfig, say: Callable[[str], None] = print) -> ReplayBuffer:
+    """A buffer holding exactly the expert transitions of `config.demo_scenarios` random training scenarios.
+
+    The scenarios are drawn like training's random ones, from a generator of their own seeded by config.seed:
+    1 to random_max_vehicles vehicles (uniform), seeds below TRAIN_SEED_BOUND, and random_start_fraction of
+    them with starts a random walk from the goals. The rare walk-start scenario the search cannot resolve is
+    skipped and counted.
+    """
+    from rlcr.strategy.core import StrategyError
+
+    rng = np.random.default_rng([config.seed, 3])
+    parts, skipped, started = [], 0, time.perf_counter()
+    for _ in range(config.demo_scenarios):
+        scenario = random_scenario(int(rng.integers(1, config.random_max_vehicles + 1)),
+                                   int(rng.integers(TRAIN_SEED_BOUND)))
+        if rng.random() < config.random_start_fraction:
+            scenario = with_random_starts(scenario, rng, config.start_walk_max)
+        try:
+            parts.append(expert_transitions(scenario, config))
+        except StrategyError:
+            skipped += 1
+    o, a, r, nxt, d = (np.concatenate(column) for column in zip(*parts))
+    demos = ReplayBuffer(len(a), o.shape[1:])
+    demos.add(o, a, r, nxt, d)
+    say(f"{len(a)} expert transitions from {len(parts)} searched scenarios ({skipped} without a plan skipped) "
+        f"in {time.perf_counter() - started:.0f} s")
+    return demos
+
+
+def concat_batches(first: Batch, second: Batch) -> Batch:
+    """The rows of `first`, then those of `second`."""
+    return Batch(*(torch.cat([getattr(first, f.name), getattr(second, f.name)]) for f in fields(Batch)))
 
 
 # ---------------------------------------------------------------- greedy evaluation
@@ -457,12 +552,24 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
     train_log = _CsvLog(out / "train.csv", TRAIN_LOG_FIELDS, append=resume) if out is not None else None
     eval_log = _CsvLog(out / "eval.csv", EVAL_LOG_FIELDS, append=resume) if out is not None else None
 
+    started = time.perf_counter() - state.wall_time  # the wall time includes the demonstrations
+    demos = generate_demonstrations(config, say) if config.demo_scenarios else None
+    n_demo_rows = round(config.demo_batch_fraction * config.batch_size) if demos is not None else 0
+    if demos is not None and not resume:
+        for _ in range(config.demo_pretrain_steps):
+            loss = gradient_step(online, target, optimizer, demos.sample(config.batch_size, batch_rng),
+                                 config.max_grad_norm, config.batch_size, config.demo_margin, config.demo_loss_weight)
+            state.gradient_steps += 1
+            if state.gradient_steps % config.target_update_period == 0:
+                update_target(online, target, config.tau)
+            if state.gradient_steps % 1000 == 0:
+                say(f"pre-training on demonstrations: {state.gradient_steps} gradient steps, loss {loss:.4f}")
+
     policy = GreedyPolicy(online, config.obs_mode, tuple(obs_shape))
     obs, alive = env.reset(seed=reset_seed)
     learning_from = state.env_steps + config.learning_starts if resume else config.learning_starts
     recent_losses: list[float] = []
     evals: list[EvalResult] = []
-    started = time.perf_counter() - state.wall_time
     bar = tqdm(total=config.total_steps, initial=min(state.env_steps, config.total_steps), unit="step",
                disable=not progress_bar, dynamic_ncols=True)
 
@@ -508,8 +615,11 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
         learn = state.env_steps >= learning_from and buffer.size >= config.batch_size
         if learn and state.world_steps % config.train_frequency == 0:
             for _ in range(config.gradient_steps):
-                batch = buffer.sample(config.batch_size, batch_rng)
-                recent_losses.append(gradient_step(online, target, optimizer, batch, config.max_grad_norm))
+                batch = buffer.sample(config.batch_size - n_demo_rows, batch_rng)
+                if n_demo_rows:
+                    batch = concat_batches(demos.sample(n_demo_rows, batch_rng), batch)
+                recent_losses.append(gradient_step(online, target, optimizer, batch, config.max_grad_norm,
+                                                   n_demo_rows, config.demo_margin, config.demo_loss_weight))
                 state.gradient_steps += 1
                 if state.gradient_steps % config.target_update_period == 0:
                     update_target(online, target, config.tau)
