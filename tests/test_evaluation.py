@@ -132,6 +132,22 @@ def test_a_crash_is_recorded_with_its_traceback_and_the_others_go_on(monkeypatch
     assert "Traceback" in result["traceback"] and "explode" in result["traceback"]
 
 
+def test_a_scenario_the_method_cannot_solve_is_recorded_as_failed_and_counted_as_a_strategy_failure(tmp_path):
+    from rlcr.evaluation.report import summarize
+    from rlcr.scenario import Placement, Scenario, paper_lot, save_scenario, task_from_placements
+
+    lot = paper_lot()  # crosswise at the west aisle end: this car can never move
+    stuck = task_from_placements("v1", lot, Placement((1, 6), (1, 7)), Placement((6, 3), (6, 4)))
+    save_scenario(Scenario("stuck", lot, (stuck,)), tmp_path / "stuck.toml")
+    suite_file = tmp_path / "suite.toml"
+    suite_file.write_text('[scenarios]\nnames = ["stuck.toml"]\n[run]\nstrategy = "search"\nplant = "kinematic"\n')
+    suite = load_suite(suite_file)
+    result = execute_job(suite.jobs[0], str(tmp_path), keep_run=False)
+    assert result["outcome"] == "failed" and "cannot reach their goals" in result["error"]
+    summary = summarize(suite, [result])
+    assert summary["success_rate"] == 0.0 and summary["strategy_failures"] == ["stuck"]
+
+
 def die_on_random(job, out_dir, keep_run):
     """A worker that dies hard (no Python exception) on the random scenario, as a segfault would."""
     if job.key.startswith("random"):

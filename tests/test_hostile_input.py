@@ -154,6 +154,9 @@ def test_out_of_range_values_and_model_files_are_one_line_errors(files, tmp_path
         (["eval", files["truncated"], "--out", tmp_path / "e"], "invalid TOML"),
         (["eval", files["unknown_key"], "--out", tmp_path / "e"], "unknown keys"),
         (["eval", "random-101", "--out", tmp_path / "e"], "no built-in suite"),
+        (["eval", _suite(tmp_path, f'model = "{files["corrupt_model"]}"'), "--out", tmp_path / "e"],
+         "[run] model: "),
+        (["eval", _suite(tmp_path, 'model = "none.pt"'), "--out", tmp_path / "e"], "no such model file"),
         (["train", "--out", tmp_path / "t", "--learning-rate", "nan"], "learning_rate"),
         (["train", "--out", tmp_path / "t", "--total-steps", "-5"], "total_steps"),
         (["train", "--out", tmp_path / "t", "--config", files["binary"]], "invalid TOML"),
@@ -162,6 +165,12 @@ def test_out_of_range_values_and_model_files_are_one_line_errors(files, tmp_path
     ]:
         code, _, err = run_cli(argv, capsys)
         assert_one_line_error(code, err, phrase)
+
+
+def _suite(folder: Path, run_line: str) -> Path:
+    path = folder / f"suite-{abs(hash(run_line))}.toml"
+    path.write_text(f'[scenarios]\nnames = ["paper-2v"]\n[run]\n{run_line}\n')
+    return path
 
 
 def test_an_unreachable_goal_is_a_one_line_error(files, tmp_path, capsys):

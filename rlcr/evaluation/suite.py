@@ -122,6 +122,13 @@ def suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
         template = RunConfig(**run_values, **sections)
     except (ValueError, TypeError) as exc:
         raise SuiteError(f"{source}: [run]: {exc}") from None
+    if template.strategy == "policy" and template.model:  # a bad model file is reported now, not per scenario
+        from rlcr.rl.policy import ModelError, load_policy
+
+        try:
+            load_policy(Path(template.model))
+        except ModelError as exc:
+            raise SuiteError(f"{source}: [run] model: {exc}") from None
 
     jobs = []
     for key, scenario in _scenarios(_table(data, "scenarios", source), source, base):
