@@ -1,8 +1,8 @@
 """Reference solve time per vehicle (target: at most 3 s each; the authors' code about 11 s) and IPOPT iterations,
-on a scenario's exact-search strategy, repeated, with medians; and the exact body-obstacle distance of each
+on a scenario's strategy (exact search or the shipped policy, as `rlcr run` gets it), repeated, with medians; and the exact body-obstacle distance of each
 reference sampled every 0.025 s (the authors' plan overlapped an obstacle between nodes).
 
-    .venv/bin/python eval/bench_reference.py [--scenario paper-4v] [--repeats 5]
+    .venv/bin/python eval/bench_reference.py [--scenario paper-4v] [--strategy search|policy] [--repeats 5]
 
 Ends with one JSON line. Wall time is the whole `solve_reference` call (warm start, NLP construction, IPOPT,
 between-node checks and any refinement solve).
@@ -19,8 +19,8 @@ from dataclasses import replace
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolveError, obstacle_clearance, solve_reference  # noqa: E402
+from rlcr.run import RunConfig, compute_strategy  # noqa: E402
 from rlcr.scenario import load_scenario  # noqa: E402
-from rlcr.strategy.search import search_strategy  # noqa: E402
 
 TARGET_S = 3.0
 SAMPLE_DT = 0.025
@@ -29,13 +29,14 @@ SAMPLE_DT = 0.025
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="paper-4v")
+    parser.add_argument("--strategy", choices=("search", "policy"), default="search")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
 
     scenario = load_scenario(args.scenario)
-    strategy = search_strategy(scenario).strategy
+    strategy, source = compute_strategy(scenario, RunConfig(scenario=args.scenario, strategy=args.strategy))
     config = ReferenceConfig()
-    print(f"scenario {scenario.name}, strategy from exact search, steps {strategy.lengths}; "
+    print(f"scenario {scenario.name}, strategy from {source}, steps {strategy.lengths}; "
           f"Ts {config.step_duration} s, {config.elements_per_step} elements/step, Radau degree {config.degree}, "
           f"shrink {config.shrink} m, d_min {scenario.safety_distance} m + node margin {config.obca_margin} m")
 
@@ -73,7 +74,7 @@ def main() -> None:
 
     summary = {
         "scenario": scenario.name,
-        "strategy_source": "search",
+        "strategy_source": source,
         "steps": strategy.lengths,
         "repeats": args.repeats,
         "median_wall_s": medians,
