@@ -154,6 +154,8 @@ def test_out_of_range_values_and_model_files_are_one_line_errors(files, tmp_path
         (["eval", files["truncated"], "--out", tmp_path / "e"], "invalid TOML"),
         (["eval", files["unknown_key"], "--out", tmp_path / "e"], "unknown keys"),
         (["eval", "random-101", "--out", tmp_path / "e"], "no built-in suite"),
+        (["eval", "paper", "--out", tmp_path / "e", "--backend", "ray", "--ray-address", "127.0.0.1:1"],
+         "cannot reach Ray at 127.0.0.1:1"),
         (["eval", _suite(tmp_path, f'model = "{files["corrupt_model"]}"'), "--out", tmp_path / "e"],
          "[run] model: "),
         (["eval", _suite(tmp_path, 'model = "none.pt"'), "--out", tmp_path / "e"], "no such model file"),

@@ -176,7 +176,11 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
     started = not ray.is_initialized()
     with one_thread_per_process():
         if started:
-            options = {"num_cpus": workers} if address is None and not os.environ.get("RAY_ADDRESS") else {}
+            local = address is None and not os.environ.get("RAY_ADDRESS")
+            # a local instance listens on the loopback interface only
+            options = {"num_cpus": workers, "_node_ip_address": "127.0.0.1"} if local else {}
+            if address:
+                _check_reachable(address)
             try:
                 ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
                          **options)
@@ -199,6 +203,19 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
         finally:
             if started:
                 ray.shutdown()
+
+
+def _check_reachable(address: str) -> None:
+    """Fail fast on a HOST:PORT nobody listens on (Ray itself retries for minutes)."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", ray:// client addresses: left to Ray
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        raise SuiteError(f"cannot reach Ray at {address}: {exc.strerror or exc}") from None
 
 
 def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str = "local",
