@@ -169,18 +169,13 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
     With `address` None a local Ray instance with `workers` CPUs is started (or the cluster in RAY_ADDRESS is
     used). On a cluster of several machines, `keep_runs` writes run folders on the machine that ran the task.
     """
-    try:
-        import ray
-    except ImportError:
-        raise SuiteError("--backend ray needs Ray: pip install 'rlcr[ray]'") from None
+    ray = _ray(address)
     started = not ray.is_initialized()
     with one_thread_per_process():
         if started:
             local = address is None and not os.environ.get("RAY_ADDRESS")
             # a local instance listens on the loopback interface only
             options = {"num_cpus": workers, "_node_ip_address": "127.0.0.1"} if local else {}
-            if address:
-                _check_reachable(address)
             try:
                 ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
                          **options)
@@ -205,17 +200,22 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
                 ray.shutdown()
 
 
-def _check_reachable(address: str) -> None:
-    """Fail fast on a HOST:PORT nobody listens on (Ray itself retries for minutes)."""
+def _ray(address: str | None):
+    """The ray module, after failing fast on a HOST:PORT nobody listens on (Ray itself retries for minutes)."""
     import socket
 
-    host, sep, port = address.rpartition(":")
+    try:
+        import ray
+    except ImportError:
+        raise SuiteError("--backend ray needs Ray: pip install 'rlcr[ray]'") from None
+    host, sep, port = (address or "").rpartition(":")
     if not sep or not port.isdigit() or "://" in address:
-        return  # "auto", ray:// client addresses: left to Ray
+        return ray  # no address, "auto", ray:// client addresses: left to Ray
     try:
         socket.create_connection((host, int(port)), timeout=5).close()
     except OSError as exc:
         raise SuiteError(f"cannot reach Ray at {address}: {exc.strerror or exc}") from None
+    return ray
 
 
 def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str = "local",
@@ -225,6 +225,8 @@ def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str 
         raise SuiteError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SuiteError(f"workers must be a whole number >= 1, got {workers!r}")
+    if backend == "ray":
+        _ray(ray_address)  # before the progress bar: a missing Ray is a one-line error
     out = Path(out_dir)
     finished = {j.key: r for j in suite.jobs if is_finished(r := load_result(out, j))}
     todo = [j for j in suite.jobs if j.key not in finished]
