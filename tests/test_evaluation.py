@@ -1,6 +1,6 @@
 """rlcr eval: suite files, crash isolation, resume, determinism, the report, and Ray against the local backend.
 
-The runs are short (kinematic plant, exact search, horizon 8, 4 s of closed loop): what is checked is the
+The runs are short (kinematic plant, exact search, horizon 8, 2 s of closed loop): what is checked is the
 machinery around a run, not whether the MPC reaches the goals.
 """
 
@@ -33,7 +33,7 @@ strategy = "search"
 [mpc]
 horizon = 8
 [closed_loop]
-max_time = 4.0
+max_time = 2.0
 """
 
 
