@@ -178,21 +178,24 @@ def polygon_distance(P: np.ndarray, Q: np.ndarray) -> float:
 
 
 def polygon_distances(Ps: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """`polygon_distance` of each of many polygons Ps (n, k, 2) to one polygon Q (m, 2), vectorised: shape (n,)."""
+    """`polygon_distance` of each of many polygons Ps (n, k, 2) to one polygon Q (m, 2), or pairwise to as
+    many polygons Q (n, m, 2), vectorised: shape (n,)."""
     Ps, Q = np.asarray(Ps, dtype=float), np.asarray(Q, dtype=float)
+    Qs = Q if Q.ndim == 3 else np.broadcast_to(Q, (len(Ps),) + Q.shape)
+    if Qs.shape[0] != Ps.shape[0]:
+        raise ValueError(f"polygon_distances: {Ps.shape[0]} polygons paired with {Qs.shape[0]}")
     separation = np.full(len(Ps), -np.inf)
-    q_edges = np.roll(Q, -1, axis=0) - Q
-    q_normals = np.stack([q_edges[:, 1], -q_edges[:, 0]], axis=1)
-    q_normals /= np.linalg.norm(q_normals, axis=1, keepdims=True)
+    q_edges = np.roll(Qs, -1, axis=1) - Qs
+    q_normals = np.stack([q_edges[..., 1], -q_edges[..., 0]], axis=-1)
+    q_normals /= np.linalg.norm(q_normals, axis=-1, keepdims=True)
     p_edges = np.roll(Ps, -1, axis=1) - Ps
     p_normals = np.stack([p_edges[..., 1], -p_edges[..., 0]], axis=-1)
     p_normals /= np.linalg.norm(p_normals, axis=-1, keepdims=True)
-    for normals in (np.broadcast_to(q_normals, (len(Ps),) + q_normals.shape), p_normals):  # (n, edges, 2)
+    for normals in (q_normals, p_normals):  # (n, edges, 2)
         pp = np.einsum("nkj,nej->nke", Ps, normals)
-        qq = np.einsum("mj,nej->nme", Q, normals)
+        qq = np.einsum("nmj,nej->nme", Qs, normals)
         gap = np.maximum(qq.min(1) - pp.max(1), pp.min(1) - qq.max(1))  # (n, e)
         separation = np.maximum(separation, gap.max(1))
-    Qs = np.broadcast_to(Q, (len(Ps),) + Q.shape)
     gaps = np.minimum(_points_to_segments_batched(Ps, Qs), _points_to_segments_batched(Qs, Ps))
     return np.where(separation <= 0, separation, gaps)
 

@@ -86,3 +86,15 @@ def test_vectorised_distances_match_the_scalar_one_including_overlaps():
         single = np.array([polygon_distance(p, q) for p in corners])
         np.testing.assert_allclose(batched, single, atol=1e-12)
         assert (single < 0).any() and (single > 0).any()
+
+
+def test_pairwise_vectorised_distances_match_the_scalar_one():
+    rng = np.random.default_rng(5)
+    P = body_corners(_random_poses(rng, 300), SPEC)
+    Q = body_corners(_random_poses(rng, 300), SPEC)
+    batched = polygon_distances(P, Q)
+    single = np.array([polygon_distance(p, q) for p, q in zip(P, Q)])
+    np.testing.assert_allclose(batched, single, atol=1e-12)
+    assert (single < 0).any() and (single > 0).any()
+    with pytest.raises(ValueError, match="paired"):
+        polygon_distances(P, Q[:3])

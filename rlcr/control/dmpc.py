@@ -28,7 +28,7 @@ from rlcr.control.mpc_problem import (BODY_ROWS, OBCA_ROWS, Layout, MpcConfig, N
                                       add_vehicle, build_solver, dual_guesses, pose_polytope_sym,
                                       slot_param_vector, slot_symbols)
 from rlcr.dynamics import NU, NX
-from rlcr.geometry import body_corners, polygon_distance
+from rlcr.geometry import body_corners, polygon_distances
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 
@@ -222,24 +222,27 @@ class VehicleController:
         centres = bodies.mean(axis=1)
         radius = 0.5 * np.hypot(self.spec.length, self.spec.width)
         m_obs, m_veh = self.config.obstacle_margin(self.spec), self.config.vehicle_margin(self.spec)
-        columns: list[tuple[int, float, list[np.ndarray], float]] = []
+        columns: list[tuple[int, float, np.ndarray | None, float]] = []  # hazard: one polygon, or one per node
         for s in range(self._obstacles.n_slots):
             i = self._obstacles.slots[s]
-            hazard = [] if i is None else [self._obstacles.vertices[i]] * len(path)
-            reach = 0.0 if i is None else float(np.linalg.norm(hazard[0] - hazard[0].mean(0), axis=1).max())
+            hazard = None if i is None else self._obstacles.vertices[i]
+            reach = 0.0 if i is None else float(np.linalg.norm(hazard - hazard.mean(0), axis=1).max())
             columns.append((self._dual_offset + (s + 1) * self._slot_width - 1, m_obs, hazard, reach))
         for j, other in enumerate(others):
             columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh + inflation[j],
-                            list(body_corners(other[1:], self.spec)), radius))
+                            body_corners(other[1:], self.spec), radius))
         for column, margin, hazard, reach in columns:
             ubx[:, column] = 0.0
-            for k, poly in enumerate(hazard):
-                if np.linalg.norm(centres[k] - poly.mean(axis=0)) - radius - reach > self.d_min + margin:
-                    continue  # too far apart to be inside the margin
-                lack = self.d_min + margin - polygon_distance(bodies[k], poly)
-                # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
-                # that much every period would let the distance creep down
-                ubx[k, column] = float(min(lack, margin)) if lack > RELAX_THRESHOLD else 0.0
+            if hazard is None:
+                continue
+            gap = np.linalg.norm(centres - hazard.mean(axis=-2), axis=1) - radius - reach
+            near = np.flatnonzero(gap <= self.d_min + margin)  # the others are too far apart to be inside the margin
+            if len(near) == 0:
+                continue
+            lack = self.d_min + margin - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
+            # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
+            # that much every period would let the distance creep down
+            ubx[near, column] = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin), 0.0)
         return ubx.ravel()
 
     # ------------------------------------------------------------ warm start
