@@ -1,11 +1,14 @@
 """Benchmark: the distributed MPC on paper-4v, closed loop on the kinematic plant, beside the centralized MPC.
 
-Strategy from the exact grid search, references from problem (9), then Algorithm 1's loop until every
-vehicle rests in its target set (or deadlock / timeout). Prints per vehicle and overall the solve times as the
-control loop sees them (median, p95, p99, max), IPOPT iterations and failures, the sampled clearances, and the
-centralized baseline's solve times over its first periods; ends with one JSON line.
+Strategy from the shipped policy (what `rlcr run` uses; `--strategy search`: the exact grid search, `both`:
+one after the other), references from problem (9), then Algorithm 1's loop until every vehicle rests in its
+target set (or deadlock / timeout). Prints per vehicle and overall the solve times as the control loop sees
+them (median, p95, p99, max), IPOPT iterations and failures, the sampled clearances, and the centralized
+baseline's solve times over its first periods; ends with one JSON line: the figures of the first strategy
+named, and with `both` every strategy's under `by_strategy`.
 
-    .venv/bin/python eval/bench_dmpc.py [--scenario paper-4v] [--parallel] [--central-steps 40]
+    .venv/bin/python eval/bench_dmpc.py [--scenario paper-4v] [--strategy policy|search|both] [--parallel]
+                                        [--central-steps 40]
 """
 
 from __future__ import annotations
@@ -23,8 +26,8 @@ from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.planning.reference import solve_references
-from rlcr.scenario import load_scenario
-from rlcr.strategy.search import search_strategy
+from rlcr.run import RunConfig, compute_strategy
+from rlcr.scenario import Scenario, load_scenario
 
 
 def _stats(ms: np.ndarray) -> dict[str, float]:
@@ -44,6 +47,8 @@ def _line(name: str, ms: np.ndarray, iters: np.ndarray, failures: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="paper-4v")
+    parser.add_argument("--strategy", choices=("policy", "search", "both"), default="policy",
+                        help="where the strategy comes from, as in `rlcr run` (both: policy, then search)")
     parser.add_argument("--parallel", action="store_true", help="one process per vehicle")
     parser.add_argument("--max-time", type=float, default=90.0, help="simulated seconds before timeout")
     parser.add_argument("--central-steps", type=int, default=40, help="periods of the centralized baseline (0: skip)")
@@ -51,11 +56,20 @@ def main() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     scenario = load_scenario(args.scenario)
+    sources = ("policy", "search") if args.strategy == "both" else (args.strategy,)
+    summaries = {source: bench_strategy(scenario, source, args) for source in sources}
+    first = summaries[sources[0]]
+    print(json.dumps({**first, "by_strategy": summaries} if len(sources) > 1 else first))
+
+
+def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) -> dict:
+    """The closed loop (and the centralized baseline) with the strategy from `source`; its summary figures."""
     t0 = time.perf_counter()
-    strategy = search_strategy(scenario).strategy
-    solutions = solve_references(scenario, strategy)
+    strategy, note = compute_strategy(scenario, RunConfig(scenario=args.scenario, strategy=source))
+    solutions = solve_references(scenario, strategy, RunConfig().reference)
     references = {v: s.reference for v, s in solutions.items()}
-    print(f"{scenario.name}: strategy lengths {strategy.lengths}, references in {time.perf_counter() - t0:.1f} s")
+    print(f"{scenario.name}, strategy from {note}: lengths {strategy.lengths}, strategy and references in "
+          f"{time.perf_counter() - t0:.1f} s")
 
     mpc = MpcConfig()
     t0 = time.perf_counter()
@@ -100,11 +114,10 @@ def main() -> None:
               + "  (same periods, per vehicle)")
         central = {f"central_{k}": v for k, v in _stats(cms).items()}
 
-    summary = {**_stats(all_ms), "failures": failures, "success": result.success,
-               "min_distance_m": float(clear.minimum), "vehicle_vehicle_m": float(clear.vehicle_vehicle),
-               "vehicle_obstacle_m": float(clear.vehicle_obstacle), "status": result.status,
-               "sim_time_s": float(result.times[-1]), **central}
-    print(json.dumps(summary))
+    return {**_stats(all_ms), "failures": failures, "success": result.success,
+            "min_distance_m": float(clear.minimum), "vehicle_vehicle_m": float(clear.vehicle_vehicle),
+            "vehicle_obstacle_m": float(clear.vehicle_obstacle), "status": result.status,
+            "sim_time_s": float(result.times[-1]), "strategy": source, "strategy_note": note, **central}
 
 
 if __name__ == "__main__":

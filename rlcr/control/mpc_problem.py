@@ -55,6 +55,10 @@ class MpcConfig:
     max_wall_time: float = 1.0  # IPOPT wall-time cap (s); exceeding it is a failure
     mu_init: float = 1e-5  # IPOPT barrier start when warm started (not paper: measured, 1e-3 needs ~5 iterations, 1e-5 ~1)
     linear_solver: str = "mumps"  # no HSL on this platform
+    mu_strategy: str = "adaptive"  # IPOPT barrier update (not paper: measured on paper-4v's periods needing 20+
+    # iterations, "adaptive" took 0.56x the iterations of IPOPT's default "monotone" and 0.6x the CPU time)
+    mumps_scaling: bool = False  # MUMPS's scaling and column permutation before each factorisation (IPOPT's
+    # default on); off measured 0.8x the CPU time per warm solve on paper-4v with the same iterations
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.tau <= 0:
@@ -219,8 +223,11 @@ def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
         "ipopt.acceptable_tol": 10 * cfg.tol, "ipopt.acceptable_iter": 5,
         # an "acceptable" solution may still miss constraints by IPOPT's default 1 cm: not in a parking lot
         "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4,
+        "ipopt.mu_strategy": cfg.mu_strategy,
         "expand": True,
     }
+    if not cfg.mumps_scaling:
+        opts.update({"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
     if warm:
         opts.update({
             "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": cfg.mu_init,
