@@ -127,7 +127,7 @@ def test_a_crash_is_recorded_with_its_traceback_and_the_others_go_on(monkeypatch
         raise ZeroDivisionError("boom in the pipeline")
 
     monkeypatch.setattr("rlcr.run.run", explode)
-    result = execute_job(job, str(tmp_path), keep_run=False)
+    result = execute_job(job, str(tmp_path), keep_run=False, stamp=runner.fingerprint(job))
     assert result["outcome"] == "crashed" and "ZeroDivisionError: boom" in result["error"]
     assert "Traceback" in result["traceback"] and "explode" in result["traceback"]
 
@@ -142,17 +142,18 @@ def test_a_scenario_the_method_cannot_solve_is_recorded_as_failed_and_counted_as
     suite_file = tmp_path / "suite.toml"
     suite_file.write_text('[scenarios]\nnames = ["stuck.toml"]\n[run]\nstrategy = "search"\nplant = "kinematic"\n')
     suite = load_suite(suite_file)
-    result = execute_job(suite.jobs[0], str(tmp_path), keep_run=False)
+    job = suite.jobs[0]
+    result = execute_job(job, str(tmp_path), keep_run=False, stamp=runner.fingerprint(job))
     assert result["outcome"] == "failed" and "cannot reach their goals" in result["error"]
     summary = summarize(suite, [result])
     assert summary["success_rate"] == 0.0 and summary["strategy_failures"] == ["stuck"]
 
 
-def die_on_random(job, out_dir, keep_run):
+def die_on_random(job, out_dir, keep_run, stamp):
     """A worker that dies hard (no Python exception) on the random scenario, as a segfault would."""
     if job.key.startswith("random"):
         os._exit(7)
-    runner._child(job, out_dir, keep_run)
+    runner._child(job, out_dir, keep_run, stamp)
 
 
 def test_a_worker_process_that_dies_is_recorded_as_crashed_and_the_suite_goes_on(tmp_path):
@@ -167,7 +168,7 @@ def test_a_worker_process_that_dies_is_recorded_as_crashed_and_the_suite_goes_on
     assert load_result(tmp_path, suite.jobs[1])["outcome"] == "crashed"
 
 
-def finish_paper_hang_on_random(job, out_dir, keep_run):
+def finish_paper_hang_on_random(job, out_dir, keep_run, stamp):
     """A quick worker: a `failed` result for paper-2v at once; the random scenario never finishes."""
     if job.key.startswith("random"):
         import time
@@ -235,7 +236,8 @@ def test_rerun_skips_finished_scenarios_and_redoes_broken_or_outdated_results(lo
 
 def test_same_job_same_metrics_in_this_process_as_in_a_fresh_worker(local_run, tmp_path):
     suite, _, results = local_run
-    again = execute_job(suite.jobs[0], str(tmp_path), keep_run=False)
+    job = suite.jobs[0]
+    again = execute_job(job, str(tmp_path), keep_run=False, stamp=runner.fingerprint(job))
     assert comparable(again) == comparable(results[0])
 
 

@@ -37,7 +37,10 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"
 
 
 def fingerprint(job: SuiteJob) -> str:
-    """Identifies the settings of a job: a stored result with another fingerprint is out of date."""
+    """Identifies the settings of a job: a stored result with another fingerprint is out of date.
+
+    Computed by the process that runs the suite and handed to the workers: a worker importing a newer rlcr
+    (a settings class with a new field) must not file its result under other settings."""
     text = json.dumps({"key": job.key, "config": asdict(job.config)}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -79,13 +82,14 @@ def _limit_threads() -> None:
         sys.modules["torch"].set_num_threads(1)
 
 
-def execute_job(job: SuiteJob, out_dir: str, keep_run: bool) -> dict:
-    """Run one scenario and return its result; never raises (failures and crashes are results)."""
+def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict:
+    """Run one scenario and return its result, filed under the fingerprint `stamp`; never raises (failures
+    and crashes are results)."""
     from rlcr.run import metrics, run, write_run
 
     _limit_threads()
     start = time.perf_counter()
-    result: dict = {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario}
+    result: dict = {"key": job.key, "fingerprint": stamp, "scenario": job.config.scenario}
     try:
         outcome = run(job.config)
         _limit_threads()  # the policy imports torch
@@ -111,8 +115,8 @@ def crashed_result(job: SuiteJob, error: str, trace: str = "") -> dict:
             "error": error, "traceback": trace, "wall_s": None}
 
 
-def _child(job: SuiteJob, out_dir: str, keep_run: bool) -> None:
-    store_result(out_dir, execute_job(job, out_dir, keep_run))
+def _child(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> None:
+    store_result(out_dir, execute_job(job, out_dir, keep_run, stamp))
 
 
 @contextlib.contextmanager
@@ -134,8 +138,9 @@ Done = Callable[[dict], None]
 
 
 def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done,
-              worker: Callable[[SuiteJob, str, bool], None] = _child) -> None:
-    """Each job in a fresh spawned process running `worker(job, out_dir, keep_runs)`, at most `workers` at a time."""
+              worker: Callable[[SuiteJob, str, bool, str], None] = _child) -> None:
+    """Each job in a fresh spawned process running `worker(job, out_dir, keep_runs, fingerprint)`, at most
+    `workers` at a time."""
     ctx = mp.get_context("spawn")
     pending = list(jobs)
     running: dict[int, tuple[mp.process.BaseProcess, SuiteJob]] = {}
@@ -144,7 +149,8 @@ def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool
             while pending or running:
                 while pending and len(running) < workers:
                     job = pending.pop(0)
-                    proc = ctx.Process(target=worker, args=(job, str(out_dir), keep_runs), name=f"rlcr-eval-{job.key}")
+                    proc = ctx.Process(target=worker, args=(job, str(out_dir), keep_runs, fingerprint(job)),
+                                       name=f"rlcr-eval-{job.key}")
                     proc.start()
                     running[proc.sentinel] = (proc, job)
                 for sentinel in mp.connection.wait(list(running)):
@@ -183,7 +189,7 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
                 raise SuiteError(f"cannot start or reach Ray{f' at {address}' if address else ''}: {exc}") from None
         try:
             task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
-            refs = {task.remote(job, str(out_dir), keep_runs): job for job in jobs}
+            refs = {task.remote(job, str(out_dir), keep_runs, fingerprint(job)): job for job in jobs}
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=1)
                 for ref in ready:
