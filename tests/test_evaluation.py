@@ -221,7 +221,7 @@ def test_suite_run_writes_results_and_report(local_run):
 
 
 def test_rerun_skips_finished_scenarios_and_redoes_broken_or_outdated_results(local_run, tmp_path):
-    suite, out, results = local_run
+    suite, _, results = local_run
     for r in results:
         store_result(tmp_path, r)
     stamps = {j.key: result_path(tmp_path, j.key).stat().st_mtime_ns for j in suite.jobs}
@@ -230,6 +230,7 @@ def test_rerun_skips_finished_scenarios_and_redoes_broken_or_outdated_results(lo
     assert {j.key: result_path(tmp_path, j.key).stat().st_mtime_ns for j in suite.jobs} == stamps
     # a truncated result file and a result of other settings are run again
     result_path(tmp_path, "paper-2v").write_text('{"key": "paper-2v", "outco')
+    assert load_result(tmp_path, suite.jobs[0]) is None  # unfinished: the next run redoes it
     changed = short_suite("\n[faults]\ndrop_probability = 0.3\nseed = 5\n")
     assert load_result(tmp_path, changed.jobs[1]) is None
 

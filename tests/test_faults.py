@@ -9,7 +9,14 @@ from dmpc_fixtures import swap_scenario
 
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
-from rlcr.control.faults import FaultConfig, FaultError, FaultyBus, NoisyPlant, StateEstimator, stale_inflation
+from rlcr.control.faults import (
+    FaultConfig,
+    FaultError,
+    FaultyBus,
+    NoisyPlant,
+    StateEstimator,
+    stale_inflation,
+)
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.scenario import VehicleSpec
 from rlcr.sim.plant import KinematicPlant

@@ -259,7 +259,7 @@ def test_fuzzed_suite_files_load_or_raise_a_suite_error(data):
 ])
 def test_the_installed_command_prints_one_line_and_no_traceback(argv, phrase):
     rlcr = Path(sys.executable).with_name("rlcr")
-    done = subprocess.run([str(rlcr), *argv], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([str(rlcr), *argv], capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 2
     assert "Traceback" not in done.stderr and done.stderr.strip().count("\n") == 0
     assert phrase in done.stderr
