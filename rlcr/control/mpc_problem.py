@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.clearance import intersample_deviation
-from rlcr.control.obca import body_G_g, obca_dual_guess, obca_pair
+from rlcr.control.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
 from rlcr.dynamics import NU, NX, rk4_casadi
 from rlcr.geometry import Polytope, body_halfspaces
 from rlcr.scenario import VehicleSpec
@@ -330,12 +330,11 @@ def slot_param_vector(A: list, b: list) -> ca.SX:
 def dual_guesses(poses: np.ndarray, spec: VehicleSpec, others: np.ndarray | tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """OBCA duals (lam, mu) per node for bodies at poses (M, >=3) against a fixed polytope (A, b) or against
     another body at poses (M, >=3): shape (M, 4 + rows)."""
+    if isinstance(others, tuple):
+        return np.concatenate(body_dual_guesses(np.asarray(poses, dtype=float), spec, *others), axis=1)
     out = []
     for k, pose in enumerate(poses):
         G, g = (np.array(a, dtype=float) for a in body_halfspaces(*pose[:3], spec))
-        if isinstance(others, tuple):
-            A, b = others
-        else:
-            A, b = (np.array(a, dtype=float) for a in body_halfspaces(*others[k, :3], spec))
+        A, b = (np.array(a, dtype=float) for a in body_halfspaces(*others[k, :3], spec))
         out.append(np.concatenate(obca_dual_guess(G, g, A, b)))
     return np.array(out)
