@@ -766,13 +766,18 @@ def model_card(result: TrainResult, title: str) -> str:
     c = result.config
     lines = [f"# {title}", "",
              f"Double DQN, {c.network} on the `{c.obs_mode}` observation, one network shared by all vehicles, "
-             f"trained on `{c.scenarios}` scenarios.", "",
-             "## Training", "",
-             f"- seed: {c.seed}",
-             f"- env steps (vehicle transitions): {result.env_steps}; world steps: {result.world_steps}; "
-             f"gradient steps: {result.gradient_steps}; episodes: {result.episodes}",
-             f"- wall time: {result.wall_time:.0f} s",
-             f"- machine: {machine_summary(c.torch_threads)}", ""]
+             f"trained on `{c.scenarios}` scenarios.", ""]
+    if c.demo_scenarios:
+        lines += [f"Pre-trained from exact-search demonstrations (DQfD): the optimal joint plans of {c.demo_scenarios} "
+                  f"random training scenarios, {c.demo_pretrain_steps} gradient steps of TD plus large-margin loss "
+                  f"(margin {c.demo_margin}, weight {c.demo_loss_weight}) on them alone, then "
+                  f"{100 * c.demo_batch_fraction:.0f} % of every batch from them during the DQN training.", ""]
+    lines += ["## Training", "",
+              f"- seed: {c.seed}",
+              f"- env steps (vehicle transitions): {result.env_steps}; world steps: {result.world_steps}; "
+              f"gradient steps: {result.gradient_steps}; episodes: {result.episodes}",
+              f"- wall time: {result.wall_time:.0f} s",
+              f"- machine: {machine_summary(c.torch_threads)}", ""]
     if result.first_resolved:
         lines += ["First greedy resolution during training:", ""]
         lines += [f"- {name}: after {steps} env steps, {wall:.0f} s" for name, (steps, wall) in result.first_resolved.items()]
