@@ -55,6 +55,10 @@ class MpcConfig:
     max_wall_time: float = 1.0  # IPOPT wall-time cap (s); exceeding it is a failure
     mu_init: float = 1e-5  # IPOPT barrier start when warm started (not paper: measured, 1e-3 needs ~5 iterations, 1e-5 ~1)
     linear_solver: str = "mumps"  # no HSL on this platform
+    warm_start_push: float = 1e-3  # how far IPOPT pushes a warm start's values off their bounds (not paper:
+    # measured on paper-4v's closed loop, 1e-3 against 1e-6: same mean iterations, worst 67 instead of 166, and
+    # ~0.6x the time per iteration, since iterates hugging their bounds make ill-conditioned KKT systems; 1e-4
+    # and 1e-2 each had one failed solve)
     mu_strategy: str = "adaptive"  # IPOPT barrier update (not paper: measured on paper-4v's periods needing 20+
     # iterations, "adaptive" took 0.56x the iterations of IPOPT's default "monotone" and 0.6x the CPU time)
     mumps_scaling: bool = False  # MUMPS's scaling and column permutation before each factorisation (IPOPT's
@@ -231,8 +235,8 @@ def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
     if warm:
         opts.update({
             "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": cfg.mu_init,
-            "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-            "ipopt.warm_start_slack_bound_push": 1e-6,
+            "ipopt.warm_start_bound_push": cfg.warm_start_push, "ipopt.warm_start_mult_bound_push": cfg.warm_start_push,
+            "ipopt.warm_start_slack_bound_push": cfg.warm_start_push,
         })
     return opts
 
