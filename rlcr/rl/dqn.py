@@ -505,6 +505,10 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
 
     `resume` continues from `out_dir/checkpoint.pt` (weights, optimizer, counters and generators; the replay
     buffer is not saved, so it refills for `learning_starts` transitions before learning resumes).
+
+    With `demo_scenarios`, the expert transitions of the exact search are generated first (a resumed run
+    regenerates the same ones from the seed), a fresh run pre-trains on them for `demo_pretrain_steps`, and
+    every later batch takes `demo_batch_fraction` of its rows from them (DQfD).
     """
     from tqdm import tqdm
 
