@@ -53,14 +53,18 @@ class MpcConfig:
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
     max_wall_time: float = 1.0  # IPOPT wall-time cap (s); exceeding it is a failure
-    mu_init: float = 1e-5  # IPOPT barrier start when warm started (not paper: measured, 1e-3 needs ~5 iterations, 1e-5 ~1)
+    mu_init: float = 1e-5  # IPOPT barrier start when warm started, used by mu_strategy "monotone" only (not
+    # paper: measured with monotone, 1e-3 needs ~5 iterations, 1e-5 ~1; with "adaptive" 1e-4 and 1e-6 gave
+    # the same iterates on paper-4v)
     linear_solver: str = "mumps"  # no HSL on this platform
     warm_start_push: float = 1e-3  # how far IPOPT pushes a warm start's values off their bounds (not paper:
     # measured on paper-4v's closed loop, 1e-3 against 1e-6: same mean iterations, worst 67 instead of 166, and
     # ~0.6x the time per iteration, since iterates hugging their bounds make ill-conditioned KKT systems; 1e-4
     # and 1e-2 each had one failed solve)
     mu_strategy: str = "adaptive"  # IPOPT barrier update (not paper: measured on paper-4v's periods needing 20+
-    # iterations, "adaptive" took 0.56x the iterations of IPOPT's default "monotone" and 0.6x the CPU time)
+    # iterations, "adaptive" took 0.56x the iterations of IPOPT's default "monotone" and 0.6x the CPU time;
+    # closed loop with warm_start_push 1e-3: p99 109 ms and worst 67 iterations against monotone's 125 ms and
+    # 176, at a higher median, 14 against 10 ms, as easy periods take 3 iterations instead of 2)
     mumps_scaling: bool = False  # MUMPS's scaling and column permutation before each factorisation (IPOPT's
     # default on); off measured 0.8x the CPU time per warm solve on paper-4v with the same iterations
 
