@@ -52,7 +52,9 @@ class MpcConfig:
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
-    max_wall_time: float = 1.0  # IPOPT wall-time cap (s); exceeding it is a failure
+    max_wall_time: float | None = None  # IPOPT wall-time cap (s), exceeding it is a failure; off by default:
+    # a wall-clock limit makes results depend on the machine's load (runs and suites must be reproducible), and
+    # max_iter already bounds every solve. Set it for a deployment that must answer within a deadline.
     mu_init: float = 1e-5  # IPOPT barrier start when warm started, used by mu_strategy "monotone" only (not
     # paper: measured with monotone, 1e-3 needs ~5 iterations, 1e-5 ~1; with "adaptive" 1e-4 and 1e-6 gave
     # the same iterates on paper-4v)
@@ -73,6 +75,8 @@ class MpcConfig:
             raise ValueError(f"horizon must be >= 1 and tau > 0; got N={self.horizon}, tau={self.tau}")
         if self.obstacle_slots < 0:
             raise ValueError(f"obstacle_slots must be >= 0, got {self.obstacle_slots}")
+        if self.max_wall_time is not None and not self.max_wall_time > 0:
+            raise ValueError(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
 
     def obstacle_margin(self, spec: VehicleSpec) -> float:
         """Node margin (m) on top of d_min against static sets: one body moves between nodes."""
@@ -227,13 +231,14 @@ def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
     opts = {
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
         "ipopt.linear_solver": cfg.linear_solver, "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter,
-        "ipopt.max_wall_time": cfg.max_wall_time,
         "ipopt.acceptable_tol": 10 * cfg.tol, "ipopt.acceptable_iter": 5,
         # an "acceptable" solution may still miss constraints by IPOPT's default 1 cm: not in a parking lot
         "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4,
         "ipopt.mu_strategy": cfg.mu_strategy,
         "expand": True,
     }
+    if cfg.max_wall_time is not None:
+        opts["ipopt.max_wall_time"] = cfg.max_wall_time
     if not cfg.mumps_scaling:
         opts.update({"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
     if warm:
