@@ -22,7 +22,7 @@ import numpy as np
 
 from rlcr.control.clearance import intersample_deviation
 from rlcr.control.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
-from rlcr.dynamics import NU, NX, rk4_casadi
+from rlcr.dynamics import rk4_casadi
 from rlcr.geometry import Polytope, body_halfspaces
 from rlcr.scenario import VehicleSpec
 
