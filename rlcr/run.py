@@ -222,9 +222,17 @@ def metrics(outcome: RunOutcome) -> dict:
                          "max": float(solve.max()) if solve.size else math.nan, "count": int(solve.size)},
         "fallbacks": int(sum(fallbacks.values())),
         "plant": outcome.config.plant,
+        "plant_model_mismatch_m": _mismatch(closed),
         "messages": closed.bus_counts,
         "timings_s": outcome.timings,
     }
+
+
+def _mismatch(closed: ClosedLoopResult) -> dict:
+    """One-period-ahead position error of every vehicle's MPC prediction against the plant, max and RMS."""
+    errors = closed.prediction_errors
+    return {"max": float(errors.max()), "rms": float(np.sqrt(np.mean(errors**2))),
+            "per_vehicle_max": {v: float(e.max()) for v, e in zip(closed.vehicle_ids, errors)}}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -284,6 +292,8 @@ def summary_table(outcome: RunOutcome) -> str:
         f"min distance (FCL, d_min {outcome.scenario.safety_distance} m): vehicle-vehicle "
         f"{'-' if vv is None else f'{vv:.3f} m'}, vehicle-obstacle {'-' if vo is None else f'{vo:.3f} m'}; "
         f"intervals below d_min {m['intervals_below_d_min']}; contacts {m['contacts']}",
+        f"plant-model mismatch (one period ahead): max {1e3 * m['plant_model_mismatch_m']['max']:.1f} mm, "
+        f"RMS {1e3 * m['plant_model_mismatch_m']['rms']:.2f} mm",
         f"MPC solve time: median {1e3 * st['median']:.1f} ms, p95 {1e3 * st['p95']:.1f} ms, "
         f"p99 {1e3 * st['p99']:.1f} ms, max {1e3 * st['max']:.1f} ms over {st['count']} solves; fallbacks {m['fallbacks']}",
     ]

@@ -61,6 +61,12 @@ class ClosedLoopResult:
     bus_counts: dict[str, int] = field(default_factory=dict)  # with communication faults: delivered, dropped, silenced
 
     @property
+    def prediction_errors(self) -> np.ndarray:
+        """(V, T): distance from each vehicle's own one-period-ahead predicted rear axle (its MPC's model) to where
+        the plant put it: the plant-model mismatch as the controller experiences it."""
+        return np.linalg.norm(self.predictions[:, :, 1, :] - self.states[:, 1:, :2], axis=-1)
+
+    @property
     def sub_inputs(self) -> np.ndarray:
         """(V, 1 + T S, 2): the input held at each sub-sample (the period's input; the start takes the first)."""
         period = np.clip(np.searchsorted(self.times, self.sub_times, side="left") - 1, 0, self.inputs.shape[1] - 1)
