@@ -410,7 +410,8 @@ class _StageBars:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from rlcr.run import PLANTS, STRATEGY_SOURCES
+    from rlcr.sim import PLANTS
+    from rlcr.strategy.core import STRATEGY_SOURCES
 
     p = sub.add_parser("run", help="Algorithm 1 end to end: strategy, references, distributed MPC, audit, video",
                        description="Run a scenario end to end and write a run folder (config, metrics, audit, "
@@ -465,9 +466,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
-    from rlcr.evaluation.runner import BACKENDS
-    from rlcr.evaluation.suite import BUILTIN_SUITES
-    from rlcr.run import PLANTS, STRATEGY_SOURCES
+    from rlcr.evaluation import BACKENDS, BUILTIN_SUITES
+    from rlcr.sim import PLANTS
+    from rlcr.strategy.core import STRATEGY_SOURCES
 
     p = sub.add_parser("eval", help="run an evaluation suite (many scenarios, faults) and write its report",
                        description="Run every scenario of a suite (crash-isolated, resumable: a rerun skips finished "

@@ -28,12 +28,11 @@ from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_reference
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
-from rlcr.strategy.core import Strategy, StrategyError
+from rlcr.sim import PLANTS
+from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
 from rlcr.strategy.search import SearchConfig, search_strategy
 from rlcr.errors import RlcrError
 
-PLANTS = ("mujoco", "kinematic")
-STRATEGY_SOURCES = ("policy", "search")
 
 
 class RunError(ValueError, RlcrError):

@@ -27,9 +27,9 @@ from dataclasses import asdict
 from pathlib import Path
 
 from rlcr.errors import RlcrError
+from rlcr.evaluation import BACKENDS
 from rlcr.evaluation.suite import Suite, SuiteError, SuiteJob
 
-BACKENDS = ("local", "ray")
 RESULTS_DIR = "results"
 RUNS_DIR = "runs"
 OUTCOMES = ("completed", "failed", "crashed")

@@ -38,12 +38,12 @@ from rlcr.control.closed_loop import ClosedLoopConfig
 from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
+from rlcr.evaluation import BUILTIN_SUITES
 from rlcr.planning.reference import ReferenceConfig
 from rlcr.run import RunConfig
 from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME, ScenarioError, load_scenario
 from rlcr.strategy.search import SearchConfig
 
-BUILTIN_SUITES = ("paper", "random-100")
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
 RUN_KEYS = ("strategy", "model", "search_if_policy_fails", "plant", "video", "figures")
 # Tables of nested settings and the RunConfig field each fills.

@@ -1,0 +1,3 @@
+"""Simulation: plants (kinematic, MuJoCo), the MJCF world, off-screen rendering."""
+
+PLANTS = ("mujoco", "kinematic")  # the plants `rlcr run` can drive (kept here: cheap to import for the CLI)

@@ -15,6 +15,7 @@ from rlcr.scenario import Placement, Scenario
 from rlcr.errors import RlcrFailure
 
 STRATEGY_FORMAT_VERSION = 1
+STRATEGY_SOURCES = ("policy", "search")  # a greedy roll-out of the shared policy, or the exact joint search
 
 
 class StrategyError(ValueError, RlcrFailure):
