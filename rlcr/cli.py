@@ -10,8 +10,10 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
-from rlcr.scenario import check_scenario_file, load_scenario, save_scenario
+from rlcr.scenario import BUILTIN_SCENARIOS, check_scenario_file, load_scenario, save_scenario
 from rlcr.errors import RlcrError
+
+SCENARIO_HELP = f"built-in name ({', '.join(BUILTIN_SCENARIOS)}) or TOML file"
 
 # Errors of the operating system mean "the user asked for something that cannot be done here" (a missing file,
 # a folder that cannot be written, a full disk); rlcr's own errors derive from RlcrError. Both are reported in
@@ -61,7 +63,7 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     c.add_argument("file")
     c.set_defaults(func=_cmd_scenario_check)
     s = ssub.add_parser("show", help="print a scenario's summary")
-    s.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    s.add_argument("scenario", help=SCENARIO_HELP)
     s.set_defaults(func=_cmd_scenario_show)
     e = ssub.add_parser("export", help="write a scenario as TOML")
     e.add_argument("scenario")
@@ -141,7 +143,7 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="the MuJoCo world of a scenario")
     ssub = p.add_subparsers(dest="action", required=True)
     e = ssub.add_parser("export", help="write the scenario's MJCF (loads in plain MuJoCo)")
-    e.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    e.add_argument("scenario", help=SCENARIO_HELP)
     e.add_argument("--out", required=True, help="the .xml file to write")
     e.set_defaults(func=_cmd_sim_export)
 
@@ -252,12 +254,12 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("grid", help="the discrete grid world of a scenario: pictures and random rollouts")
     gsub = p.add_subparsers(dest="action", required=True)
     r = gsub.add_parser("render", help="write the picture of the scenario's initial grid state")
-    r.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    r.add_argument("scenario", help=SCENARIO_HELP)
     r.add_argument("--out", required=True, help="the .png file to write")
     r.add_argument("--pixels-per-cell", type=int, default=40, help="picture scale (default 40)")
     r.set_defaults(func=_cmd_grid_render)
     g = gsub.add_parser("play", help="roll the scenario with seeded random actions; a picture per step and a strip")
-    g.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    g.add_argument("scenario", help=SCENARIO_HELP)
     g.add_argument("--out", required=True, help="folder for step_NNNN.png and strip.png")
     g.add_argument("--steps", type=int, default=20, help="at most this many steps (default 20)")
     g.add_argument("--seed", type=int, default=0, help="seed of the random actions (default 0)")
@@ -286,8 +288,9 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
 
     from rlcr.figures import plot_strategy_steps
     from rlcr.strategy.core import StrategyError
-    from rlcr.strategy.replay import replay_strategy
-    from rlcr.strategy.search import search_strategy
+    from rlcr.run import RunConfig
+    from rlcr.strategy.replay import body_conflicts, replay_strategy
+    from rlcr.strategy.search import SearchConfig, search_strategy
 
     out = Path(args.out)
     if out.suffix.lower() != ".json":
@@ -296,12 +299,16 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
         raise UserError(f"folder {out.parent} does not exist")
     if args.model is not None and args.source != "policy":
         raise UserError("--model goes with --source policy only")
+    if args.grid_rule and args.source != "search":
+        raise UserError("--grid-rule goes with --source search only")
     scenario = load_scenario(args.scenario)
     start = time.perf_counter()
     try:
         if args.source == "search":
-            result = search_strategy(scenario)
-            strategy, how = result.strategy, f"exact search ({result.expanded} nodes expanded)"
+            search = SearchConfig() if args.grid_rule else RunConfig().search
+            result = search_strategy(scenario, search)
+            rule = "grid rule only" if args.grid_rule else f"bodies kept {search.body_gap} m apart"
+            strategy, how = result.strategy, f"exact search, {rule} ({result.expanded} nodes expanded)"
         else:
             strategy, how = _strategy_from_policy(scenario, args.model)
         replay_strategy(scenario, strategy)  # whatever the source, the grid world must reproduce it
@@ -314,17 +321,25 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
           f"total {strategy.total_steps} steps")
     for vid in scenario.vehicle_ids:
         print(f"  {vid}: L = {strategy.of(vid).n_steps}")
+    gap = RunConfig().search.body_gap
+    close = body_conflicts(scenario, strategy, gap)
+    overlaps = sum(c.distance < 0 for c in close)
+    print(f"nominal bodies closer than {gap} m: {len(close)} times ({overlaps} overlapping)"
+          + (f", first at step {close[0].step}: {' and '.join(close[0].vehicles)}" if close else ""))
     print(f"wrote {out} and {picture}")
     return 0
 
 
 def _add_strategy(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("strategy", help="a scenario's strategy (per vehicle its grid cells per step) as JSON and PNG")
-    p.add_argument("scenario", help="built-in name (paper-4v, paper-3v, paper-2v) or TOML file")
+    p.add_argument("scenario", help=SCENARIO_HELP)
     p.add_argument("--out", required=True, help="the .json file to write; the picture of the steps goes next to it (.png)")
     p.add_argument("--source", choices=("policy", "search"), default="policy",
                    help="roll out the trained policy (default) or run the exact joint search")
     p.add_argument("--model", help="model file for --source policy (default models/paper-4v.pt)")
+    p.add_argument("--grid-rule", action="store_true",
+                   help="search under the grid world's collision rule only (the optimum the policy is measured "
+                        "against); by default the search also keeps the bodies apart, as `rlcr run` does")
     p.set_defaults(func=_cmd_strategy)
 
 

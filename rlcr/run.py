@@ -26,13 +26,12 @@ from rlcr.audit import Audit, AuditConfig, audit
 from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
 from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
-from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_reference
+from rlcr.errors import RlcrError
+from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_references
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
 from rlcr.sim import PLANTS
 from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
 from rlcr.strategy.search import SearchConfig, search_strategy
-from rlcr.errors import RlcrError
-
 
 
 class RunError(ValueError, RlcrError):
@@ -57,7 +56,9 @@ class RunConfig:
     """Render `video.mp4` off-screen."""
     figures: bool = True
     """Write the paper's figures to `figures/`."""
-    search: SearchConfig = field(default_factory=SearchConfig)
+    search: SearchConfig = field(default_factory=lambda: SearchConfig(body_gap=0.3))
+    """The exact search, when it is the strategy source: by default it keeps the vehicles' bodies apart, not
+    just their cells (`SearchConfig.body_gap`), so the references it leads to do not overlap."""
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
@@ -136,18 +137,16 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     timings["strategy_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    strategy.check_against(scenario)
-    references: dict[str, ReferenceSolution] = {}
-    for k, vid in enumerate(scenario.vehicle_ids):
-        progress("references", k, n)
-        references[vid] = solve_reference(scenario, strategy.of(vid), config.reference)
-    progress("references", n, n)
+    progress("references", 0, n)
+    references = solve_references(scenario, strategy, config.reference,
+                                  progress=lambda done, total: progress("references", done, total))
     timings["references_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     plant = make_plant(scenario, config)
-    steps = math.ceil(config.closed_loop.max_time / config.mpc.tau - 1e-9)
-    closed = run_closed_loop(scenario, {v: r.reference for v, r in references.items()}, config.mpc,
+    trajectories = {v: r.reference for v, r in references.items()}
+    steps = math.ceil(config.closed_loop.time_limit(trajectories) / config.mpc.tau - 1e-9)
+    closed = run_closed_loop(scenario, trajectories, config.mpc,
                              config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps),
                              faults=config.faults)
     timings["closed_loop_s"] = time.perf_counter() - t0
@@ -202,6 +201,7 @@ def metrics(outcome: RunOutcome) -> dict:
         "status": closed.status,
         "strategy_source": outcome.strategy_note,
         "strategy_lengths": outcome.strategy.lengths,
+        "step_duration_s": _step_duration(outcome.references),
         "vehicles": {
             vid: {
                 "reached": bool(closed.reached[vid]),
@@ -227,6 +227,12 @@ def metrics(outcome: RunOutcome) -> dict:
     }
 
 
+def _step_duration(references: dict[str, ReferenceSolution]) -> float:
+    """The clock the references share: seconds per strategy step (the paper's Ts, or the slower one needed)."""
+    steps = np.concatenate([np.diff(r.reference.step_times) for r in references.values()])
+    return float(np.median(steps)) if steps.size else math.nan
+
+
 def _mismatch(closed: ClosedLoopResult) -> dict:
     """One-period-ahead position error of every vehicle's MPC prediction against the plant, max and RMS."""
     errors = closed.prediction_errors
@@ -240,8 +246,13 @@ def _finite_or_none(x: float) -> float | None:
 
 def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no_progress) -> Path:
     """Write the run folder; the video and figures last, so a failure there leaves the numbers on disk."""
-    from rlcr.runfiles import (Trajectories, save_references, save_run_scenario, save_solve_records,
-                               save_trajectories)
+    from rlcr.runfiles import (
+        Trajectories,
+        save_references,
+        save_run_scenario,
+        save_solve_records,
+        save_trajectories,
+    )
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

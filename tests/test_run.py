@@ -30,7 +30,7 @@ def test_paper_2v_resolves_on_the_kinematic_plant_with_safe_margins(kinematic_ou
     assert m["min_distance_vehicle_vehicle_m"] >= d_min - 1e-3
     assert m["min_distance_vehicle_obstacle_m"] >= d_min - 1e-3
     assert m["contacts"] == 0 and m["intervals_below_d_min"] == 0
-    assert m["strategy_lengths"] == {"v1": 4, "v2": 5}  # the search optimum
+    assert m["strategy_lengths"] == {"v1": 5, "v2": 5}  # the search optimum with bodies kept apart (grid rule: 4, 5)
     # the kinematic plant is the MPC's own model integrated finely: the one-period prediction error is tiny
     assert m["plant_model_mismatch_m"]["max"] < 0.01
 

@@ -13,7 +13,7 @@ from rlcr.strategy.replay import replay_strategy
 
 def test_search_strategy_of_paper_2v_is_written_with_its_picture(tmp_path, capsys):
     out = tmp_path / "paper-2v.json"
-    assert main(["strategy", "paper-2v", "--out", str(out), "--source", "search"]) == 0
+    assert main(["strategy", "paper-2v", "--out", str(out), "--source", "search", "--grid-rule"]) == 0
     strategy = Strategy.load(out)
     assert strategy.source == "search" and strategy.lengths == {"v1": 4, "v2": 5}
     replay_strategy(load_scenario("paper-2v"), strategy)
@@ -59,3 +59,17 @@ def test_policy_source_rolls_out_the_given_model(tmp_path, capsys):
         assert Strategy.load(tmp_path / "s.json").source == "policy"
     else:
         assert code == 2 and "policy roll-out in scenario 'paper-2v': vehicles [" in captured.err
+
+
+def test_strategy_command_reports_close_bodies_and_searches_with_bodies_apart_unless_told(tmp_path, capsys):
+    from rlcr.cli import main
+
+    assert main(["strategy", "paper-4v", "--source", "search", "--out", str(tmp_path / "a.json")]) == 0
+    out = capsys.readouterr().out
+    assert "bodies kept 0.3 m apart" in out and "nominal bodies closer than 0.3 m: 0 times" in out
+    assert main(["strategy", "paper-4v", "--source", "search", "--grid-rule", "--out", str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    assert "grid rule only" in out and "makespan 7, total 23 steps" in out
+    assert "nominal bodies closer than 0.3 m: 11 times (11 overlapping)" in out
+    assert main(["strategy", "paper-4v", "--grid-rule", "--out", str(tmp_path / "c.json")]) == 2
+    assert "--grid-rule goes with --source search only" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 
@@ -11,7 +12,7 @@ import pytest
 from rlcr.grid.world import N_ACTIONS, GridTask, resolve
 from rlcr.scenario import Placement, Scenario, load_scenario, paper_lot, random_scenario, task_from_placements
 from rlcr.strategy.core import Strategy, StrategyError, VehicleStrategy
-from rlcr.strategy.replay import joint_actions, replay_strategy
+from rlcr.strategy.replay import body_conflicts, joint_actions, replay_strategy
 from rlcr.strategy.search import PlacementGraph, SearchConfig, search_strategy
 
 P = Placement
@@ -192,3 +193,90 @@ def test_replay_rejects_a_strategy_that_passes_over_its_goal():
     bad = _strategy(scenario, [P((3, 6), (2, 6)), P((4, 6), (3, 6)), P((5, 6), (4, 6)), P((4, 6), (3, 6))])
     with pytest.raises(StrategyError, match="on its goal at step 1, before its strategy ends"):
         replay_strategy(scenario, bad)
+
+
+# ---------------------------------------------------------------- bodies, not cells
+
+BODY_GAP = 0.3
+
+
+def test_grid_optimum_of_paper_4v_lets_bodies_overlap_and_the_body_gap_search_does_not():
+    scenario = load_scenario("paper-4v")
+    grid_strategy = search_strategy(scenario).strategy
+    overlaps = [c for c in body_conflicts(scenario, grid_strategy, BODY_GAP) if c.distance < 0]
+    assert overlaps, "the grid rule alone admits overlapping bodies here; this test must see one"
+    body_strategy = search_strategy(scenario, SearchConfig(body_gap=BODY_GAP)).strategy
+    body_strategy.check_against(scenario)
+    replay_strategy(scenario, body_strategy)  # still a valid grid-world strategy
+    assert body_conflicts(scenario, body_strategy, BODY_GAP) == ()
+    assert body_strategy.makespan >= grid_strategy.makespan
+
+
+def brute_force_body_optimum(scenario: Scenario, gap: float) -> tuple[int, int]:
+    """(makespan, total) by uniform-cost search over full joint states: every joint action applied at once,
+    kept only if no wall is hit and no two vehicles' nominal bodies come closer than `gap` after the step or
+    across it (or share a cell)."""
+    from rlcr.geometry import body_corners, polygon_distance
+    from rlcr.grid.world import apply_action, in_conflict
+    from rlcr.planning.warm_start import placement_pose
+
+    task = GridTask.from_scenario(scenario)
+    free = set(scenario.lot.free_cells)
+    spec, grid = scenario.vehicle, scenario.lot.grid
+
+    @functools.cache
+    def corners(p):
+        return body_corners(placement_pose(p, p.heading, grid, spec.wheelbase)[None], spec)[0]
+
+    @functools.cache
+    def clash(p, q):
+        return in_conflict(p, q) or polygon_distance(corners(p), corners(q)) < gap
+
+    start, goals = tuple(task.starts), tuple(task.goals)
+    best = {start: (0, 0)}
+    tie = itertools.count()
+    queue = [((0, 0), next(tie), start)]
+    while queue:
+        g, _, state = heapq.heappop(queue)
+        if best[state] != g:
+            continue
+        if state == goals:
+            return g
+        movers = [i for i, (p, q) in enumerate(zip(state, goals)) if p != q]
+        for choice in itertools.product(range(N_ACTIONS), repeat=len(movers)):
+            after = list(state)
+            for i, a in zip(movers, choice):
+                after[i] = apply_action(state[i], a)
+            if not all(p.front in free and p.back in free for p in after):
+                continue
+            n = len(after)
+            if any(clash(after[i], after[j]) for i in range(n) for j in range(i + 1, n)):
+                continue
+            if any(clash(after[i], state[j]) for i in range(n) for j in range(n) if i != j):
+                continue
+            after = tuple(after)
+            cost = (g[0] + 1, g[1] + len(movers))
+            if after not in best or best[after] > cost:
+                best[after] = cost
+                heapq.heappush(queue, (cost, next(tie), after))
+    raise AssertionError("brute force found no strategy")
+
+
+@pytest.mark.parametrize("make", [swap_rows, head_on, lambda: load_scenario("paper-2v"),
+                                  lambda: random_scenario(2, 4)], ids=["swap-rows", "head-on", "paper-2v", "random-2v-4"])
+def test_body_gap_search_matches_brute_force_under_the_same_rule(make):
+    scenario = make()
+    strategy = search_strategy(scenario, SearchConfig(body_gap=BODY_GAP)).strategy
+    assert body_conflicts(scenario, strategy, BODY_GAP) == ()
+    assert (strategy.makespan, strategy.total_steps) == brute_force_body_optimum(scenario, BODY_GAP)
+
+
+def test_starts_whose_bodies_are_too_close_are_named():
+    # Side by side in the two aisle rows the bodies are 0.7 m apart: fine at 0.3 m, not at 1 m.
+    with pytest.raises(StrategyError, match=r"'v0' and 'v1' start in conflict \(cells shared or bodies closer than 1.0 m\)"):
+        search_strategy(swap_rows(), SearchConfig(body_gap=1.0))
+
+
+def test_search_config_rejects_a_negative_body_gap():
+    with pytest.raises(ValueError, match="body_gap"):
+        SearchConfig(body_gap=-0.1)

@@ -3,11 +3,20 @@
 A strategy is only placements; the action of a vehicle at a step is the one grid action that links two
 consecutive placements. Replaying those actions for all vehicles at once must reproduce every placement with
 no wall hit and no bounce-back, whatever source the strategy came from.
+
+`body_conflicts` checks a strategy against the stricter metric rule of `SearchConfig.body_gap`: where the
+nominal bodies of two vehicles come too close at a step or across one.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
+
+from rlcr.geometry import body_corners, polygon_distance
 from rlcr.grid.world import N_ACTIONS, STOP, GridTask, apply_action, resolve
+from rlcr.planning.warm_start import placement_pose
 from rlcr.scenario import Placement, Scenario
 from rlcr.strategy.core import Strategy, StrategyError
 
@@ -67,3 +76,42 @@ def replay_strategy(scenario: Scenario, strategy: Strategy) -> None:
                 raise StrategyError(f"vehicle {vid!r} step {t}: grid world gives {transition.placements[i]}, "
                                     f"strategy says {expected}")
         placements = list(transition.placements)
+
+
+@dataclass(frozen=True)
+class BodyConflict:
+    """Two vehicles' nominal bodies closer than the gap: at joint step `step` (`across` False), or one at
+    `step` against the other at `step + 1` (`across` True)."""
+
+    step: int
+    vehicles: tuple[str, str]
+    across: bool
+    distance: float
+
+
+def body_conflicts(scenario: Scenario, strategy: Strategy, gap: float) -> tuple[BodyConflict, ...]:
+    """Every pair of vehicles whose nominal bodies (`placement_pose`) come closer than `gap` metres, at a joint
+    step or across one (a vehicle that has ended its strategy stays on its goal)."""
+    strategy.check_against(scenario)
+    ids, spec, grid = scenario.vehicle_ids, scenario.vehicle, scenario.lot.grid
+    horizon = strategy.makespan + 1
+    corners = []  # per vehicle, (horizon, 4, 2)
+    for vid in ids:
+        cells = strategy.of(vid).placements
+        padded = [cells[min(t, len(cells) - 1)] for t in range(horizon)]
+        corners.append(body_corners(np.array([placement_pose(p, p.heading, grid, spec.wheelbase) for p in padded]),
+                                    spec))
+    found = []
+    for t in range(horizon):
+        for i, a in enumerate(ids):
+            for j, b in enumerate(ids):
+                if i == j:
+                    continue
+                pairs = [(t, False)] if i < j else []
+                if t + 1 < horizon:
+                    pairs.append((t + 1, True))
+                for u, across in pairs:
+                    distance = polygon_distance(corners[i][t], corners[j][u])
+                    if distance < gap:
+                        found.append(BodyConflict(t, (a, b), across, distance))
+    return tuple(found)

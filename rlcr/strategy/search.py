@@ -16,6 +16,16 @@ way. The heuristic is the pair (max, sum) of per-vehicle shortest distances to g
 walls only (reverse BFS), adjusted inside a partly built step; it is consistent componentwise, hence
 lexicographically, so the first goal state popped is optimal. Ties break on the smaller remaining sum, then
 on insertion order: the same scenario always gives the same strategy.
+
+Bodies, not cells (`SearchConfig.body_gap`): the grid's collision rule lets two cars hold neighbouring cells
+whose metric bodies overlap (a diagonal car sweeps the corners of the cells beside it: 736 of the 20,304
+grid-compatible placement pairs of the paper's lot overlap by up to 0.33 m), and lets a car enter a cell in
+the very step another leaves it. A closed loop that drives such a strategy has to resolve the overlap itself,
+and two MPCs that each take the other's plan as fixed can block each other for good. With `body_gap` set, a
+joint step is allowed only if the nominal bodies (both axles on the line between the cell centres,
+`rlcr.planning.warm_start.placement_pose`) of any two vehicles keep that gap before, after and across the
+step (new placement of one against old of the other), so each vehicle's reference can be driven without
+meeting another's. The result is then optimal under that stricter rule, no longer under the grid's.
 """
 
 from __future__ import annotations
@@ -27,8 +37,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcr.geometry import body_corners, polygon_distances
 from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
-from rlcr.scenario import Placement, Scenario
+from rlcr.planning.warm_start import placement_pose
+from rlcr.scenario import GridLayout, Placement, Scenario, VehicleSpec
 from rlcr.strategy.core import Strategy, StrategyError, VehicleStrategy
 
 UNREACHABLE = 1 << 30
@@ -40,6 +52,17 @@ class SearchConfig:
     """Bound on the makespan (joint grid steps); states that cannot finish within it are pruned."""
     max_expansions: int = 3_000_000
     """Node budget: A* nodes (full or partly built joint steps) expanded before giving up."""
+    body_gap: float | None = None
+    """None: the grid's own collision rule (what the policy is trained on; the optimality baseline). A
+    distance in metres: also keep the vehicles' nominal bodies this far apart before, after and across every
+    step (see the module docstring); in the paper's lot any value in (0, 0.59) gives the same rule."""
+
+    def __post_init__(self) -> None:
+        if self.max_steps < 1 or self.max_expansions < 1:
+            raise ValueError(f"SearchConfig: max_steps and max_expansions must be >= 1, got {self.max_steps} "
+                             f"and {self.max_expansions}")
+        if self.body_gap is not None and not (0 <= self.body_gap < float("inf")):
+            raise ValueError(f"SearchConfig: body_gap must be None or a finite distance >= 0, got {self.body_gap}")
 
 
 @dataclass(frozen=True)
@@ -64,7 +87,6 @@ class PlacementGraph:
 
     @classmethod
     def from_walls(cls, walls: np.ndarray) -> PlacementGraph:
-        nx, ny = walls.shape
         free = {(int(i), int(j)) for i, j in zip(*np.nonzero(~walls))}
         placements = tuple(
             Placement(front, back)
@@ -78,6 +100,17 @@ class PlacementGraph:
         )
         conflicts = tuple(tuple(in_conflict(p, q) for q in placements) for p in placements)
         return cls(placements, index, successors, conflicts)
+
+    def body_conflicts(self, grid: GridLayout, spec: VehicleSpec, gap: float) -> tuple[tuple[bool, ...], ...]:
+        """body_conflicts[p][q]: the nominal bodies of placements p and q are closer than `gap` metres."""
+        poses = np.array([placement_pose(p, p.heading, grid, spec.wheelbase) for p in self.placements])
+        corners = body_corners(poses, spec)
+        n = len(corners)
+        rows = np.repeat(np.arange(n), n)
+        distances = polygon_distances(corners[rows], corners[np.tile(np.arange(n), n)]).reshape(n, n)
+        too_close = distances < gap
+        np.fill_diagonal(too_close, False)  # a vehicle against itself: not a pair
+        return tuple(tuple(bool(c) for c in row) for row in too_close)
 
     def distances_to(self, goal: int) -> tuple[int, ...]:
         """Fewest moves from every placement to `goal` alone in the lot (walls only); UNREACHABLE if none."""
@@ -116,17 +149,23 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
     graph = PlacementGraph.from_walls(scenario.lot.walls)
     starts = tuple(_placement_index(graph, v.grid_start, f"vehicle {v.id!r} grid_start") for v in scenario.vehicles)
     goals = tuple(_placement_index(graph, v.grid_goal, f"vehicle {v.id!r} grid_goal") for v in scenario.vehicles)
+    conflicts = graph.conflicts
+    if config.body_gap is not None:
+        bodies = graph.body_conflicts(scenario.lot.grid, scenario.vehicle, config.body_gap)
+        conflicts = tuple(tuple(c or b for c, b in zip(cr, br)) for cr, br in zip(conflicts, bodies))
+    rule = "" if config.body_gap is None else f" (cells shared or bodies closer than {config.body_gap} m)"
     for (a, b) in itertools.combinations(range(n), 2):
-        if graph.conflicts[starts[a]][starts[b]]:
-            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} start in conflict")
-        if graph.conflicts[goals[a]][goals[b]]:
-            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} have conflicting goals: no strategy exists")
+        if conflicts[starts[a]][starts[b]]:
+            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} start in conflict{rule}")
+        if conflicts[goals[a]][goals[b]]:
+            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} have conflicting goals{rule}: no strategy exists")
     dist = tuple(graph.distances_to(g) for g in goals)
     cut_off = [ids[i] for i in range(n) if dist[i][starts[i]] == UNREACHABLE]
     if cut_off:
         raise StrategyError(f"vehicles {cut_off} cannot reach their goals even alone in the lot")
 
-    succ, conflicts = graph.successors, graph.conflicts
+    succ = graph.successors
+    across_steps = config.body_gap is not None
 
     def next_vehicle(pos: tuple[int, ...], after: int) -> int:
         """The next vehicle after index `after` still on its way (not parked); n if none."""
@@ -144,9 +183,10 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
             return max(d), h_sum
         return max(max(d[:k], default=0), max(d[k:]) - 1, 0), h_sum
 
-    # A node is (placements, k): vehicles < k hold their placement after the step being built, vehicles >= k
-    # their placement before it; k == n marks a full joint state.
-    root = (starts, n)
+    # A node is (placements, k, before): vehicles < k hold their placement after the step being built,
+    # vehicles >= k their placement before it; k == n marks a full joint state. `before` is the joint state
+    # the step started from when conflicts across the step are checked (None otherwise, and at full states).
+    root = (starts, n, None)
     best_g: dict[tuple, tuple[int, int]] = {root: (0, 0)}
     parent: dict[tuple, tuple | None] = {root: None}
     counter = itertools.count()
@@ -157,7 +197,7 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
         *_, g, node = heapq.heappop(open_list)
         if g != best_g[node]:
             continue  # a stale entry: this node was reached more cheaply later
-        pos, k = node
+        pos, k, before = node
         if k == n and pos == goals:
             return _result(scenario, graph, node, parent, expanded, next(counter))
         if expanded >= config.max_expansions:
@@ -173,16 +213,21 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
                 continue
             row = conflicts[q]
             # Compare with the vehicles that already hold their new placement: those before the mover and the
-            # parked ones after it. The others are checked when their own move is chosen.
+            # parked ones after it. The others are checked when their own move is chosen. Across the step, also
+            # with every other vehicle's old placement (pos[i] for those not yet moved, before[i] for the rest).
             if any(row[pos[i]] for i in range(n) if i != mover and (i < mover or pos[i] == goals[i])):
                 continue
+            start_pos = pos if k == n else before
+            if across_steps and any(row[start_pos[i]] for i in range(n) if i != mover):
+                continue
             child_pos = pos[:mover] + (q,) + pos[mover + 1:]
-            child = (child_pos, next_vehicle(child_pos, mover))
+            child_k = next_vehicle(child_pos, mover)
+            child = (child_pos, child_k, start_pos if across_steps and child_k < n else None)
             child_g = (g[0] + step_cost, g[1] + 1)
             known = best_g.get(child)
             if known is not None and known <= child_g:
                 continue
-            h_child = heuristic(*child)
+            h_child = heuristic(child_pos, child_k)
             if child_g[0] + h_child[0] > config.max_steps:
                 continue
             best_g[child] = child_g
