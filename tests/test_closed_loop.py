@@ -58,3 +58,10 @@ def test_running_out_of_time_ends_the_run_as_timeout():
     result = run_closed_loop(scenario, refs, MpcConfig(horizon=6), ClosedLoopConfig(max_time=0.5))
     assert result.status == "timeout" and not result.success
     assert result.inputs.shape == (2, 5, 2)
+
+
+def test_time_limit_is_max_time_or_the_latest_reference_end_plus_settle_time():
+    _, refs = swap_scenario(lane_gap=1.85)
+    end = max(float(r.step_times[-1]) for r in refs.values())
+    assert ClosedLoopConfig(settle_time=12.0).time_limit(refs) == end + 12.0
+    assert ClosedLoopConfig(max_time=5.0).time_limit(refs) == 5.0

@@ -166,3 +166,31 @@ def test_warm_start_passes_through_the_strategy_poses_within_limits(scenario, v1
     assert np.all(states[:, 3] <= spec.v_max) and np.all(np.abs(states[:, 4]) <= spec.delta_max)
     assert np.all(inputs >= spec.input_lower) and np.all(inputs <= spec.input_upper)
     assert np.all(states[:, 3] >= 0)  # the strategy only drives forward
+
+
+def test_a_step_too_hard_for_3_s_is_solved_on_a_slower_shared_clock():
+    """random-2v-seed20000006, v1: backs out diagonally, noses into top spot 6 and backs out again. IPOPT
+    proves 3 s per step infeasible; solve_references slows every vehicle's clock until all solve."""
+    from rlcr.scenario import random_scenario
+
+    full = random_scenario(2, 20_000_006)
+    scenario = full.subset(["v1"])
+    strategy = Strategy(scenario.name, "test", (VehicleStrategy("v1", (
+        Placement((5, 7), (6, 7)), Placement((6, 7), (7, 6)), Placement((6, 8), (6, 7)), Placement((6, 7), (5, 6)),
+        Placement((5, 6), (4, 6)), Placement((4, 6), (3, 6)), Placement((3, 6), (2, 6)), Placement((2, 6), (1, 6)))),))
+    paper_clock = replace(CONFIG, slower_step_durations=())
+    with pytest.raises(ReferenceSolveError, match="vehicle 'v1': reference failed"):
+        solve_references(scenario, strategy, paper_clock)
+    done = []
+    slower = solve_references(scenario, strategy, replace(CONFIG, slower_step_durations=(3.5, 4.0, 5.0)),
+                              progress=lambda k, n: done.append((k, n)))
+    durations = np.diff(slower["v1"].reference.step_times)
+    assert durations[0] > CONFIG.step_duration and np.allclose(durations, durations[0])
+    assert done[-1] == (1, 1)
+    with pytest.raises(ReferenceSolveError, match=r"at step duration 3.5 s; it also failed at 3 s"):
+        solve_references(scenario, strategy, replace(CONFIG, slower_step_durations=(3.5,)))
+
+
+def test_slower_step_durations_must_increase():
+    with pytest.raises(ValueError, match="slower_step_durations must be finite and increase"):
+        ReferenceConfig(step_duration=3.0, slower_step_durations=(4.0, 3.5))

@@ -31,7 +31,8 @@ class ClosedLoopConfigError(ValueError, RlcrError):
 
 @dataclass(frozen=True)
 class ClosedLoopConfig:
-    max_time: float = 90.0  # s of simulated time before the run ends as "timeout"
+    max_time: float | None = None  # s of simulated time before the run ends as "timeout"; None: see settle_time
+    settle_time: float = 30.0  # s after the latest reference ends, the time limit when max_time is None
     goal_speed: float = 0.1  # m/s: a vehicle counts as arrived only this slow ...
     goal_heading: float = 0.15  # rad: ... and this well aligned with its target heading (modulo 2 pi)
     deadlock_time: float = 8.0  # s: if nobody moved more than deadlock_motion for this long, the run ends
@@ -39,9 +40,17 @@ class ClosedLoopConfig:
     parallel: bool = False  # step the vehicles in one process each
 
     def __post_init__(self) -> None:
-        if not (0 < self.max_time < math.inf and 0 < self.deadlock_time < math.inf):
-            raise ClosedLoopConfigError(f"max_time and deadlock_time must be positive and finite, got "
-                                        f"{self.max_time} and {self.deadlock_time}")
+        limits = (self.settle_time, self.deadlock_time) + (() if self.max_time is None else (self.max_time,))
+        if not all(0 < t < math.inf for t in limits):
+            raise ClosedLoopConfigError(f"max_time, settle_time and deadlock_time must be positive and finite, got "
+                                        f"{self.max_time}, {self.settle_time} and {self.deadlock_time}")
+
+    def time_limit(self, references: Mapping[str, Reference]) -> float:
+        """Simulated seconds before the run ends as "timeout": max_time, or the latest reference end plus
+        settle_time (references slowed to a longer step duration take longer)."""
+        if self.max_time is not None:
+            return self.max_time
+        return max(float(r.step_times[-1]) for r in references.values()) + self.settle_time
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,12 +117,13 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
     stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc)
     try:
-        return _loop(scenario, mpc, config, plant, stepper, progress or (lambda k: None), faults)
+        return _loop(scenario, mpc, config.time_limit(references), config, plant, stepper,
+                     progress or (lambda k: None), faults)
     finally:
         stepper.close()
 
 
-def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: Plant,
+def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedLoopConfig, plant: Plant,
           stepper: SequentialStepper | ProcessStepper, progress: Callable[[int], None],
           faults: FaultConfig) -> ClosedLoopResult:
     ids, tau = scenario.vehicle_ids, mpc.tau
@@ -128,7 +138,7 @@ def _loop(scenario: Scenario, mpc: MpcConfig, config: ClosedLoopConfig, plant: P
     first_arrival: dict[str, float | None] = {v: None for v in ids}
     window = max(1, round(config.deadlock_time / tau))
     status = "timeout"
-    for step in range(math.ceil(config.max_time / tau - 1e-9)):
+    for step in range(math.ceil(time_limit / tau - 1e-9)):
         outputs = stepper.step(estimator.measure(states[-1]), {v: bus.inbox(v) for v in ids}, step)
         for out in outputs:
             bus.publish(out.message)
