@@ -11,12 +11,12 @@ between the boxes as triangle meshes (BVH, exact triangle-triangle distances); o
 every interval spent below d_min, and the samples at which MuJoCo's collision detection finds a contact at
 the same poses (plus the contacts the plant reported during the run, when given).
 
-Cross-check: MuJoCo's `mj_geomDistance` on the same poses must agree with FCL to `engine_tolerance` (1e-6 m).
-Both engines see the boxes of `rlcr.sim.mjcf` (footprint x collision height). Measured on random poses the two
-agree to 2e-11 m for separated boxes and for overlaps up to about 1.3 m deep; deeper overlaps approach the
-box height (1.5 m), where the deepest axis becomes vertical and MuJoCo's EPA loses accuracy (errors of cm).
-So agreement is required where both distances are above -collision_height / 2; below that both engines must
-merely report an overlap. A disagreement raises `EngineDisagreement`.
+Cross-check: MuJoCo's `mj_geomDistance` on the same poses must agree with FCL to `engine_tolerance` (1e-6 m)
+wherever either engine sees the boxes apart. Both engines see the boxes of `rlcr.sim.mjcf` (footprint x
+collision height). Measured on random poses the two agree to 2e-11 m for separated boxes. Where both report an
+overlap they agree that it is a collision, and only that is required: penetration depths come from two EPA
+implementations whose depths differ (1.1e-5 m on a 0.2 mm overlap in the random-100 suite; centimetres as the
+depth approaches the box height). A disagreement raises `EngineDisagreement`.
 """
 
 from __future__ import annotations
@@ -230,12 +230,12 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
                 d_fcl = fcl.distance(meshes[a], meshes[b], mesh_request, fcl.DistanceResult())
             d_mj = mujoco.mj_geomDistance(m, d, geoms[a], geoms[b], config.distance_cap, None)
             distances[k, s] = d_fcl
-            if min(d_fcl, d_mj) >= -H / 2:
+            if max(d_fcl, d_mj) >= 0:
                 gap = abs(d_fcl - d_mj)
                 worst = max(worst, gap)
                 agree = gap <= config.engine_tolerance
             else:
-                agree = d_fcl < 0 and d_mj < 0
+                agree = True  # both see a collision; depths are not compared (see the module docstring)
             if not agree:
                 raise EngineDisagreement(f"{names[a]} / {names[b]} at t = {t[s]:.4f} s: FCL says {d_fcl:.9f} m, "
                                          f"MuJoCo {d_mj:.9f} m (tolerance {config.engine_tolerance} m)")

@@ -111,6 +111,25 @@ def test_a_disagreement_between_the_engines_is_an_error(scenario, monkeypatch):
         audit(t, traj, scenario.vehicle_ids, scenario, 0.1)
 
 
+def test_engines_that_both_see_an_overlap_agree_whatever_depth_each_measures(scenario, monkeypatch):
+    states = np.array([[10.0, 17.5, 0.0, 0.0, 0.0], [12.0, 17.5, 0.0, 0.0, 0.0]])  # 1.9 m overlap along x
+    t, traj = static_run(states, duration=0.1)
+    real = mujoco.mj_geomDistance
+
+    class DeeperOverlaps:
+        def __getattr__(self, name):
+            return getattr(mujoco, name)
+
+        @staticmethod
+        def mj_geomDistance(*args):
+            d = real(*args)
+            return 1.05 * d if d < 0 else d  # another EPA's depth: 5 % off
+
+    monkeypatch.setattr(audit_module, "mujoco", DeeperOverlaps())
+    pair = next(p for p in audit(t, traj, scenario.vehicle_ids, scenario, 0.1).pairs if p.kind == "vehicle-vehicle")
+    assert pair.min_distance < 0  # a collision, reported by FCL's depth
+
+
 def test_densify_adds_samples_between_control_steps():
     t = np.array([0.0, 0.1, 0.2])
     states = np.zeros((1, 3, 5))

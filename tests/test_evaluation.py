@@ -264,3 +264,14 @@ def test_rlcr_eval_command_runs_a_suite_file_and_rejects_bad_ones(tmp_path, caps
     assert err.startswith("rlcr: error: no built-in suite") and "Traceback" not in err
     assert main(["eval", str(suite_file), "--out", str(tmp_path / "r3"), "--workers", "0"]) == 2
     assert "workers must be" in capsys.readouterr().err
+
+
+def test_suite_sections_start_from_the_run_defaults_and_optional_settings_take_values():
+    from rlcr.run import RunConfig
+
+    search = short_suite("[search]\nmax_steps = 40\n").jobs[0].config.search
+    assert search.max_steps == 40
+    assert search.body_gap == RunConfig().search.body_gap is not None  # a run's default, kept
+    assert short_suite("[search]\nbody_gap = 0.2\n").jobs[0].config.search.body_gap == 0.2
+    with pytest.raises(SuiteError, match=r"\[search\].*body_gap"):
+        short_suite("[search]\nbody_gap = -1.0\n")

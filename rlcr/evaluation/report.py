@@ -20,10 +20,15 @@ from rlcr.evaluation.suite import Suite
 
 CSV_COLUMNS = ("key", "outcome", "success", "status", "vehicles", "strategy_source", "policy_failed",
                "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m", "intervals_below_d_min",
-               "collision_pairs", "contacts", "fallbacks", "max_time_to_goal_s", "solve_median_ms", "solve_p95_ms",
+               "collision_pairs", "contacts", "fallbacks", "step_duration_s", "max_time_to_goal_s", "solve_median_ms", "solve_p95_ms",
                "solve_max_ms", "solves", "stale_solves", "messages_dropped", "messages_silenced", "wall_s", "error")
 # rlcr.run.compute_strategy's note when the exact search stood in for a policy that failed
 POLICY_FAILED_PREFIX = "exact joint search (policy"
+
+
+def source_label(note: str) -> str:
+    """A strategy note without the policy's failure message (that stays in each scenario's row)."""
+    return note.split(" failed: ")[0] + " failed)" if note.startswith(POLICY_FAILED_PREFIX) else note
 
 
 def _percentiles(values, qs=(50, 95, 99)) -> dict:
@@ -52,7 +57,7 @@ def scenario_row(result: dict) -> dict:
         "min_distance_vehicle_vehicle_m": _round(m["min_distance_vehicle_vehicle_m"], 4),
         "min_distance_vehicle_obstacle_m": _round(m["min_distance_vehicle_obstacle_m"], 4),
         "intervals_below_d_min": m["intervals_below_d_min"], "collision_pairs": result["collision_pairs"],
-        "contacts": m["contacts"], "fallbacks": m["fallbacks"],
+        "contacts": m["contacts"], "fallbacks": m["fallbacks"], "step_duration_s": _round(m["step_duration_s"], 2),
         "max_time_to_goal_s": _round(max(ttg), 2) if None not in ttg else "",
         "solve_median_ms": _round(_ms(solve["median"]), 2), "solve_p95_ms": _round(_ms(solve["p95"]), 2),
         "solve_max_ms": _round(_ms(solve["max"]), 2), "solves": solve["count"],
@@ -99,7 +104,8 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "min_distance_vehicle_vehicle_m": _distribution(vv),
         "min_distance_vehicle_obstacle_m": _distribution(vo),
         "status": dict(Counter(m["status"] for m in ms)),
-        "strategy_sources": dict(Counter(m["strategy_source"] for m in ms)),
+        "strategy_sources": dict(Counter(source_label(m["strategy_source"]) for m in ms)),
+        "step_durations_s": {f"{d:g}": k for d, k in sorted(Counter(m["step_duration_s"] for m in ms).items())},
         "policy_failures": sum(row["policy_failed"] is True for row in rows),
         "strategy_failures": strategy_failures,
         "stale_solves": sum(r.get("stale_solves", 0) for r in completed),
@@ -164,6 +170,8 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         f"| stale predictions used (solves) | {s['stale_solves']} |",
         f"| messages delivered / dropped / silenced | {s['messages'].get('delivered', '-')} / "
         f"{s['messages'].get('dropped', '-')} / {s['messages'].get('silenced', '-')} |",
+        f"| step duration (s per strategy step): scenarios | "
+        f"{'; '.join(f'{k}: {v}' for k, v in s['step_durations_s'].items()) or '-'} |",
         f"| strategy sources | {'; '.join(f'{k}: {v}' for k, v in sorted(s['strategy_sources'].items())) or '-'} |",
         f"| policy failures (search stood in) | {s['policy_failures']} |",
         f"| strategy failures | {len(s['strategy_failures'])} |",

@@ -33,22 +33,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from rlcr.audit import AuditConfig
-from rlcr.control.closed_loop import ClosedLoopConfig
-from rlcr.control.faults import FaultConfig
-from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
 from rlcr.evaluation import BUILTIN_SUITES
-from rlcr.planning.reference import ReferenceConfig
 from rlcr.run import RunConfig
 from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME, ScenarioError, load_scenario
-from rlcr.strategy.search import SearchConfig
 
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
 RUN_KEYS = ("strategy", "model", "search_if_policy_fails", "plant", "video", "figures")
-# Tables of nested settings and the RunConfig field each fills.
-SECTIONS: dict[str, type] = {"mpc": MpcConfig, "closed_loop": ClosedLoopConfig, "reference": ReferenceConfig,
-                             "search": SearchConfig, "audit": AuditConfig, "faults": FaultConfig}
+# Tables of nested settings, each named after the RunConfig field it fills (MpcConfig, ClosedLoopConfig, ...).
+SECTIONS = ("mpc", "closed_loop", "reference", "search", "audit", "faults")
 SCENARIO_KEYS = ("names", "random_first_seed", "random_count", "random_vehicles")
 TOP_KEYS = ("name", "description", "keep_runs", "scenarios", "run", *SECTIONS)
 MAX_RANDOM_VEHICLES = 4  # the grid strategies are built for at most four vehicles in the paper's lot
@@ -111,8 +104,9 @@ def suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
     _unknown(run_table, RUN_KEYS, source, "[run]")
     run_values = {"video": False, "figures": False} | {
         k: _typed(v, _field_type(RunConfig, k), f"{source}: [run] {k}") for k, v in run_table.items()}
-    sections = {key: config_from_table(cls, _table(data, key, source), f"{source}: [{key}]")
-                for key, cls in SECTIONS.items()}
+    defaults = RunConfig()
+    sections = {key: config_from_table(getattr(defaults, key), _table(data, key, source), f"{source}: [{key}]")
+                for key in SECTIONS}
     if sections["closed_loop"].parallel:
         raise SuiteError(f"{source}: [closed_loop] parallel = true is not for suites (the workers run scenarios "
                          "in parallel already)")
@@ -180,21 +174,24 @@ def _scenarios(table: dict, source: str, base: Path | None) -> list[tuple[str, s
 # ---------------------------------------------------------------- checked tables -> dataclasses
 
 
-def config_from_table(cls: type, table: dict, where: str) -> Any:
-    """`cls(**table)` after checking every key is a field and every value has the field's type (numbers finite)."""
+def config_from_table(base: Any, table: dict, where: str) -> Any:
+    """The dataclass instance `base` with the table's values in place of its own, after checking every key is a
+    field and every value has the field's type (numbers finite). `base` carries the defaults: a run's, which
+    may differ from the section class's own (RunConfig's search keeps bodies apart, say)."""
     if not isinstance(table, dict):
         raise SuiteError(f"{where} must be a table, got {type(table).__name__}")
+    cls = type(base)
     names = [f.name for f in fields(cls)]
     _unknown(table, names, where.split(": ")[0], where.split(": ", 1)[-1])
     values = {}
     for key, value in table.items():
         kind = _field_type(cls, key)
         if is_dataclass(kind):
-            values[key] = config_from_table(kind, value, f"{where}.{key}")
+            values[key] = config_from_table(getattr(base, key), value, f"{where}.{key}")
         else:
             values[key] = _typed(value, kind, f"{where} {key}")
     try:
-        return cls(**values)
+        return replace(base, **values)
     except (ValueError, TypeError) as exc:
         raise SuiteError(f"{where}: {exc}") from None
 
@@ -216,7 +213,10 @@ def _typed(value: Any, kind: Any, where: str) -> Any:
             raise SuiteError(f"{where} must have {len(items)} entries, got {len(value)}")
         return tuple(_typed(v, t, f"{where}[{k}]") for k, (v, t) in enumerate(zip(value, items)))
     if origin in (typing.Union, types.UnionType):
-        raise SuiteError(f"{where}: optional settings cannot be set in a suite")
+        options = [t for t in typing.get_args(kind) if t is not type(None)]
+        if len(options) != 1:
+            raise SuiteError(f"{where}: a setting of type {kind} cannot be set in a suite")
+        return _typed(value, options[0], where)  # TOML has no null: an optional setting is given a value
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise SuiteError(f"{where} must be a number, got {value!r}")
