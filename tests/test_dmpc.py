@@ -191,3 +191,57 @@ def test_a_neighbour_already_inside_the_margin_relaxes_it_only_to_the_current_ga
     others = body_corners(_message("b", step - 1, alongside).shifted(step)[1:], spec)
     gaps = np.array([polygon_distance(c, o) for c, o in zip(corners, others)])
     assert gaps.min() >= 0.07 - 2 * TOL  # it may not trade the gap it has for better tracking
+
+
+# ---------------------------------------------------------------- a stuck vehicle
+
+
+class _FakeReplanner:
+    """Stands in for rlcr.planning.replan.Replanner: records its calls and answers with a given reference."""
+
+    def __init__(self, answer):
+        self.answer, self.calls = answer, []
+
+    def replan(self, state, reference, reference_time):
+        self.calls.append((state.copy(), reference_time))
+        return self.answer
+
+
+def _hold_still(controller, state, other, steps):
+    """Step the controller `steps` periods from `state`, which never moves (a vehicle held up)."""
+    outs = []
+    for step in steps:
+        outs.append(controller.step(state, {"b": _message("b", step - 1, np.tile(other, (11, 1)))}, step))
+    return outs
+
+
+def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
+    scenario, refs = swap_scenario()
+    mpc = MpcConfig(horizon=10, resync_after=1.0)
+    controller = VehicleController(scenario, "a", refs["a"], mpc)
+    held = refs["a"].sample([4.0])[0]  # where the reference was at 4 s
+    held[3] = 0.0
+    parked_b = refs["b"].sample([30.0])[0]
+    outs = _hold_still(controller, held, parked_b, range(80, 92))  # the reference ran on to 8-9 s
+    notes = [(o.record.step, o.record.unstuck) for o in outs if o.record.unstuck]
+    assert len(notes) == 1 and notes[0][0] == 90  # after resync_after (10 periods) standing still
+    assert "clock set back" in notes[0][1] and "replan" not in notes[0][1]
+    # from then on it tracks from the 4 s point again: the clock runs 5 s behind
+    assert controller._reference_time(held, 91)[0] == pytest.approx(4.1, abs=0.11)
+
+
+def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
+    scenario, refs = swap_scenario()
+    mpc = MpcConfig(horizon=10, resync_after=1.0)
+    fresh = straight_reference("a", (10.0, refs["a"].sample([0.0])[0, 1]), (20.0, refs["a"].sample([0.0])[0, 1]), 0.0)
+    replanner = _FakeReplanner(fresh)
+    controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
+    held = refs["a"].sample([4.0])[0]
+    held[3] = 0.0
+    outs = _hold_still(controller, held, refs["b"].sample([30.0])[0], range(80, 92))
+    assert len(replanner.calls) == 1 and replanner.calls[0][1] == pytest.approx(4.0, abs=0.11)
+    record = next(o.record for o in outs if o.record.unstuck)
+    assert "new reference from here" in record.unstuck and record.replan_s >= 0
+    assert controller.reference is fresh and controller._reference_time(held, 95)[0] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="resync_after"):
+        MpcConfig(resync_after=0.0)

@@ -194,3 +194,33 @@ def test_a_step_too_hard_for_3_s_is_solved_on_a_slower_shared_clock():
 def test_slower_step_durations_must_increase():
     with pytest.raises(ValueError, match="slower_step_durations must be finite and increase"):
         ReferenceConfig(step_duration=3.0, slower_step_durations=(4.0, 3.5))
+
+
+def _closest_bodies(scenario, solutions, dt=0.05):
+    """Smallest body-body distance between two vehicles' references, sampled every dt."""
+    from rlcr.geometry import body_corners, polygon_distances
+
+    a, b = (s.reference for s in solutions.values())
+    t = np.arange(0.0, max(a.duration, b.duration) + dt, dt)
+    return float(polygon_distances(body_corners(a.sample(t), scenario.vehicle),
+                                   body_corners(b.sample(t), scenario.vehicle)).min())
+
+
+def test_later_references_keep_away_from_earlier_ones():
+    """random-2v-seed20000006 with the body-gap search strategy: solved alone (the paper), the two references
+    overlap by 1.6 m at the same time; solved shortest first with yield_to_earlier, they stay apart."""
+    from rlcr.scenario import random_scenario
+    from rlcr.strategy.search import SearchConfig, search_strategy
+
+    scenario = random_scenario(2, 20_000_006)
+    strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
+    assert strategy.of("v0").n_steps < strategy.of("v1").n_steps  # v0 goes first
+    alone = solve_references(scenario, strategy, replace(CONFIG, yield_to_earlier=False))
+    assert _closest_bodies(scenario, alone) < 0
+    yielding = solve_references(scenario, strategy, CONFIG)
+    assert yielding["v0"].record.yielded_to == () and yielding["v1"].record.yielded_to == ("v0",)
+    assert yielding["v1"].record.alone_because == ""
+    np.testing.assert_array_equal(yielding["v0"].reference.sample(np.arange(0, 10, 0.5)),
+                                  alone["v0"].reference.sample(np.arange(0, 10, 0.5)))  # the first is unchanged
+    # d_min + vehicle_margin at the nodes; between them a little less
+    assert _closest_bodies(scenario, yielding) >= scenario.safety_distance + CONFIG.vehicle_margin - 0.01

@@ -20,6 +20,7 @@ from rlcr.control.dmpc import ControlOutput, SolveRecord, VehicleController
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
+from rlcr.planning.replan import Replanner
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 from rlcr.sim.plant import KinematicPlant, Plant
@@ -102,11 +103,13 @@ def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) ->
 def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
                     config: ClosedLoopConfig = ClosedLoopConfig(), plant: Plant | None = None,
                     progress: Callable[[int], None] | None = None,
-                    faults: FaultConfig = FaultConfig()) -> ClosedLoopResult:
+                    faults: FaultConfig = FaultConfig(),
+                    replanners: Mapping[str, Replanner] | None = None) -> ClosedLoopResult:
     """Drive every vehicle of `scenario` along its reference with its own distributed MPC.
 
     `progress(k)` is called after each control period k (for progress bars). `faults` injects communication,
-    actuation and state-estimation faults (rlcr.control.faults); the returned states are the plant's truth."""
+    actuation and state-estimation faults (rlcr.control.faults); the returned states are the plant's truth.
+    `replanners` (per vehicle, optional) re-solve a stuck vehicle's reference (MpcConfig.resync_after)."""
     ids = scenario.vehicle_ids
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
@@ -115,7 +118,7 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
     if any(faults.actuation_noise):
         plant = NoisyPlant(plant, faults)
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
-    stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc)
+    stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc, replanners or {})
     try:
         return _loop(scenario, mpc, config.time_limit(references), config, plant, stepper,
                      progress or (lambda k: None), faults)
@@ -180,8 +183,10 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
 class SequentialStepper:
     """All controllers in this process, stepped one after another."""
 
-    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig):
-        self.controllers = [VehicleController(scenario, v, references[v], mpc) for v in scenario.vehicle_ids]
+    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig,
+                 replanners: Mapping[str, Replanner]):
+        self.controllers = [VehicleController(scenario, v, references[v], mpc, replanners.get(v))
+                            for v in scenario.vehicle_ids]
 
     def initial_messages(self) -> list[PredictionMessage]:
         return [c.initial_message() for c in self.controllers]
@@ -193,9 +198,10 @@ class SequentialStepper:
         self.controllers = []
 
 
-def _serve(conn, scenario: Scenario, vehicle_id: str, reference: Reference, mpc: MpcConfig) -> None:
+def _serve(conn, scenario: Scenario, vehicle_id: str, reference: Reference, mpc: MpcConfig,
+           replanner: Replanner | None) -> None:
     """A worker process owning one controller: answers ("initial",) and ("step", state, inbox, step)."""
-    controller = VehicleController(scenario, vehicle_id, reference, mpc)
+    controller = VehicleController(scenario, vehicle_id, reference, mpc, replanner)
     while True:
         request = conn.recv()
         if request[0] == "close":
@@ -211,13 +217,15 @@ def _serve(conn, scenario: Scenario, vehicle_id: str, reference: Reference, mpc:
 class ProcessStepper:
     """One process per controller; a period's requests go out together and the replies are gathered."""
 
-    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig):
+    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig,
+                 replanners: Mapping[str, Replanner]):
         ctx = mp.get_context("spawn")
         self.ids = scenario.vehicle_ids
         self.conns, self.procs = [], []
         for v in self.ids:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, scenario, v, references[v], mpc), daemon=True)
+            proc = ctx.Process(target=_serve, args=(child, scenario, v, references[v], mpc, replanners.get(v)),
+                               daemon=True)
             proc.start()
             self.conns.append(parent)
             self.procs.append(proc)

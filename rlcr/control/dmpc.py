@@ -22,13 +22,26 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
-from rlcr.control.faults import stale_inflation
 from rlcr.control.fallback import braking_plan
-from rlcr.control.mpc_problem import (BODY_ROWS, OBCA_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
-                                      add_vehicle, build_solver, dual_guesses, pose_polytope_sym,
-                                      slot_param_vector, slot_symbols)
+from rlcr.control.faults import stale_inflation
+from rlcr.control.mpc_problem import (
+    BODY_ROWS,
+    OBCA_ROWS,
+    Layout,
+    MpcConfig,
+    NodeProgram,
+    ObstacleSlots,
+    add_obca,
+    add_vehicle,
+    build_solver,
+    dual_guesses,
+    pose_polytope_sym,
+    slot_param_vector,
+    slot_symbols,
+)
 from rlcr.dynamics import NU, NX
 from rlcr.geometry import body_corners, polygon_distances
+from rlcr.planning.replan import Replanner
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 
@@ -49,6 +62,8 @@ class SolveRecord:
     fallback: bool  # True when the braking plan was applied instead of the MPC solution
     obstacle_overflow: int  # obstacles near the predicted path that found no slot (0 when K suffices)
     stale: str = ""  # other vehicles whose prediction was older than one period: "b 3 periods +0.50 m, ..."
+    unstuck: str = ""  # what was done this period because the vehicle was stuck (replan, clock set back)
+    replan_s: float = 0.0  # s spent re-solving the reference (at rest; not part of wall_time)
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,7 +87,8 @@ class _Solution:
 class VehicleController:
     """Problem (11) for vehicle `vehicle_id` of `scenario`, tracking `reference`."""
 
-    def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference, config: MpcConfig = MpcConfig()):
+    def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference, config: MpcConfig = MpcConfig(),
+                 replanner: Replanner | None = None):
         if vehicle_id not in scenario.vehicle_ids:
             raise ValueError(f"vehicle {vehicle_id!r} is not in scenario {scenario.name!r} ({list(scenario.vehicle_ids)})")
         if reference.vehicle_id != vehicle_id:
@@ -80,6 +96,7 @@ class VehicleController:
         self.vehicle_id = vehicle_id
         self.reference = reference
         self.config = config
+        self.replanner = replanner  # re-solves the reference when the vehicle is stuck (resync_after)
         self.spec = scenario.vehicle
         self.d_min = scenario.safety_distance
         self.others = tuple(v for v in scenario.vehicle_ids if v != vehicle_id)
@@ -87,7 +104,8 @@ class VehicleController:
         self._build(scenario)
         self._guess: _Solution | None = None
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
-        self._clock: tuple[int, float] | None = None  # (period, reference time) of the last step
+        self._clock_delay = 0.0  # s the reference clock runs behind step * tau (resync_after)
+        self._recent: list[np.ndarray] = []  # positions of the last periods, for the stuck test
 
     # ------------------------------------------------------------ problem
 
@@ -147,7 +165,8 @@ class VehicleController:
         # an old prediction (lost or late messages) is held and inflated by how far the other could have gone
         ages = [inbox[j].age(step) for j in self.others]
         inflation = np.array([stale_inflation(a, self.spec, cfg.tau) for a in ages])
-        times = self._reference_time(state, step) + np.arange(1, N + 1) * cfg.tau
+        now, unstuck, replan_s = self._reference_time(state, step)
+        times = now + np.arange(1, N + 1) * cfg.tau
         z_ref = self.reference.sample(times)
         warm = self._guess is not None and self._guess_is_solution
         guess = self._guess or self._reference_guess(times)
@@ -178,24 +197,44 @@ class VehicleController:
             self._guess_is_solution = False
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
         stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m" for j, a, e in zip(self.others, ages, inflation) if e > 0)
-        record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start, iterations, status, success,
-                             not success, overflow, stale_note)
+        record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start - replan_s, iterations, status,
+                             success, not success, overflow, stale_note, unstuck, replan_s)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
-    def _reference_time(self, state: np.ndarray, step: int) -> float:
-        """The reference time of period `step`: step * tau (paper), except that with `reference_hold` the
-        clock stops while the vehicle is farther than that from where the reference was last period."""
-        tau, hold = self.config.tau, self.config.reference_hold
-        if hold is None:
-            return step * tau
-        if self._clock is None:
-            now = step * tau
-        else:
-            last_step, last = self._clock
-            lag = float(np.hypot(*(state[:2] - self.reference.sample([last])[0, :2])))
-            now = last if lag > hold else last + (step - last_step) * tau
-        self._clock = (step, now)
-        return now
+    def _reference_time(self, state: np.ndarray, step: int) -> tuple[float, str, float]:
+        """The reference time of period `step`: step * tau (paper), less the delays taken on when the vehicle
+        was stuck (`resync_after`). Stuck, it gets a new reference from its replanner, starting now; without
+        one, or if that fails, its clock goes back to the reference point nearest its state. Returns the time,
+        a note of what was done, and the seconds spent replanning."""
+        cfg = self.config
+        now = step * cfg.tau - self._clock_delay
+        if cfg.resync_after is None:
+            return now, "", 0.0
+        window = round(cfg.resync_after / cfg.tau)
+        self._recent = [*self._recent, state[:2].copy()][-(window + 1):]
+        if len(self._recent) <= window:
+            return now, "", 0.0
+        moved = max(float(np.hypot(*(p - state[:2]))) for p in self._recent)
+        lag = float(np.hypot(*(self.reference.sample([now])[0, :2] - state[:2])))
+        if moved >= cfg.resync_motion or lag <= cfg.resync_lag:
+            return now, "", 0.0
+        self._recent = []
+        # the warm start is the stuck plan itself (wedged against a corner, say): start from the reference
+        self._guess, self._guess_is_solution = None, False
+        times = np.arange(0.0, now + cfg.tau / 2, cfg.tau)
+        samples = self.reference.sample(times)
+        # nearest in position, with a heading mismatch counted as the front axle's displacement
+        heading_gap = self.spec.wheelbase * np.abs(np.sin((samples[:, 2] - state[2]) / 2)) * 2
+        nearest = float(times[np.argmin(np.hypot(*(samples[:, :2] - state[:2]).T) + heading_gap)])
+        started = time.perf_counter()
+        fresh = self.replanner.replan(state, self.reference, nearest) if self.replanner is not None else None
+        replan_s = time.perf_counter() - started
+        if fresh is not None:
+            self.reference, self._clock_delay = fresh, step * cfg.tau
+            return 0.0, f"stuck {lag:.2f} m behind: new reference from here", replan_s
+        self._clock_delay += now - nearest
+        note = "replan failed, " if self.replanner is not None else ""
+        return nearest, f"stuck {lag:.2f} m behind: {note}clock set back {now - nearest:.1f} s", replan_s
 
     def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray,
                ubx: np.ndarray) -> tuple[dict, str, bool, int]:
@@ -212,7 +251,7 @@ class VehicleController:
         Against another vehicle the margin includes `inflation` (an old prediction's), relaxed like the rest.
 
         The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
-        keeps them. Where it does not (another vehicle's new prediction came closer than the one the guess
+        keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where it does not (another vehicle's new prediction came closer than the one the guess
         was planned against, or a braking plan left the vehicle inside a margin), the margin is relaxed to
         what the guess achieves, never below d_min: the problem stays feasible, yet the vehicle never gives
         up margin to track its reference better.
@@ -242,7 +281,17 @@ class VehicleController:
             lack = self.d_min + margin - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
             # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
             # that much every period would let the distance creep down
-            ubx[near, column] = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin), 0.0)
+            relax = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin), 0.0)
+            if hazard.ndim == 2:
+                # a static obstacle: only the leading nodes the vehicle needs to get out of a margin it is
+                # already in. A guess whose tail alone runs short (the extrapolated last node) is for the
+                # solver to fix; relaxed there, plans settled at d_min and dipped 1-31 mm below it between
+                # nodes on random scenarios.
+                short = np.zeros(len(path), dtype=bool)
+                short[near[relax > 0]] = True
+                leading = len(path) if short.all() else int(np.argmin(short))
+                relax = np.where(near < leading, relax, 0.0)
+            ubx[near, column] = relax
         return ubx.ravel()
 
     # ------------------------------------------------------------ warm start

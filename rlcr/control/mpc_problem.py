@@ -46,9 +46,15 @@ class MpcConfig:
     vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
     # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
-    reference_hold: float | None = None  # m: if set, the reference clock waits while the vehicle lags this far
-    # behind (None: the paper's clock, z_ref sampled at t + k tau). Tried at 0.5 m on paper-4v: every delayed
-    # vehicle kept claiming the same region and the run jammed, so it is off by default.
+    resync_after: float | None = 3.0  # s (not paper): a vehicle that has barely moved (< resync_motion) for
+    # this long while more than resync_lag from its reference point sets its reference clock back to the time
+    # of the reference point nearest its state. With the paper's clock (None) a vehicle held up by others
+    # keeps chasing a reference that has moved on, and where the way to it is round an obstacle corner (into a
+    # spot it should have entered), the tracking cost holds it still for good. (A clock that always waited
+    # while the vehicle lagged 0.5 m was tried on paper-4v: every delayed vehicle kept claiming the same region
+    # and the run jammed; resynchronising only a vehicle that is stuck does not.)
+    resync_lag: float = 1.0  # m
+    resync_motion: float = 0.05  # m
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
@@ -75,6 +81,10 @@ class MpcConfig:
             raise ValueError(f"horizon must be >= 1 and tau > 0; got N={self.horizon}, tau={self.tau}")
         if self.obstacle_slots < 0:
             raise ValueError(f"obstacle_slots must be >= 0, got {self.obstacle_slots}")
+        if self.resync_after is not None and not (self.resync_after > 0 and self.resync_lag >= 0
+                                                  and self.resync_motion >= 0):
+            raise ValueError(f"resync_after must be > 0 s or None, resync_lag and resync_motion >= 0; got "
+                             f"{self.resync_after}, {self.resync_lag}, {self.resync_motion}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
 

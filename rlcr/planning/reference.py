@@ -35,10 +35,10 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from rlcr.control.obca import body_dual_guesses, body_G_g, obca_pair
+from rlcr.control.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
 from rlcr.dynamics import NU, NX, bicycle_casadi
 from rlcr.errors import RlcrFailure
-from rlcr.geometry import Polytope, body_corners, polygon_distances, polytope_distance
+from rlcr.geometry import Polytope, body_corners, body_halfspaces, polygon_distances, polytope_distance
 from rlcr.planning.trajectory import PiecewisePolynomial, Reference
 from rlcr.planning.warm_start import StrategyPath, strategy_path
 from rlcr.scenario import Scenario, VehicleSpec
@@ -108,6 +108,18 @@ class ReferenceConfig:
     """Weight of a^2 in the stage cost (paper: 1)."""
     time_weight: float = 1.0
     """Weight of the constant 1 in the stage cost, i.e. of the duration (paper: 1)."""
+    yield_to_earlier: bool = True
+    """Not in the paper. `solve_references` solves the vehicles one after another, shortest strategy first,
+    and each keeps its body `d_min + vehicle_margin` away from the references already solved, at its
+    collocation nodes (OBCA against the other body at the same time; a finished vehicle holds its end pose,
+    so shortest-first covers every pair for as long as either moves). The paper solves every reference alone:
+    strategy cells are vehicle-sized, so independent references of neighbouring vehicles can overlap in space
+    and time, and the distributed MPC must then undo the overlap, sometimes into a deadlock. Every vehicle can
+    compute the earlier references itself (the strategy is known to all), so this stays distributed. Where
+    the constraints make a reference infeasible, that vehicle's reference is solved alone instead, and its
+    record says so."""
+    vehicle_margin: float = 0.1
+    """Extra distance (metres) on top of d_min between a reference and an earlier one, at the nodes."""
     corridor_margin: float = 1.25
     """The rear axle stays within the cells of steps l and l+1 grown by this much (metres) during step l."""
     obca_margin: float = 0.01
@@ -146,7 +158,7 @@ class ReferenceConfig:
         if not 1 <= self.degree <= 9:
             problems.append(f"degree must be in 1..9, got {self.degree}")
         for name in ("steer_weight", "steer_rate_weight", "accel_weight", "time_weight", "corridor_margin",
-                     "obca_margin", "check_tolerance"):
+                     "obca_margin", "check_tolerance", "vehicle_margin"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.check_dt > 0:
@@ -173,6 +185,8 @@ class ReferenceSolveRecord:
     n_constraints: int
     obstacles_per_step: tuple[tuple[str, ...], ...]
     clearance: float  # smallest exact body-obstacle distance, sampled every check_dt, metres
+    yielded_to: tuple[str, ...] = ()  # the earlier references it keeps away from (yield_to_earlier)
+    alone_because: str = ""  # why it was solved alone although there were earlier references
 
 
 @dataclass(frozen=True)
@@ -228,6 +242,16 @@ def _lagrange_coefficients(nodes: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
+class _Earlier:
+    """An earlier vehicle's reference as this problem sees it: its body's half-spaces at this problem's nodes."""
+
+    vehicle_id: str
+    nodes: np.ndarray  # node indices at which the constraint applies (the bodies may come near there)
+    A: np.ndarray  # (n, 4, 2) unit-normal rows of the other body at those nodes
+    b: np.ndarray  # (n, 4)
+
+
+@dataclass(frozen=True, eq=False)
 class _Layout:
     """Everything about one vehicle's problem that does not depend on the added check points."""
 
@@ -244,6 +268,7 @@ class _Layout:
     obstacle_names: tuple[str, ...]
     radau: Radau
     path: StrategyPath
+    others: tuple[_Earlier, ...] = ()
 
     @property
     def n_steps(self) -> int:
@@ -289,6 +314,7 @@ def _layout(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConf
                    relevant, obstacles, tuple(o.name for o in scenario.lot.obstacles), radau, path)
 
 
+STRAY_FROM_GUESS = 1.5  # m: how far a solved body centre may lie from the guess's (about a set's width)
 DualKey = tuple  # ("node", node, obstacle) or ("check", element, s, obstacle)
 
 
@@ -394,6 +420,16 @@ def _obca_function(spec: VehicleSpec, obstacle: Polytope, d_safe: float) -> tupl
     return ca.Function("obca", [z, lam, mu], [pair.expr]), pair.lb, pair.ub
 
 
+def _vehicle_obca_function(spec: VehicleSpec, d_safe: float) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """OBCA rows of the body at state z against another body given by its half-spaces (A flattened row-major)."""
+    z, lam, mu = ca.SX.sym("z", NX), ca.SX.sym("lam", 4), ca.SX.sym("mu", 4)
+    A_flat, b_other = ca.SX.sym("A", 8), ca.SX.sym("b", 4)
+    A = ca.reshape(A_flat, 2, 4).T  # row-major (4, 2) from the flattened rows
+    G, g = body_G_g(z, spec)
+    pair = obca_pair(G, g, A, b_other, lam, mu, d_safe)
+    return ca.Function("obca_vehicle", [z, lam, mu, A_flat, b_other], [pair.expr]), pair.lb, pair.ub
+
+
 def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, list[tuple[float, int]]],
            guess: _Guess) -> _Nlp:
     """The NLP with OBCA at every collocation node and at the added check points (element -> (s, obstacle))."""
@@ -454,6 +490,29 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
         b.constraint(ca.vec(rows), np.tile(lb, n), np.tile(ub, n), 0, f"OBCA {layout.obstacle_names[m]}")
         b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
 
+    if layout.others:
+        function, lb, ub = _vehicle_obca_function(spec, layout.d_min + config.vehicle_margin)
+    for other in layout.others:
+        n = len(other.nodes)
+        G0, g0 = body_halfspaces(*guess.states[other.nodes, :3].T, spec)
+        G0, g0 = np.moveaxis(np.array(G0), 2, 0), np.array(g0).T
+        guesses = [obca_dual_guess(G0[i], g0[i], other.A[i], other.b[i]) for i in range(n)]
+        lam0 = np.array([guess.duals.get(("vehicle", int(node), other.vehicle_id), guesses[i])[0]
+                         for i, node in enumerate(other.nodes)])
+        mu0 = np.array([guess.duals.get(("vehicle", int(node), other.vehicle_id), guesses[i])[1]
+                        for i, node in enumerate(other.nodes)])
+        lam, lam_index = b.variable("lam", np.zeros(4 * n), np.full(4 * n, np.inf), lam0.ravel())
+        mu, mu_index = b.variable("mu", np.zeros(4 * n), np.full(4 * n, np.inf), mu0.ravel())
+        for i, node in enumerate(other.nodes):
+            dual_index[("vehicle", int(node), other.vehicle_id)] = (lam_index[4 * i: 4 * i + 4],
+                                                                   mu_index[4 * i: 4 * i + 4])
+        columns = ca.horzcat(*[Z[:, int(node)] for node in other.nodes])
+        rows = function.map(n)(columns, ca.reshape(lam, 4, n), ca.reshape(mu, 4, n),
+                               ca.DM(other.A.reshape(n, 8).T), ca.DM(other.b.T))
+        b.constraint(ca.vec(rows), np.tile(lb, n), np.tile(ub, n), 0, f"OBCA vehicle {other.vehicle_id}")
+        steps = np.minimum((other.nodes - 1) // d // config.elements_per_step + 1, L)
+        b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
+
     nlp = {"x": ca.vertcat(*b.w), "f": ca.sum2(costs), "g": ca.vertcat(*b.g)}
     options = {"ipopt.print_level": config.print_level, "print_time": False, "ipopt.sb": "yes",
                "ipopt.max_iter": config.max_iter, "ipopt.tol": config.tol, "ipopt.linear_solver": "mumps",
@@ -464,12 +523,39 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
                 state_index.reshape(1 + E * d, NX), input_index.reshape(E, d, NU), duration_index, dual_index)
 
 
+def _node_times(n_steps: int, radau: Radau, config: ReferenceConfig) -> np.ndarray:
+    """Times of the collocation nodes (1 + E d,) when every step lasts `step_duration`."""
+    K, d = config.elements_per_step, len(radau.tau) - 1
+    element_starts = np.repeat(config.step_duration / K * np.arange(n_steps * K), d)
+    return np.append(0.0, element_starts + np.tile(radau.tau[1:], n_steps * K) * config.step_duration / K)
+
+
+def _earlier(layout: _Layout, config: ReferenceConfig, earlier: dict[str, Reference]) -> tuple[_Earlier, ...]:
+    """The earlier references at this problem's nodes where the two bodies may meet: body centres (guessed for
+    this vehicle) closer than two body radii, the required distance and how far the solution may stray from
+    the guess (`STRAY_FROM_GUESS`)."""
+    spec = layout.spec
+    times = _node_times(layout.n_steps, layout.radau, config)
+    mine = layout.path.guess(times, spec)[0]
+    radius = math.hypot(spec.length, spec.width) / 2
+    reach = 2 * radius + layout.d_min + config.vehicle_margin + STRAY_FROM_GUESS
+    out = []
+    for vid, reference in earlier.items():
+        theirs = reference.sample(times)
+        gaps = body_corners(mine, spec).mean(axis=1) - body_corners(theirs, spec).mean(axis=1)
+        near = np.flatnonzero(np.hypot(*gaps.T) < reach)
+        near = near[near > 0]  # the start is fixed
+        if near.size:
+            G, g = body_halfspaces(theirs[near, 0], theirs[near, 1], theirs[near, 2], layout.spec)
+            out.append(_Earlier(vid, near, np.moveaxis(np.array(G), 2, 0), np.array(g).T))
+    return tuple(out)
+
+
 def _initial_guess(layout: _Layout, config: ReferenceConfig) -> _Guess:
     """The strategy path sampled at the nodes, with the step duration as the duration of every step."""
     L, K, d = layout.n_steps, config.elements_per_step, config.degree
     durations = np.full(L, config.step_duration)
-    element_starts = np.repeat(config.step_duration / K * np.arange(L * K), d)
-    node_times = np.append(0.0, element_starts + np.tile(layout.radau.tau[1:], L * K) * config.step_duration / K)
+    node_times = _node_times(L, layout.radau, config)
     states, inputs = layout.path.guess(node_times, layout.spec)
     return _Guess(states, inputs[1:].reshape(L * K, d, NU), durations)
 
@@ -558,12 +644,27 @@ def _refine(check_points: dict[int, list[tuple[float, int]]], dips: dict[tuple[i
 # ---------------------------------------------------------------- entry points
 
 
-def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
-                    config: ReferenceConfig = ReferenceConfig()) -> ReferenceSolution:
+def solve_reference(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConfig = ReferenceConfig(),
+                    earlier: dict[str, Reference] | None = None) -> ReferenceSolution:
     """Problem (9) for one vehicle's strategy; raises ReferenceSolveError unless IPOPT solved it and it is safe
-    between nodes."""
+    between nodes. With `earlier` references (and `config.yield_to_earlier`), it also keeps away from them;
+    if that is infeasible, it is solved alone and the record says why."""
     started = time.perf_counter()
     layout = _layout(scenario, strategy, config)
+    if earlier and config.yield_to_earlier and not config.free_step_durations:
+        yielding = replace(layout, others=_earlier(layout, config, earlier))
+        try:
+            return _solve(scenario, yielding, config, started)
+        except ReferenceSolveError as exc:
+            if exc.status == "not solved":
+                raise
+            solution = _solve(scenario, layout, config, started)
+            record = replace(solution.record, alone_because=f"{exc.status}: {exc.detail}")
+            return ReferenceSolution(solution.reference, record)
+    return _solve(scenario, layout, config, started)
+
+
+def _solve(scenario: Scenario, layout: _Layout, config: ReferenceConfig, started: float) -> ReferenceSolution:
     guess = _initial_guess(layout, config)
     check_points: dict[int, list[tuple[float, int]]] = {}
     build_s = solve_s = 0.0
@@ -602,7 +703,7 @@ def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
         iterations=iterations, rounds=round_ + 1, status=status, step_durations=np.diff(reference.step_times),
         n_variables=len(nlp.w0), n_constraints=len(nlp.lbg),
         obstacles_per_step=tuple(tuple(layout.obstacle_names[m] for m in r) for r in layout.relevant),
-        clearance=clearance.distance)
+        clearance=clearance.distance, yielded_to=tuple(o.vehicle_id for o in layout.others))
     return ReferenceSolution(reference, record)
 
 
@@ -610,30 +711,32 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
                      progress: Callable[[int, int], None] | None = None) -> dict[str, ReferenceSolution]:
     """References for every vehicle of a strategy, in the scenario's vehicle order, all with one step duration.
 
-    The first of `step_duration`, then `slower_step_durations`, at which every vehicle's reference solves
-    (with free step durations: only `step_duration`'s guess). Vehicles run on one clock, so they must agree on
-    the duration: in a distributed deployment that is one round of messages ("feasible at Ts?") before anyone
-    moves. `progress(done, total)` is called as vehicles finish. Raises the ReferenceSolveError of the last
-    duration tried, noting the durations that failed before it.
+    Solved shortest strategy first (ties in scenario order), each keeping away from those before it when
+    `config.yield_to_earlier`. The first of `step_duration`, then `slower_step_durations`, at which every
+    vehicle's reference solves is used (with free step durations: only `step_duration`'s guess). Vehicles run
+    on one clock, so they must agree on the duration: in a distributed deployment that is one round of
+    messages ("feasible at Ts?") before anyone moves. `progress(done, total)` is called as vehicles finish.
+    Raises the ReferenceSolveError of the last duration tried, noting the durations that failed before it.
     """
     strategy.check_against(scenario)
     ids = scenario.vehicle_ids
+    order = sorted(ids, key=lambda v: (strategy.of(v).n_steps, ids.index(v)))
     durations = (config.step_duration,) if config.free_step_durations else (config.step_duration,
                                                                              *config.slower_step_durations)
-    failed_first, error = ids[0], None
+    error = None
     for duration in durations:
         step_config = replace(config, step_duration=duration, slower_step_durations=())
-        order = (failed_first,) + tuple(v for v in ids if v != failed_first)  # fail fast on the known-hard one
         solutions: dict[str, ReferenceSolution] = {}
         try:
             for vid in order:
-                solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config)
+                earlier = {v: solution.reference for v, solution in solutions.items()}
+                solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier)
                 if progress is not None:
                     progress(len(solutions), len(ids))
         except ReferenceSolveError as exc:
             if exc.status == "not solved":  # the strategy itself does not fit: no duration helps
                 raise
-            failed_first, error = exc.vehicle_id, exc
+            error = exc
             continue
         return {vid: solutions[vid] for vid in ids}
     if len(durations) == 1:
