@@ -1,10 +1,12 @@
 """The generalist policy on held-out random scenarios: success rate and extra steps over the exact search.
 
-    .venv/bin/python eval/eval_policy.py [--model models/generalist.pt] [--n 200] [--no-search]
+    .venv/bin/python eval/eval_policy.py [--model models/generalist.pt] [--n 200] [--no-search] [--validation]
 
 Scenarios: `random_scenario(n_vehicles, seed)` with n_vehicles = 2, 3, 4, 2, 3, 4, ... and seeds
 HELD_OUT_SEED_START + k (10_000_000 + k) for k = 0..n-1. Training draws its random scenarios with seeds below
-TRAIN_SEED_BOUND (1_000_000) only, so none of these was seen in training.
+TRAIN_SEED_BOUND (1_000_000) only, so none of these was seen in training. `--validation` uses seeds
+VALIDATION_SEED_START + k (30_000_000 + k) instead, for tuning and model selection, so that the held-out seeds
+judge only the model finally chosen.
 
 Per scenario the policy is rolled out greedily for all vehicles (`rlcr.strategy.rollout`); it succeeds when
 every vehicle reaches its goal and the strategy replays without a bounce. On the scenarios it solves, the exact
@@ -21,15 +23,15 @@ import time
 
 import numpy as np
 
-from rlcr.rl.config import HELD_OUT_SEED_START, TRAIN_SEED_BOUND
+from rlcr.rl.config import HELD_OUT_SEED_START, TRAIN_SEED_BOUND, VALIDATION_SEED_START
 from rlcr.rl.dqn import greedy_evaluation
 from rlcr.rl.policy import GENERALIST_MODEL, load_policy
 from rlcr.scenario import random_scenario
 
 
-def held_out_scenarios(n: int):
+def held_out_scenarios(n: int, first_seed: int = HELD_OUT_SEED_START):
     for k in range(n):
-        yield random_scenario(2 + k % 3, HELD_OUT_SEED_START + k)
+        yield random_scenario(2 + k % 3, first_seed + k)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", default=str(GENERALIST_MODEL))
     parser.add_argument("--n", type=int, default=200, help="number of held-out scenarios")
     parser.add_argument("--no-search", action="store_true", help="skip the optimality gap")
+    parser.add_argument("--validation", action="store_true",
+                        help=f"the validation seeds from {VALIDATION_SEED_START} instead of the held-out ones")
     args = parser.parse_args(argv)
+    first_seed = VALIDATION_SEED_START if args.validation else HELD_OUT_SEED_START
     if HELD_OUT_SEED_START < TRAIN_SEED_BOUND:
         raise SystemExit("held-out seeds overlap the training seeds")
     policy = load_policy(args.model)
@@ -47,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     by_count: dict[int, list[bool]] = {2: [], 3: [], 4: []}
     extra_total, extra_makespan, search_failures = [], [], 0
     t0 = time.perf_counter()
-    for scenario in held_out_scenarios(args.n):
+    for scenario in held_out_scenarios(args.n, first_seed):
         result = greedy_evaluation(policy, scenario, max_steps=100)
         by_count[len(scenario.vehicles)].append(result.resolved)
         if result.resolved and not args.no_search:
@@ -61,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             extra_makespan.append(max(result.lengths.values()) - optimum.makespan)
     wall = time.perf_counter() - t0
     solved = sum(sum(v) for v in by_count.values())
-    print(f"model {args.model}: {solved}/{args.n} held-out scenarios resolved ({100 * solved / args.n:.1f} %; "
+    kind = "validation" if args.validation else "held-out"
+    print(f"model {args.model}: {solved}/{args.n} {kind} scenarios resolved ({100 * solved / args.n:.1f} %; "
           f"target >= 90 %)")
     for k, v in by_count.items():
         if v:
@@ -69,13 +75,13 @@ def main(argv: list[str] | None = None) -> int:
     if extra_total:
         print(f"  on the {len(extra_total)} solved: mean extra total steps over the search optimum "
               f"{np.mean(extra_total):.2f} (max {max(extra_total)}), mean extra makespan {np.mean(extra_makespan):.2f}")
-    print(f"  seeds {HELD_OUT_SEED_START}..{HELD_OUT_SEED_START + args.n - 1}; {wall:.0f} s")
+    print(f"  seeds {first_seed}..{first_seed + args.n - 1}; {wall:.0f} s")
     print(json.dumps({
         "model": args.model, "n_scenarios": args.n, "success_rate": solved / args.n,
         "success_rate_by_vehicles": {str(k): float(np.mean(v)) for k, v in by_count.items() if v},
         "mean_extra_total_steps": float(np.mean(extra_total)) if extra_total else None,
         "mean_extra_makespan": float(np.mean(extra_makespan)) if extra_makespan else None,
-        "search_failures": search_failures, "seed_range": [HELD_OUT_SEED_START, HELD_OUT_SEED_START + args.n - 1],
+        "search_failures": search_failures, "seed_range": [first_seed, first_seed + args.n - 1],
     }))
     return 0
 

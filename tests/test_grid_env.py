@@ -1,14 +1,18 @@
 """ParkingGridEnv: PettingZoo API, episodes (goal removal, truncation), determinism, observations, pictures."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from grid_scenarios import two_car_scenario
 from pettingzoo.test import parallel_api_test
 
 from rlcr.grid.env import ParkingGridEnv
-from rlcr.grid.observe import GRID_CHANNELS, Observer
+from rlcr.grid.episode import GridEpisode, GridFrames
+from rlcr.grid.observe import GRID_CHANNELS, PAIRED_GRID_CHANNELS, Observer
 from rlcr.grid.render import VEHICLE_COLOURS, WALL_COLOUR, render_global
-from grid_scenarios import two_car_scenario
-from rlcr.scenario import ScenarioError
+from rlcr.grid.world import GridTask
+from rlcr.scenario import ScenarioError, load_scenario, paper_lot, random_scenario
 
 
 def pixel(picture_hwc, cell, ppc=10, ny=14):
@@ -17,7 +21,7 @@ def pixel(picture_hwc, cell, ppc=10, ny=14):
     return tuple(int(c) for c in picture_hwc[(ny - 1 - y) * ppc + ppc // 2, x * ppc + ppc // 2])
 
 
-@pytest.mark.parametrize("obs_mode", ["grid", "rgb"])
+@pytest.mark.parametrize("obs_mode", ["grid", "grid-paired", "rgb"])
 def test_pettingzoo_parallel_api(obs_mode):
     parallel_api_test(ParkingGridEnv("paper-4v", obs_mode=obs_mode), num_cycles=100)
 
@@ -130,6 +134,54 @@ def test_grid_observation_channels_are_ego_relative():
     # every ego sees the same map with itself swapped into the ego channels
     np.testing.assert_array_equal(obs["v1"][0], o[0])
     assert np.array_equal(obs["v1"][1] + obs["v1"][5], o[1] + o[5])
+
+
+def _cells(picture):
+    rows, cols = np.nonzero(picture)
+    return {(int(c), int(13 - r)) for r, c in zip(rows, cols)}
+
+
+def test_paired_grid_observation_draws_each_other_vehicle_with_its_own_goal():
+    env = ParkingGridEnv("paper-4v", obs_mode="grid-paired")
+    obs, _ = env.reset()
+    assert obs["v0"].shape == (len(PAIRED_GRID_CHANNELS), 14, 14) == (18, 14, 14)
+    assert env.observation_space("v0").contains(obs["v0"])
+    grid = ParkingGridEnv("paper-4v").reset()[0]["v0"]
+    o = obs["v0"]
+    np.testing.assert_array_equal(o[:5], grid[:5])  # walls and the ego's own channels as in `grid`
+    # v0's others v1, v2, v3 in scenario order, each with its cells and its goal in one group of four
+    assert [_cells(o[5 + 4 * k]) for k in range(3)] == [{(8, 7)}, {(6, 5)}, {(5, 6)}]
+    assert [_cells(o[8 + 4 * k]) for k in range(3)] == [{(6, 4)}, {(2, 7)}, {(6, 9)}]
+    np.testing.assert_array_equal(o[5:17:4].sum(0), grid[5])  # together they are `grid`'s shared channels
+    np.testing.assert_array_equal(o[8:17:4].sum(0), grid[8])
+    # v1 sees v0 in the first group, v2 and v3 after it
+    assert [_cells(obs["v1"][5 + 4 * k]) for k in range(3)] == [{(6, 8)}, {(6, 5)}, {(5, 6)}]
+
+
+def test_paired_grid_observation_tells_whose_goal_is_whose():
+    scenario = load_scenario("paper-3v")
+    first, second = scenario.vehicles[1], scenario.vehicles[2]
+    swapped = replace(scenario, vehicles=(scenario.vehicles[0], replace(first, grid_goal=second.grid_goal),
+                                          replace(second, grid_goal=first.grid_goal)))
+
+    def ego_view(s, mode):
+        task = GridTask.from_scenario(s)
+        return Observer(mode)(GridFrames.from_episodes(task.walls, [GridEpisode(task)], 3))[0, 0]
+
+    # the others trade goals: `grid` cannot see it, `grid-paired` can
+    np.testing.assert_array_equal(ego_view(scenario, "grid"), ego_view(swapped, "grid"))
+    assert not np.array_equal(ego_view(scenario, "grid-paired"), ego_view(swapped, "grid-paired"))
+
+
+def test_paired_grid_observation_parks_arrived_vehicles_and_takes_at_most_three_others():
+    env = ParkingGridEnv(two_car_scenario(), obs_mode="grid-paired")
+    env.reset()
+    obs = env.step({"a": 2, "b": 2})[0]["b"]  # a reaches its goal and parks
+    assert _cells(obs[PAIRED_GRID_CHANNELS.index("parked vehicles")]) == {(5, 6), (4, 6)}
+    assert obs[5:17].sum() == 0
+    frames = GridFrames.from_episodes(paper_lot().walls, [GridEpisode(GridTask.from_scenario(random_scenario(5, 3)))], 5)
+    with pytest.raises(ValueError, match="at most 3 other"):
+        Observer("grid-paired")(frames)
 
 
 def test_rgb_observation_and_global_picture_use_the_papers_colours():

@@ -1,18 +1,26 @@
-"""Demonstrations from the exact search (DQfD): optimal replayable actions, the large-margin loss, training with them."""
+"""Demonstrations from the exact search (DQfD): optimal replayable actions, the large-margin loss, training with them;
+DAgger: the search labels the states of the policy's own failed roll-outs."""
 
 import numpy as np
 import pytest
 import torch
+from grid_scenarios import two_car_scenario
 
+from rlcr.grid.observe import GRID_CHANNELS
+from rlcr.grid.world import apply_action
 from rlcr.rl.config import ConfigError, DQNConfig
 from rlcr.rl.dqn import (
     ReplayBuffer,
     build_network,
+    dagger_round,
+    demonstration_scenario,
     ego_goal_distance,
     expert_transitions,
     generate_demonstrations,
     gradient_step,
+    greedy_visited_states,
     large_margin_loss,
+    scenario_at,
     train,
 )
 from rlcr.scenario import random_scenario
@@ -95,3 +103,66 @@ def test_training_with_demonstrations_pretrains_and_mixes_them_in():
 def test_pretraining_needs_demonstrations():
     with pytest.raises(ConfigError, match="demo_scenarios"):
         DQNConfig(demo_pretrain_steps=10)
+
+
+class _ConstantPolicy:
+    """A policy that takes one action everywhere (the roll-out protocol: obs_mode and act)."""
+
+    obs_mode = "grid"
+
+    def __init__(self, action: int):
+        self.action = action
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.full(len(obs), self.action)
+
+
+def test_greedy_visited_states_stop_at_the_first_repeat():
+    scenario = two_car_scenario()
+    a_start, b_start = (v.grid_start for v in scenario.vehicles)
+    a_goal = scenario.vehicles[0].grid_goal
+    # forward: a parks on its goal while b closes up behind it, then b runs into it and bounces back,
+    # repeating the joint state
+    states, resolved = greedy_visited_states(scenario, _ConstantPolicy(2), 60)
+    assert states == [(a_start, b_start), (a_goal, apply_action(b_start, 2))] and not resolved
+    states, resolved = greedy_visited_states(random_scenario(1, 4), _ConstantPolicy(0), 60)
+    assert len(states) == 1 and not resolved  # stopping repeats the start at once
+
+
+def test_dagger_labels_a_mid_episode_state_with_the_searchs_next_step():
+    scenario = two_car_scenario()
+    a_goal, b_start = scenario.vehicles[0].grid_goal, scenario.vehicles[1].grid_start
+    config = DQNConfig(scenarios="random")
+    at_state = scenario_at(scenario, (a_goal, b_start))
+    obs, actions, *_ = expert_transitions(at_state, config, max_joint_steps=1)
+    # a is parked on its goal: only b drives, and it takes the search's first step from this joint state
+    assert actions.tolist() == [joint_actions(at_state, search_strategy(at_state).strategy)[0][1]]
+    assert obs[0][GRID_CHANNELS.index("parked vehicles")].sum() == 2
+    # a vehicle one forward move from its goal is labelled forward
+    one_move = scenario.subset(["a"])
+    assert expert_transitions(one_move, config, max_joint_steps=1)[1].tolist() == [2]
+
+
+def test_dagger_round_labels_every_state_of_the_failed_roll_outs():
+    config = DQNConfig(scenarios="random", dagger_scenarios=3, seed=2)
+    parts = dagger_round(config, _ConstantPolicy(0), 0, lambda m: None)  # stopping fails at once everywhere
+    # the only state of each roll-out is its start: the labels are the first steps of the optimal plans
+    rng = np.random.default_rng([config.seed, 4, 0])
+    expected = [expert_transitions(demonstration_scenario(config, rng), config, max_joint_steps=1) for _ in range(3)]
+    assert len(parts) == 3
+    for got, want in zip(parts, expected):
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+
+
+def test_training_with_dagger_adds_its_gradient_steps_and_cannot_resume(tmp_path):
+    config = DQNConfig(scenarios="random", obs_mode="grid-paired", total_steps=20, n_worlds=1, learning_starts=100,
+                       batch_size=8, eval_period=0, eval_max_steps=5, demo_scenarios=2, demo_pretrain_steps=5,
+                       dagger_rounds=2, dagger_scenarios=2, dagger_steps=3)
+    result = train(config, tmp_path, progress_bar=False, log=lambda m: None)
+    assert result.gradient_steps == 5 + 2 * 3  # no DQN step: learning_starts is never reached
+    assert "DAgger" in (tmp_path / "model.md").read_text()
+    with pytest.raises(ConfigError, match="DAgger cannot be resumed"):
+        train(config, tmp_path, resume=True, progress_bar=False, log=lambda m: None)
+    with pytest.raises(ConfigError, match="dagger_rounds"):
+        DQNConfig(dagger_rounds=1)

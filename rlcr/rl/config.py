@@ -20,9 +20,11 @@ NETWORKS = ("grid-cnn", "nature-cnn")
 SCENARIO_SOURCES = ("paper-4v", "paper-mix", "random")
 PAPER_EVAL_SCENARIOS = ("paper-4v", "paper-3v", "paper-2v")
 # Random training scenarios use seeds below this bound; held-out evaluation (eval/eval_policy.py) uses seeds
-# from HELD_OUT_SEED_START on, so no evaluation scenario is ever seen in training.
+# from HELD_OUT_SEED_START on, so no evaluation scenario is ever seen in training. Model selection and tuning use
+# the validation range from VALIDATION_SEED_START on (the random-100 suite has 20_000_000 on).
 TRAIN_SEED_BOUND = 1_000_000
 HELD_OUT_SEED_START = 10_000_000
+VALIDATION_SEED_START = 30_000_000
 
 
 class ConfigError(ValueError):
@@ -57,7 +59,8 @@ class DQNConfig:
     random_paper_fraction: float = 0.1
     """random: fraction of episodes drawn from paper-mix instead, so the generalist also sees the paper scenario."""
     obs_mode: str = "grid"
-    """Observation: `grid` (compact ego-relative channels) or `rgb` (the paper's image)."""
+    """Observation: `grid` (compact ego-relative channels), `grid-paired` (each other vehicle's cells and goal in
+    channels of their own, so the ego sees whose goal is whose; at most 4 vehicles) or `rgb` (the paper's image)."""
     network: str = "grid-cnn"
     """Q-network: `grid-cnn` (small CNN for the grid observation) or `nature-cnn` (the paper's, for rgb)."""
     max_episode_steps: int = 60
@@ -77,7 +80,8 @@ class DQNConfig:
     """Multiplies the paper's rewards for learning (see the module docstring)."""
     potential_shaping: float = 0.1
     """Weight w of the learning-only shaping gamma * phi(o') - phi(o), phi = -w * grid distance from the ego's
-    centre to its goal's (0 at the goal): policy-invariant (Ng et al. 1999). 0 disables; `grid` only."""
+    centre to its goal's (0 at the goal): policy-invariant (Ng et al. 1999). 0 disables; `grid` and
+    `grid-paired` only."""
     target_update_period: int = 100
     """Gradient steps between target-network updates."""
     tau: float = 1.0
@@ -121,6 +125,18 @@ class DQNConfig:
     units; it makes the expert action the greedy one by at least this much."""
     demo_loss_weight: float = 1.0
     """Weight of J_E next to the TD loss on the demonstration rows of a batch."""
+    dagger_rounds: int = 0
+    """DAgger (Ross et al. 2011) after pre-training: rounds of rolling the greedy policy out on fresh random
+    training scenarios (drawn as the demonstrations are), labelling every joint state of each failed roll-out
+    with the exact search's optimal joint step from that state, adding those expert transitions to the
+    demonstrations and training on them all. It teaches the way back from the policy's own mistakes, which
+    the optimal plans alone never show. 0 disables; a run with DAgger cannot be resumed."""
+    dagger_scenarios: int = 500
+    """Training scenarios rolled out per DAgger round."""
+    dagger_steps: int = 5_000
+    """Gradient steps on the grown demonstrations after each DAgger round (TD plus large-margin loss)."""
+    dagger_search_expansions: int = 300_000
+    """Node budget of the search from each labelled state; a state it cannot solve within it is skipped."""
 
     def __post_init__(self) -> None:
         self.paper_mix_weights = tuple(float(w) for w in self.paper_mix_weights)
@@ -128,10 +144,12 @@ class DQNConfig:
         problems = []
         for name in ("total_steps", "n_worlds", "buffer_size", "batch_size", "target_update_period",
                      "train_frequency", "gradient_steps", "torch_threads", "max_episode_steps",
-                     "eval_max_steps", "random_max_vehicles", "n_step", "start_walk_max"):
+                     "eval_max_steps", "random_max_vehicles", "n_step", "start_walk_max", "dagger_scenarios",
+                     "dagger_search_expansions"):
             if not getattr(self, name) >= 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("learning_starts", "eval_period", "checkpoint_period", "demo_scenarios", "demo_pretrain_steps"):
+        for name in ("learning_starts", "eval_period", "checkpoint_period", "demo_scenarios", "demo_pretrain_steps",
+                     "dagger_rounds", "dagger_steps"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("gamma", "tau", "epsilon_start", "epsilon_end", "epsilon_fraction", "curriculum_fraction",
@@ -153,13 +171,15 @@ class DQNConfig:
             problems.append(f"random_max_vehicles must be 1-4, got {self.random_max_vehicles}")
         if not self.potential_shaping >= 0:
             problems.append(f"potential_shaping must be >= 0, got {self.potential_shaping}")
-        if self.potential_shaping and self.obs_mode != "grid":
+        if self.potential_shaping and self.obs_mode not in ("grid", "grid-paired"):
             problems.append("potential_shaping reads the ego and goal cells from the grid observation; set it to 0 "
                             f"for obs_mode {self.obs_mode!r}")
         if not self.demo_loss_weight >= 0:
             problems.append(f"demo_loss_weight must be >= 0, got {self.demo_loss_weight}")
         if self.demo_pretrain_steps and not self.demo_scenarios:
             problems.append("demo_pretrain_steps needs demonstrations: set demo_scenarios >= 1")
+        if self.dagger_rounds and not self.demo_scenarios:
+            problems.append("dagger_rounds adds to the demonstrations: set demo_scenarios >= 1")
         if self.batch_size > self.buffer_size:
             problems.append(f"batch_size {self.batch_size} exceeds buffer_size {self.buffer_size}")
         if problems:

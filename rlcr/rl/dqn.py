@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rlcr.grid.observe import GRID_CHANNELS
-from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
+from rlcr.grid.world import N_ACTIONS, STOP, apply_action, in_conflict
 from rlcr.rl.config import NETWORKS, TRAIN_SEED_BOUND, ConfigError, DQNConfig, save_config
 from rlcr.scenario import Placement, Scenario, load_scenario, random_scenario, task_from_placements
 
@@ -342,31 +342,37 @@ class ScenarioSampler:
 # ---------------------------------------------------------------- demonstrations from the exact search
 
 
-def expert_transitions(scenario: Scenario, config: DQNConfig) -> tuple[np.ndarray, ...]:
+def expert_transitions(scenario: Scenario, config: DQNConfig, max_joint_steps: int | None = None,
+                       max_expansions: int | None = None) -> tuple[np.ndarray, ...]:
     """Every driving vehicle's transitions along the exact search's optimal joint plan of `scenario`.
 
     Returns (obs, actions, returns, next_obs, discount) as the replay buffer stores them: observations of
     `config.obs_mode` as uint8, the one-step reward scaled and shaped as in training, discount 0 at the goal.
-    The actions are those of `rlcr.strategy.replay.joint_actions` (Stop where the plan waits); raises
-    StrategyError if the search finds no plan, or if the plan does not replay without a bounce.
+    The actions are those of `rlcr.strategy.replay.joint_actions` (Stop where the plan waits). A vehicle that
+    starts on its goal is parked there, as it would be in the middle of an episode (DAgger labels such
+    states). `max_joint_steps` keeps only the plan's first joint steps; `max_expansions` overrides the search's
+    node budget. Raises StrategyError if the search finds no plan, or if the plan does not replay without a
+    bounce.
     """
     from rlcr.grid.episode import GridEpisode, GridFrames
     from rlcr.grid.observe import Observer
     from rlcr.grid.world import GridTask
     from rlcr.strategy.core import StrategyError
     from rlcr.strategy.replay import joint_actions
-    from rlcr.strategy.search import search_strategy
+    from rlcr.strategy.search import SearchConfig, search_strategy
 
-    plan = joint_actions(scenario, search_strategy(scenario).strategy)
+    search = SearchConfig() if max_expansions is None else SearchConfig(max_expansions=max_expansions)
+    plan = joint_actions(scenario, search_strategy(scenario, search).strategy)
     task = GridTask.from_scenario(scenario)
     episode = GridEpisode(task)
+    episode.driving = [start != goal for start, goal in zip(task.starts, task.goals)]
     observe = Observer(config.obs_mode)
 
     def observations() -> np.ndarray:
         return observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0].astype(np.uint8)
 
     obs, rows = observations(), []
-    for joint in plan:
+    for joint in plan[:max_joint_steps]:
         driving = np.flatnonzero(episode.driving)
         step = episode.step(list(joint))
         if step.wall_hit.any() or step.collided.any():
@@ -374,7 +380,7 @@ def expert_transitions(scenario: Scenario, config: DQNConfig) -> tuple[np.ndarra
         next_obs = observations()
         rows += [(obs[i], joint[i], step.rewards[i], next_obs[i], step.reached[i]) for i in driving]
         obs = next_obs
-    if not episode.success:
+    if max_joint_steps is None and not episode.success:
         raise StrategyError(f"scenario {scenario.name!r}: the search's plan leaves vehicles short of their goals")
     o, a, r, nxt, reached = (np.array(column) for column in zip(*rows))
     returns = r * config.reward_scale
@@ -383,33 +389,112 @@ def expert_transitions(scenario: Scenario, config: DQNConfig) -> tuple[np.ndarra
     return o, a.astype(np.int64), returns.astype(np.float32), nxt, np.where(reached, 0.0, config.gamma)
 
 
+def demonstration_scenario(config: DQNConfig, rng: np.random.Generator) -> Scenario:
+    """A random training scenario as the demonstrations draw them: 1 to random_max_vehicles vehicles (uniform),
+    a seed below TRAIN_SEED_BOUND, and with probability random_start_fraction starts a random walk from the goals."""
+    scenario = random_scenario(int(rng.integers(1, config.random_max_vehicles + 1)), int(rng.integers(TRAIN_SEED_BOUND)))
+    if rng.random() < config.random_start_fraction:
+        scenario = with_random_starts(scenario, rng, config.start_walk_max)
+    return scenario
+
+
+def transitions_buffer(parts: Sequence[tuple[np.ndarray, ...]]) -> ReplayBuffer:
+    """A buffer holding exactly the transitions of `parts`, each (obs, actions, returns, next_obs, discount)."""
+    o, a, r, nxt, d = (np.concatenate(column) for column in zip(*parts))
+    buffer = ReplayBuffer(len(a), o.shape[1:])
+    buffer.add(o, a, r, nxt, d)
+    return buffer
+
+
+def buffer_contents(buffer: ReplayBuffer) -> tuple[np.ndarray, ...]:
+    """The stored transitions of `buffer` as (obs, actions, returns, next_obs, discount), oldest slot first."""
+    n = buffer.size
+    return buffer.obs[:n], buffer.actions[:n], buffer.returns[:n], buffer.next_obs[:n], buffer.discount[:n]
+
+
 def generate_demonstrations(config: DQNConfig, say: Callable[[str], None] = print) -> ReplayBuffer:
     """A buffer holding exactly the expert transitions of `config.demo_scenarios` random training scenarios.
 
-    The scenarios are drawn like training's random ones, from a generator of their own seeded by config.seed:
-    1 to random_max_vehicles vehicles (uniform), seeds below TRAIN_SEED_BOUND, and random_start_fraction of
-    them with starts a random walk from the goals. The rare walk-start scenario the search cannot resolve is
-    skipped and counted.
+    The scenarios come from `demonstration_scenario` with a generator of their own seeded by config.seed. The
+    rare walk-start scenario the search cannot resolve is skipped and counted.
     """
     from rlcr.strategy.core import StrategyError
 
     rng = np.random.default_rng([config.seed, 3])
     parts, skipped, started = [], 0, time.perf_counter()
     for _ in range(config.demo_scenarios):
-        scenario = random_scenario(int(rng.integers(1, config.random_max_vehicles + 1)),
-                                   int(rng.integers(TRAIN_SEED_BOUND)))
-        if rng.random() < config.random_start_fraction:
-            scenario = with_random_starts(scenario, rng, config.start_walk_max)
         try:
-            parts.append(expert_transitions(scenario, config))
+            parts.append(expert_transitions(demonstration_scenario(config, rng), config))
         except StrategyError:
             skipped += 1
-    o, a, r, nxt, d = (np.concatenate(column) for column in zip(*parts))
-    demos = ReplayBuffer(len(a), o.shape[1:])
-    demos.add(o, a, r, nxt, d)
-    say(f"{len(a)} expert transitions from {len(parts)} searched scenarios ({skipped} without a plan skipped) "
+    demos = transitions_buffer(parts)
+    say(f"{demos.size} expert transitions from {len(parts)} searched scenarios ({skipped} without a plan skipped) "
         f"in {time.perf_counter() - started:.0f} s")
     return demos
+
+
+# ---------------------------------------------------------------- DAgger: the search labels the policy's own states
+
+
+def scenario_at(scenario: Scenario, placements: Sequence[Placement]) -> Scenario:
+    """`scenario` with every vehicle started on `placements` (one per vehicle; a vehicle on its goal is parked).
+    For grid training only: the metric start poses follow the cells but are not checked for clearance."""
+    tasks = tuple(task_from_placements(v.id, scenario.lot, p, v.grid_goal) for v, p in zip(scenario.vehicles, placements))
+    return replace(scenario, name=f"{scenario.name}-state", vehicles=tasks)
+
+
+def greedy_visited_states(scenario: Scenario, policy, max_steps: int) -> tuple[list[tuple[Placement, ...]], bool]:
+    """The joint states a greedy roll-out of `policy` visits in `scenario`, the start first, until it resolves,
+    repeats a joint state (it would loop forever) or reaches `max_steps`; and whether it resolved."""
+    from rlcr.grid.episode import GridEpisode, GridFrames
+    from rlcr.grid.observe import Observer
+    from rlcr.grid.world import GridTask
+
+    task = GridTask.from_scenario(scenario)
+    episode = GridEpisode(task, max_steps=max_steps)
+    observe = Observer(policy.obs_mode)
+    visited = [tuple(episode.placements)]
+    while not episode.done:
+        driving = np.flatnonzero(episode.driving)
+        obs = observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0]
+        joint = [STOP] * episode.n_vehicles
+        for i, a in zip(driving, policy.act(obs[driving])):
+            joint[i] = int(a)
+        episode.step(joint)
+        state = tuple(episode.placements)
+        if state in visited:
+            break
+        visited.append(state)
+    return visited, episode.success
+
+
+def dagger_round(config: DQNConfig, policy, round_index: int, say: Callable[[str], None] = print) -> list[tuple]:
+    """The expert transitions of one DAgger round: the search's optimal first joint step from every joint state
+    of every failed greedy roll-out of `policy` on `config.dagger_scenarios` fresh training scenarios.
+
+    The scenarios come from `demonstration_scenario` with a generator seeded by (config.seed, round_index), so
+    each round sees new ones. Resolved roll-outs are not labelled: their states already lead to the goals.
+    """
+    from rlcr.strategy.core import StrategyError
+
+    rng = np.random.default_rng([config.seed, 4, round_index])
+    parts, resolved, skipped, started = [], 0, 0, time.perf_counter()
+    for _ in range(config.dagger_scenarios):
+        scenario = demonstration_scenario(config, rng)
+        states, success = greedy_visited_states(scenario, policy, config.max_episode_steps)
+        resolved += success
+        if success:
+            continue
+        for placements in states:
+            try:
+                parts.append(expert_transitions(scenario_at(scenario, placements), config, 1,
+                                                config.dagger_search_expansions))
+            except StrategyError:
+                skipped += 1
+    say(f"DAgger round {round_index}: the greedy policy resolved {resolved}/{config.dagger_scenarios} training "
+        f"scenarios; {sum(len(part[1]) for part in parts)} expert transitions from {len(parts)} states of the "
+        f"failed ones ({skipped} the search could not solve skipped) in {time.perf_counter() - started:.0f} s")
+    return parts
 
 
 def concat_batches(first: Batch, second: Batch) -> Batch:
@@ -507,8 +592,10 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
     buffer is not saved, so it refills for `learning_starts` transitions before learning resumes).
 
     With `demo_scenarios`, the expert transitions of the exact search are generated first (a resumed run
-    regenerates the same ones from the seed), a fresh run pre-trains on them for `demo_pretrain_steps`, and
-    every later batch takes `demo_batch_fraction` of its rows from them (DQfD).
+    regenerates the same ones from the seed), a fresh run pre-trains on them for `demo_pretrain_steps`, then
+    runs `dagger_rounds` rounds of DAgger (`dagger_round`), each adding the search's labels of the greedy
+    policy's failed roll-outs to them and training `dagger_steps` more steps; every later batch takes
+    `demo_batch_fraction` of its rows from them (DQfD).
     """
     from tqdm import tqdm
 
@@ -540,6 +627,9 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
     if resume:
         if out is None:
             raise ConfigError("resume needs an output folder holding checkpoint.pt")
+        if config.dagger_rounds:
+            raise ConfigError("a run with DAgger cannot be resumed: its labelled states came from the policy "
+                              "during training and are not in the checkpoint")
         ckpt = _load_checkpoint(out / "checkpoint.pt", config)
         online.load_state_dict(ckpt["online"])
         target.load_state_dict(ckpt["target"])
@@ -559,17 +649,27 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
     started = time.perf_counter() - state.wall_time  # the wall time includes the demonstrations
     demos = generate_demonstrations(config, say) if config.demo_scenarios else None
     n_demo_rows = round(config.demo_batch_fraction * config.batch_size) if demos is not None else 0
-    if demos is not None and not resume:
-        for _ in range(config.demo_pretrain_steps):
+    policy = GreedyPolicy(online, config.obs_mode, tuple(obs_shape))
+
+    def train_on_demonstrations(n_steps: int, phase: str) -> None:
+        for _ in range(n_steps):
             loss = gradient_step(online, target, optimizer, demos.sample(config.batch_size, batch_rng),
                                  config.max_grad_norm, config.batch_size, config.demo_margin, config.demo_loss_weight)
             state.gradient_steps += 1
             if state.gradient_steps % config.target_update_period == 0:
                 update_target(online, target, config.tau)
             if state.gradient_steps % 1000 == 0:
-                say(f"pre-training on demonstrations: {state.gradient_steps} gradient steps, loss {loss:.4f}")
+                say(f"{phase}: {state.gradient_steps} gradient steps, loss {loss:.4f}")
 
-    policy = GreedyPolicy(online, config.obs_mode, tuple(obs_shape))
+    if demos is not None and not resume:
+        train_on_demonstrations(config.demo_pretrain_steps, "pre-training on demonstrations")
+        for round_index in range(config.dagger_rounds):
+            online.eval()
+            labelled = dagger_round(config, policy, round_index, say)
+            online.train()
+            demos = transitions_buffer([buffer_contents(demos), *labelled])
+            train_on_demonstrations(config.dagger_steps, f"DAgger round {round_index}")
+
     obs, alive = env.reset(seed=reset_seed)
     learning_from = state.env_steps + config.learning_starts if resume else config.learning_starts
     recent_losses: list[float] = []
@@ -776,6 +876,11 @@ def model_card(result: TrainResult, title: str) -> str:
                   f"random training scenarios, {c.demo_pretrain_steps} gradient steps of TD plus large-margin loss "
                   f"(margin {c.demo_margin}, weight {c.demo_loss_weight}) on them alone, then "
                   f"{100 * c.demo_batch_fraction:.0f} % of every batch from them during the DQN training.", ""]
+    if c.dagger_rounds:
+        lines += [f"DAgger after pre-training: {c.dagger_rounds} rounds, each rolling the greedy policy out on "
+                  f"{c.dagger_scenarios} fresh training scenarios, labelling every joint state of the failed roll-outs "
+                  f"with the search's optimal joint step, adding those to the demonstrations and training "
+                  f"{c.dagger_steps} more gradient steps on them all.", ""]
     lines += ["## Training", "",
               f"- seed: {c.seed}",
               f"- env steps (vehicle transitions): {result.env_steps}; world steps: {result.world_steps}; "

@@ -4,7 +4,7 @@ A model file (`torch.save` of a plain dict, loaded with `weights_only=True`, so 
 
     format          "rlcr-dqn"
     version         MODEL_FORMAT_VERSION
-    obs_mode        "grid" or "rgb"
+    obs_mode        "grid", "grid-paired" or "rgb" (rlcr.grid.observe.OBS_MODES)
     obs_shape       (C, H, W) the network was trained on
     n_actions       7
     network         a name of rlcr.rl.dqn.NETWORKS
