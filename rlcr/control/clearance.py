@@ -2,11 +2,14 @@
 of a closed-loop run measured with the exact polygon distance on the plant's sub-samples.
 
 OBCA binds only at the nodes. Over one period every body point p(t) stays within
-eps = tau^2 / 8 * max |p''| of the straight chord between its node positions. The set of chord points is a
-convex combination of the two node bodies, and the distance of a convex combination to a fixed convex set is
-convex in time; so the true distance between nodes is at least the smaller node distance minus eps per moving
-body. Adding eps (obstacles, geofence) or 2 eps (vehicle pairs) to d_min at the nodes therefore keeps the
-continuous-time distance at d_min, as long as the plant follows the model.
+eps = tau^2 / 8 * max |p''| of the straight chord between its node positions, so the body lies within eps of
+the convex combination (1 - s) B0 + s B1 of its node bodies. That combination's distance to a convex obstacle
+O is the distance of the origin to (1 - s) (B0 - O) + s (B1 - O): at least the interpolated node distance
+(1 - s) d0 + s d1 while one separating direction serves both nodes (a body sliding along an edge), but lower
+where the separating direction turns between the nodes (a corner passing a corner). Adding eps (obstacles,
+geofence) or 2 eps (vehicle pairs) to d_min at the nodes covers the first case exactly; the MPC adds an
+allowance on top for the second (`MpcConfig.obstacle_allowance`, `vehicle_allowance`), and the audit measures
+what is left.
 """
 
 from __future__ import annotations

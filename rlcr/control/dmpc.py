@@ -27,6 +27,7 @@ from rlcr.control.faults import stale_inflation
 from rlcr.control.mpc_problem import (
     BODY_ROWS,
     OBCA_ROWS,
+    SWEPT_ROWS,
     Layout,
     MpcConfig,
     NodeProgram,
@@ -39,6 +40,7 @@ from rlcr.control.mpc_problem import (
     slot_param_vector,
     slot_symbols,
 )
+from rlcr.control.obca import body_G_g
 from rlcr.dynamics import NU, NX
 from rlcr.geometry import body_corners, polygon_distances
 from rlcr.planning.replan import Replanner
@@ -123,8 +125,9 @@ class VehicleController:
         m_obs, m_veh, rho = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec), cfg.margin_penalty
         for k in range(1, N + 1):
             G, g = me.body[k]
+            previous = body_G_g(z0, spec) if k == 1 else me.body[k - 1]
             for s in range(n_slots):
-                add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho)
+                add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho, previous)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
                 add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + stale[j], m_veh, rho)
@@ -135,13 +138,15 @@ class VehicleController:
         # guesses without multipliers: the first period and the period after a braking plan
         self._solver = build_solver("dmpc", nlp, cfg, warm=True)
         self._cold_solver = build_solver("dmpc_cold", nlp, cfg, warm=False)
-        # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu, sigma) per slot
+        # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu, lam_prev, sigma) per slot
         self._dual_offset = NU + NX
-        self._slot_width = BODY_ROWS + rows + 1
+        self._slot_width = 2 * BODY_ROWS + rows + 1
         self._vehicle_width = 2 * BODY_ROWS + 1
         self._vehicle_offset = self._dual_offset + n_slots * self._slot_width
-        # constraint rows of a node block: dynamics, geofence, then OBCA_ROWS per slot
-        self._obca_rows = self._layout.g_block - (n_slots + len(self.others)) * OBCA_ROWS
+        # constraint rows of a node block: dynamics, geofence, then OBCA_ROWS + SWEPT_ROWS per slot, OBCA_ROWS
+        # per other vehicle
+        self._slot_rows = OBCA_ROWS + SWEPT_ROWS
+        self._obca_rows = self._layout.g_block - n_slots * self._slot_rows - len(self.others) * OBCA_ROWS
 
     # ------------------------------------------------------------ messages
 
@@ -172,7 +177,7 @@ class VehicleController:
         guess = self._guess or self._reference_guess(times)
         path = guess.x[:, NU:NU + NX]
         overflow = self._obstacles.assign(np.vstack([state, path]))
-        guess = self._fill_slot_duals(guess, path, others)
+        guess = self._fill_slot_duals(guess, state, path, others)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
                                  inflation])
         lay = self._layout
@@ -321,18 +326,24 @@ class VehicleController:
         inputs = self.reference.sample_inputs(times - self.config.tau)
         return self._plan_guess(states, inputs, shift=False)
 
-    def _fill_slot_duals(self, guess: _Solution, path: np.ndarray, others: list[np.ndarray]) -> _Solution:
+    def _fill_slot_duals(self, guess: _Solution, state: np.ndarray, path: np.ndarray,
+                         others: list[np.ndarray]) -> _Solution:
         """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start, vehicles."""
         cold = not np.any(guess.x[:, self._dual_offset:])
         if not cold and not self._obstacles.fresh:
             return guess
         x, lam_x, lam_g = guess.x.copy(), guess.lam_x.copy(), guess.lam_g.copy()
+        previous = np.vstack([state, path[:-1]])  # the body before each node: the swept-line duals
+        rows = self._obstacles.rows
         for s in (range(self._obstacles.n_slots) if cold else self._obstacles.fresh):
             off = self._dual_offset + s * self._slot_width
-            x[:, off:off + self._slot_width - 1] = dual_guesses(path, self.spec, self._obstacles.polytope(s))
+            polytope = self._obstacles.polytope(s)
+            x[:, off:off + BODY_ROWS + rows] = dual_guesses(path, self.spec, polytope)
+            x[:, off + BODY_ROWS + rows:off + self._slot_width - 1] = \
+                dual_guesses(previous, self.spec, polytope)[:, :BODY_ROWS]
             lam_x[:, off:off + self._slot_width] = 0.0  # multipliers of the previous obstacle mean nothing here
-            rows = self._obca_rows + s * OBCA_ROWS
-            lam_g[:, rows:rows + OBCA_ROWS] = 0.0
+            first = self._obca_rows + s * self._slot_rows
+            lam_g[:, first:first + self._slot_rows] = 0.0
         if cold:
             for j, other in enumerate(others):
                 off = self._vehicle_offset + j * self._vehicle_width

@@ -28,6 +28,7 @@ from rlcr.scenario import VehicleSpec
 
 BODY_ROWS = 4  # the body polytope: front, left, rear, right
 OBCA_ROWS = 4  # constraint rows of one OBCA pair: separation, balance (2), dual norm
+SWEPT_ROWS = 3  # rows for the previous node's body against the same obstacle dual: separation, balance (2)
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,8 @@ class MpcConfig:
     accel_weight: float = 1.0  # on a^2
     obstacle_slots: int = 4  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed;
     # with 3, paper-4v had hundreds of periods with a 4th obstacle within reach)
+    obstacle_allowance: float = 0.01  # extra node margin (m) against obstacles for corners passing between
+    # nodes (rlcr.control.clearance); without it random scenarios dipped 1-3 mm below d_min at spot entrances
     vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
     # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
@@ -90,7 +93,7 @@ class MpcConfig:
 
     def obstacle_margin(self, spec: VehicleSpec) -> float:
         """Node margin (m) on top of d_min against static sets: one body moves between nodes."""
-        return intersample_deviation(spec, self.tau)
+        return intersample_deviation(spec, self.tau) + self.obstacle_allowance
 
     def vehicle_margin(self, spec: VehicleSpec) -> float:
         """Node margin (m) on top of d_min between two vehicles: both move, and the other may stray."""
@@ -214,7 +217,7 @@ def _body_corners_sym(z: ca.SX, spec: VehicleSpec) -> list:
 
 
 def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.SX, b: ca.SX, d_min: float,
-             margin: float, penalty: float) -> None:
+             margin: float, penalty: float, previous: tuple[ca.SX, ca.SX] | None = None) -> None:
     """OBCA dist >= d_min + margin between a body (G, g) and a polytope (A, b) at one node.
 
     d_min is hard; the margin is soft (slack sigma in [0, margin], cost penalty * sigma): a state already
@@ -222,12 +225,24 @@ def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.
     trapping the vehicle in failures. (The distributed MPC tightens the slack bounds
     per solve from its guess: see VehicleController._margin_slack.) (Softening d_min too at the later nodes was tried: two vehicles then
     planned through each other, each trusting the other to give way, and collided.) Variables: lam, mu, sigma.
+
+    `previous` (the body (G, g) at the node before) asks one separating line for both bodies: the obstacle's
+    dual mu is shared, the previous body gets its own lam_prev (between mu and sigma), and its separation and
+    balance rows follow the pair's (SWEPT_ROWS). Both bodies then lie beyond the same line, hence their convex
+    hull and every body in between on the chord: with the inter-sample deviation in the margin, the distance
+    holds between the nodes too, also where a corner passes a corner (rlcr.control.clearance).
     """
     lam = prog.var(node, f"{name}_lam", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
     mu = prog.var(node, f"{name}_mu", np.zeros(A.shape[0]), np.full(A.shape[0], np.inf))
+    if previous is not None:
+        lam_prev = prog.var(node, f"{name}_lam_prev", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
     sigma = prog.var(node, f"{name}_sigma", np.zeros(1), np.full(1, margin))
     pair = obca_pair(G, g, A, b, lam, mu, d_min + margin - sigma)
     prog.con(node, pair.expr, pair.lb, pair.ub)
+    if previous is not None:
+        G_prev, g_prev = previous
+        swept = obca_pair(G_prev, g_prev, A, b, lam_prev, mu, d_min + margin - sigma)
+        prog.con(node, swept.expr[:SWEPT_ROWS], swept.lb[:SWEPT_ROWS], swept.ub[:SWEPT_ROWS])  # norm: shared mu
     prog.cost += penalty * sigma
 
 
