@@ -75,3 +75,17 @@ def test_bad_run_settings_are_user_errors(tmp_path, capsys):
         replace(QUICK, plant="gazebo")
     assert cli_main(["run", "nope", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert "no built-in scenario or file named 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n, seed, needs", [
+    (2, 20_000_006, "bodies kept apart, references that yield, one separating line per obstacle and period"),
+    (3, 20_000_010, "a replan for v1, stuck at a spot entrance"),
+])
+def test_random_scenarios_that_used_to_fail_now_succeed(n, seed, needs):
+    """Two of random-100's scenarios, default settings, kinematic plant: each failed before what `needs` says
+    (deadlock, or an interval below d_min) and must now succeed with every interval at d_min or more."""
+    name = f"random-{n}v-seed{seed}"
+    outcome = run(RunConfig(scenario=name, strategy="search", plant="kinematic", video=False, figures=False))
+    m = metrics(outcome)
+    assert m["success"], f"{name} ({needs}): {m['status']}, {m['intervals_below_d_min']} intervals below d_min"
+    assert m["intervals_below_d_min"] == 0 and m["contacts"] == 0
