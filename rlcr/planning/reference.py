@@ -315,7 +315,7 @@ def _layout(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConf
 
 
 STRAY_FROM_GUESS = 1.5  # m: how far a solved body centre may lie from the guess's (about a set's width)
-DualKey = tuple  # ("node", node, obstacle) or ("check", element, s, obstacle)
+DualKey = tuple  # ("node", node, obstacle), ("check", element, s, obstacle) or ("vehicle", node, vehicle id)
 
 
 @dataclass(frozen=True, eq=False)
@@ -496,16 +496,14 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
         n = len(other.nodes)
         G0, g0 = body_halfspaces(*guess.states[other.nodes, :3].T, spec)
         G0, g0 = np.moveaxis(np.array(G0), 2, 0), np.array(g0).T
-        guesses = [obca_dual_guess(G0[i], g0[i], other.A[i], other.b[i]) for i in range(n)]
-        lam0 = np.array([guess.duals.get(("vehicle", int(node), other.vehicle_id), guesses[i])[0]
-                         for i, node in enumerate(other.nodes)])
-        mu0 = np.array([guess.duals.get(("vehicle", int(node), other.vehicle_id), guesses[i])[1]
-                        for i, node in enumerate(other.nodes)])
+        keys = [("vehicle", int(node), other.vehicle_id) for node in other.nodes]
+        duals = [guess.duals[key] if key in guess.duals else obca_dual_guess(G0[i], g0[i], other.A[i], other.b[i])
+                 for i, key in enumerate(keys)]
+        lam0, mu0 = np.array([lam for lam, _ in duals]), np.array([mu for _, mu in duals])
         lam, lam_index = b.variable("lam", np.zeros(4 * n), np.full(4 * n, np.inf), lam0.ravel())
         mu, mu_index = b.variable("mu", np.zeros(4 * n), np.full(4 * n, np.inf), mu0.ravel())
-        for i, node in enumerate(other.nodes):
-            dual_index[("vehicle", int(node), other.vehicle_id)] = (lam_index[4 * i: 4 * i + 4],
-                                                                   mu_index[4 * i: 4 * i + 4])
+        for i, key in enumerate(keys):
+            dual_index[key] = (lam_index[4 * i: 4 * i + 4], mu_index[4 * i: 4 * i + 4])
         columns = ca.horzcat(*[Z[:, int(node)] for node in other.nodes])
         rows = function.map(n)(columns, ca.reshape(lam, 4, n), ca.reshape(mu, 4, n),
                                ca.DM(other.A.reshape(n, 8).T), ca.DM(other.b.T))
