@@ -4,8 +4,10 @@ reference sampled every 0.025 s (the authors' plan overlapped an obstacle betwee
 
     .venv/bin/python eval/bench_reference.py [--scenario paper-4v] [--strategy search|policy] [--repeats 5]
 
-Ends with one JSON line. Wall time is the whole `solve_reference` call (warm start, NLP construction, IPOPT,
-between-node checks and any refinement solve).
+Ends with one JSON line. The references are solved as `rlcr run` solves them (`solve_references`: shortest
+strategy first, each keeping away from the earlier ones, on a shared clock slowed if a step needs it). Wall
+time per vehicle is its whole `solve_reference` call (warm start, NLP construction, IPOPT, between-node checks
+and any refinement solve).
 """
 
 from __future__ import annotations
@@ -18,7 +20,13 @@ from dataclasses import replace
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from rlcr.planning.reference import ReferenceConfig, ReferenceSolveError, obstacle_clearance, solve_reference  # noqa: E402
+from rlcr.planning.reference import (  # noqa: E402
+    ReferenceConfig,
+    ReferenceSolveError,
+    obstacle_clearance,
+    solve_reference,
+    solve_references,
+)
 from rlcr.run import RunConfig, compute_strategy  # noqa: E402
 from rlcr.scenario import load_scenario  # noqa: E402
 
@@ -46,8 +54,8 @@ def main() -> None:
     rounds: dict[str, int] = {}
     distance: dict[str, float] = {}
     for _ in range(args.repeats):
-        for vid in scenario.vehicle_ids:
-            solution = solve_reference(scenario, strategy.of(vid), config)
+        solutions = solve_references(scenario, strategy, config)
+        for vid, solution in solutions.items():
             record = solution.record
             wall[vid].append(record.wall_s)
             solve[vid].append(record.solve_s)
@@ -55,11 +63,17 @@ def main() -> None:
             rounds[vid] = record.rounds
             distance[vid] = obstacle_clearance(solution.reference, scenario, SAMPLE_DT).distance
 
-    print(f"{'vehicle':>8} {'steps':>5} {'wall s':>7} {'ipopt s':>7} {'iters':>5} {'solves':>6} {'min dist m':>10}")
+    records = {v: s.record for v, s in solutions.items()}
+    step_duration = float(records[scenario.vehicle_ids[0]].step_durations[0])
+    print(f"{'vehicle':>8} {'steps':>5} {'wall s':>7} {'ipopt s':>7} {'iters':>5} {'solves':>6} {'min dist m':>10}  "
+          f"keeps away from")
     for vid in scenario.vehicle_ids:
+        away = ", ".join(records[vid].yielded_to) or "-"
+        alone = f" (solved alone: {records[vid].alone_because})" if records[vid].alone_because else ""
         print(f"{vid:>8} {strategy.lengths[vid]:>5} {statistics.median(wall[vid]):>7.2f} "
               f"{statistics.median(solve[vid]):>7.2f} {statistics.median(iterations[vid]):>5.0f} {rounds[vid]:>6} "
-              f"{distance[vid]:>10.4f}")
+              f"{distance[vid]:>10.4f}  {away}{alone}")
+    print(f"shared clock: {step_duration:g} s per strategy step")
     medians = {v: round(statistics.median(wall[v]), 3) for v in scenario.vehicle_ids}
     print(f"medians over {args.repeats} repeats; min dist: exact body-obstacle distance sampled every {SAMPLE_DT} s")
 
@@ -76,6 +90,8 @@ def main() -> None:
         "scenario": scenario.name,
         "strategy_source": source,
         "steps": strategy.lengths,
+        "step_duration_s": step_duration,
+        "yielded_to": {v: list(r.yielded_to) for v, r in records.items()},
         "repeats": args.repeats,
         "median_wall_s": medians,
         "max_median_wall_s": max(medians.values()),
