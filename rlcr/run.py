@@ -147,9 +147,9 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     plant = make_plant(scenario, config)
     trajectories = {v: r.reference for v, r in references.items()}
     steps = math.ceil(config.closed_loop.time_limit(trajectories) / config.mpc.tau - 1e-9)
-    clock = replace(config.reference, step_duration=_step_duration(references),
-                    slower_step_durations=tuple(d for d in config.reference.slower_step_durations
-                                                if d > _step_duration(references)))
+    step_duration = _step_duration(references)  # replans keep the shared clock, slowing it only further
+    clock = replace(config.reference, step_duration=step_duration,
+                    slower_step_durations=tuple(d for d in config.reference.slower_step_durations if d > step_duration))
     replanners = {v: Replanner(scenario, strategy.of(v), clock) for v in scenario.vehicle_ids}
     closed = run_closed_loop(scenario, trajectories, config.mpc,
                              config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps),

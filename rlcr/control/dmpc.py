@@ -256,7 +256,8 @@ class VehicleController:
         Against another vehicle the margin includes `inflation` (an old prediction's), relaxed like the rest.
 
         The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
-        keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where it does not (another vehicle's new prediction came closer than the one the guess
+        keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where it
+        does not (another vehicle's new prediction came closer than the one the guess
         was planned against, or a braking plan left the vehicle inside a margin), the margin is relaxed to
         what the guess achieves, never below d_min: the problem stays feasible, yet the vehicle never gives
         up margin to track its reference better.
