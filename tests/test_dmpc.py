@@ -21,8 +21,8 @@ SHORT = MpcConfig(horizon=10)
 TOL = 1e-4  # IPOPT's constraint tolerance
 
 
-def _message(sender: str, step: int, states: np.ndarray) -> PredictionMessage:
-    return PredictionMessage(sender, step, step * 0.1, states)
+def _message(sender: str, step: int, states: np.ndarray, lag: float = 0.0) -> PredictionMessage:
+    return PredictionMessage(sender, step, step * 0.1, states, lag)
 
 
 # ---------------------------------------------------------------- bus
@@ -217,7 +217,7 @@ def _hold_still(controller, state, other, steps):
 
 def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0)
+    mpc = MpcConfig(horizon=10, resync_after=1.0, clock_slow_lag=None)  # the resync alone, on the paper's clock
     controller = VehicleController(scenario, "a", refs["a"], mpc)
     held = refs["a"].sample([4.0])[0]  # where the reference was at 4 s
     held[3] = 0.0
@@ -232,7 +232,7 @@ def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
 
 def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0)
+    mpc = MpcConfig(horizon=10, resync_after=1.0, clock_slow_lag=None)  # the resync alone, on the paper's clock
     fresh = straight_reference("a", (10.0, refs["a"].sample([0.0])[0, 1]), (20.0, refs["a"].sample([0.0])[0, 1]), 0.0)
     replanner = _FakeReplanner(fresh)
     controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
@@ -245,3 +245,48 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     assert controller.reference is fresh and controller._reference_time(held, 95)[0] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="resync_after"):
         MpcConfig(resync_after=0.0)
+
+
+# ---------------------------------------------------------------- the shared clock
+
+
+@pytest.mark.parametrize("lag, age, rate", [(0.0, 1, 1.0), (0.55, 1, 0.5), (0.8, 1, 0.0), (2.0, 1, 0.0),
+                                            (2.0, 11, 1.0)])
+def test_the_shared_clock_slows_and_stops_with_the_largest_lag_broadcast(lag, age, rate):
+    """Linear between clock_slow_lag (0.3 m) and clock_stop_lag (0.8 m); a message older than 1 s holds nothing."""
+    scenario, refs = swap_scenario()
+    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    step = 0
+    state = refs["a"].sample([0.0])[0]  # at rest on its reference point: its own lag is 0
+    parked_b = np.tile(refs["b"].sample([0.0])[0], (SHORT.horizon + 1, 1))  # at its start, far away
+    out = controller.step(state, {"b": _message("b", step - age, parked_b, lag)}, step)
+    assert out.record.success and out.record.clock_rate == pytest.approx(rate)
+    assert out.record.lag == pytest.approx(0.0, abs=1e-9) and out.message.lag == out.record.lag
+    # the next period's reference time runs on at that rate: all copies of the clock read the same lags
+    assert controller._reference_time(state, step + 1)[0] == pytest.approx((step + rate) * 0.1)
+    # stopped, the plan holds the vehicle on its reference point instead of driving on along the reference
+    travelled = np.hypot(*(out.message.states[-1, :2] - state[:2]))
+    assert travelled < 0.01 if rate == 0.0 else travelled > 0.05
+
+
+def test_the_lag_broadcast_is_the_larger_axle_offset_from_the_reference_point():
+    scenario, refs = swap_scenario()
+    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    state = refs["a"].sample([2.0])[0]
+    behind = state.copy()
+    behind[0] -= 0.4  # 0.4 m behind along the lane, same heading: both axles 0.4 m off
+    turned = state.copy()
+    turned[2] += 0.1  # same rear axle, heading 0.1 rad off: the front axle moves by wheelbase * 0.1
+    parked_b = np.tile(refs["b"].sample([30.0])[0], (SHORT.horizon + 1, 1))
+    assert controller.step(behind, {"b": _message("b", 19, parked_b)}, 20).record.lag == pytest.approx(0.4)
+    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    lag = controller.step(turned, {"b": _message("b", 19, parked_b)}, 20).record.lag
+    assert lag == pytest.approx(2 * scenario.vehicle.wheelbase * math.sin(0.05))
+
+
+def test_shared_clock_settings_are_checked():
+    with pytest.raises(ValueError, match="clock_slow_lag must be >= 0 m and below clock_stop_lag"):
+        MpcConfig(clock_slow_lag=0.9, clock_stop_lag=0.8)
+    with pytest.raises(ValueError, match="resync_lag must be below clock_stop_lag"):
+        MpcConfig(resync_lag=0.9)
+    assert MpcConfig(clock_slow_lag=None, resync_lag=2.0).resync_lag == 2.0  # the paper's clock: no constraint

@@ -222,5 +222,22 @@ def test_later_references_keep_away_from_earlier_ones():
     assert yielding["v1"].record.alone_because == ""
     np.testing.assert_array_equal(yielding["v0"].reference.sample(np.arange(0, 10, 0.5)),
                                   alone["v0"].reference.sample(np.arange(0, 10, 0.5)))  # the first is unchanged
-    # d_min + vehicle_margin at the nodes; between them a little less
-    assert _closest_bodies(scenario, yielding) >= scenario.safety_distance + CONFIG.vehicle_margin - 0.01
+    # d_min + vehicle_margin at the nodes and, with the check points added where they came closer, between them
+    required = scenario.safety_distance + CONFIG.vehicle_margin - CONFIG.check_tolerance
+    assert _closest_bodies(scenario, yielding, dt=CONFIG.check_dt) >= required
+    assert yielding["v1"].record.vehicle_clearance >= required and yielding["v0"].record.vehicle_clearance == math.inf
+
+
+def test_yielding_references_keep_apart_between_nodes_too():
+    """random-2v-seed20000066: with OBCA against the earlier reference at the collocation nodes only, the
+    bodies overlapped by 0.029 m at t = 9.4 s, between two nodes."""
+    from rlcr.scenario import random_scenario
+    from rlcr.strategy.search import SearchConfig, search_strategy
+
+    scenario = random_scenario(2, 20_000_066)
+    strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
+    solutions = solve_references(scenario, strategy, CONFIG)
+    later = next(s for s in solutions.values() if s.record.yielded_to)
+    assert later.record.alone_because == "" and later.record.rounds > 1  # check points were added
+    required = scenario.safety_distance + CONFIG.vehicle_margin - CONFIG.check_tolerance
+    assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt / 2) >= required - 1e-3

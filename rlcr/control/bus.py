@@ -21,6 +21,7 @@ class PredictionMessage:
     step: int
     time: float
     states: np.ndarray  # (N + 1, 5): entry k is the state predicted for period step + k
+    lag: float = 0.0  # m the sender was off its reference point at period step (the shared clock's input)
 
     def __post_init__(self) -> None:
         states = np.array(self.states, dtype=float)

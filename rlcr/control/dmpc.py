@@ -48,6 +48,7 @@ from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Scenario
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+CLOCK_MESSAGE_AGE = 1.0  # s: older lags do not hold the shared clock
 RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before the margin is relaxed
 
 
@@ -66,6 +67,8 @@ class SolveRecord:
     stale: str = ""  # other vehicles whose prediction was older than one period: "b 3 periods +0.50 m, ..."
     unstuck: str = ""  # what was done this period because the vehicle was stuck (replan, clock set back)
     replan_s: float = 0.0  # s spent re-solving the reference (at rest; not part of wall_time)
+    lag: float = 0.0  # m off the reference point (rear or front axle), broadcast for the shared clock
+    clock_rate: float = 1.0  # how fast the shared clock ran this period (MpcConfig.clock_slow_lag)
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,7 +109,9 @@ class VehicleController:
         self._build(scenario)
         self._guess: _Solution | None = None
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
-        self._clock_delay = 0.0  # s the reference clock runs behind step * tau (resync_after)
+        self._held = 0.0  # s the shared clock has been held back from step * tau (clock_slow_lag)
+        self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
+        self._lag = 0.0  # m off the reference point at the last period, broadcast for the shared clock
         self._recent: list[np.ndarray] = []  # positions of the last periods, for the stuck test
 
     # ------------------------------------------------------------ problem
@@ -170,8 +175,11 @@ class VehicleController:
         # an old prediction (lost or late messages) is held and inflated by how far the other could have gone
         ages = [inbox[j].age(step) for j in self.others]
         inflation = np.array([stale_inflation(a, self.spec, cfg.tau) for a in ages])
+        rate = self._clock_rate(inbox, step)
         now, unstuck, replan_s = self._reference_time(state, step)
-        times = now + np.arange(1, N + 1) * cfg.tau
+        self._lag = self._off_reference(state, now)
+        self._held += (1.0 - rate) * cfg.tau
+        times = now + rate * np.arange(1, N + 1) * cfg.tau  # the clock's time at each node, at today's rate
         z_ref = self.reference.sample(times)
         warm = self._guess is not None and self._guess_is_solution
         guess = self._guess or self._reference_guess(times)
@@ -200,19 +208,38 @@ class VehicleController:
             plan_states, plan_inputs = plan.states, plan.inputs
             self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
             self._guess_is_solution = False
-        message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states)
+        message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states, self._lag)
         stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m" for j, a, e in zip(self.others, ages, inflation) if e > 0)
         record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start - replan_s, iterations, status,
-                             success, not success, overflow, stale_note, unstuck, replan_s)
+                             success, not success, overflow, stale_note, unstuck, replan_s, self._lag, rate)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
-    def _reference_time(self, state: np.ndarray, step: int) -> tuple[float, str, float]:
-        """The reference time of period `step`: step * tau (paper), less the delays taken on when the vehicle
-        was stuck (`resync_after`). Stuck, it gets a new reference from its replanner, starting now; without
-        one, or if that fails, its clock goes back to the reference point nearest its state. Returns the time,
-        a note of what was done, and the seconds spent replanning."""
+    def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:
+        """How fast the shared clock runs this period, 0..1 (MpcConfig.clock_slow_lag), from the largest lag
+        broadcast in the period before. A message older than CLOCK_MESSAGE_AGE holds no clock: its sender may
+        have fallen silent."""
         cfg = self.config
-        now = step * cfg.tau - self._clock_delay
+        if cfg.clock_slow_lag is None:
+            return 1.0
+        lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= CLOCK_MESSAGE_AGE)]
+        return float(np.clip((cfg.clock_stop_lag - max(lags)) / (cfg.clock_stop_lag - cfg.clock_slow_lag), 0.0, 1.0))
+
+    def _off_reference(self, state: np.ndarray, reference_time: float) -> float:
+        """How far (m) the rear or the front axle is from the reference point at `reference_time`."""
+        point = self.reference.sample([reference_time])[0]
+        axle = self.spec.wheelbase * np.array([np.cos(point[2]) - np.cos(state[2]), np.sin(point[2]) - np.sin(state[2])])
+        rear = point[:2] - state[:2]
+        return float(max(np.hypot(*rear), np.hypot(*(rear + axle))))
+
+    def _reference_time(self, state: np.ndarray, step: int) -> tuple[float, str, float]:
+        """The reference time of period `step`: the shared clock (step * tau in the paper, less the time it was
+        held) less the shared time at which this vehicle's reference starts. Stuck (`resync_after`), the
+        vehicle gets a new reference from its replanner, starting now; without one, or if that fails, its
+        reference goes back to the point nearest its state. Returns the time, a note of what was done, and
+        the seconds spent replanning."""
+        cfg = self.config
+        clock = step * cfg.tau - self._held
+        now = clock - self._offset
         if cfg.resync_after is None:
             return now, "", 0.0
         window = round(cfg.resync_after / cfg.tau)
@@ -220,7 +247,7 @@ class VehicleController:
         if len(self._recent) <= window:
             return now, "", 0.0
         moved = max(float(np.hypot(*(p - state[:2]))) for p in self._recent)
-        lag = float(np.hypot(*(self.reference.sample([now])[0, :2] - state[:2])))
+        lag = self._off_reference(state, now)
         if moved >= cfg.resync_motion or lag <= cfg.resync_lag:
             return now, "", 0.0
         self._recent = []
@@ -235,9 +262,9 @@ class VehicleController:
         fresh = self.replanner.replan(state, self.reference, nearest) if self.replanner is not None else None
         replan_s = time.perf_counter() - started
         if fresh is not None:
-            self.reference, self._clock_delay = fresh, step * cfg.tau
+            self.reference, self._offset = fresh, clock
             return 0.0, f"stuck {lag:.2f} m behind: new reference from here", replan_s
-        self._clock_delay += now - nearest
+        self._offset += now - nearest
         note = "replan failed, " if self.replanner is not None else ""
         return nearest, f"stuck {lag:.2f} m behind: {note}clock set back {now - nearest:.1f} s", replan_s
 

@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.clearance import intersample_deviation
-from rlcr.control.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
+from rlcr.control.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
 from rlcr.dynamics import rk4_casadi
 from rlcr.geometry import Polytope, body_halfspaces
 from rlcr.scenario import VehicleSpec
@@ -49,14 +49,21 @@ class MpcConfig:
     vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
     # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
+    clock_slow_lag: float | None = 0.3  # m (not paper): all references run on one clock, which slows while
+    # any vehicle is more than this off its reference point (rear or front axle) and stops at
+    # clock_stop_lag; None gives the paper's clock, t. The references are solved to keep apart at equal times
+    # (ReferenceConfig.yield_to_earlier); with the paper's clock a vehicle held up falls behind, the others
+    # run on, and the pair meets where no reference expected them: on random-100, 28 of 31 failures were
+    # such jams. Each vehicle advances its copy of the clock from the lags in the messages (its own included)
+    # of the period before, so all copies agree.
+    clock_stop_lag: float = 0.8  # m
     resync_after: float | None = 3.0  # s (not paper): a vehicle that has barely moved (< resync_motion) for
-    # this long while more than resync_lag from its reference point sets its reference clock back to the time
-    # of the reference point nearest its state. With the paper's clock (None) a vehicle held up by others
-    # keeps chasing a reference that has moved on, and where the way to it is round an obstacle corner (into a
-    # spot it should have entered), the tracking cost holds it still for good. (A clock that always waited
-    # while the vehicle lagged 0.5 m was tried on paper-4v: every delayed vehicle kept claiming the same region
-    # and the run jammed; resynchronising only a vehicle that is stuck does not.)
-    resync_lag: float = 1.0  # m
+    # this long while more than resync_lag off its reference point gets a new reference from where it stands
+    # (rlcr.planning.replan) or, without one, its reference set back to the point nearest its state. Where
+    # the way back onto its reference is round an obstacle corner (into a spot it should have entered), the
+    # tracking cost would hold it still for good. Below clock_stop_lag: a vehicle that stopped the clock and
+    # cannot move must not hold everyone for good.
+    resync_lag: float = 0.6  # m
     resync_motion: float = 0.05  # m
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
@@ -88,6 +95,13 @@ class MpcConfig:
                                                   and self.resync_motion >= 0):
             raise ValueError(f"resync_after must be > 0 s or None, resync_lag and resync_motion >= 0; got "
                              f"{self.resync_after}, {self.resync_lag}, {self.resync_motion}")
+        if self.clock_slow_lag is not None and not 0 <= self.clock_slow_lag < self.clock_stop_lag:
+            raise ValueError(f"clock_slow_lag must be >= 0 m and below clock_stop_lag, or None (the paper's "
+                             f"clock); got {self.clock_slow_lag} and {self.clock_stop_lag}")
+        if (self.clock_slow_lag is not None and self.resync_after is not None
+                and not self.resync_lag < self.clock_stop_lag):
+            raise ValueError(f"resync_lag must be below clock_stop_lag, or a vehicle that stopped the clock and "
+                             f"cannot move holds everyone for good; got {self.resync_lag} and {self.clock_stop_lag}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
 
@@ -199,21 +213,11 @@ def add_vehicle(prog: NodeProgram, spec: VehicleSpec, cfg: MpcConfig, z0: ca.SX,
                       + cfg.steer_rate_weight * (z[-1][3] * u_prev[1]) ** 2
                       + cfg.accel_weight * u_prev[0] ** 2)
         if fence is not None:
-            corners = _body_corners_sym(z_k, spec)
-            rows = [ca.mtimes(fence.A, c) for c in corners]
-            prog.con(node, ca.vertcat(*rows), -np.inf, np.tile(fence.b - fence_margin, len(corners)))
+            prog.con(node, geofence_rows(z_k, spec, fence), -np.inf, np.tile(fence.b - fence_margin, 4))
         z.append(z_k)
         u.append(u_prev)
         body.append(body_G_g(z_k, spec))
     return VehicleSymbols(z, u, body)
-
-
-def _body_corners_sym(z: ca.SX, spec: VehicleSpec) -> list:
-    c, s = ca.cos(z[2]), ca.sin(z[2])
-    half = spec.width / 2
-    local = [(spec.front_length, -half), (spec.front_length, half), (-spec.rear_overhang, half),
-             (-spec.rear_overhang, -half)]
-    return [ca.vertcat(z[0] + c * lx - s * ly, z[1] + s * lx + c * ly) for lx, ly in local]
 
 
 def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.SX, b: ca.SX, d_min: float,

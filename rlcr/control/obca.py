@@ -121,3 +121,13 @@ def _separating_direction(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     i, j = np.unravel_index(np.argmin((diffs**2).sum(-1)), diffs.shape[:2])
     d = diffs[i, j]
     return d / np.linalg.norm(d)
+
+
+def geofence_rows(z: ca.SX, spec: VehicleSpec, fence: Polytope) -> ca.SX:
+    """A p for the four body corners p at state z, stacked (16,): all <= b keeps the body inside {A p <= b}."""
+    c, s = ca.cos(z[2]), ca.sin(z[2])
+    half = spec.width / 2
+    local = [(spec.front_length, -half), (spec.front_length, half), (-spec.rear_overhang, half),
+             (-spec.rear_overhang, -half)]
+    return ca.vertcat(*[ca.mtimes(fence.A, ca.vertcat(z[0] + c * lx - s * ly, z[1] + s * lx + c * ly))
+                        for lx, ly in local])

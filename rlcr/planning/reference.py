@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from rlcr.control.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
+from rlcr.control.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
 from rlcr.dynamics import NU, NX, bicycle_casadi
 from rlcr.errors import RlcrFailure
 from rlcr.geometry import Polytope, body_corners, body_halfspaces, polygon_distances, polytope_distance
@@ -122,9 +122,12 @@ class ReferenceConfig:
     """Extra distance (metres) on top of d_min between a reference and an earlier one, at the nodes."""
     corridor_margin: float = 1.25
     """The rear axle stays within the cells of steps l and l+1 grown by this much (metres) during step l."""
-    obca_margin: float = 0.01
+    obca_margin: float = 0.04
     """Extra distance (metres) on top of d_min required at the nodes: absorbs most of the between-node dip, so
-    that refinement solves are rare."""
+    that refinement solves are rare, and keeps the reference trackable: the distributed MPC asks d_min plus
+    its own node margin, 0.028 m at the paper's settings (`MpcConfig.obstacle_margin`). With 0.01 m, the
+    MPC could not follow a reference round a spot entrance's corner, fell behind and wedged
+    (random-2v-seed20000066's v1); with 0.04 m it tracks within 1 cm."""
     check_dt: float = 0.025
     """Sampling interval (s) at which the solved reference is checked against the obstacles between nodes."""
     check_tolerance: float = 1e-3
@@ -187,6 +190,8 @@ class ReferenceSolveRecord:
     clearance: float  # smallest exact body-obstacle distance, sampled every check_dt, metres
     yielded_to: tuple[str, ...] = ()  # the earlier references it keeps away from (yield_to_earlier)
     alone_because: str = ""  # why it was solved alone although there were earlier references
+    vehicle_clearance: float = math.inf  # smallest exact distance to the earlier references it yielded to, at
+    # equal times sampled every check_dt, metres
 
 
 @dataclass(frozen=True)
@@ -243,12 +248,29 @@ def _lagrange_coefficients(nodes: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class _Earlier:
-    """An earlier vehicle's reference as this problem sees it: its body's half-spaces at this problem's nodes."""
+    """An earlier vehicle's reference as this problem sees it: its body's half-spaces at this problem's nodes
+    where the bodies may meet, and at the check points added where they came close between nodes."""
 
     vehicle_id: str
+    reference: Reference
     nodes: np.ndarray  # node indices at which the constraint applies (the bodies may come near there)
     A: np.ndarray  # (n, 4, 2) unit-normal rows of the other body at those nodes
     b: np.ndarray  # (n, 4)
+    checks: tuple[tuple[int, float], ...] = ()  # (element, local time in (0, 1)) between nodes
+    check_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
+    check_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+
+    def with_checks(self, checks: list[tuple[int, float]], element_length: float, spec: VehicleSpec) -> _Earlier:
+        """This constraint set with more check points; the other body is taken at their times."""
+        new = [c for c in checks if c not in self.checks]
+        if not new:
+            return self
+        times = np.array([(e + s) * element_length for e, s in new])
+        poses = self.reference.sample(times)
+        G, g = body_halfspaces(poses[:, 0], poses[:, 1], poses[:, 2], spec)
+        return replace(self, checks=self.checks + tuple(new),
+                       check_A=np.concatenate([self.check_A, np.moveaxis(np.array(G), 2, 0)]),
+                       check_b=np.concatenate([self.check_b, np.array(g).T]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,6 +290,7 @@ class _Layout:
     obstacle_names: tuple[str, ...]
     radau: Radau
     path: StrategyPath
+    fence: Polytope  # the lot's geofence, unit-normal rows
     others: tuple[_Earlier, ...] = ()
 
     @property
@@ -311,7 +334,8 @@ def _layout(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConf
               if polytope_distance(Polytope.box(tuple(c[0]), tuple(c[1])), obstacle) <= horizon)
         for c in corridors)
     return _Layout(vid, spec, scenario.safety_distance, sets, start, end_box, float(path.poses[-1, 2]), corridors,
-                   relevant, obstacles, tuple(o.name for o in scenario.lot.obstacles), radau, path)
+                   relevant, obstacles, tuple(o.name for o in scenario.lot.obstacles), radau, path,
+                   scenario.lot.geofence.normalized())
 
 
 STRAY_FROM_GUESS = 1.5  # m: how far a solved body centre may lie from the guess's (about a set's width)
@@ -455,6 +479,12 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
         z, box = Z[:, l * K * d], layout.sets.front[l]
         axle = ca.vertcat(z[0] + spec.wheelbase * ca.cos(z[2]), z[1] + spec.wheelbase * ca.sin(z[2]))
         b.constraint(axle, box[:, 0], box[:, 1], l, "front-axle set")
+    # the body inside the lot at every node: yielding to an earlier reference, or in a corridor that reaches past
+    # the lot's edge, a reference could leave it where the MPC's geofence cannot follow
+    fence_bound = np.tile(layout.fence.b - config.obca_margin, 4)  # the MPC's geofence keeps a margin too
+    for n in range(1, 1 + E * d):
+        b.constraint(geofence_rows(Z[:, n], spec, layout.fence), -np.inf, fence_bound, min((n - 1) // d // K + 1, L),
+                     "geofence")
 
     dual_index: dict[DualKey, tuple[np.ndarray, np.ndarray]] = {}
     d_safe = layout.d_min + config.obca_margin
@@ -493,22 +523,31 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
     if layout.others:
         function, lb, ub = _vehicle_obca_function(spec, layout.d_min + config.vehicle_margin)
     for other in layout.others:
-        n = len(other.nodes)
-        G0, g0 = body_halfspaces(*guess.states[other.nodes, :3].T, spec)
-        G0, g0 = np.moveaxis(np.array(G0), 2, 0), np.array(g0).T
         keys = [("vehicle", int(node), other.vehicle_id) for node in other.nodes]
-        duals = [guess.duals[key] if key in guess.duals else obca_dual_guess(G0[i], g0[i], other.A[i], other.b[i])
+        columns = [Z[:, int(node)] for node in other.nodes]
+        poses = [guess.states[int(node)] for node in other.nodes]
+        elements = [(int(node) - 1) // d for node in other.nodes]
+        for e, s in other.checks:
+            weights = radau.state_basis(s)
+            keys.append(("vehicle check", e, s, other.vehicle_id))
+            columns.append(ca.mtimes(Z[:, e * d: e * d + d + 1], ca.DM(weights)))
+            poses.append(weights @ guess.states[e * d: e * d + d + 1])
+            elements.append(e)
+        A, b_other = np.concatenate([other.A, other.check_A]), np.concatenate([other.b, other.check_b])
+        n = len(keys)
+        G0, g0 = body_halfspaces(*np.array(poses)[:, :3].T, spec)
+        G0, g0 = np.moveaxis(np.array(G0), 2, 0), np.array(g0).T
+        duals = [guess.duals[key] if key in guess.duals else obca_dual_guess(G0[i], g0[i], A[i], b_other[i])
                  for i, key in enumerate(keys)]
         lam0, mu0 = np.array([lam for lam, _ in duals]), np.array([mu for _, mu in duals])
         lam, lam_index = b.variable("lam", np.zeros(4 * n), np.full(4 * n, np.inf), lam0.ravel())
         mu, mu_index = b.variable("mu", np.zeros(4 * n), np.full(4 * n, np.inf), mu0.ravel())
         for i, key in enumerate(keys):
             dual_index[key] = (lam_index[4 * i: 4 * i + 4], mu_index[4 * i: 4 * i + 4])
-        columns = ca.horzcat(*[Z[:, int(node)] for node in other.nodes])
-        rows = function.map(n)(columns, ca.reshape(lam, 4, n), ca.reshape(mu, 4, n),
-                               ca.DM(other.A.reshape(n, 8).T), ca.DM(other.b.T))
+        rows = function.map(n)(ca.horzcat(*columns), ca.reshape(lam, 4, n), ca.reshape(mu, 4, n),
+                               ca.DM(A.reshape(n, 8).T), ca.DM(b_other.T))
         b.constraint(ca.vec(rows), np.tile(lb, n), np.tile(ub, n), 0, f"OBCA vehicle {other.vehicle_id}")
-        steps = np.minimum((other.nodes - 1) // d // config.elements_per_step + 1, L)
+        steps = np.minimum(np.array(elements) // config.elements_per_step + 1, L)
         b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
 
     nlp = {"x": ca.vertcat(*b.w), "f": ca.sum2(costs), "g": ca.vertcat(*b.g)}
@@ -545,7 +584,7 @@ def _earlier(layout: _Layout, config: ReferenceConfig, earlier: dict[str, Refere
         near = near[near > 0]  # the start is fixed
         if near.size:
             G, g = body_halfspaces(theirs[near, 0], theirs[near, 1], theirs[near, 2], layout.spec)
-            out.append(_Earlier(vid, near, np.moveaxis(np.array(G), 2, 0), np.array(g).T))
+            out.append(_Earlier(vid, reference, near, np.moveaxis(np.array(G), 2, 0), np.array(g).T))
     return tuple(out)
 
 
@@ -604,6 +643,44 @@ def obstacle_clearance(reference: Reference, scenario: Scenario, dt: float) -> C
         if distances[k] < best.distance:
             best = Clearance(float(distances[k]), float(times[k]), obstacle.name)
     return best
+
+
+def vehicle_clearance(reference: Reference, others: tuple[_Earlier, ...], spec: VehicleSpec, dt: float) -> Clearance:
+    """The smallest exact distance between the body along the reference and the earlier references' bodies at
+    the same times (sampled every dt)."""
+    times = _check_times(reference, dt)
+    corners = body_corners(reference.sample(times), spec)
+    best = Clearance(math.inf, 0.0, "")
+    for other in others:
+        distances = polygon_distances(corners, body_corners(other.reference.sample(times), spec))
+        k = int(np.argmin(distances))
+        if distances[k] < best.distance:
+            best = Clearance(float(distances[k]), float(times[k]), f"vehicle {other.vehicle_id}")
+    return best
+
+
+def _vehicle_dips(layout: _Layout, reference: Reference, config: ReferenceConfig) -> dict[str, list[tuple[int, float]]]:
+    """Where the body comes closer than the nodes' d_min + vehicle_margin to an earlier reference between nodes:
+    vehicle id -> (element, local time) check points. The first time an element dips, all its check times
+    (one point only moves the dip), its dip times after that."""
+    below = layout.d_min + config.vehicle_margin - config.check_tolerance / 2
+    breaks = reference.states.breaks
+    times = _check_times(reference, config.check_dt)
+    corners = body_corners(reference.sample(times), layout.spec)
+    out: dict[str, list[tuple[int, float]]] = {}
+    for other in layout.others:
+        distances = polygon_distances(corners, body_corners(other.reference.sample(times), layout.spec))
+        padded = np.concatenate([[np.inf], distances, [np.inf]])
+        checked = {e for e, _ in other.checks}
+        points: list[tuple[int, float]] = []
+        for k in np.nonzero((distances < below) & (distances <= padded[:-2]) & (distances <= padded[2:]))[0]:
+            e = int(np.clip(np.searchsorted(breaks, times[k], side="right") - 1, 0, len(breaks) - 2))
+            inside = times[(times > breaks[e]) & (times < breaks[e + 1])] if e not in checked else times[k:k + 1]
+            points.extend((e, float(s)) for s in (inside - breaks[e]) / (breaks[e + 1] - breaks[e]) if 1e-9 < s < 1 - 1e-9)
+            checked.add(e)
+        if points:
+            out[other.vehicle_id] = sorted(set(points))
+    return out
 
 
 def _check_times(reference: Reference, dt: float) -> np.ndarray:
@@ -684,15 +761,23 @@ def _solve(scenario: Scenario, layout: _Layout, config: ReferenceConfig, started
                                  + _diagnosis(nlp, g, np.asarray(result["lam_g"]).ravel(), config.constraint_tolerance))
         reference = _reference(layout, config, nlp, x)
         dips = _clearance_dips(layout, reference, config.check_dt, layout.d_min - config.check_tolerance / 2)
-        if not dips:
+        close = _vehicle_dips(layout, reference, config)
+        if not dips and not close:
             break
         if round_ == config.max_refinements:
-            clearance = obstacle_clearance(reference, scenario, config.check_dt)
+            # near-misses of the earlier references' margin are kept; only an obstacle dip or d_min fails
+            gap = vehicle_clearance(reference, layout.others, layout.spec, config.check_dt)
+            if not dips and gap.distance >= layout.d_min:
+                break
+            clearance = obstacle_clearance(reference, scenario, config.check_dt) if dips else gap
             raise ReferenceSolveError(layout.vehicle_id, "between-node clearance",
                                  f"after {round_ + 1} solves the body still comes {clearance.distance:.4f} m from "
                                  f"{clearance.obstacle!r} at t = {clearance.time:.2f} s "
                                  f"(step {int(np.searchsorted(reference.step_times, clearance.time))})")
         _refine(check_points, dips, reference, config.check_dt)
+        element_length = config.step_duration / config.elements_per_step
+        layout = replace(layout, others=tuple(o.with_checks(close.get(o.vehicle_id, []), element_length, layout.spec)
+                                              for o in layout.others))
         duals = {key: (x[lam], x[mu]) for key, (lam, mu) in nlp.dual_index.items()}
         guess = _Guess(x[nlp.state_index], x[nlp.input_index], x[nlp.duration_index], duals)
     clearance = obstacle_clearance(reference, scenario, config.check_dt)
@@ -701,7 +786,8 @@ def _solve(scenario: Scenario, layout: _Layout, config: ReferenceConfig, started
         iterations=iterations, rounds=round_ + 1, status=status, step_durations=np.diff(reference.step_times),
         n_variables=len(nlp.w0), n_constraints=len(nlp.lbg),
         obstacles_per_step=tuple(tuple(layout.obstacle_names[m] for m in r) for r in layout.relevant),
-        clearance=clearance.distance, yielded_to=tuple(o.vehicle_id for o in layout.others))
+        clearance=clearance.distance, yielded_to=tuple(o.vehicle_id for o in layout.others),
+        vehicle_clearance=vehicle_clearance(reference, layout.others, layout.spec, config.check_dt).distance)
     return ReferenceSolution(reference, record)
 
 
