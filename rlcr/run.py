@@ -150,7 +150,7 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     step_duration = _step_duration(references)  # replans keep the shared clock, slowing it only further
     clock = replace(config.reference, step_duration=step_duration,
                     slower_step_durations=tuple(d for d in config.reference.slower_step_durations if d > step_duration))
-    replanners = {v: Replanner(scenario, strategy.of(v), clock) for v in scenario.vehicle_ids}
+    replanners = {v: Replanner(scenario, strategy.of(v), clock, trajectories) for v in scenario.vehicle_ids}
     closed = run_closed_loop(scenario, trajectories, config.mpc,
                              config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps),
                              faults=config.faults, replanners=replanners)

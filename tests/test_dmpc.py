@@ -18,6 +18,7 @@ from rlcr.dynamics import rk4
 from rlcr.geometry import body_corners, polygon_distance
 
 SHORT = MpcConfig(horizon=10)
+CLOCKED = MpcConfig(horizon=10, clock_slow_lag=0.3, clock_stop_lag=0.8, resync_lag=0.6)  # the shared clock on
 TOL = 1e-4  # IPOPT's constraint tolerance
 
 
@@ -202,7 +203,7 @@ class _FakeReplanner:
     def __init__(self, answer):
         self.answer, self.calls = answer, []
 
-    def replan(self, state, reference, reference_time):
+    def replan(self, state, reference, reference_time, clock_time=0.0):
         self.calls.append((state.copy(), reference_time))
         return self.answer
 
@@ -217,7 +218,7 @@ def _hold_still(controller, state, other, steps):
 
 def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0, clock_slow_lag=None)  # the resync alone, on the paper's clock
+    mpc = MpcConfig(horizon=10, resync_after=1.0)
     controller = VehicleController(scenario, "a", refs["a"], mpc)
     held = refs["a"].sample([4.0])[0]  # where the reference was at 4 s
     held[3] = 0.0
@@ -232,7 +233,7 @@ def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
 
 def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0, clock_slow_lag=None)  # the resync alone, on the paper's clock
+    mpc = MpcConfig(horizon=10, resync_after=1.0)
     fresh = straight_reference("a", (10.0, refs["a"].sample([0.0])[0, 1]), (20.0, refs["a"].sample([0.0])[0, 1]), 0.0)
     replanner = _FakeReplanner(fresh)
     controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
@@ -255,10 +256,10 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
 def test_the_shared_clock_slows_and_stops_with_the_largest_lag_broadcast(lag, age, rate):
     """Linear between clock_slow_lag (0.3 m) and clock_stop_lag (0.8 m); a message older than 1 s holds nothing."""
     scenario, refs = swap_scenario()
-    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    controller = VehicleController(scenario, "a", refs["a"], CLOCKED)
     step = 0
     state = refs["a"].sample([0.0])[0]  # at rest on its reference point: its own lag is 0
-    parked_b = np.tile(refs["b"].sample([0.0])[0], (SHORT.horizon + 1, 1))  # at its start, far away
+    parked_b = np.tile(refs["b"].sample([0.0])[0], (CLOCKED.horizon + 1, 1))  # at its start, far away
     out = controller.step(state, {"b": _message("b", step - age, parked_b, lag)}, step)
     assert out.record.success and out.record.clock_rate == pytest.approx(rate)
     assert out.record.lag == pytest.approx(0.0, abs=1e-9) and out.message.lag == out.record.lag
@@ -288,5 +289,6 @@ def test_shared_clock_settings_are_checked():
     with pytest.raises(ValueError, match="clock_slow_lag must be >= 0 m and below clock_stop_lag"):
         MpcConfig(clock_slow_lag=0.9, clock_stop_lag=0.8)
     with pytest.raises(ValueError, match="resync_lag must be below clock_stop_lag"):
-        MpcConfig(resync_lag=0.9)
+        MpcConfig(clock_slow_lag=0.3, resync_lag=0.9)
     assert MpcConfig(clock_slow_lag=None, resync_lag=2.0).resync_lag == 2.0  # the paper's clock: no constraint
+    assert MpcConfig().clock_slow_lag is None and SHORT.clock_slow_lag is None  # off by default

@@ -39,3 +39,45 @@ def test_replan_starts_at_the_state_and_follows_the_remaining_strategy_sets():
     # replanning again, from the new reference, goes on from where that one stands
     again = replanner.replan(fresh.sample([3.5])[0], fresh, 3.5)
     np.testing.assert_allclose(again.step_times, config.step_duration * np.arange(4))
+
+
+def test_a_reference_seen_from_a_later_time_is_the_same_trajectory_shifted():
+    scenario = load_scenario("paper-2v")
+    task = scenario.task("v1")
+    placements = [task.grid_start]
+    for action in (2, 3, 3, 2, 2):
+        placements.append(apply_action(placements[-1], action))
+    reference = solve_reference(scenario, VehicleStrategy("v1", tuple(placements)), ReferenceConfig()).reference
+    later = reference.from_time(4.0)
+    times = np.array([0.0, 1.3, 7.9, reference.duration - 4.0, 100.0])
+    np.testing.assert_allclose(later.sample(times), reference.sample(times + 4.0))
+    np.testing.assert_allclose(later.sample_inputs(times[:3]), reference.sample_inputs(times[:3] + 4.0))
+    np.testing.assert_allclose(later.step_times, reference.step_times - 4.0)
+
+
+def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_must():
+    """random-4v-seed20000008: v0 wedged 0.125 m from v1, parked at its goal. Solved alone (as before), the new
+    reference ran through v1's body; from its current step it cannot keep away, from the step before it can."""
+    from rlcr.geometry import body_corners, polygon_distances
+    from rlcr.planning.reference import solve_references
+    from rlcr.scenario import random_scenario
+    from rlcr.strategy.search import SearchConfig, search_strategy
+
+    scenario = random_scenario(4, 20_000_008)
+    strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
+    config = ReferenceConfig()
+    references = {v: s.reference for v, s in solve_references(scenario, strategy, config).items()}
+    state = np.array([23.495, 15.514, 0.564, 0.0, 0.0])  # where it stood, 13.8 s in, 10.5 s along its reference
+
+    def closest_to_others(fresh, others, clock):
+        t = np.arange(0.0, fresh.duration, 0.05)
+        mine = body_corners(fresh.sample(t), scenario.vehicle)
+        return min(polygon_distances(mine, body_corners(r.sample(t + clock), scenario.vehicle)).min()
+                   for v, r in others.items() if v != "v0")
+
+    alone = Replanner(scenario, strategy.of("v0"), config).replan(state, references["v0"], 10.5, 13.8)
+    assert closest_to_others(alone, references, 13.8) < 0
+    fresh = Replanner(scenario, strategy.of("v0"), config, references).replan(state, references["v0"], 10.5, 13.8)
+    np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
+    assert closest_to_others(fresh, references, 13.8) >= scenario.safety_distance
+    assert len(fresh.step_times) == len(alone.step_times) + 1  # it starts one step earlier

@@ -259,7 +259,7 @@ class VehicleController:
         heading_gap = self.spec.wheelbase * np.abs(np.sin((samples[:, 2] - state[2]) / 2)) * 2
         nearest = float(times[np.argmin(np.hypot(*(samples[:, :2] - state[:2]).T) + heading_gap)])
         started = time.perf_counter()
-        fresh = self.replanner.replan(state, self.reference, nearest) if self.replanner is not None else None
+        fresh = self.replanner.replan(state, self.reference, nearest, clock) if self.replanner is not None else None
         replan_s = time.perf_counter() - started
         if fresh is not None:
             self.reference, self._offset = fresh, clock

@@ -49,21 +49,22 @@ class MpcConfig:
     vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
     # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
-    clock_slow_lag: float | None = 0.3  # m (not paper): all references run on one clock, which slows while
-    # any vehicle is more than this off its reference point (rear or front axle) and stops at
-    # clock_stop_lag; None gives the paper's clock, t. The references are solved to keep apart at equal times
-    # (ReferenceConfig.yield_to_earlier); with the paper's clock a vehicle held up falls behind, the others
-    # run on, and the pair meets where no reference expected them: on random-100, 28 of 31 failures were
-    # such jams. Each vehicle advances its copy of the clock from the lags in the messages (its own included)
-    # of the period before, so all copies agree.
+    clock_slow_lag: float | None = None  # m (not paper; off): all references run on one clock, which slows
+    # while any vehicle is more than this off its reference point (rear or front axle) and stops at
+    # clock_stop_lag; None gives the paper's clock, t. Each vehicle advances its copy of the clock from the
+    # lags in the messages (its own included) of the period before, so all copies agree. The references are
+    # solved to keep apart at equal times (ReferenceConfig.yield_to_earlier), and with the paper's clock a
+    # vehicle held up falls behind while the others run on. Yet on random-100's first 29 scenarios (MuJoCo,
+    # 0.3/0.8 m) it succeeded on 17 against 20 with the paper's clock: a vehicle wedged at a corner then holds
+    # everyone until its replan, and the others' moving on is what frees many a jam.
     clock_stop_lag: float = 0.8  # m
     resync_after: float | None = 3.0  # s (not paper): a vehicle that has barely moved (< resync_motion) for
     # this long while more than resync_lag off its reference point gets a new reference from where it stands
     # (rlcr.planning.replan) or, without one, its reference set back to the point nearest its state. Where
     # the way back onto its reference is round an obstacle corner (into a spot it should have entered), the
-    # tracking cost would hold it still for good. Below clock_stop_lag: a vehicle that stopped the clock and
-    # cannot move must not hold everyone for good.
-    resync_lag: float = 0.6  # m
+    # tracking cost would hold it still for good. With the shared clock it must be below clock_stop_lag: a
+    # vehicle that stopped the clock and cannot move must not hold everyone for good.
+    resync_lag: float = 1.0  # m
     resync_motion: float = 0.05  # m
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)

@@ -792,7 +792,8 @@ def _solve(scenario: Scenario, layout: _Layout, config: ReferenceConfig, started
 
 
 def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceConfig = ReferenceConfig(),
-                     progress: Callable[[int, int], None] | None = None) -> dict[str, ReferenceSolution]:
+                     progress: Callable[[int, int], None] | None = None,
+                     keep_away_from: dict[str, Reference] | None = None) -> dict[str, ReferenceSolution]:
     """References for every vehicle of a strategy, in the scenario's vehicle order, all with one step duration.
 
     Solved shortest strategy first (ties in scenario order), each keeping away from those before it when
@@ -800,6 +801,8 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
     vehicle's reference solves is used (with free step durations: only `step_duration`'s guess). Vehicles run
     on one clock, so they must agree on the duration: in a distributed deployment that is one round of
     messages ("feasible at Ts?") before anyone moves. `progress(done, total)` is called as vehicles finish.
+    `keep_away_from` holds references of vehicles outside the strategy that every vehicle yields to as to an
+    earlier one (a replan yields to the others' references).
     Raises the ReferenceSolveError of the last duration tried, noting the durations that failed before it.
     """
     strategy.check_against(scenario)
@@ -813,7 +816,7 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
         solutions: dict[str, ReferenceSolution] = {}
         try:
             for vid in order:
-                earlier = {v: solution.reference for v, solution in solutions.items()}
+                earlier = {**(keep_away_from or {}), **{v: solution.reference for v, solution in solutions.items()}}
                 solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier)
                 if progress is not None:
                     progress(len(solutions), len(ids))

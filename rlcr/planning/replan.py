@@ -10,39 +10,70 @@ the solve is not part of a control period's budget; it is counted and timed on i
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rlcr.planning.reference import ReferenceConfig, ReferenceSolveError, solve_references
+from rlcr.geometry import body_corners, polygon_distance
+from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, ReferenceSolveError, solve_references
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Pose, Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 
+START_SLACK = 0.01  # m: of the distance to a neighbour at the start, kept as slack for the solver
+
 
 @dataclass(frozen=True)
 class Replanner:
-    """What one vehicle needs to re-solve its own reference: the scenario, its strategy, the reference settings."""
+    """What one vehicle needs to re-solve its own reference: the scenario, its strategy, the reference settings,
+    and the other vehicles' references (every vehicle can compute them: the strategy is known to all)."""
 
     scenario: Scenario
     strategy: VehicleStrategy
     config: ReferenceConfig
+    others: Mapping[str, Reference] = field(default_factory=dict)
+    """The other vehicles' references on the shared clock. The new reference keeps away from them from the
+    time of the replan on, as from earlier references (`ReferenceConfig.yield_to_earlier`); without them it
+    was planned through a neighbour parked at its goal (random-4v-seed20000008's v0, replanned four times
+    into the same corner of the same car)."""
 
-    def replan(self, state: np.ndarray, reference: Reference, reference_time: float) -> Reference | None:
+    def replan(self, state: np.ndarray, reference: Reference, reference_time: float,
+               clock_time: float = 0.0) -> Reference | None:
         """A reference from `state` (taken as at rest) through the strategy's sets from the step that
-        `reference_time` of the current `reference` lies in; None if problem (9) has no solution from there."""
+        `reference_time` of the current `reference` lies in, keeping away from the others' references from
+        `clock_time` (the shared clock now) on; None if problem (9) has no solution from there.
+
+        Where it cannot keep away along those sets (wedged against a neighbour's corner, it must back out),
+        it starts one strategy step earlier, back to the cells it came from; failing both, it is solved alone."""
         placements = self.strategy.placements
         step_times = reference.step_times
         if len(placements) < 2:
             return None
         step = int(np.clip(np.searchsorted(step_times, reference_time, side="right") - 1, 0, len(placements) - 2))
         offset = len(self.strategy.placements) - len(step_times)  # a replanned reference covers the tail only
-        remaining = placements[step + offset:]
+        others = {v: r.from_time(clock_time) for v, r in self.others.items() if v != self.strategy.vehicle_id}
+        # stuck against a neighbour, it may stand inside the margin it would be asked to keep: ask only for
+        # what it has (never less than d_min), or the first nodes are infeasible
+        body = body_corners(state, self.scenario.vehicle)
+        gaps = [polygon_distance(body, body_corners(r.sample([0.0])[0], self.scenario.vehicle)) for r in others.values()]
+        room = min(gaps, default=np.inf) - self.scenario.safety_distance - START_SLACK
+        config = replace(self.config, vehicle_margin=float(np.clip(room, 0.0, self.config.vehicle_margin)))
+        alone = None
+        for first in dict.fromkeys((step + offset, max(step + offset - 1, 0))):
+            solution = self._solve(state, placements[first:], config, others)
+            if solution is not None and not solution.record.alone_because:
+                return solution.reference
+            alone = alone or solution
+        return None if alone is None else alone.reference
+
+    def _solve(self, state: np.ndarray, remaining: tuple, config: ReferenceConfig,
+               others: dict[str, Reference]) -> ReferenceSolution | None:
         task = replace(self.scenario.task(self.strategy.vehicle_id), start=Pose(*map(float, state[:3])),
                        grid_start=remaining[0])
         scenario = replace(self.scenario, name=f"{self.scenario.name} (replanned)", vehicles=(task,))
         tail = Strategy(scenario.name, "replanned", (VehicleStrategy(task.id, remaining),))
         try:
-            return solve_references(scenario, tail, self.config)[task.id].reference
+            return solve_references(scenario, tail, config, keep_away_from=others)[task.id]
         except ReferenceSolveError:
             return None

@@ -108,3 +108,11 @@ class Reference:
     def sample_inputs(self, times: np.ndarray) -> np.ndarray:
         """Inputs at the given times, shape (len(times), 2)."""
         return self.inputs(np.asarray(times, dtype=float))
+
+    def from_time(self, start: float) -> Reference:
+        """The same trajectory with its clock set back by `start`: time 0 of the result is `start` here (after
+        the end, the final state held)."""
+        def shifted(p: PiecewisePolynomial) -> PiecewisePolynomial:
+            return PiecewisePolynomial(p.breaks - start, p.nodes, p.values)
+
+        return Reference(self.vehicle_id, shifted(self.states), shifted(self.inputs), self.step_times - start)
