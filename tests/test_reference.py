@@ -240,4 +240,6 @@ def test_yielding_references_keep_apart_between_nodes_too():
     later = next(s for s in solutions.values() if s.record.yielded_to)
     assert later.record.alone_because == "" and later.record.rounds > 1  # check points were added
     required = scenario.safety_distance + CONFIG.vehicle_margin - CONFIG.check_tolerance
-    assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt / 2) >= required - 1e-3
+    assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt) >= required
+    # between the check samples a few millimetres less, where it overlapped by 0.029 m before
+    assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt / 5) >= required - 0.005

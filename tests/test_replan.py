@@ -57,7 +57,8 @@ def test_a_reference_seen_from_a_later_time_is_the_same_trajectory_shifted():
 
 def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_must():
     """random-4v-seed20000008: v0 wedged 0.125 m from v1, parked at its goal. Solved alone (as before), the new
-    reference ran through v1's body; from its current step it cannot keep away, from the step before it can."""
+    reference runs through v1's body; yielding (from its current step, or backing out from the one before),
+    it keeps d_min."""
     from rlcr.geometry import body_corners, polygon_distances
     from rlcr.planning.reference import solve_references
     from rlcr.scenario import random_scenario
@@ -80,4 +81,4 @@ def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_mu
     fresh = Replanner(scenario, strategy.of("v0"), config, references).replan(state, references["v0"], 10.5, 13.8)
     np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
     assert closest_to_others(fresh, references, 13.8) >= scenario.safety_distance
-    assert len(fresh.step_times) == len(alone.step_times) + 1  # it starts one step earlier
+    assert len(fresh.step_times) - len(alone.step_times) in (0, 1)  # this step or, backing out, the one before

@@ -122,12 +122,13 @@ class ReferenceConfig:
     """Extra distance (metres) on top of d_min between a reference and an earlier one, at the nodes."""
     corridor_margin: float = 1.25
     """The rear axle stays within the cells of steps l and l+1 grown by this much (metres) during step l."""
-    obca_margin: float = 0.04
+    obca_margin: float = 0.01
     """Extra distance (metres) on top of d_min required at the nodes: absorbs most of the between-node dip, so
-    that refinement solves are rare, and keeps the reference trackable: the distributed MPC asks d_min plus
-    its own node margin, 0.028 m at the paper's settings (`MpcConfig.obstacle_margin`). With 0.01 m, the
-    MPC could not follow a reference round a spot entrance's corner, fell behind and wedged
-    (random-2v-seed20000066's v1); with 0.04 m it tracks within 1 cm."""
+    that refinement solves are rare. Less than the distributed MPC's own node margin (0.028 m at the paper's
+    settings, `MpcConfig.obstacle_margin`), so round a corner the MPC cannot follow the reference exactly.
+    0.04 m was tried: random-2v-seed20000066's v1 no longer wedged at a spot entrance, but
+    random-3v-seed20000010's v0 and v1 then passed head-on at 4 m/s and dipped 0.03 m below d_min between
+    samples (the MPC's vehicle-vehicle OBCA holds at its nodes only)."""
     check_dt: float = 0.025
     """Sampling interval (s) at which the solved reference is checked against the obstacles between nodes."""
     check_tolerance: float = 1e-3
