@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
@@ -637,13 +637,7 @@ def obstacle_clearance(reference: Reference, scenario: Scenario, dt: float) -> C
     """The smallest exact distance between the body along the reference (sampled every dt) and any obstacle."""
     times = _check_times(reference, dt)
     corners = body_corners(reference.sample(times), scenario.vehicle)
-    best = Clearance(math.inf, 0.0, "")
-    for obstacle in scenario.lot.obstacles:
-        distances = polygon_distances(corners, obstacle.polytope.vertices)
-        k = int(np.argmin(distances))
-        if distances[k] < best.distance:
-            best = Clearance(float(distances[k]), float(times[k]), obstacle.name)
-    return best
+    return _closest(times, corners, ((o.name, o.polytope.vertices) for o in scenario.lot.obstacles))
 
 
 def vehicle_clearance(reference: Reference, others: tuple[_Earlier, ...], spec: VehicleSpec, dt: float) -> Clearance:
@@ -651,12 +645,19 @@ def vehicle_clearance(reference: Reference, others: tuple[_Earlier, ...], spec: 
     the same times (sampled every dt)."""
     times = _check_times(reference, dt)
     corners = body_corners(reference.sample(times), spec)
+    return _closest(times, corners, ((f"vehicle {o.vehicle_id}", body_corners(o.reference.sample(times), spec))
+                                     for o in others))
+
+
+def _closest(times: np.ndarray, corners: np.ndarray, hazards: Iterable[tuple[str, np.ndarray]]) -> Clearance:
+    """The smallest distance from the bodies `corners` (T, 4, 2) at `times` to named hazards: one polygon's
+    vertices, or one per time."""
     best = Clearance(math.inf, 0.0, "")
-    for other in others:
-        distances = polygon_distances(corners, body_corners(other.reference.sample(times), spec))
+    for name, vertices in hazards:
+        distances = polygon_distances(corners, vertices)
         k = int(np.argmin(distances))
         if distances[k] < best.distance:
-            best = Clearance(float(distances[k]), float(times[k]), f"vehicle {other.vehicle_id}")
+            best = Clearance(float(distances[k]), float(times[k]), name)
     return best
 
 
@@ -671,21 +672,35 @@ def _vehicle_dips(layout: _Layout, reference: Reference, config: ReferenceConfig
     out: dict[str, list[tuple[int, float]]] = {}
     for other in layout.others:
         distances = polygon_distances(corners, body_corners(other.reference.sample(times), layout.spec))
-        padded = np.concatenate([[np.inf], distances, [np.inf]])
         checked = {e for e, _ in other.checks}
-        points: list[tuple[int, float]] = []
-        for k in np.nonzero((distances < below) & (distances <= padded[:-2]) & (distances <= padded[2:]))[0]:
-            e = int(np.clip(np.searchsorted(breaks, times[k], side="right") - 1, 0, len(breaks) - 2))
-            inside = times[(times > breaks[e]) & (times < breaks[e + 1])] if e not in checked else times[k:k + 1]
-            points.extend((e, float(s)) for s in (inside - breaks[e]) / (breaks[e + 1] - breaks[e]) if 1e-9 < s < 1 - 1e-9)
+        points: set[tuple[int, float]] = set()
+        for e, s in _dips(times, distances, breaks, below):
+            points.update((e, t) for t in (_element_check_times(e, times, breaks) if e not in checked else [s])
+                          if 1e-9 < t < 1 - 1e-9)
             checked.add(e)
         if points:
-            out[other.vehicle_id] = sorted(set(points))
+            out[other.vehicle_id] = sorted(points)
     return out
 
 
 def _check_times(reference: Reference, dt: float) -> np.ndarray:
     return np.append(np.arange(0.0, reference.duration, dt), reference.duration)
+
+
+def _dips(times: np.ndarray, distances: np.ndarray, breaks: np.ndarray, below: float) -> list[tuple[int, float]]:
+    """Local minima below `below` of distances sampled at `times`, as (element, local time in [0, 1])."""
+    padded = np.concatenate([[np.inf], distances, [np.inf]])
+    out = []
+    for k in np.nonzero((distances < below) & (distances <= padded[:-2]) & (distances <= padded[2:]))[0]:
+        e = int(np.clip(np.searchsorted(breaks, times[k], side="right") - 1, 0, len(breaks) - 2))
+        out.append((e, float((times[k] - breaks[e]) / (breaks[e + 1] - breaks[e]))))
+    return out
+
+
+def _element_check_times(e: int, times: np.ndarray, breaks: np.ndarray) -> list[float]:
+    """The local times of the check times strictly inside element e."""
+    inside = times[(times > breaks[e]) & (times < breaks[e + 1])]
+    return [float(s) for s in (inside - breaks[e]) / (breaks[e + 1] - breaks[e])]
 
 
 def _clearance_dips(layout: _Layout, reference: Reference, dt: float, below: float) -> dict[tuple[int, int], list[float]]:
@@ -695,11 +710,8 @@ def _clearance_dips(layout: _Layout, reference: Reference, dt: float, below: flo
     corners = body_corners(reference.sample(times), layout.spec)
     dips: dict[tuple[int, int], list[float]] = {}
     for m, obstacle in enumerate(layout.obstacles):
-        distances = polygon_distances(corners, obstacle.vertices)
-        padded = np.concatenate([[np.inf], distances, [np.inf]])
-        for k in np.nonzero((distances < below) & (distances <= padded[:-2]) & (distances <= padded[2:]))[0]:
-            e = int(np.clip(np.searchsorted(breaks, times[k], side="right") - 1, 0, len(breaks) - 2))
-            dips.setdefault((e, m), []).append(float((times[k] - breaks[e]) / (breaks[e + 1] - breaks[e])))
+        for e, s in _dips(times, polygon_distances(corners, obstacle.vertices), breaks, below):
+            dips.setdefault((e, m), []).append(s)
     return dips
 
 
@@ -712,8 +724,7 @@ def _refine(check_points: dict[int, list[tuple[float, int]]], dips: dict[tuple[i
     for (e, m), local_times in dips.items():
         points = check_points.setdefault(e, [])
         if not any(mm == m for _, mm in points):
-            inside = times[(times > breaks[e]) & (times < breaks[e + 1])]
-            local_times = list((inside - breaks[e]) / (breaks[e + 1] - breaks[e]))
+            local_times = _element_check_times(e, times, breaks)
         points.extend((s, m) for s in local_times if 1e-9 < s < 1.0 - 1e-9 and (s, m) not in points)
 
 
