@@ -15,7 +15,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,7 @@ from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_references
-from rlcr.planning.replan import Replanner
+from rlcr.planning.replan import Replanner, replan_settings
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
 from rlcr.sim import PLANTS
 from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
@@ -147,10 +147,8 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     plant = make_plant(scenario, config)
     trajectories = {v: r.reference for v, r in references.items()}
     steps = math.ceil(config.closed_loop.time_limit(trajectories) / config.mpc.tau - 1e-9)
-    step_duration = _step_duration(references)  # replans keep the shared clock, slowing it only further
-    clock = replace(config.reference, step_duration=step_duration,
-                    slower_step_durations=tuple(d for d in config.reference.slower_step_durations if d > step_duration))
-    replanners = {v: Replanner(scenario, strategy.of(v), clock, trajectories) for v in scenario.vehicle_ids}
+    replan = replan_settings(config.reference, _step_duration(references), config.mpc.obstacle_margin(scenario.vehicle))
+    replanners = {v: Replanner(scenario, strategy.of(v), replan, trajectories) for v in scenario.vehicle_ids}
     closed = run_closed_loop(scenario, trajectories, config.mpc,
                              config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps),
                              faults=config.faults, replanners=replanners)

@@ -243,3 +243,11 @@ def test_yielding_references_keep_apart_between_nodes_too():
     assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt) >= required
     # between the check samples a few millimetres less, where it overlapped by 0.029 m before
     assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt / 5) >= required - 0.005
+
+
+def test_start_margins_must_lie_between_zero_and_the_margin():
+    assert ReferenceConfig(start_vehicle_margin=0.0, start_obca_margin=0.01).start_vehicle_margin == 0.0
+    for bad in ({"start_vehicle_margin": -0.01}, {"start_vehicle_margin": 0.2}, {"start_obca_margin": 0.02},
+                {"start_obca_margin": float("nan")}):
+        with pytest.raises(ValueError, match="start_"):
+            ReferenceConfig(**bad)

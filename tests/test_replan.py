@@ -82,3 +82,35 @@ def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_mu
     np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
     assert closest_to_others(fresh, references, 13.8) >= scenario.safety_distance
     assert len(fresh.step_times) - len(alone.step_times) in (0, 1)  # this step or, backing out, the one before
+
+
+def test_a_replan_keeps_the_mpc_obstacle_margin_after_its_first_element():
+    """random-3v-seed20000028: v2 stopped 22.2 s in, its left side at the MPC's margin from the corner of a parked
+    row and its right front near v0, parked at its goal. Replanned with the run's reference settings, the new
+    reference slid along that corner at d_min + obca_margin, closer than the MPC keeps, and the car never moved;
+    with `replan_settings` it first asks only for the room it has, then for the MPC's margin."""
+    from rlcr.control.mpc_problem import MpcConfig
+    from rlcr.geometry import body_corners, polygon_distances
+    from rlcr.planning.reference import solve_references
+    from rlcr.planning.replan import replan_settings
+    from rlcr.scenario import random_scenario
+    from rlcr.strategy.search import SearchConfig, search_strategy
+
+    scenario = random_scenario(3, 20_000_028)
+    strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
+    config = ReferenceConfig()
+    references = {v: s.reference for v, s in solve_references(scenario, strategy, config).items()}
+    state = np.array([20.53, 14.36, 2.59, 0.0, 0.0])  # where it stood, 19 s along its reference
+    mpc_margin = MpcConfig().obstacle_margin(scenario.vehicle)
+
+    def obstacle_gap(fresh, after):
+        corners = body_corners(fresh.sample(np.arange(after, fresh.duration, 0.02)), scenario.vehicle)
+        return min(polygon_distances(corners, o.vertices).min() for o in scenario.lot.obstacle_polytopes)
+
+    before = Replanner(scenario, strategy.of("v2"), config, references).replan(state, references["v2"], 19.0, 22.2)
+    assert obstacle_gap(before, 1.0) < scenario.safety_distance + mpc_margin
+    settings = replan_settings(config, config.step_duration, mpc_margin)
+    fresh = Replanner(scenario, strategy.of("v2"), settings, references).replan(state, references["v2"], 19.0, 22.2)
+    np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
+    assert obstacle_gap(fresh, 0.0) >= scenario.safety_distance
+    assert obstacle_gap(fresh, 1.0) >= scenario.safety_distance + mpc_margin

@@ -120,6 +120,13 @@ class ReferenceConfig:
     record says so."""
     vehicle_margin: float = 0.1
     """Extra distance (metres) on top of d_min between a reference and an earlier one, at the nodes."""
+    start_vehicle_margin: float | None = None
+    """Not in the paper. `vehicle_margin` during the first element only (None: the same). A replan starts a
+    stuck vehicle where it stands, which may be closer to a neighbour than vehicle_margin; asked for that
+    little all along, its reference hugged the neighbour closer than the MPC keeps (random-3v-seed20000028's
+    v2, replanned three times along the corner of a car parked at its goal, never moved)."""
+    start_obca_margin: float | None = None
+    """Not in the paper. `obca_margin` during the first element only (None: the same), for the same reason."""
     corridor_margin: float = 1.25
     """The rear axle stays within the cells of steps l and l+1 grown by this much (metres) during step l."""
     obca_margin: float = 0.01
@@ -165,6 +172,10 @@ class ReferenceConfig:
                      "obca_margin", "check_tolerance", "vehicle_margin"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("vehicle_margin", "obca_margin"):
+            start = getattr(self, f"start_{name}")
+            if start is not None and not 0 <= start <= getattr(self, name):
+                problems.append(f"start_{name} must be in [0, {name} = {getattr(self, name)}] or None, got {start}")
         if not self.check_dt > 0:
             problems.append(f"check_dt must be > 0, got {self.check_dt}")
         if self.max_refinements < 0 or self.max_iter < 1:
@@ -518,7 +529,9 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
             dual_index[key] = (lam_index[4 * i: 4 * i + 4], mu_index[k * i: k * i + k])
         function, lb, ub = _obca_function(spec, obstacle, d_safe)
         rows = function.map(n)(ca.horzcat(*columns), ca.reshape(lam, 4, n), ca.reshape(mu, k, n))
-        b.constraint(ca.vec(rows), np.tile(lb, n), np.tile(ub, n), 0, f"OBCA {layout.obstacle_names[m]}")
+        elements = [key[1] if key[0] == "check" else (key[1] - 1) // d for key in keys]
+        lower = _first_element_relief(lb, elements, config.obca_margin, config.start_obca_margin)
+        b.constraint(ca.vec(rows), lower, np.tile(ub, n), 0, f"OBCA {layout.obstacle_names[m]}")
         b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
 
     if layout.others:
@@ -547,7 +560,8 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
             dual_index[key] = (lam_index[4 * i: 4 * i + 4], mu_index[4 * i: 4 * i + 4])
         rows = function.map(n)(ca.horzcat(*columns), ca.reshape(lam, 4, n), ca.reshape(mu, 4, n),
                                ca.DM(A.reshape(n, 8).T), ca.DM(b_other.T))
-        b.constraint(ca.vec(rows), np.tile(lb, n), np.tile(ub, n), 0, f"OBCA vehicle {other.vehicle_id}")
+        lower = _first_element_relief(lb, elements, config.vehicle_margin, config.start_vehicle_margin)
+        b.constraint(ca.vec(rows), lower, np.tile(ub, n), 0, f"OBCA vehicle {other.vehicle_id}")
         steps = np.minimum(np.array(elements) // config.elements_per_step + 1, L)
         b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
 
@@ -559,6 +573,15 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
     return _Nlp(solver, np.concatenate(b.w0), np.concatenate(b.lbw), np.concatenate(b.ubw),
                 np.concatenate(b.lbg), np.concatenate(b.ubg), np.array(b.row_step), tuple(b.row_kind),
                 state_index.reshape(1 + E * d, NX), input_index.reshape(E, d, NU), duration_index, dual_index)
+
+
+def _first_element_relief(lb: np.ndarray, elements: list[int], margin: float, start: float | None) -> np.ndarray:
+    """Lower bounds of OBCA rows (lb per pair, pairs in the given elements), the separation row asking only for
+    `start` instead of `margin` in the first element."""
+    lower = np.tile(lb, (len(elements), 1))
+    if start is not None:
+        lower[np.array(elements) == 0, 0] -= margin - start
+    return lower.ravel()
 
 
 def _node_times(n_steps: int, radau: Radau, config: ReferenceConfig) -> np.ndarray:
@@ -665,9 +688,11 @@ def _vehicle_dips(layout: _Layout, reference: Reference, config: ReferenceConfig
     """Where the body comes closer than the nodes' d_min + vehicle_margin to an earlier reference between nodes:
     vehicle id -> (element, local time) check points. The first time an element dips, all its check times
     (one point only moves the dip), its dip times after that."""
-    below = layout.d_min + config.vehicle_margin - config.check_tolerance / 2
     breaks = reference.states.breaks
     times = _check_times(reference, config.check_dt)
+    start = config.vehicle_margin if config.start_vehicle_margin is None else config.start_vehicle_margin
+    margin = np.where(times < breaks[1], start, config.vehicle_margin)
+    below = layout.d_min + margin - config.check_tolerance / 2
     corners = body_corners(reference.sample(times), layout.spec)
     out: dict[str, list[tuple[int, float]]] = {}
     for other in layout.others:
@@ -687,7 +712,8 @@ def _check_times(reference: Reference, dt: float) -> np.ndarray:
     return np.append(np.arange(0.0, reference.duration, dt), reference.duration)
 
 
-def _dips(times: np.ndarray, distances: np.ndarray, breaks: np.ndarray, below: float) -> list[tuple[int, float]]:
+def _dips(times: np.ndarray, distances: np.ndarray, breaks: np.ndarray,
+          below: float | np.ndarray) -> list[tuple[int, float]]:
     """Local minima below `below` of distances sampled at `times`, as (element, local time in [0, 1])."""
     padded = np.concatenate([[np.inf], distances, [np.inf]])
     out = []

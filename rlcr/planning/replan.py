@@ -24,6 +24,22 @@ from rlcr.strategy.core import Strategy, VehicleStrategy
 START_SLACK = 0.01  # m: of the distance to a neighbour at the start, kept as slack for the solver
 
 
+REPLAN_EXTRA_MARGIN = 0.01  # m a replanned reference keeps from obstacles on top of the MPC's node margin
+REPLAN_MAX_ITER = 300  # IPOPT iterations per replan solve: a wedged start that takes more rarely converges
+# (random-3v-seed20000028's v2: 1000 iterations, 20 s, then infeasible; its feasible solves took 33-100)
+
+
+def replan_settings(config: ReferenceConfig, step_duration: float, mpc_obstacle_margin: float) -> ReferenceConfig:
+    """The reference settings of replans during a run: the run's step duration (the shared clock, slowed only
+    further), and at least the MPC's own node margin from obstacles. A replan is for a vehicle wedged where
+    the MPC could not follow its reference, often round an obstacle corner that the reference cut at
+    `obca_margin`, closer than the MPC keeps (random-3v-seed20000028's v2). At most REPLAN_MAX_ITER
+    iterations: the vehicle waits at rest meanwhile."""
+    return replace(config, step_duration=step_duration, max_iter=min(config.max_iter, REPLAN_MAX_ITER),
+                   slower_step_durations=tuple(d for d in config.slower_step_durations if d > step_duration),
+                   obca_margin=max(config.obca_margin, mpc_obstacle_margin + REPLAN_EXTRA_MARGIN))
+
+
 @dataclass(frozen=True)
 class Replanner:
     """What one vehicle needs to re-solve its own reference: the scenario, its strategy, the reference settings,
@@ -53,12 +69,14 @@ class Replanner:
         step = int(np.clip(np.searchsorted(step_times, reference_time, side="right") - 1, 0, len(placements) - 2))
         offset = len(self.strategy.placements) - len(step_times)  # a replanned reference covers the tail only
         others = {v: r.from_time(clock_time) for v, r in self.others.items() if v != self.strategy.vehicle_id}
-        # stuck against a neighbour, it may stand inside the margin it would be asked to keep: ask only for
-        # what it has (never less than d_min), or the first nodes are infeasible
-        body = body_corners(state, self.scenario.vehicle)
-        gaps = [polygon_distance(body, body_corners(r.sample([0.0])[0], self.scenario.vehicle)) for r in others.values()]
-        room = min(gaps, default=np.inf) - self.scenario.safety_distance - START_SLACK
-        config = replace(self.config, vehicle_margin=float(np.clip(room, 0.0, self.config.vehicle_margin)))
+        # stuck against a neighbour or an obstacle, it may stand inside the margin it would be asked to keep:
+        # ask at first only for what it has (never less than d_min), or the first nodes are infeasible
+        spec = self.scenario.vehicle
+        body = body_corners(state, spec)
+        vehicles = [polygon_distance(body, body_corners(r.sample([0.0])[0], spec)) for r in others.values()]
+        obstacles = [polygon_distance(body, o.vertices) for o in self.scenario.lot.obstacle_polytopes]
+        config = replace(self.config, start_vehicle_margin=self._room(vehicles, self.config.vehicle_margin),
+                         start_obca_margin=self._room(obstacles, self.config.obca_margin))
         alone = None
         for first in dict.fromkeys((step + offset, max(step + offset - 1, 0))):
             solution = self._solve(state, placements[first:], config, others)
@@ -66,6 +84,9 @@ class Replanner:
                 return solution.reference
             alone = alone or solution
         return None if alone is None else alone.reference
+
+    def _room(self, gaps: list[float], margin: float) -> float:
+        return float(np.clip(min(gaps, default=np.inf) - self.scenario.safety_distance - START_SLACK, 0.0, margin))
 
     def _solve(self, state: np.ndarray, remaining: tuple, config: ReferenceConfig,
                others: dict[str, Reference]) -> ReferenceSolution | None:
