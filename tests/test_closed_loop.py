@@ -65,3 +65,20 @@ def test_time_limit_is_max_time_or_the_latest_reference_end_plus_settle_time():
     end = max(float(r.step_times[-1]) for r in refs.values())
     assert ClosedLoopConfig(settle_time=12.0).time_limit(refs) == end + 12.0
     assert ClosedLoopConfig(max_time=5.0).time_limit(refs) == 5.0
+
+
+def test_two_vehicles_passing_head_on_keep_d_min_between_the_nodes():
+    """random-4v-seed20000026, first 4.6 s: v2 reverses at 2.2 m/s past v3. With the node margin alone the plans kept
+    0.126 m at the nodes and 1 mm between them (-6 mm on MuJoCo); the pass margin keeps d_min throughout."""
+    from rlcr.planning.reference import solve_references
+    from rlcr.run import RunConfig, compute_strategy
+    from rlcr.scenario import load_scenario
+    from rlcr.sim.plant import KinematicPlant
+
+    scenario = load_scenario("random-4v-seed20000026")
+    config = RunConfig(scenario=scenario.name, strategy="search")
+    strategy, _ = compute_strategy(scenario, config)
+    references = {v: s.reference for v, s in solve_references(scenario, strategy, config.reference).items()}
+    result = run_closed_loop(scenario, references, config.mpc, ClosedLoopConfig(max_time=4.6), KinematicPlant(scenario))
+    clear = sampled_clearances(scenario, result.sub_states)
+    assert clear.vehicle_vehicle >= scenario.safety_distance, clear.vehicle_vehicle_at

@@ -10,12 +10,12 @@ from dmpc_fixtures import straight_reference, swap_scenario
 
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.centralized import CentralizedController
-from rlcr.control.clearance import intersample_deviation
+from rlcr.control.clearance import intersample_deviation, pass_margin
 from rlcr.control.dmpc import VehicleController
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.dynamics import rk4
-from rlcr.geometry import body_corners, polygon_distance
+from rlcr.geometry import body_corners, polygon_distance, polygon_distances
 
 SHORT = MpcConfig(horizon=10)
 CLOCKED = MpcConfig(horizon=10, clock_slow_lag=0.3, clock_stop_lag=0.8, resync_lag=0.6)  # the shared clock on
@@ -152,6 +152,29 @@ def test_intersample_deviation_bounds_body_points_against_their_chords():
         worst = max(worst, float(np.linalg.norm(corners - chord, axis=-1).max()))
     assert 0 < worst <= bound
     assert bound < 0.02  # small enough to be a margin in a parking lot
+
+
+def test_pass_margin_bounds_the_dip_between_nodes_of_two_moving_bodies():
+    """Corners moving on their chords: between two nodes the distance stays above the smaller node distance
+    less the pass margin, which is exact for a head-on pass and zero for two cars moving as one."""
+    scenario, _ = swap_scenario()
+    spec = scenario.vehicle
+    ahead = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    np.testing.assert_allclose(pass_margin(ahead, ahead + [0.0, 2.5, 0.0], spec), [0.0], atol=1e-12)
+    np.testing.assert_allclose(pass_margin(ahead, ahead[::-1] + [0.0, 2.5, 0.0], spec), [0.2])  # 0.4 m closer
+    rng = np.random.default_rng(5)
+    s = np.linspace(0.0, 1.0, 101)[:, None, None]
+    worst = np.inf
+    for _ in range(300):
+        mine = np.array([[0.0, 0.0, rng.uniform(-math.pi, math.pi)]] * 2) + rng.normal(0, [0.2, 0.2, 0.05], (2, 3))
+        other = np.array([[rng.uniform(-6, 6), rng.uniform(-4, 4), rng.uniform(-math.pi, math.pi)]] * 2)
+        other += rng.normal(0, [0.2, 0.2, 0.05], (2, 3))
+        a, b = body_corners(mine, spec), body_corners(other, spec)
+        between = polygon_distances((1 - s) * a[0] + s * a[1], (1 - s) * b[0] + s * b[1])
+        nodes = min(polygon_distance(a[0], b[0]), polygon_distance(a[1], b[1]))
+        if nodes > 0:
+            worst = min(worst, between.min() - (nodes - pass_margin(mine, other, spec)[0]))
+    assert worst >= -1e-9
 
 
 # ---------------------------------------------------------------- centralized

@@ -9,7 +9,9 @@ O is the distance of the origin to (1 - s) (B0 - O) + s (B1 - O): at least the i
 where the separating direction turns between the nodes (a corner passing a corner). Adding eps (obstacles,
 geofence) or 2 eps (vehicle pairs) to d_min at the nodes covers the first case exactly; the MPC adds an
 allowance on top for the second (`MpcConfig.obstacle_allowance`, `vehicle_allowance`), and the audit measures
-what is left.
+what is left. Against obstacles a swept constraint removes the second case; between two moving vehicles it is
+bounded instead: the distance is 1-Lipschitz in the bodies' points, so between two nodes it falls at most half
+the largest relative chord of a body point below the smaller node distance (`pass_margin`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,17 @@ def intersample_deviation(spec: VehicleSpec, tau: float) -> float:
     arm = math.hypot(max(spec.front_length, spec.rear_overhang), spec.width / 2)  # farthest body point
     body_accel = axle_accel + arm * math.hypot(yaw_accel, yaw_rate**2)
     return tau**2 / 8.0 * body_accel
+
+
+def pass_margin(mine: np.ndarray, other: np.ndarray, spec: VehicleSpec) -> np.ndarray:
+    """Extra node margin (m) against another vehicle for the dip between nodes, at nodes 1..N of two node
+    sequences (N + 1, >=3): half the largest chord a body point travels in one interval relative to the other
+    vehicle's rear axle, summed over both bodies, the larger of the node's two intervals. Two cars passing
+    head-on at 2.4 m/s relative kept 0.126 m at the nodes and 1 mm between them (random-4v-seed20000026)."""
+    corners = body_corners(mine[:, :3], spec), body_corners(other[:, :3], spec)  # (N + 1, 4, 2) each
+    axle = np.diff(other[:, :2], axis=0)[:, None, :]
+    chord = sum(np.linalg.norm(np.diff(c, axis=0) - axle, axis=2).max(axis=1) for c in corners) / 2
+    return np.maximum(chord, np.append(chord[1:], 0.0))
 
 
 @dataclass(frozen=True)

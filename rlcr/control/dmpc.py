@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
+from rlcr.control.clearance import pass_margin
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import stale_inflation
 from rlcr.control.mpc_problem import (
@@ -123,7 +124,9 @@ class VehicleController:
         n_slots, rows = self._obstacles.n_slots, self._obstacles.rows
         obs_A, obs_b = slot_symbols(n_slots, rows)
         poses = [ca.SX.sym(f"pose_{j}", N, 3) for j in self.others]
-        stale = ca.SX.sym("stale", len(self.others))  # extra margin (m) against an old prediction, per vehicle
+        # extra margin (m) against another vehicle, per vehicle and node: an old prediction's inflation, the pass
+        # margin
+        extra = ca.SX.sym("extra", len(self.others) * N)
         prog = NodeProgram(N)
         fence = scenario.lot.geofence if cfg.geofence else None
         me = add_vehicle(prog, spec, cfg, z0, z_ref, "ego", fence)
@@ -135,9 +138,9 @@ class VehicleController:
                 add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho, previous)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
-                add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + stale[j], m_veh, rho)
+                add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + extra[j * N + k - 1], m_veh, rho)
         nlp, self._layout = prog.assemble()
-        p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses], stale)
+        p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses], extra)
         nlp["p"] = p
         # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
         # guesses without multipliers: the first period and the period after a braking plan
@@ -186,10 +189,14 @@ class VehicleController:
         path = guess.x[:, NU:NU + NX]
         overflow = self._obstacles.assign(np.vstack([state, path]))
         guess = self._fill_slot_duals(guess, state, path, others)
+        extra = np.repeat(inflation[:, None], N, axis=1)  # (others, N)
+        if cfg.pass_margin:
+            nodes = np.vstack([state, path])
+            extra += np.array([pass_margin(nodes, o, self.spec) for o in others]).reshape(extra.shape)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
-                                 inflation])
+                                 extra.ravel()])
         lay = self._layout
-        ubx = self._margin_slack(path, others, inflation)
+        ubx = self._margin_slack(path, others, extra)
         solver = self._solver if warm else self._cold_solver
         sol, status, success, iterations = self._solve(solver, guess, params, ubx)
         if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
@@ -277,10 +284,11 @@ class VehicleController:
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
-    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], inflation: np.ndarray) -> np.ndarray:
+    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray) -> np.ndarray:
         """Upper bounds of the variables, with each node's margin slack set from the guess.
 
-        Against another vehicle the margin includes `inflation` (an old prediction's), relaxed like the rest.
+        Against another vehicle the margin includes `extra` (others, N): an old prediction's inflation and the
+        pass margin, relaxed like the rest.
 
         The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
         keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where it
@@ -301,20 +309,21 @@ class VehicleController:
             reach = 0.0 if i is None else float(np.linalg.norm(hazard - hazard.mean(0), axis=1).max())
             columns.append((self._dual_offset + (s + 1) * self._slot_width - 1, m_obs, hazard, reach))
         for j, other in enumerate(others):
-            columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh + inflation[j],
+            columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh + extra[j],
                             body_corners(other[1:], self.spec), radius))
         for column, margin, hazard, reach in columns:
             ubx[:, column] = 0.0
             if hazard is None:
                 continue
+            margin = np.broadcast_to(margin, len(path))
             gap = np.linalg.norm(centres - hazard.mean(axis=-2), axis=1) - radius - reach
             near = np.flatnonzero(gap <= self.d_min + margin)  # the others are too far apart to be inside the margin
             if len(near) == 0:
                 continue
-            lack = self.d_min + margin - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
+            lack = self.d_min + margin[near] - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
             # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
             # that much every period would let the distance creep down
-            relax = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin), 0.0)
+            relax = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin[near]), 0.0)
             if hazard.ndim == 2:
                 # a static obstacle: only the leading nodes the vehicle needs to get out of a margin it is
                 # already in. A guess whose tail alone runs short (the extrapolated last node) is for the

@@ -49,6 +49,10 @@ class MpcConfig:
     vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
     # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
+    pass_margin: bool = True  # (not paper) widen each node's margin against another vehicle by how far the two
+    # bodies move relative to each other (rlcr.control.clearance.pass_margin): the node margin alone let
+    # random-4v-seed20000026's v2 and v3 pass head-on at 2.4 m/s 0.126 m apart at the nodes, 1 mm between them
+    # (-6 mm on MuJoCo)
     clock_slow_lag: float | None = None  # m (not paper; off): all references run on one clock, which slows
     # while any vehicle is more than this off its reference point (rear or front axle) and stops at
     # clock_stop_lag; None gives the paper's clock, t. Each vehicle advances its copy of the clock from the
