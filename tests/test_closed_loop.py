@@ -23,7 +23,8 @@ def test_two_vehicle_swap_reaches_both_targets_and_keeps_d_min_between_samples()
     clear = sampled_clearances(scenario, result.sub_states)
     d_min = scenario.safety_distance
     assert clear.vehicle_vehicle >= d_min - 1e-3
-    assert clear.vehicle_vehicle < 0.2  # they did pass close: the test exercises the vehicle constraints
+    # they did pass close (node margin plus the pass margin): the test exercises the vehicle constraints
+    assert clear.vehicle_vehicle < 0.35
     assert clear.vehicle_obstacle >= d_min - 1e-3 and clear.geofence >= -1e-3
     V, T = 2, len(result.times) - 1
     assert result.states.shape == (V, T + 1, 5) and result.inputs.shape == (V, T, 2)

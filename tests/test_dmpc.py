@@ -88,12 +88,19 @@ def test_one_mpc_step_meets_limits_dynamics_and_obca_distances_at_the_nodes():
     out = controller.step(state, {"b": _message("b", step - 1, b_pred)}, step)
     assert out.record.success and not out.record.fallback and out.record.iterations > 0
     _plan_checks(out, state, spec, 0.1)
+    b_nodes = _message("b", step - 1, b_pred).shifted(step)
     corners = body_corners(out.message.states[1:], spec)
-    others = body_corners(_message("b", step - 1, b_pred).shifted(step)[1:], spec)
+    others = body_corners(b_nodes[1:], spec)
     vehicle_gap = min(polygon_distance(c, o) for c, o in zip(corners, others))
     obstacle_gap = min(polygon_distance(c, p.vertices) for c in corners for p in scenario.lot.obstacle_polytopes)
     assert vehicle_gap >= d_min + SHORT.vehicle_margin(spec) - TOL
-    assert vehicle_gap < d_min + SHORT.vehicle_margin(spec) + 0.05  # the constraint was needed and binds
+    # the constraint was needed and binds, its margin widened for the 3 m/s closing speed (pass margin)
+    passing = pass_margin(out.message.states, b_nodes, spec)
+    assert 0.1 < passing.max() and vehicle_gap < d_min + SHORT.vehicle_margin(spec) + passing.max() + 0.05
+    s = np.linspace(0.0, 1.0, 21)[:, None, None]
+    mine, theirs = body_corners(out.message.states, spec), body_corners(b_nodes, spec)
+    assert min(polygon_distances((1 - s) * mine[k] + s * mine[k + 1], (1 - s) * theirs[k] + s * theirs[k + 1]).min()
+               for k in range(SHORT.horizon)) >= d_min  # and between the nodes
     assert obstacle_gap >= d_min + SHORT.obstacle_margin(spec) - TOL
     fence = scenario.lot.geofence.normalized()
     assert np.all(np.einsum("nck,mk->ncm", corners, fence.A) <= fence.b + TOL)
