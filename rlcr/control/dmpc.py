@@ -187,11 +187,11 @@ class VehicleController:
         warm = self._guess is not None and self._guess_is_solution
         guess = self._guess or self._reference_guess(times)
         path = guess.x[:, NU:NU + NX]
-        overflow = self._obstacles.assign(np.vstack([state, path]))
+        nodes = np.vstack([state, path])
+        overflow = self._obstacles.assign(nodes)
         guess = self._fill_slot_duals(guess, state, path, others)
         extra = np.repeat(inflation[:, None], N, axis=1)  # (others, N)
         if cfg.pass_margin:
-            nodes = np.vstack([state, path])
             extra += np.array([pass_margin(nodes, o, self.spec) for o in others]).reshape(extra.shape)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
                                  extra.ravel()])

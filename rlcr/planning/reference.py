@@ -501,21 +501,21 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
     dual_index: dict[DualKey, tuple[np.ndarray, np.ndarray]] = {}
     d_safe = layout.d_min + config.obca_margin
     for m, obstacle in enumerate(layout.obstacles):
-        keys, columns, poses, steps = [], [], [], []
+        keys, columns, poses, elements = [], [], [], []
         for e in range(E):
             if m in layout.relevant[e // K]:
                 for j in range(1, d + 1):
                     keys.append(("node", e * d + j, m))
                     columns.append(Z[:, e * d + j])
                     poses.append(guess.states[e * d + j])
-                    steps.append(element_step[e])
+                    elements.append(e)
             for s, mm in check_points.get(e, []):
                 if mm == m:
                     weights = radau.state_basis(s)
                     keys.append(("check", e, s, m))
                     columns.append(ca.mtimes(Z[:, e * d: e * d + d + 1], ca.DM(weights)))
                     poses.append(weights @ guess.states[e * d: e * d + d + 1])
-                    steps.append(element_step[e])
+                    elements.append(e)
         if not keys:
             continue
         n, k = len(keys), len(obstacle.b)
@@ -529,10 +529,9 @@ def _build(layout: _Layout, config: ReferenceConfig, check_points: dict[int, lis
             dual_index[key] = (lam_index[4 * i: 4 * i + 4], mu_index[k * i: k * i + k])
         function, lb, ub = _obca_function(spec, obstacle, d_safe)
         rows = function.map(n)(ca.horzcat(*columns), ca.reshape(lam, 4, n), ca.reshape(mu, k, n))
-        elements = [key[1] if key[0] == "check" else (key[1] - 1) // d for key in keys]
         lower = _first_element_relief(lb, elements, config.obca_margin, config.start_obca_margin)
         b.constraint(ca.vec(rows), lower, np.tile(ub, n), 0, f"OBCA {layout.obstacle_names[m]}")
-        b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
+        b.row_step[-len(lb) * n:] = np.repeat(element_step[elements], len(lb)).tolist()
 
     if layout.others:
         function, lb, ub = _vehicle_obca_function(spec, layout.d_min + config.vehicle_margin)
