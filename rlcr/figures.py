@@ -32,6 +32,7 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 
+from rlcr.control.dmpc import HELD
 from rlcr.geometry import body_corners, front_axle
 from rlcr.grid.render import FREE_COLOUR, VEHICLE_COLOURS, WALL_COLOUR
 from rlcr.planning.trajectory import Reference
@@ -411,9 +412,11 @@ def _count(n: int, noun: str) -> str:
 
 def plot_solve_times(scenario: Scenario, entries: Sequence[SolveEntry], control_period: float,
                      path: str | Path) -> Path:
-    """Fig. 9b: per vehicle and for all together, box plots of the MPC's wall time per control period (log
-    scale), medians labelled, the control period dashed, the fraction below it in the title; returns the path."""
-    by_vehicle = {vid: np.array([e.wall_time_s for e in entries if e.vehicle == vid]) for vid in scenario.vehicle_ids}
+    """Fig. 9b: per vehicle and for all together, box plots of the MPC's wall time per control period that
+    tried a solve (log scale), medians labelled, the control period dashed, the fraction below it in the
+    title; returns the path."""
+    by_vehicle = {vid: np.array([e.wall_time_s for e in entries if e.vehicle == vid and e.status != HELD])
+                  for vid in scenario.vehicle_ids}
     strangers = sorted({e.vehicle for e in entries} - set(scenario.vehicle_ids))
     if strangers or any(v.size == 0 for v in by_vehicle.values()):
         raise ValueError(f"solve entries must cover exactly the scenario's vehicles {list(scenario.vehicle_ids)}; "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from dmpc_fixtures import straight_reference, swap_scenario
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.centralized import CentralizedController
 from rlcr.control.clearance import intersample_deviation, pass_margin
-from rlcr.control.dmpc import VehicleController
+from rlcr.control.dmpc import HELD, RECOVERY_SLACK, VehicleController
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.dynamics import rk4
@@ -224,6 +225,57 @@ def test_a_neighbour_already_inside_the_margin_relaxes_it_only_to_the_current_ga
     assert gaps.min() >= 0.07 - 2 * TOL  # it may not trade the gap it has for better tracking
 
 
+def test_after_a_failed_solve_nodes_on_a_margin_get_a_little_room_but_never_more_in_all():
+    """RECOVERY_SLACK: a vehicle at rest exactly on a margin is a degenerate start for IPOPT."""
+    scenario, refs = swap_scenario()
+    spec, d_min = scenario.vehicle, scenario.safety_distance
+    controller = VehicleController(scenario, "a", refs["a"], SHORT)
+    path = refs["a"].sample(6.0 + 0.1 * np.arange(1, SHORT.horizon + 1))
+    margin = d_min + SHORT.vehicle_margin(spec)
+    column = controller._vehicle_offset + controller._vehicle_width - 1  # the margin slack against b
+
+    def slack(gap, recovering):
+        beside = np.vstack([path[:1], path])
+        beside[:, 1] += spec.width + gap  # b drives alongside, `gap` away
+        ubx = controller._margin_slack(path, [beside], np.zeros((1, SHORT.horizon)), recovering)
+        return controller._layout.blocks(ubx, "x")[:, column]
+
+    assert not slack(margin, recovering=False).any()  # normally hard where the guess keeps the margin
+    np.testing.assert_allclose(slack(margin, recovering=True), RECOVERY_SLACK, atol=1e-9)
+    # already further in: that much, not RECOVERY_SLACK more
+    np.testing.assert_allclose(slack(margin - 0.005, recovering=True), 0.005, atol=1e-9)
+    np.testing.assert_allclose(slack(margin - 0.005, recovering=False), 0.005, atol=1e-9)
+    assert not slack(margin + 2 * RECOVERY_SLACK, recovering=True).any()  # clear of the margin
+    assert slack(d_min + 0.001, recovering=True).max() <= SHORT.vehicle_margin(spec) + 1e-9  # never below d_min
+
+
+def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_each_try():
+    scenario, refs = swap_scenario()
+    controller = VehicleController(scenario, "a", refs["a"], replace(SHORT, retry_max_periods=4))
+    real, periods = controller._solve, []
+
+    def failing_six_periods(solver, guess, params, ubx):
+        sol, status, success, iterations = real(solver, guess, params, ubx)
+        if len(set(periods)) <= 6:
+            return sol, "Forced_Failure", False, iterations
+        return sol, status, success, iterations
+
+    controller._solve = failing_six_periods
+    records = []
+    for step in range(30):
+        periods.append(step)
+        b = refs["b"].sample((step - 1 + np.arange(SHORT.horizon + 1)) * 0.1)
+        records.append(controller.step(refs["a"].sample([step * 0.1])[0], {"b": _message("b", step - 1, b)}, step).record)
+        periods[-1:] = [step] if records[-1].status != HELD else []
+    tried = [r.step for r in records if r.status != HELD]
+    assert tried[:7] == [0, 1, 3, 7, 11, 15, 19]  # waits of 1, 2, 4, then capped at 4 periods
+    assert tried[7:] == list(range(20, 30)) and all(r.success for r in records[19:])  # solved: every period again
+    held = [r for r in records if r.status == HELD]
+    assert all(r.fallback and not r.success and r.iterations == 0 for r in held)
+    with pytest.raises(ValueError, match="retry_max_periods"):
+        MpcConfig(retry_max_periods=0)
+
+
 # ---------------------------------------------------------------- a stuck vehicle
 
 
@@ -276,6 +328,32 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     assert controller.reference is fresh and controller._reference_time(held, 95)[0] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="resync_after"):
         MpcConfig(resync_after=0.0)
+
+
+def test_a_vehicle_stuck_again_where_it_was_waits_longer_each_time_until_it_gets_away():
+    scenario, refs = swap_scenario()
+    mpc = MpcConfig(horizon=10, resync_after=1.0, resync_max_after=3.0)
+    y = refs["a"].sample([0.0])[0, 1]
+    far = straight_reference("a", (20.0, y), (24.0, y), 0.0)  # a reference it never gets near: it stays stuck
+    replanner = _FakeReplanner(far)
+    controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
+    held = refs["a"].sample([4.0])[0]
+    held[3] = 0.0
+    parked_b = refs["b"].sample([30.0])[0]
+    outs = _hold_still(controller, held, parked_b, range(80, 180))
+    fired = [o.record.step for o in outs if o.record.unstuck]
+    assert np.diff(fired).tolist() == [21, 31, 31]  # 1 s, then 2 s, then capped at 3 s (plus the firing period)
+    moved = held.copy()
+    moved[0] -= 1.5  # it got resync_lag away: the next wait is resync_after again
+    outs = _hold_still(controller, moved, parked_b, range(180, 200))
+    assert [o.record.step for o in outs if o.record.unstuck] == [190]
+    steady = VehicleController(scenario, "a", refs["a"], replace(mpc, resync_backoff=1.0), _FakeReplanner(far))
+    outs = _hold_still(steady, held, parked_b, range(80, 125))
+    assert np.diff([o.record.step for o in outs if o.record.unstuck]).tolist() == [11, 11, 11]
+    with pytest.raises(ValueError, match="resync_backoff"):
+        MpcConfig(resync_backoff=0.5)
+    with pytest.raises(ValueError, match="resync_max_after"):
+        MpcConfig(resync_after=3.0, resync_max_after=2.0)
 
 
 # ---------------------------------------------------------------- the shared clock

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rlcr.control.bus import Bus, PredictionMessage
-from rlcr.control.dmpc import ControlOutput, SolveRecord, VehicleController
+from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord, VehicleController
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
@@ -91,7 +91,8 @@ class ClosedLoopResult:
         return {v: sum(r.fallback for r in self.records if r.vehicle_id == v) for v in self.vehicle_ids}
 
     def solve_times(self, vehicle_id: str | None = None) -> np.ndarray:
-        return np.array([r.wall_time for r in self.records if vehicle_id in (None, r.vehicle_id)])
+        """Wall times of the periods that tried a solve (not those held after failures)."""
+        return np.array([r.wall_time for r in self.records if vehicle_id in (None, r.vehicle_id) and r.status != HELD])
 
 
 def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) -> np.ndarray:

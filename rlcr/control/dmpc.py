@@ -51,6 +51,13 @@ from rlcr.scenario import Scenario
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 CLOCK_MESSAGE_AGE = 1.0  # s: older lags do not hold the shared clock
 RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before the margin is relaxed
+# m: in the solves that follow a failed one, a vehicle's nodes may come this far inside a margin (never below
+# d_min), or as far as the guess is already. A vehicle at rest exactly on a
+# margin (random-3v-seed20000019's v1, 0.07 mm inside an obstacle's, steered hard) is a degenerate start:
+# every solve from its braking plan hit the iteration cap, for 24 s; with 2 mm of room it solved in 61
+# iterations. Not relative to the guess, so the distance cannot creep down by that much every period.
+RECOVERY_SLACK = 2e-3
+HELD = "Held_After_Failures"  # the status of a period in which no solve was tried (MpcConfig.retry_max_periods)
 
 
 @dataclass(frozen=True)
@@ -61,7 +68,7 @@ class SolveRecord:
     step: int
     wall_time: float  # s, from the measured state to the input and the message (parameters, solve, readout)
     iterations: int
-    status: str  # IPOPT's return status
+    status: str  # IPOPT's return status, or HELD when no solve was tried
     success: bool
     fallback: bool  # True when the braking plan was applied instead of the MPC solution
     obstacle_overflow: int  # obstacles near the predicted path that found no slot (0 when K suffices)
@@ -110,10 +117,14 @@ class VehicleController:
         self._build(scenario)
         self._guess: _Solution | None = None
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
+        self._failures = 0  # failed periods in a row (RECOVERY_SLACK, MpcConfig.retry_max_periods)
+        self._retry_at = 0  # the period of the next solve after failures
         self._held = 0.0  # s the shared clock has been held back from step * tau (clock_slow_lag)
         self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
         self._lag = 0.0  # m off the reference point at the last period, broadcast for the shared clock
         self._recent: list[np.ndarray] = []  # positions of the last periods, for the stuck test
+        self._patience = config.resync_after  # s standing still before the stuck test fires (resync_backoff)
+        self._unstuck_at: np.ndarray | None = None  # where it stood when the stuck test last fired
 
     # ------------------------------------------------------------ problem
 
@@ -196,13 +207,20 @@ class VehicleController:
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
                                  extra.ravel()])
         lay = self._layout
-        ubx = self._margin_slack(path, others, extra)
-        solver = self._solver if warm else self._cold_solver
-        sol, status, success, iterations = self._solve(solver, guess, params, ubx)
-        if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
-            cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
-            sol, status, success, more = self._solve(self._cold_solver, cold, params, ubx)
-            iterations += more
+        if step < self._retry_at:  # failed again and again: hold the braking plan a while before the next try
+            sol, status, success, iterations = None, HELD, False, 0
+        else:
+            ubx = self._margin_slack(path, others, extra, recovering=self._failures > 0)
+            solver = self._solver if warm else self._cold_solver
+            sol, status, success, iterations = self._solve(solver, guess, params, ubx)
+            if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
+                cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
+                ubx = self._margin_slack(path, others, extra, recovering=True)
+                sol, status, success, more = self._solve(self._cold_solver, cold, params, ubx)
+                iterations += more
+            self._failures = 0 if success else self._failures + 1
+            if self._failures:
+                self._retry_at = step + min(2 ** (self._failures - 1), cfg.retry_max_periods)
         if success:
             x = lay.blocks(sol["x"].full().ravel(), "x")
             plan_states = np.vstack([state, x[:, NU:NU + NX]])
@@ -249,7 +267,9 @@ class VehicleController:
         now = clock - self._offset
         if cfg.resync_after is None:
             return now, "", 0.0
-        window = round(cfg.resync_after / cfg.tau)
+        if self._unstuck_at is not None and np.hypot(*(state[:2] - self._unstuck_at)) >= cfg.resync_lag:
+            self._patience, self._unstuck_at = cfg.resync_after, None  # it got away: patience as at first
+        window = round(self._patience / cfg.tau)
         self._recent = [*self._recent, state[:2].copy()][-(window + 1):]
         if len(self._recent) <= window:
             return now, "", 0.0
@@ -258,6 +278,9 @@ class VehicleController:
         if moved >= cfg.resync_motion or lag <= cfg.resync_lag:
             return now, "", 0.0
         self._recent = []
+        # until it gets resync_lag away from here, it waits longer before the next try
+        self._patience = min(self._patience * cfg.resync_backoff, cfg.resync_max_after)
+        self._unstuck_at = state[:2].copy()
         # the warm start is the stuck plan itself (wedged against a corner, say): start from the reference
         self._guess, self._guess_is_solution = None, False
         times = np.arange(0.0, now + cfg.tau / 2, cfg.tau)
@@ -284,7 +307,8 @@ class VehicleController:
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
-    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray) -> np.ndarray:
+    def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray,
+                      recovering: bool = False) -> np.ndarray:
         """Upper bounds of the variables, with each node's margin slack set from the guess.
 
         Against another vehicle the margin includes `extra` (others, N): an old prediction's inflation and the
@@ -295,8 +319,10 @@ class VehicleController:
         does not (another vehicle's new prediction came closer than the one the guess
         was planned against, or a braking plan left the vehicle inside a margin), the margin is relaxed to
         what the guess achieves, never below d_min: the problem stays feasible, yet the vehicle never gives
-        up margin to track its reference better.
+        up margin to track its reference better. `recovering` from a failed solve, the nodes within
+        RECOVERY_SLACK of a margin may come that far inside it.
         """
+        give = RECOVERY_SLACK if recovering else 0.0
         ubx = self._layout.blocks(self._layout.ubx, "x").copy()
         bodies = body_corners(path, self.spec)  # (N, 4, 2)
         centres = bodies.mean(axis=1)
@@ -317,13 +343,18 @@ class VehicleController:
                 continue
             margin = np.broadcast_to(margin, len(path))
             gap = np.linalg.norm(centres - hazard.mean(axis=-2), axis=1) - radius - reach
-            near = np.flatnonzero(gap <= self.d_min + margin)  # the others are too far apart to be inside the margin
+            # the others are too far apart to be inside the margin
+            near = np.flatnonzero(gap <= self.d_min + margin + give)
             if len(near) == 0:
                 continue
-            lack = self.d_min + margin[near] - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
-            # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
-            # that much every period would let the distance creep down
-            relax = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin[near]), 0.0)
+            distance = polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
+            lack = self.d_min + margin[near] - distance
+            if recovering:
+                relax = np.where(lack > -give, np.minimum(np.maximum(lack, give), margin[near]), 0.0)
+            else:
+                # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
+                # that much every period would let the distance creep down
+                relax = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin[near]), 0.0)
             if hazard.ndim == 2:
                 # a static obstacle: only the leading nodes the vehicle needs to get out of a margin it is
                 # already in. A guess whose tail alone runs short (the extrapolated last node) is for the

@@ -70,6 +70,15 @@ class MpcConfig:
     # vehicle that stopped the clock and cannot move must not hold everyone for good.
     resync_lag: float = 1.0  # m
     resync_motion: float = 0.05  # m
+    resync_backoff: float = 2.0  # (not paper) after each stuck test that fires, a vehicle waits this many
+    # times longer for the next (3, 6, 12 s, up to resync_max_after) until it gets resync_lag away from where
+    # it was; 1 waits resync_after every time. A replan from the same spot rarely frees it, and in
+    # random-100's jams replanning every 3 s took most of the wall time (random-4v-seed20000071: 28 min)
+    resync_max_after: float = 12.0  # s
+    retry_max_periods: int = 8  # (not paper) after n failed periods in a row a vehicle holds its braking plan
+    # min(2^(n-1), this) periods before it tries to solve again; 1 tries every period. In random-100's jams a
+    # vehicle at rest could fail every period for 20 s or more, 150-300 IPOPT iterations each (random-3v-
+    # seed20000019: 239 periods, 217 of its 260 s); at rest, holding a while more loses little
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
@@ -100,6 +109,10 @@ class MpcConfig:
                                                   and self.resync_motion >= 0):
             raise ValueError(f"resync_after must be > 0 s or None, resync_lag and resync_motion >= 0; got "
                              f"{self.resync_after}, {self.resync_lag}, {self.resync_motion}")
+        if self.resync_after is not None and not (self.resync_backoff >= 1
+                                                  and self.resync_max_after >= self.resync_after):
+            raise ValueError(f"resync_backoff must be >= 1 and resync_max_after >= resync_after; got "
+                             f"{self.resync_backoff} and {self.resync_max_after} (resync_after {self.resync_after})")
         if self.clock_slow_lag is not None and not 0 <= self.clock_slow_lag < self.clock_stop_lag:
             raise ValueError(f"clock_slow_lag must be >= 0 m and below clock_stop_lag, or None (the paper's "
                              f"clock); got {self.clock_slow_lag} and {self.clock_stop_lag}")
@@ -107,6 +120,8 @@ class MpcConfig:
                 and not self.resync_lag < self.clock_stop_lag):
             raise ValueError(f"resync_lag must be below clock_stop_lag, or a vehicle that stopped the clock and "
                              f"cannot move holds everyone for good; got {self.resync_lag} and {self.clock_stop_lag}")
+        if self.retry_max_periods < 1:
+            raise ValueError(f"retry_max_periods must be >= 1, got {self.retry_max_periods}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
 
