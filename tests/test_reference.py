@@ -251,3 +251,14 @@ def test_start_margins_must_lie_between_zero_and_the_margin():
                 {"start_obca_margin": float("nan")}):
         with pytest.raises(ValueError, match="start_"):
             ReferenceConfig(**bad)
+
+
+def test_a_reference_that_cannot_keep_away_is_solved_alone_or_raises_if_asked(scenario, v1_strategy, v1_solution):
+    """Another vehicle on v1's own reference: keeping away from it is infeasible from the first node."""
+    blocker = {"x": v1_solution.reference}
+    alone = solve_reference(scenario, v1_strategy, CONFIG, blocker)
+    assert alone.record.alone_because and alone.record.yielded_to == ()
+    np.testing.assert_allclose(alone.reference.sample([0.0, 6.0, 12.0]),
+                               v1_solution.reference.sample([0.0, 6.0, 12.0]), atol=1e-6)
+    with pytest.raises(ReferenceSolveError):
+        solve_reference(scenario, v1_strategy, CONFIG, blocker, alone_if_infeasible=False)

@@ -757,10 +757,12 @@ def _refine(check_points: dict[int, list[tuple[float, int]]], dips: dict[tuple[i
 
 
 def solve_reference(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConfig = ReferenceConfig(),
-                    earlier: dict[str, Reference] | None = None) -> ReferenceSolution:
+                    earlier: dict[str, Reference] | None = None,
+                    alone_if_infeasible: bool = True) -> ReferenceSolution:
     """Problem (9) for one vehicle's strategy; raises ReferenceSolveError unless IPOPT solved it and it is safe
     between nodes. With `earlier` references (and `config.yield_to_earlier`), it also keeps away from them;
-    if that is infeasible, it is solved alone and the record says why."""
+    if that is infeasible, it is solved alone and the record says why (or, without `alone_if_infeasible`,
+    the error is raised)."""
     started = time.perf_counter()
     layout = _layout(scenario, strategy, config)
     if earlier and config.yield_to_earlier and not config.free_step_durations:
@@ -768,7 +770,7 @@ def solve_reference(scenario: Scenario, strategy: VehicleStrategy, config: Refer
         try:
             return _solve(scenario, yielding, config, started)
         except ReferenceSolveError as exc:
-            if exc.status == "not solved":
+            if exc.status == "not solved" or not alone_if_infeasible:
                 raise
             solution = _solve(scenario, layout, config, started)
             record = replace(solution.record, alone_because=f"{exc.status}: {exc.detail}")

@@ -16,7 +16,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rlcr.geometry import body_corners, polygon_distance
-from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, ReferenceSolveError, solve_references
+from rlcr.planning.reference import (
+    ReferenceConfig,
+    ReferenceSolution,
+    ReferenceSolveError,
+    solve_reference,
+    solve_references,
+)
 from rlcr.planning.trajectory import Reference
 from rlcr.scenario import Pose, Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
@@ -61,7 +67,8 @@ class Replanner:
         `clock_time` (the shared clock now) on; None if problem (9) has no solution from there.
 
         Where it cannot keep away along those sets (wedged against a neighbour's corner, it must back out),
-        it starts one strategy step earlier, back to the cells it came from; failing both, it is solved alone."""
+        it starts one strategy step earlier, back to the cells it came from; failing both, it is solved alone
+        (from the first start that solves)."""
         placements = self.strategy.placements
         step_times = reference.step_times
         if len(placements) < 2:
@@ -77,24 +84,28 @@ class Replanner:
         obstacles = [polygon_distance(body, o.vertices) for o in self.scenario.lot.obstacle_polytopes]
         config = replace(self.config, start_vehicle_margin=self._room(vehicles, self.config.vehicle_margin),
                          start_obca_margin=self._room(obstacles, self.config.obca_margin))
-        alone = None
-        for first in dict.fromkeys((step + offset, max(step + offset - 1, 0))):
-            solution = self._solve(state, placements[first:], config, others)
-            if solution is not None and not solution.record.alone_because:
-                return solution.reference
-            alone = alone or solution
-        return None if alone is None else alone.reference
+        starts = tuple(dict.fromkeys((step + offset, max(step + offset - 1, 0))))
+        for keep_away_from in (others, None):
+            for first in starts:
+                solution = self._solve(state, placements[first:], config, keep_away_from)
+                if solution is not None:
+                    return solution.reference
+        return None
 
     def _room(self, gaps: list[float], margin: float) -> float:
         return float(np.clip(min(gaps, default=np.inf) - self.scenario.safety_distance - START_SLACK, 0.0, margin))
 
     def _solve(self, state: np.ndarray, remaining: tuple, config: ReferenceConfig,
-               others: dict[str, Reference]) -> ReferenceSolution | None:
+               others: dict[str, Reference] | None) -> ReferenceSolution | None:
+        """Problem (9) from `state` along `remaining`: keeping away from `others` at the run's step duration,
+        or, with None, alone (at slower step durations too, if need be)."""
         task = replace(self.scenario.task(self.strategy.vehicle_id), start=Pose(*map(float, state[:3])),
                        grid_start=remaining[0])
         scenario = replace(self.scenario, name=f"{self.scenario.name} (replanned)", vehicles=(task,))
         tail = Strategy(scenario.name, "replanned", (VehicleStrategy(task.id, remaining),))
         try:
-            return solve_references(scenario, tail, config, keep_away_from=others)[task.id]
+            if others is None:
+                return solve_references(scenario, tail, config)[task.id]
+            return solve_reference(scenario, tail.of(task.id), config, others, alone_if_infeasible=False)
         except ReferenceSolveError:
             return None
