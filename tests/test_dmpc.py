@@ -330,6 +330,21 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
         MpcConfig(resync_after=0.0)
 
 
+def test_a_vehicle_rocking_to_and_fro_in_place_counts_as_stuck():
+    scenario, refs = swap_scenario()
+    replanner = _FakeReplanner(refs["a"])
+    controller = VehicleController(scenario, "a", refs["a"], MpcConfig(horizon=10, resync_after=1.0), replanner)
+    held = refs["a"].sample([4.0])[0]
+    held[3] = 0.0
+    parked_b = np.tile(refs["b"].sample([30.0])[0], (11, 1))
+    fired = []
+    for step in range(80, 92):
+        rocked = held + np.array([0.1 * (step % 2), 0, 0, 0, 0])  # 0.1 m back and forth: it gets nowhere
+        out = controller.step(rocked, {"b": _message("b", step - 1, parked_b)}, step)
+        fired += [step] if out.record.unstuck else []
+    assert fired == [90] and len(replanner.calls) == 1
+
+
 def test_a_vehicle_stuck_again_where_it_was_waits_longer_each_time_until_it_gets_away():
     scenario, refs = swap_scenario()
     mpc = MpcConfig(horizon=10, resync_after=1.0, resync_max_after=3.0)

@@ -273,7 +273,9 @@ class VehicleController:
         self._recent = [*self._recent, state[:2].copy()][-(window + 1):]
         if len(self._recent) <= window:
             return now, "", 0.0
-        moved = max(float(np.hypot(*(p - state[:2]))) for p in self._recent)
+        # net, like the closed loop's deadlock test: a vehicle rocking to and fro in place is stuck too
+        # (random-3v-seed20000010's v1, 0.1 m back and forth for 8 s, ended the run as a deadlock unreplanned)
+        moved = float(np.hypot(*(self._recent[0] - state[:2])))
         lag = self._off_reference(state, now)
         if moved >= cfg.resync_motion or lag <= cfg.resync_lag:
             return now, "", 0.0

@@ -62,8 +62,8 @@ class MpcConfig:
     # 0.3/0.8 m) it succeeded on 17 against 20 with the paper's clock: a vehicle wedged at a corner then holds
     # everyone until its replan, and the others' moving on is what frees many a jam.
     clock_stop_lag: float = 0.8  # m
-    resync_after: float | None = 3.0  # s (not paper): a vehicle that has barely moved (< resync_motion) for
-    # this long while more than resync_lag off its reference point gets a new reference from where it stands
+    resync_after: float | None = 3.0  # s (not paper): a vehicle less than resync_motion from where it was this
+    # long ago, and more than resync_lag off its reference point, gets a new reference from where it stands
     # (rlcr.planning.replan) or, without one, its reference set back to the point nearest its state. Where
     # the way back onto its reference is round an obstacle corner (into a spot it should have entered), the
     # tracking cost would hold it still for good. With the shared clock it must be below clock_stop_lag: a
