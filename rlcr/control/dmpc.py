@@ -52,10 +52,10 @@ SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 CLOCK_MESSAGE_AGE = 1.0  # s: older lags do not hold the shared clock
 RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before the margin is relaxed
 # m: in the solves that follow a failed one, a vehicle's nodes may come this far inside a margin (never below
-# d_min), or as far as the guess is already. A vehicle at rest exactly on a
-# margin (random-3v-seed20000019's v1, 0.07 mm inside an obstacle's, steered hard) is a degenerate start:
-# every solve from its braking plan hit the iteration cap, for 24 s; with 2 mm of room it solved in 61
-# iterations. Not relative to the guess, so the distance cannot creep down by that much every period.
+# d_min), or as far as the guess is already. A vehicle at rest exactly on a margin (random-3v-seed20000019's
+# v1, 0.07 mm inside an obstacle's, steered hard) is a degenerate start: every solve from its braking plan
+# hit the iteration cap, for 24 s; with 2 mm of room it solved in 61 iterations. Not relative to the guess,
+# so the distance cannot creep down by that much every period.
 RECOVERY_SLACK = 2e-3
 HELD = "Held_After_Failures"  # the status of a period in which no solve was tried (MpcConfig.retry_max_periods)
 
@@ -349,8 +349,7 @@ class VehicleController:
             near = np.flatnonzero(gap <= self.d_min + margin + give)
             if len(near) == 0:
                 continue
-            distance = polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
-            lack = self.d_min + margin[near] - distance
+            lack = self.d_min + margin[near] - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
             if recovering:
                 relax = np.where(lack > -give, np.minimum(np.maximum(lack, give), margin[near]), 0.0)
             else:
