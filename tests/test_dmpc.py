@@ -265,13 +265,18 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
     for step in range(30):
         periods.append(step)
         b = refs["b"].sample((step - 1 + np.arange(SHORT.horizon + 1)) * 0.1)
-        records.append(controller.step(refs["a"].sample([step * 0.1])[0], {"b": _message("b", step - 1, b)}, step).record)
+        at_rest = refs["a"].sample([step * 0.1])[0] * [1, 1, 1, 0, 1]
+        records.append(controller.step(at_rest, {"b": _message("b", step - 1, b)}, step).record)
         periods[-1:] = [step] if records[-1].status != HELD else []
     tried = [r.step for r in records if r.status != HELD]
     assert tried[:7] == [0, 1, 3, 7, 11, 15, 19]  # waits of 1, 2, 4, then capped at 4 periods
     assert tried[7:] == list(range(20, 30)) and all(r.success for r in records[19:])  # solved: every period again
     held = [r for r in records if r.status == HELD]
     assert all(r.fallback and not r.success and r.iterations == 0 for r in held)
+    moving = VehicleController(scenario, "a", refs["a"], replace(SHORT, retry_max_periods=4))
+    moving._failures, moving._retry_at = 3, 100  # as after three failures: yet it is moving, so it tries
+    b = refs["b"].sample((19 + np.arange(SHORT.horizon + 1)) * 0.1)
+    assert moving.step(refs["a"].sample([2.0])[0], {"b": _message("b", 19, b)}, 20).record.status != HELD
     with pytest.raises(ValueError, match="retry_max_periods"):
         MpcConfig(retry_max_periods=0)
 

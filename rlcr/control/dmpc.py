@@ -58,6 +58,7 @@ RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before th
 # so the distance cannot creep down by that much every period.
 RECOVERY_SLACK = 2e-3
 HELD = "Held_After_Failures"  # the status of a period in which no solve was tried (MpcConfig.retry_max_periods)
+HOLD_SPEED = 0.05  # m/s: a vehicle slower than this may hold its braking plan without a solve
 
 
 @dataclass(frozen=True)
@@ -207,7 +208,9 @@ class VehicleController:
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
                                  extra.ravel()])
         lay = self._layout
-        if step < self._retry_at:  # failed again and again: hold the braking plan a while before the next try
+        # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
+        # braked along its steering, a car ran 0.025 m from an obstacle (random-4v-seed20000005's v3)
+        if step < self._retry_at and abs(state[3]) <= HOLD_SPEED:
             sol, status, success, iterations = None, HELD, False, 0
         else:
             ubx = self._margin_slack(path, others, extra, recovering=self._failures > 0)

@@ -75,8 +75,8 @@ class MpcConfig:
     # it was; 1 waits resync_after every time. A replan from the same spot rarely frees it, and in
     # random-100's jams replanning every 3 s took most of the wall time (random-4v-seed20000071: 28 min)
     resync_max_after: float = 12.0  # s
-    retry_max_periods: int = 8  # (not paper) after n failed periods in a row a vehicle holds its braking plan
-    # min(2^(n-1), this) periods before it tries to solve again; 1 tries every period. In random-100's jams a
+    retry_max_periods: int = 8  # (not paper) after n failed periods in a row a vehicle at rest holds its braking
+    # plan min(2^(n-1), this) periods before it tries to solve again (a moving one tries every period); 1 tries every period. In random-100's jams a
     # vehicle at rest could fail every period for 20 s or more, 150-300 IPOPT iterations each (random-3v-
     # seed20000019: 239 periods, 217 of its 260 s); at rest, holding a while more loses little
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
