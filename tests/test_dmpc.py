@@ -14,7 +14,7 @@ from rlcr.control.centralized import CentralizedController
 from rlcr.control.clearance import intersample_deviation, pass_margin
 from rlcr.control.dmpc import HELD, RECOVERY_SLACK, VehicleController
 from rlcr.control.fallback import braking_plan
-from rlcr.control.mpc_problem import MpcConfig
+from rlcr.control.mpc_problem import MpcConfig, ObstacleSlots
 from rlcr.dynamics import rk4
 from rlcr.geometry import body_corners, polygon_distance, polygon_distances
 
@@ -279,6 +279,39 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
     assert moving.step(refs["a"].sample([2.0])[0], {"b": _message("b", 19, b)}, 20).record.status != HELD
     with pytest.raises(ValueError, match="retry_max_periods"):
         MpcConfig(retry_max_periods=0)
+
+
+def test_a_costly_plan_is_solved_again_from_the_reference_at_most_every_restart_every_periods():
+    """The restart itself, out of a warm start's trap, is random-3v-seed20000001's in tests/test_run.py."""
+    scenario, refs = swap_scenario()
+    parked_b = refs["b"].sample([30.0])[0]
+    for mpc, expected in [(replace(SHORT, restart_every=4), [80, 84, 88]), (replace(SHORT, restart_cost=None), [])]:
+        controller = VehicleController(scenario, "a", refs["a"], mpc)
+        restarts, real = [], controller._restart_from_reference
+
+        def spy(sol, *args):
+            restarts.append(controller._restart_at - mpc.restart_every)  # the period it was due
+            return real(sol, *args)
+
+        controller._restart_from_reference = spy
+        held = refs["a"].sample([8.0])[0]
+        held[0], held[3] = held[0] - 1.0, 0.0  # 1 m behind its reference point, at rest: every plan costs > 30
+        outs = _hold_still(controller, held, parked_b, range(80, 90))
+        assert restarts == expected and all(o.record.success for o in outs)
+    with pytest.raises(ValueError, match="restart_every"):
+        MpcConfig(restart_every=0)
+
+
+def test_obstacle_slots_cover_a_path_only_if_every_obstacle_within_its_reach_has_a_slot():
+    scenario, _ = swap_scenario()
+    slots = ObstacleSlots(scenario.lot.obstacle_polytopes, 1, scenario.vehicle)
+    bottom_left = np.array([[8.0, 15.0], [9.0, 15.2]])  # 1.25 m above the bottom row of spots 1-5
+    slots.assign(bottom_left)
+    assert slots.active_vertices()[0][:, 1].max() == 13.75 and slots.covers(bottom_left)
+    assert not slots.covers(np.array([[8.0, 20.0]]))  # 1.25 m below the top row, which has no slot
+    every = ObstacleSlots(scenario.lot.obstacle_polytopes, len(scenario.lot.obstacles), scenario.vehicle)
+    every.assign(bottom_left)
+    assert every.covers(np.array([[8.0, 20.0]]))
 
 
 # ---------------------------------------------------------------- a stuck vehicle

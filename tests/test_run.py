@@ -80,6 +80,7 @@ def test_bad_run_settings_are_user_errors(tmp_path, capsys):
 @pytest.mark.parametrize("n, seed, needs", [
     (2, 20_000_006, "bodies kept apart, references that yield, one separating line per obstacle and period"),
     (3, 20_000_010, "a replan for v1, stuck at a spot entrance"),
+    (3, 20_000_001, "a restart from the reference for v0, whose warm starts kept it at an aisle corner"),
 ])
 def test_random_scenarios_that_used_to_fail_now_succeed(n, seed, needs):
     """Two of random-100's scenarios, default settings, kinematic plant: each failed before what `needs` says

@@ -5,7 +5,9 @@ The NLP is built once (one `nlpsol` with a parameter vector). Its structure is f
 each period with the obstacles nearest to the predicted path (unused slots parked far away), and one slot per
 other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period. A warm
 solver starts from the shifted solution, duals included; a cold one (IPOPT's own barrier start) serves the
-first period, the period after a braking plan, and as one retry when the warm solve fails. Every solve is
+first period, the period after a braking plan, as one retry when the warm solve fails, and for a second start
+from the reference when a plan costs too much (MpcConfig.restart_cost: a warm start can trap a plan behind a
+separating line it once chose). Every solve is
 timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking plan
 (rlcr.control.fallback), counted in the record.
 
@@ -120,6 +122,7 @@ class VehicleController:
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
         self._failures = 0  # failed periods in a row (RECOVERY_SLACK, MpcConfig.retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
+        self._restart_at = 0  # the first period a costly plan may be solved again from the reference
         self._held = 0.0  # s the shared clock has been held back from step * tau (clock_slow_lag)
         self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
         self._lag = 0.0  # m off the reference point at the last period, broadcast for the shared clock
@@ -221,6 +224,9 @@ class VehicleController:
                 ubx = self._margin_slack(path, others, extra, recovering=True)
                 sol, status, success, more = self._solve(self._cold_solver, cold, params, ubx)
                 iterations += more
+            if success and self._restart_due(step, sol):
+                sol, more = self._restart_from_reference(sol, state, times, others, params, ubx)
+                iterations += more
             self._failures = 0 if success else self._failures + 1
             if self._failures:
                 self._retry_at = step + min(2 ** (self._failures - 1), cfg.retry_max_periods)
@@ -312,6 +318,31 @@ class VehicleController:
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
+    def _restart_due(self, step: int, sol: dict) -> bool:
+        """Whether the solved plan costs so much (MpcConfig.restart_cost) that a start from the reference is
+        tried, at most every restart_every periods."""
+        cfg = self.config
+        if cfg.restart_cost is None or float(sol["f"]) <= cfg.restart_cost or step < self._restart_at:
+            return False
+        self._restart_at = step + cfg.restart_every
+        return True
+
+    def _restart_from_reference(self, sol: dict, state: np.ndarray, times: np.ndarray, others: list[np.ndarray],
+                                params: np.ndarray, ubx: np.ndarray) -> tuple[dict, int]:
+        """The same problem solved cold from the reference (nodes at `times`); returns the plan kept, the
+        cheaper one, and the iterations spent. Kept only if no obstacle outside the slots comes within reach of
+        its path (the slots were filled for the warm plan's path; the swept lines hold for slotted ones only)."""
+        path = self.reference.sample(times)
+        guess = _Solution(self._primal(path, self.reference.sample_inputs(times - self.config.tau)),
+                          np.zeros((self._layout.n_nodes, self._layout.x_block)),
+                          np.zeros((self._layout.n_nodes, self._layout.g_block)))
+        guess = self._fill_slot_duals(guess, state, path, others)  # no duals yet: every slot and vehicle guessed
+        alt, _, success, iterations = self._solve(self._cold_solver, guess, params, ubx)
+        if not success or float(alt["f"]) >= float(sol["f"]):
+            return sol, iterations
+        plan = self._layout.blocks(alt["x"].full().ravel(), "x")[:, NU:NU + NX]
+        return (alt if self._obstacles.covers(np.vstack([state, plan])) else sol), iterations
+
     def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray,
                       recovering: bool = False) -> np.ndarray:
         """Upper bounds of the variables, with each node's margin slack set from the guess.
@@ -384,11 +415,16 @@ class VehicleController:
         last[:NU] = 0.0
         return _Solution(Layout.shift(sol.x, last), Layout.shift(sol.lam_x), Layout.shift(sol.lam_g))
 
+    def _primal(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """Node blocks holding a plan's inputs and states (nodes 1..N), every dual zero."""
+        x = np.zeros((self._layout.n_nodes, self._layout.x_block))
+        x[:, :NU], x[:, NU:NU + NX] = inputs, states
+        return x
+
     def _plan_guess(self, states: np.ndarray, inputs: np.ndarray, shift: bool) -> _Solution:
         """A primal guess from a plan (nodes 1..N); duals to be filled in by _fill_slot_duals."""
         lay = self._layout
-        x = np.zeros((lay.n_nodes, lay.x_block))
-        x[:, :NU], x[:, NU:NU + NX] = inputs, states
+        x = self._primal(states, inputs)
         guess = _Solution(x, np.zeros_like(x), np.zeros((lay.n_nodes, lay.g_block)))
         self._obstacles.reset()  # all duals must be guessed again
         return self._shifted(guess) if shift else guess

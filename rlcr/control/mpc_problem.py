@@ -79,6 +79,13 @@ class MpcConfig:
     # plan min(2^(n-1), this) periods before it tries to solve again (a moving one tries every period); 1 tries every period. In random-100's jams a
     # vehicle at rest could fail every period for 20 s or more, 150-300 IPOPT iterations each (random-3v-
     # seed20000019: 239 periods, 217 of its 260 s); at rest, holding a while more loses little
+    restart_cost: float | None = 30.0  # (not paper) a solved plan costing more than this (about 0.1 m off the
+    # reference at every node) is solved once more from the reference as a cold guess, and the cheaper plan is
+    # kept; None never does. Warm started from its own shifted plan, IPOPT keeps a separating line it once chose:
+    # random-3v-seed20000001's v0, to swing round a corner into an aisle, kept planning to stop at the corner's
+    # margin (cost 513); from the reference the same problem solved at cost 6.7, and it had deadlocked there
+    restart_every: int = 5  # periods between such restarts while the cost stays high (waiting behind another
+    # vehicle is costly too, and a restart there rarely helps)
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
     tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
     max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
@@ -122,6 +129,9 @@ class MpcConfig:
                              f"cannot move holds everyone for good; got {self.resync_lag} and {self.clock_stop_lag}")
         if self.retry_max_periods < 1:
             raise ValueError(f"retry_max_periods must be >= 1, got {self.retry_max_periods}")
+        if self.restart_cost is not None and not (self.restart_cost >= 0 and self.restart_every >= 1):
+            raise ValueError(f"restart_cost must be >= 0 or None and restart_every >= 1; got {self.restart_cost} "
+                             f"and {self.restart_every}")
         if self.max_wall_time is not None and not self.max_wall_time > 0:
             raise ValueError(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
 
@@ -362,6 +372,11 @@ class ObstacleSlots:
                 self.fresh.add(s)
         self.slots = keep
         return overflow
+
+    def covers(self, path: np.ndarray) -> bool:
+        """Whether every obstacle within reach of the rear-axle positions path (M, >=2) is in a slot."""
+        return all(i in self.slots or _path_gap(path[:, :2], A, b) >= self.reach
+                   for i, (A, b) in enumerate(self.polytopes))
 
     def polytope(self, s: int) -> tuple[np.ndarray, np.ndarray]:
         i = self.slots[s]
