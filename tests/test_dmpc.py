@@ -136,6 +136,27 @@ def test_braking_plan_steers_away_from_the_nearest_hazard():
     assert np.all(plan.states[stop:, 3] == 0.0) and plan.states[stop - 1, 3] > 0
 
 
+def test_a_failed_solve_goes_on_with_its_broadcast_plan_when_braking_in_place_would_block_another():
+    """random-4v-seed20000098: v3 had broadcast that it would pull away; its solve failed at rest and it braked
+    in place, and v1, reversing into the spot v3 was to leave, ran into it."""
+    scenario, _ = swap_scenario()
+    spec = scenario.vehicle
+    state = np.array([10.0, 17.5, 0.0, 0.0, 0.0])
+    away = np.tile([1.0, 0.0], (29, 1))  # the rest of the broadcast plan: pull away east at 1 m/s^2
+    t = np.arange(31)[:, None] * 0.1
+    behind = np.hstack([np.clip(4.0 + 2.0 * t, None, 9.0), np.full_like(t, 17.5), np.zeros((31, 3))])  # the other
+    # comes up from behind to where the vehicle stands now (planned against its broadcast)
+    kept = braking_plan(state, spec, 0.1, 30, [], [behind], away)
+    assert kept.steering == "broadcast" and kept.clearance > scenario.safety_distance
+    z = state
+    for k in range(29):
+        z = rk4(z, away[k], 0.1, spec.wheelbase)
+        assert np.allclose(kept.states[k + 1], z) and np.allclose(kept.inputs[k], away[k])
+    assert kept.inputs[29, 0] < 0  # then it brakes
+    assert braking_plan(state, spec, 0.1, 30, [], [behind]).clearance < 0  # braking in place: overlap
+    assert braking_plan(state, spec, 0.1, 30, [], [], away).steering == "hold"  # nothing near: it brakes
+
+
 # ---------------------------------------------------------------- between nodes
 
 

@@ -123,6 +123,8 @@ class VehicleController:
         self._failures = 0  # failed periods in a row (RECOVERY_SLACK, MpcConfig.retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
         self._restart_at = 0  # the first period a costly plan may be solved again from the reference
+        # the inputs of the plan broadcast last period; a failed solve may go on with them (rlcr.control.fallback)
+        self._broadcast_inputs = np.zeros((0, NU))
         self._held = 0.0  # s the shared clock has been held back from step * tau (clock_slow_lag)
         self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
         self._lag = 0.0  # m off the reference point at the last period, broadcast for the shared clock
@@ -238,10 +240,12 @@ class VehicleController:
             self._guess = self._shifted(solution)
             self._guess_is_solution = True
         else:
-            plan = braking_plan(state, self.spec, cfg.tau, N, self._obstacles.active_vertices(), others)
+            plan = braking_plan(state, self.spec, cfg.tau, N, self._obstacles.active_vertices(), others,
+                                self._broadcast_inputs[1:])
             plan_states, plan_inputs = plan.states, plan.inputs
             self._guess = self._plan_guess(plan.states[1:], plan.inputs, shift=True)
             self._guess_is_solution = False
+        self._broadcast_inputs = plan_inputs
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states, self._lag)
         stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m" for j, a, e in zip(self.others, ages, inflation) if e > 0)
         record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start - replan_s, iterations, status,

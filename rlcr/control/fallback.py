@@ -1,8 +1,13 @@
-"""The braking plan used when an MPC solve fails: stop as fast as the limits allow, steering chosen to keep the
-largest clearance to obstacles and to the other vehicles' predictions.
+"""The plan used when an MPC solve fails: stop as fast as the limits allow, steering chosen to keep the largest
+clearance to obstacles and to the other vehicles' predictions, or go on with the plan the vehicle broadcast in
+the period before, if that keeps a larger clearance.
 
-The plan is simulated with the model itself (RK4, inputs within limits, speed never changing sign), so it is
-dynamically feasible by construction. It is never a replay of an old plan.
+The others planned against that broadcast. A vehicle that had promised to move out of another's way and then
+braked in place instead, because its solve failed, was run into (random-4v-seed20000098: v3 failed at rest,
+v1 was reversing towards the spot v3 had broadcast it would leave, too fast to stop; 0.012 m of overlap).
+
+Every candidate is simulated with the model itself from the measured state (RK4, inputs within limits), so it
+is dynamically feasible by construction; a braking profile's speed never changes sign.
 """
 
 from __future__ import annotations
@@ -27,11 +32,15 @@ class BrakingPlan:
 
 
 STEERING_PROFILES = ("hold", "straighten", "left", "right")
+BROADCAST = "broadcast"  # the profile of the candidate that goes on with the plan broadcast before
 
 
 def braking_plan(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int,
-                 obstacles: Sequence[np.ndarray], others: Sequence[np.ndarray]) -> BrakingPlan:
-    """Braking plans for each steering profile; the one with the largest clearance wins (ties: the first).
+                 obstacles: Sequence[np.ndarray], others: Sequence[np.ndarray],
+                 broadcast: np.ndarray | None = None) -> BrakingPlan:
+    """Braking plans for each steering profile and, given the inputs `broadcast` (M, 2) still ahead in the plan
+    broadcast before, that plan followed by braking with the steering held; the candidate with the largest
+    clearance wins (ties: the first, braking before the broadcast plan).
 
     obstacles: polygon vertices (m, 2) each; others: other vehicles' predicted states (N + 1, >=3) at the
     plan's nodes.
@@ -39,24 +48,29 @@ def braking_plan(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int,
     state = np.asarray(state, dtype=float)
     if state.shape != (5,):
         raise ValueError(f"state must have shape (5,), got {state.shape}")
+    candidates = [(profile, np.zeros((0, 2))) for profile in STEERING_PROFILES]
+    if broadcast is not None and len(broadcast):
+        candidates.append((BROADCAST, np.asarray(broadcast, dtype=float)[:horizon]))
     best = None
-    for profile in STEERING_PROFILES:
-        states, inputs = _simulate(state, spec, tau, horizon, profile)
+    for profile, first in candidates:
+        states, inputs = _simulate(state, spec, tau, horizon, "hold" if profile == BROADCAST else profile, first)
         clearance = _clearance(states, spec, obstacles, others)
         if best is None or clearance > best.clearance + 1e-9:
             best = BrakingPlan(states, inputs, profile, clearance)
     return best
 
 
-def _simulate(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int, profile: str) -> tuple[np.ndarray, np.ndarray]:
+def _simulate(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int, profile: str,
+              first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`first` inputs (M, 2), then braking to rest with the steering profile."""
     states, inputs = [state], []
     z = state
-    for _ in range(horizon):
+    for k in range(horizon):
         v, delta = z[3], z[4]
         a = float(np.clip(-v / tau, -spec.a_max, spec.a_max))  # full braking, exactly to rest, no reversing
         target = {"hold": delta, "straighten": 0.0, "left": spec.delta_max, "right": -spec.delta_max}[profile]
         omega = float(np.clip((target - delta) / tau, -spec.omega_max, spec.omega_max))
-        u = np.array([a, omega])
+        u = first[k].copy() if k < len(first) else np.array([a, omega])
         z = rk4(z, u, tau, spec.wheelbase)
         z[3] = 0.0 if abs(z[3]) < 1e-12 else z[3]
         z[4] = float(np.clip(z[4], -spec.delta_max, spec.delta_max))
