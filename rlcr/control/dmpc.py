@@ -8,8 +8,9 @@ solver starts from the shifted solution, duals included; a cold one (IPOPT's own
 first period, the period after a braking plan, as one retry when the warm solve fails, and for a second start
 from the reference when a plan costs too much (MpcConfig.restart_cost: a warm start can trap a plan behind a
 separating line it once chose). Every solve is
-timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking plan
-(rlcr.control.fallback), counted in the record.
+timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking plan, or
+by the rest of the plan broadcast the period before where that keeps more clearance (rlcr.control.fallback),
+counted in the record.
 
 Safety between samples: OBCA requires d_min plus a margin at every node (rlcr.control.clearance); the margin
 is hard wherever the guess keeps it and relaxed, per node and solve, only by what the guess lacks.
