@@ -8,8 +8,10 @@ TRAIN_SEED_BOUND (1_000_000) only, so none of these was seen in training. `--val
 VALIDATION_SEED_START + k (30_000_000 + k) instead, for tuning and model selection, so that the held-out seeds
 judge only the model finally chosen.
 
-Per scenario the policy is rolled out greedily for all vehicles (`rlcr.strategy.rollout`); it succeeds when
-every vehicle reaches its goal and the strategy replays without a bounce. On the scenarios it solves, the exact
+Per scenario the policy is rolled out for all vehicles (`rlcr.strategy.rollout`), greedily and then with the
+shield (`shielded`: where the greedy joint step would bounce a vehicle or repeat a joint state, the vehicle of
+lowest priority takes its next-best action by Q); it succeeds when every vehicle reaches its goal and the
+strategy replays without a bounce. On the scenarios it solves, the exact
 search (`rlcr.strategy.search`: minimum makespan, then minimum total steps) gives the optimum; we print the
 mean extra total steps (sum over vehicles of L) and the mean extra makespan. Last line: JSON.
 """
@@ -49,40 +51,55 @@ def main(argv: list[str] | None = None) -> int:
     from rlcr.strategy.core import StrategyError
     from rlcr.strategy.search import search_strategy
 
-    by_count: dict[int, list[bool]] = {2: [], 3: [], 4: []}
-    extra_total, extra_makespan, search_failures = [], [], 0
-    t0 = time.perf_counter()
-    for scenario in held_out_scenarios(args.n, first_seed):
-        result = greedy_evaluation(policy, scenario, max_steps=100)
-        by_count[len(scenario.vehicles)].append(result.resolved)
-        if result.resolved and not args.no_search:
+    scenarios = list(held_out_scenarios(args.n, first_seed))
+    optima: dict[str, object] = {}  # scenario name -> the search's strategy, or None where the search failed
+
+    def optimum(scenario):
+        if scenario.name not in optima:
             try:
-                optimum = search_strategy(scenario).strategy
+                optima[scenario.name] = search_strategy(scenario).strategy
             except StrategyError as exc:  # a search that runs out of budget is counted, not fatal
-                search_failures += 1
                 print(f"  search failed on {scenario.name}: {exc}")
-                continue
-            extra_total.append(sum(result.lengths.values()) - optimum.total_steps)
-            extra_makespan.append(max(result.lengths.values()) - optimum.makespan)
-    wall = time.perf_counter() - t0
-    solved = sum(sum(v) for v in by_count.values())
+                optima[scenario.name] = None
+        return optima[scenario.name]
+
     kind = "validation" if args.validation else "held-out"
-    print(f"model {args.model}: {solved}/{args.n} {kind} scenarios resolved ({100 * solved / args.n:.1f} %; "
-          f"target >= 90 %)")
-    for k, v in by_count.items():
-        if v:
-            print(f"  {k} vehicles: {sum(v)}/{len(v)} ({100 * np.mean(v):.1f} %)")
-    if extra_total:
-        print(f"  on the {len(extra_total)} solved: mean extra total steps over the search optimum "
-              f"{np.mean(extra_total):.2f} (max {max(extra_total)}), mean extra makespan {np.mean(extra_makespan):.2f}")
-    print(f"  seeds {first_seed}..{first_seed + args.n - 1}; {wall:.0f} s")
-    print(json.dumps({
-        "model": args.model, "n_scenarios": args.n, "success_rate": solved / args.n,
-        "success_rate_by_vehicles": {str(k): float(np.mean(v)) for k, v in by_count.items() if v},
-        "mean_extra_total_steps": float(np.mean(extra_total)) if extra_total else None,
-        "mean_extra_makespan": float(np.mean(extra_makespan)) if extra_makespan else None,
-        "search_failures": search_failures, "seed_range": [first_seed, first_seed + args.n - 1],
-    }))
+    figures = {}
+    for rollout, shielded in (("greedy", False), ("shielded", True)):
+        by_count: dict[int, list[bool]] = {2: [], 3: [], 4: []}
+        extra_total, extra_makespan, search_failures = [], [], 0
+        t0 = time.perf_counter()
+        for scenario in scenarios:
+            result = greedy_evaluation(policy, scenario, max_steps=100, shielded=shielded)
+            by_count[len(scenario.vehicles)].append(result.resolved)
+            if result.resolved and not args.no_search:
+                best = optimum(scenario)
+                if best is None:
+                    search_failures += 1
+                    continue
+                extra_total.append(sum(result.lengths.values()) - best.total_steps)
+                extra_makespan.append(max(result.lengths.values()) - best.makespan)
+        wall = time.perf_counter() - t0
+        solved = sum(sum(v) for v in by_count.values())
+        print(f"model {args.model}, {rollout} roll-out: {solved}/{args.n} {kind} scenarios resolved "
+              f"({100 * solved / args.n:.1f} %; target >= 90 %)")
+        for k, v in by_count.items():
+            if v:
+                print(f"  {k} vehicles: {sum(v)}/{len(v)} ({100 * np.mean(v):.1f} %)")
+        if extra_total:
+            print(f"  on the {len(extra_total)} solved: mean extra total steps over the search optimum "
+                  f"{np.mean(extra_total):.2f} (max {max(extra_total)}), mean extra makespan "
+                  f"{np.mean(extra_makespan):.2f}")
+        print(f"  seeds {first_seed}..{first_seed + args.n - 1}; {wall:.0f} s")
+        figures[rollout] = {
+            "success_rate": solved / args.n,
+            "success_rate_by_vehicles": {str(k): float(np.mean(v)) for k, v in by_count.items() if v},
+            "mean_extra_total_steps": float(np.mean(extra_total)) if extra_total else None,
+            "mean_extra_makespan": float(np.mean(extra_makespan)) if extra_makespan else None,
+            "search_failures": search_failures,
+        }
+    print(json.dumps({"model": args.model, "n_scenarios": args.n, **figures["greedy"],
+                      "shielded": figures["shielded"], "seed_range": [first_seed, first_seed + args.n - 1]}))
     return 0
 
 

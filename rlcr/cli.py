@@ -14,6 +14,8 @@ from rlcr.scenario import BUILTIN_SCENARIOS, check_scenario_file, load_scenario,
 from rlcr.errors import RlcrError
 
 SCENARIO_HELP = f"built-in name ({', '.join(BUILTIN_SCENARIOS)}) or TOML file"
+SHIELDED_HELP = ("roll the policy out with the shield: where the greedy joint step would bounce a vehicle or "
+                 "repeat a joint state, the vehicle of lowest priority takes its next-best action by Q")
 
 # Errors of the operating system mean "the user asked for something that cannot be done here" (a missing file,
 # a folder that cannot be written, a full disk); rlcr's own errors derive from RlcrError. Both are reported in
@@ -268,7 +270,7 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     g.set_defaults(func=_cmd_grid_play)
 
 
-def _strategy_from_policy(scenario, model: str | None):
+def _strategy_from_policy(scenario, model: str | None, shielded: bool):
     from pathlib import Path
 
     from rlcr.rl.policy import PAPER_MODEL, ModelError, load_policy
@@ -279,7 +281,7 @@ def _strategy_from_policy(scenario, model: str | None):
         policy = load_policy(path)
     except ModelError as exc:
         raise UserError(f"{exc} (--source search needs no model)") from None
-    return rollout_strategy(scenario, policy), f"the policy {path}"
+    return rollout_strategy(scenario, policy, shielded=shielded), f"the policy {path}{', shielded' if shielded else ''}"
 
 
 def _cmd_strategy(args: argparse.Namespace) -> int:
@@ -299,6 +301,8 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
         raise UserError(f"folder {out.parent} does not exist")
     if args.model is not None and args.source != "policy":
         raise UserError("--model goes with --source policy only")
+    if args.shielded and args.source != "policy":
+        raise UserError("--shielded goes with --source policy only")
     if args.grid_rule and args.source != "search":
         raise UserError("--grid-rule goes with --source search only")
     scenario = load_scenario(args.scenario)
@@ -310,7 +314,7 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
             rule = "grid rule only" if args.grid_rule else f"bodies kept {search.body_gap} m apart"
             strategy, how = result.strategy, f"exact search, {rule} ({result.expanded} nodes expanded)"
         else:
-            strategy, how = _strategy_from_policy(scenario, args.model)
+            strategy, how = _strategy_from_policy(scenario, args.model, args.shielded)
         replay_strategy(scenario, strategy)  # whatever the source, the grid world must reproduce it
     except StrategyError as exc:
         raise UserError(str(exc)) from None
@@ -337,6 +341,7 @@ def _add_strategy(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", choices=("policy", "search"), default="policy",
                    help="roll out the trained policy (default) or run the exact joint search")
     p.add_argument("--model", help="model file for --source policy (default models/paper-4v.pt)")
+    p.add_argument("--shielded", action="store_true", help=SHIELDED_HELP)
     p.add_argument("--grid-rule", action="store_true",
                    help="search under the grid world's collision rule only (the optimum the policy is measured "
                         "against); by default the search also keeps the bodies apart, as `rlcr run` does")
@@ -349,8 +354,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from rlcr.run import RunConfig, run, summary_table, write_run
 
+    if args.shielded and args.strategy == "search":
+        raise UserError("--shielded goes with --strategy policy only")
     config = RunConfig(scenario=args.scenario, strategy=args.strategy, model=args.model or "", plant=args.plant,
-                       video=not args.no_video, figures=not args.no_figures)
+                       shielded=args.shielded, video=not args.no_video, figures=not args.no_figures)
     if args.max_time is not None:
         config = replace(config, closed_loop=replace(config.closed_loop, max_time=args.max_time))
     config = replace(config, faults=_faults_from_args(args))
@@ -437,6 +444,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strategy", choices=STRATEGY_SOURCES, default="policy",
                    help="strategy source: the shipped DQN policy (default) or the exact search")
     p.add_argument("--model", help="policy model file (default: the shipped paper-scenario model)")
+    p.add_argument("--shielded", action="store_true", help=SHIELDED_HELP)
     p.add_argument("--max-time", type=float, help="simulated seconds before the closed loop times out")
     p.add_argument("--no-video", action="store_true", help="skip video.mp4")
     p.add_argument("--no-figures", action="store_true", help="skip figures/")

@@ -49,6 +49,10 @@ class RunConfig:
     """Where the strategy comes from: `policy` (the shipped DQN, rolled out greedily) or `search` (exact)."""
     model: str = ""
     """Model file for `strategy = policy`; empty means the shipped paper-scenario model."""
+    shielded: bool = False
+    """Roll the policy out with the shield (`rlcr.strategy.rollout`): where everyone's greedy step would bounce a
+    vehicle or repeat a joint state, the vehicle of lowest priority takes its next-best action by Q. Not in
+    the paper; the generalist policy resolves a third of random scenarios greedily, nearly all shielded."""
     search_if_policy_fails: bool = True
     """When the policy does not resolve the scenario, use the exact search instead (reported, not silent)."""
     plant: str = "mujoco"
@@ -107,7 +111,8 @@ def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, s
     model = Path(config.model) if config.model else PAPER_MODEL
     policy = load_policy(model)
     try:
-        return rollout_strategy(scenario, policy), f"policy {model.name}"
+        return rollout_strategy(scenario, policy, shielded=config.shielded), \
+            f"policy {model.name}{', shielded' if config.shielded else ''}"
     except StrategyError as exc:
         if not config.search_if_policy_fails:
             raise

@@ -31,6 +31,8 @@ def test_search_strategy_of_paper_2v_is_written_with_its_picture(tmp_path, capsy
     (["strategy", "paper-2v", "--out", "s.json", "--source", "policy", "--model", "nothere.pt"],
      "no such model file"),
     (["strategy", "no-such", "--out", "s.json", "--source", "search"], "no built-in scenario"),
+    (["strategy", "paper-2v", "--out", "s.json", "--source", "search", "--shielded"], "--source policy only"),
+    (["run", "paper-2v", "--out", "r", "--strategy", "search", "--shielded"], "--strategy policy only"),
 ])
 def test_bad_input_is_one_line_error(tmp_path, monkeypatch, capsys, argv, message):
     monkeypatch.chdir(tmp_path)
@@ -73,3 +75,14 @@ def test_strategy_command_reports_close_bodies_and_searches_with_bodies_apart_un
     assert "nominal bodies closer than 0.3 m: 11 times (11 overlapping)" in out
     assert main(["strategy", "paper-4v", "--grid-rule", "--out", str(tmp_path / "c.json")]) == 2
     assert "--grid-rule goes with --source search only" in capsys.readouterr().err
+
+
+def test_shielded_policy_source_resolves_where_the_greedy_one_loops(tmp_path, capsys):
+    from rlcr.rl.policy import GENERALIST_MODEL
+
+    out = tmp_path / "s.json"
+    argv = ["strategy", "random-4v-seed900000", "--out", str(out), "--model", str(GENERALIST_MODEL)]
+    assert main(argv) == 2 and "greedy policy would loop forever" in capsys.readouterr().err
+    assert main([*argv, "--shielded"]) == 0
+    assert f"strategy from the policy {GENERALIST_MODEL}, shielded" in capsys.readouterr().out
+    Strategy.load(out).check_against(load_scenario("random-4v-seed900000"))

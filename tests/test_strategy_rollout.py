@@ -1,5 +1,5 @@
 """Policy roll-outs: a scripted pure policy replays the search's strategy, every vehicle's own copy of the world
-gives the same steps, and stuck or broken policies fail with clear errors."""
+gives the same steps, stuck or broken policies fail with clear errors, and the shield's yielding rule."""
 
 from __future__ import annotations
 
@@ -9,12 +9,14 @@ import torch
 
 from rlcr.grid.episode import GridEpisode, GridFrames
 from rlcr.grid.observe import Observer
-from rlcr.grid.world import GridTask
-from rlcr.scenario import Scenario, load_scenario, random_scenario
+from rlcr.grid.world import GridTask, resolve
+from rlcr.scenario import Placement, Scenario, load_scenario, random_scenario
 from rlcr.strategy.core import Strategy, StrategyError
 from rlcr.strategy.replay import joint_actions, replay_strategy
-from rlcr.strategy.rollout import GridPolicy, rollout_for_vehicle, rollout_strategy
+from rlcr.strategy.rollout import GridPolicy, rollout_for_vehicle, rollout_strategy, shielded_actions
 from rlcr.strategy.search import search_strategy
+
+STOP_ACTION, FORWARD, BACKWARD = 0, 2, 5
 
 
 class LookupPolicy:
@@ -109,3 +111,54 @@ def test_policy_with_bad_actions_or_observation_mode_is_rejected():
         rollout_strategy(scenario, ConstantPolicy(0, obs_mode="pixels"))
     with pytest.raises(StrategyError, match="no vehicle 'v7'"):
         rollout_for_vehicle(scenario, ConstantPolicy(0), "v7")
+
+
+# ---------------------------------------------------------------- the shield
+
+
+def _head_on() -> tuple[np.ndarray, tuple[Placement, ...]]:
+    """An open 8 x 3 grid; a faces east with its front at (2, 1), b faces west with its front at (3, 1)."""
+    return np.zeros((8, 3), dtype=bool), (Placement((2, 1), (1, 1)), Placement((3, 1), (4, 1)))
+
+
+def _scores(best: int, second: int, top: float) -> np.ndarray:
+    q = np.zeros(7)
+    q[best], q[second] = top, top - 1
+    return q
+
+
+@pytest.mark.parametrize("a_top, b_top, expected", [(10.0, 5.0, [FORWARD, BACKWARD]), (5.0, 10.0, [BACKWARD, FORWARD])])
+def test_the_shield_makes_the_vehicle_of_lower_best_q_yield(a_top, b_top, expected):
+    walls, placements = _head_on()
+    q = np.stack([_scores(FORWARD, BACKWARD, a_top), _scores(FORWARD, BACKWARD, b_top)])
+    assert resolve(walls, placements, [FORWARD, FORWARD], [True, True]).collided == (True, True)  # greedy bounces
+    joint = shielded_actions(walls, placements, np.array([0, 1]), q, set())
+    assert joint == expected
+    assert not any(resolve(walls, placements, joint, [True, True]).collided)
+
+
+def test_the_shield_avoids_a_joint_state_already_met_and_gives_up_when_nothing_is_left():
+    walls, placements = _head_on()
+    q = np.stack([_scores(BACKWARD, STOP_ACTION, 10.0), _scores(BACKWARD, STOP_ACTION, 5.0)])
+    backed = resolve(walls, placements, [BACKWARD, BACKWARD], [True, True]).placements
+    assert shielded_actions(walls, placements, np.array([0, 1]), q, set()) == [BACKWARD, BACKWARD]
+    assert shielded_actions(walls, placements, np.array([0, 1]), q, {backed}) == [BACKWARD, STOP_ACTION]
+    every = {resolve(walls, placements, [a, b], [True, True]).placements for a in range(7) for b in range(7)}
+    joint = shielded_actions(walls, placements, np.array([0, 1]), q, every)
+    assert resolve(walls, placements, joint, [True, True]).placements in every  # the last one tried
+
+
+def test_the_shielded_rollout_resolves_where_the_greedy_one_loops_and_every_copy_agrees():
+    from rlcr.rl.policy import GENERALIST_MODEL, load_policy
+
+    policy = load_policy(GENERALIST_MODEL)
+    scenario = random_scenario(4, 900_000)  # a training-range seed: the greedy roll-out repeats its step 2
+    with pytest.raises(StrategyError, match="greedy policy would loop forever"):
+        rollout_strategy(scenario, policy)
+    shared = rollout_strategy(scenario, policy, shielded=True)
+    shared.check_against(scenario)
+    replay_strategy(scenario, shared)  # no wall hit, no bounce
+    for vid in scenario.vehicle_ids:
+        assert rollout_for_vehicle(scenario, policy, vid, shielded=True) == shared.of(vid)
+    with pytest.raises(StrategyError, match="ranks actions by the policy's q_values"):
+        rollout_strategy(scenario, ConstantPolicy(0), shielded=True)

@@ -525,15 +525,16 @@ class EvalResult:
         return f"{self.scenario}: resolved, makespan {max(self.lengths.values())} (lengths {lengths})"
 
 
-def greedy_evaluation(policy, scenario: Scenario | str, max_steps: int = 100) -> EvalResult:
-    """Roll `policy` (obs_mode, act) out greedily for all vehicles of `scenario` and check the strategy."""
+def greedy_evaluation(policy, scenario: Scenario | str, max_steps: int = 100, shielded: bool = False) -> EvalResult:
+    """Roll `policy` (obs_mode, act) out greedily (or `shielded`, rlcr.strategy.rollout) for all vehicles of
+    `scenario` and check the strategy."""
     from rlcr.strategy.core import StrategyError
     from rlcr.strategy.replay import replay_strategy
     from rlcr.strategy.rollout import rollout_strategy
 
     scenario = load_scenario(scenario)
     try:
-        strategy = rollout_strategy(scenario, policy, max_steps)
+        strategy = rollout_strategy(scenario, policy, max_steps, shielded)
         replay_strategy(scenario, strategy)
     except StrategyError as exc:
         return EvalResult(scenario.name, None, str(exc))

@@ -5,6 +5,14 @@ Every vehicle's action comes from the same policy applied to that vehicle's own 
 `rlcr.grid.observe`. The world and the greedy policy are deterministic, so each vehicle building its own copy
 of the world and simulating everyone (`rollout_for_vehicle`) gets exactly the steps of the shared roll-out
 (`rollout_strategy`).
+
+`shielded` (not in the paper) wraps the greedy policy in a shield, still deterministic and the same in every
+copy: each vehicle ranks its actions by its Q-values, and where the joint step of everyone's best action
+would bounce a vehicle (a collision or a wall) or repeat a joint state of the roll-out, the vehicle of lowest
+priority among those bounced (or, for a repeat, among all) takes its next action, until the step is clean.
+Priority goes to the larger best Q-value: the vehicle that expects the most, nearest its goal, goes first.
+A greedy roll-out that bounces or repeats a state has failed; most failures of the generalist policy are two
+vehicles driving into each other step after step, and the search's optimum makes one of them yield.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ import numpy as np
 
 from rlcr.grid.episode import MAX_STEPS, GridEpisode, GridFrames
 from rlcr.grid.observe import OBS_MODES, Observer
-from rlcr.grid.world import N_ACTIONS, GridTask
+from rlcr.grid.world import N_ACTIONS, GridTask, resolve
 from rlcr.scenario import Placement, Scenario
 from rlcr.strategy.core import Strategy, StrategyError, VehicleStrategy
 
@@ -34,14 +42,49 @@ class GridPolicy(Protocol):
         ...
 
 
+class RankingPolicy(GridPolicy, Protocol):
+    """A policy that also scores every action (the shielded roll-out ranks them)."""
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """Scores (B, 7) for a batch of observations; act is their argmax."""
+        ...
+
+
 def _steps(t: int) -> str:
     return f"{t} step" if t == 1 else f"{t} steps"
 
 
-def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int) -> list[list[Placement]]:
+def shielded_actions(walls: np.ndarray, placements: tuple[Placement, ...], driving: np.ndarray, q: np.ndarray,
+                     seen: set | dict) -> list[int]:
+    """The shield's joint action (see the module docstring) for the vehicles `driving` (indices), whose
+    action scores are q (len(driving), 7); `seen` holds the joint states (placement tuples) met so far. If no
+    clean step is found (every candidate exhausted), the last joint action tried is returned."""
+    ranks = np.argsort(-q, axis=1, kind="stable")
+    priority = sorted(range(len(driving)), key=lambda n: (-q[n].max(), n))  # highest first
+    level = [0] * len(driving)
+    moving = [False] * len(placements)
+    for i in driving:
+        moving[i] = True
+    while True:
+        joint = [0] * len(placements)
+        for n, i in enumerate(driving):
+            joint[i] = int(ranks[n, level[n]])
+        step = resolve(walls, placements, joint, moving)
+        bounced = [n for n, i in enumerate(driving) if step.collided[i] or step.wall_hit[i]]
+        if not bounced and tuple(step.placements) not in seen:
+            return joint
+        left = [n for n in (bounced or range(len(driving))) if level[n] < N_ACTIONS - 1]
+        if not left:
+            return joint
+        level[max(left, key=priority.index)] += 1
+
+
+def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int, shielded: bool) -> list[list[Placement]]:
     """Every vehicle's placements from start to its first arrival on its goal; StrategyError if any is stuck."""
     if policy.obs_mode not in OBS_MODES:
         raise StrategyError(f"policy observes {policy.obs_mode!r}; the grid world offers {OBS_MODES}")
+    if shielded and not callable(getattr(policy, "q_values", None)):
+        raise StrategyError("the shielded roll-out ranks actions by the policy's q_values, which this policy lacks")
     task = GridTask.from_scenario(scenario)
     ids = task.vehicle_ids
     episode = GridEpisode(task, max_steps=max_steps)
@@ -51,13 +94,20 @@ def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int) -> list[li
     while not episode.success:
         driving = np.flatnonzero(episode.driving)
         obs = observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0]
-        actions = np.asarray(policy.act(obs[driving]))
-        if actions.shape != driving.shape or not np.all((0 <= actions) & (actions < N_ACTIONS)):
-            raise StrategyError(f"policy returned actions {actions.tolist()} for {len(driving)} observations; "
-                                f"it must give one action in 0..{N_ACTIONS - 1} per observation")
-        joint = [0] * episode.n_vehicles
-        for i, a in zip(driving, actions):
-            joint[i] = int(a)
+        if shielded:
+            q = np.asarray(policy.q_values(obs[driving]))
+            if q.shape != (len(driving), N_ACTIONS) or not np.all(np.isfinite(q)):
+                raise StrategyError(f"policy returned scores of shape {q.shape} for {len(driving)} observations; "
+                                    f"it must give {N_ACTIONS} finite scores per observation")
+            joint = shielded_actions(task.walls, tuple(episode.placements), driving, q, seen)
+        else:
+            actions = np.asarray(policy.act(obs[driving]))
+            if actions.shape != driving.shape or not np.all((0 <= actions) & (actions < N_ACTIONS)):
+                raise StrategyError(f"policy returned actions {actions.tolist()} for {len(driving)} observations; "
+                                    f"it must give one action in 0..{N_ACTIONS - 1} per observation")
+            joint = [0] * episode.n_vehicles
+            for i, a in zip(driving, actions):
+                joint[i] = int(a)
         episode.step(joint)
         for i in driving:
             history[i].append(episode.placements[i])
@@ -67,7 +117,8 @@ def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int) -> list[li
             raise StrategyError(
                 f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at their goals after "
                 f"{_steps(episode.t)}; the joint state of step {episode.t} repeats that of step {seen[state]}, "
-                f"so the greedy policy would loop forever")
+                + ("and the shield found no step that does not" if shielded else
+                   "so the greedy policy would loop forever"))
         if stuck and episode.truncated:
             raise StrategyError(f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at "
                                 f"their goals after {_steps(episode.t)} (the step cap)")
@@ -75,19 +126,21 @@ def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int) -> list[li
     return history
 
 
-def rollout_strategy(scenario: Scenario, policy: GridPolicy, max_steps: int = MAX_STEPS) -> Strategy:
-    """All vehicles' strategies from one greedy roll-out of `policy` until every vehicle has reached its goal.
+def rollout_strategy(scenario: Scenario, policy: GridPolicy, max_steps: int = MAX_STEPS,
+                     shielded: bool = False) -> Strategy:
+    """All vehicles' strategies from one greedy (or `shielded`) roll-out of `policy` until every vehicle has
+    reached its goal.
 
     Raises StrategyError naming the vehicles still stuck and the step count when the policy does not resolve
     the scenario within `max_steps` steps, or as soon as the roll-out repeats a joint state.
     """
-    history = _roll_out(scenario, policy, max_steps)
+    history = _roll_out(scenario, policy, max_steps, shielded)
     return Strategy(scenario.name, "policy",
                     tuple(VehicleStrategy(vid, tuple(h)) for vid, h in zip(scenario.vehicle_ids, history)))
 
 
 def rollout_for_vehicle(scenario: Scenario, policy: GridPolicy, vehicle_id: str,
-                        max_steps: int = MAX_STEPS) -> VehicleStrategy:
+                        max_steps: int = MAX_STEPS, shielded: bool = False) -> VehicleStrategy:
     """One vehicle's own strategy, from its own copy of the world in which it simulates everyone.
 
     The copy runs until every vehicle has arrived, not just this one: the strategy is only worth following
@@ -96,5 +149,5 @@ def rollout_for_vehicle(scenario: Scenario, policy: GridPolicy, vehicle_id: str,
     if vehicle_id not in scenario.vehicle_ids:
         raise StrategyError(f"scenario {scenario.name!r} has no vehicle {vehicle_id!r}; it has "
                             f"{list(scenario.vehicle_ids)}")
-    history = _roll_out(scenario, policy, max_steps)
+    history = _roll_out(scenario, policy, max_steps, shielded)
     return VehicleStrategy(vehicle_id, tuple(history[scenario.vehicle_ids.index(vehicle_id)]))
