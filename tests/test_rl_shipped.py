@@ -1,4 +1,5 @@
-"""The shipped paper-scenario model resolves paper-4v, paper-3v and paper-2v when rolled out greedily."""
+"""The shipped paper-scenario model resolves paper-4v, paper-3v and paper-2v when rolled out greedily; the
+policy evaluation reports both roll-outs of the generalist."""
 
 import pytest
 
@@ -27,3 +28,21 @@ def test_each_vehicle_of_paper_4v_gets_the_shared_roll_out(paper_policy):
     shared = rollout_strategy(scenario, paper_policy)
     for vid in scenario.vehicle_ids:
         assert rollout_for_vehicle(scenario, paper_policy, vid) == shared.of(vid)
+
+
+def test_eval_policy_reports_the_greedy_and_the_shielded_roll_out(capsys):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "eval" / "eval_policy.py"
+    spec = importlib.util.spec_from_file_location("eval_policy", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--validation", "--n", "6", "--no-search"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(lines[-1])
+    assert any("greedy roll-out: " in line for line in lines) and any("shielded roll-out: " in line for line in lines)
+    assert figures["n_scenarios"] == 6 and figures["seed_range"] == [30_000_000, 30_000_005]
+    # on these six the greedy roll-out resolves one, the shield five (the first has no clean step)
+    assert figures["success_rate"] == pytest.approx(1 / 6) and figures["shielded"]["success_rate"] == pytest.approx(5 / 6)
