@@ -44,5 +44,5 @@ def test_eval_policy_reports_the_greedy_and_the_shielded_roll_out(capsys):
     figures = json.loads(lines[-1])
     assert any("greedy roll-out: " in line for line in lines) and any("shielded roll-out: " in line for line in lines)
     assert figures["n_scenarios"] == 6 and figures["seed_range"] == [30_000_000, 30_000_005]
-    # on these six the greedy roll-out resolves one, the shield five (the first has no clean step)
-    assert figures["success_rate"] == pytest.approx(1 / 6) and figures["shielded"]["success_rate"] == pytest.approx(5 / 6)
+    # on these six the greedy roll-out resolves one, the shield all
+    assert figures["success_rate"] == pytest.approx(1 / 6) and figures["shielded"]["success_rate"] == 1.0

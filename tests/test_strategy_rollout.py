@@ -121,16 +121,17 @@ def _head_on() -> tuple[np.ndarray, tuple[Placement, ...]]:
     return np.zeros((8, 3), dtype=bool), (Placement((2, 1), (1, 1)), Placement((3, 1), (4, 1)))
 
 
-def _scores(best: int, second: int, top: float) -> np.ndarray:
-    q = np.zeros(7)
-    q[best], q[second] = top, top - 1
+def _scores(best: int, second: int, gap: float) -> np.ndarray:
+    """Q-values ranking `best` first, `second` `gap` below it, the rest further down."""
+    q = np.full(7, -20.0)
+    q[best], q[second] = 10.0, 10.0 - gap
     return q
 
 
-@pytest.mark.parametrize("a_top, b_top, expected", [(10.0, 5.0, [FORWARD, BACKWARD]), (5.0, 10.0, [BACKWARD, FORWARD])])
-def test_the_shield_makes_the_vehicle_of_lower_best_q_yield(a_top, b_top, expected):
+@pytest.mark.parametrize("a_gap, b_gap, expected", [(5.0, 1.0, [FORWARD, BACKWARD]), (1.0, 5.0, [BACKWARD, FORWARD])])
+def test_the_shield_makes_the_vehicle_with_less_to_lose_yield(a_gap, b_gap, expected):
     walls, placements = _head_on()
-    q = np.stack([_scores(FORWARD, BACKWARD, a_top), _scores(FORWARD, BACKWARD, b_top)])
+    q = np.stack([_scores(FORWARD, BACKWARD, a_gap), _scores(FORWARD, BACKWARD, b_gap)])
     assert resolve(walls, placements, [FORWARD, FORWARD], [True, True]).collided == (True, True)  # greedy bounces
     joint = shielded_actions(walls, placements, np.array([0, 1]), q, set())
     assert joint == expected
@@ -139,7 +140,7 @@ def test_the_shield_makes_the_vehicle_of_lower_best_q_yield(a_top, b_top, expect
 
 def test_the_shield_avoids_a_joint_state_already_met_and_gives_up_when_nothing_is_left():
     walls, placements = _head_on()
-    q = np.stack([_scores(BACKWARD, STOP_ACTION, 10.0), _scores(BACKWARD, STOP_ACTION, 5.0)])
+    q = np.stack([_scores(BACKWARD, STOP_ACTION, 5.0), _scores(BACKWARD, STOP_ACTION, 1.0)])
     backed = resolve(walls, placements, [BACKWARD, BACKWARD], [True, True]).placements
     assert shielded_actions(walls, placements, np.array([0, 1]), q, set()) == [BACKWARD, BACKWARD]
     assert shielded_actions(walls, placements, np.array([0, 1]), q, {backed}) == [BACKWARD, STOP_ACTION]

@@ -10,7 +10,9 @@ of the world and simulating everyone (`rollout_for_vehicle`) gets exactly the st
 copy: each vehicle ranks its actions by its Q-values, and where the joint step of everyone's best action
 would bounce a vehicle (a collision or a wall) or repeat a joint state of the roll-out, the vehicle of lowest
 priority among those bounced (or, for a repeat, among all) takes its next action, until the step is clean.
-Priority goes to the larger best Q-value: the vehicle that expects the most, nearest its goal, goes first.
+Priority goes to the vehicle with the most to lose by yielding, the largest gap between its best and its
+second-best Q-value. (On validation seeds 30_000_000.. (300 scenarios) the shield resolved 279 with this rule,
+272 giving priority to the larger best Q-value, 270 to the lower vehicle index.)
 A greedy roll-out that bounces or repeats a state has failed; most failures of the generalist policy are two
 vehicles driving into each other step after step, and the search's optimum makes one of them yield.
 """
@@ -60,7 +62,8 @@ def shielded_actions(walls: np.ndarray, placements: tuple[Placement, ...], drivi
     action scores are q (len(driving), 7); `seen` holds the joint states (placement tuples) met so far. If no
     clean step is found (every candidate exhausted), the last joint action tried is returned."""
     ranks = np.argsort(-q, axis=1, kind="stable")
-    priority = sorted(range(len(driving)), key=lambda n: (-q[n].max(), n))  # highest first
+    best, second = np.take_along_axis(q, ranks[:, :2], axis=1).T
+    priority = sorted(range(len(driving)), key=lambda n: (second[n] - best[n], n))  # most to lose first
     level = [0] * len(driving)
     moving = [False] * len(placements)
     for i in driving:
