@@ -107,6 +107,10 @@ def test_suite_file_errors_name_the_problem(tmp_path):
         suite_from_toml('[scenarios]\nrandom_count = 2\nrandom_vehicles = [9]\n', "s.toml", base=None)
     with pytest.raises(SuiteError, match="unknown plant"):
         suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nplant = "lego"\n', "s.toml", base=None)
+    shielded = suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nshielded = true\n', "s.toml", base=None)
+    assert shielded.jobs[0].config.shielded
+    with pytest.raises(SuiteError, match="shielded"):
+        suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nshielded = "yes"\n', "s.toml", base=None)
 
 
 def _suite_file(folder: Path, text: str, sub: str = "", good: bool = False) -> Path:

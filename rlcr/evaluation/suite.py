@@ -13,8 +13,9 @@ A suite file:
     random_count = 100                  # how many (0: none)
     random_vehicles = [2, 3, 4]         # random scenario k has random_vehicles[k % len] vehicles
 
-    [run]                               # RunConfig settings: plant, strategy, model, search_if_policy_fails,
-    plant = "kinematic"                 # video, figures (video and figures are off in suites by default)
+    [run]                               # RunConfig settings: plant, strategy, model, shielded,
+    plant = "kinematic"                 # search_if_policy_fails, video, figures (video and figures are off in
+                                        # suites by default)
     [mpc]                               # MpcConfig fields
     [closed_loop]                       # ClosedLoopConfig fields (parallel is refused: workers run scenarios)
     [reference]  [search]  [audit]  [faults]   # ReferenceConfig, SearchConfig, AuditConfig, FaultConfig fields
@@ -39,7 +40,7 @@ from rlcr.run import RunConfig
 from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME, ScenarioError, load_scenario
 
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
-RUN_KEYS = ("strategy", "model", "search_if_policy_fails", "plant", "video", "figures")
+RUN_KEYS = ("strategy", "model", "shielded", "search_if_policy_fails", "plant", "video", "figures")
 # Tables of nested settings, each named after the RunConfig field it fills (MpcConfig, ClosedLoopConfig, ...).
 SECTIONS = ("mpc", "closed_loop", "reference", "search", "audit", "faults")
 SCENARIO_KEYS = ("names", "random_first_seed", "random_count", "random_vehicles")
