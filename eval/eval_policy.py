@@ -1,6 +1,7 @@
 """The generalist policy on held-out random scenarios: success rate and extra steps over the exact search.
 
-    .venv/bin/python eval/eval_policy.py [--model models/generalist.pt] [--n 200] [--no-search] [--validation]
+    .venv/bin/python eval/eval_policy.py [--model models/generalist.pt] [--n 200] [--no-search]
+                                         [--validation | --first-seed SEED]
 
 Scenarios: `random_scenario(n_vehicles, seed)` with n_vehicles = 2, 3, 4, 2, 3, 4, ... and seeds
 HELD_OUT_SEED_START + k (10_000_000 + k) for k = 0..n-1. Training draws its random scenarios with seeds below
@@ -43,8 +44,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-search", action="store_true", help="skip the optimality gap")
     parser.add_argument("--validation", action="store_true",
                         help=f"the validation seeds from {VALIDATION_SEED_START} instead of the held-out ones")
+    parser.add_argument("--first-seed", type=int,
+                        help="seeds from this one instead (a fresh range for a check; must not reach the training "
+                             f"seeds below {TRAIN_SEED_BOUND})")
     args = parser.parse_args(argv)
+    if args.first_seed is not None and (args.validation or args.first_seed < TRAIN_SEED_BOUND):
+        parser.error("--first-seed goes without --validation and must be >= the training seed bound")
     first_seed = VALIDATION_SEED_START if args.validation else HELD_OUT_SEED_START
+    if args.first_seed is not None:
+        first_seed = args.first_seed
     if HELD_OUT_SEED_START < TRAIN_SEED_BOUND:
         raise SystemExit("held-out seeds overlap the training seeds")
     policy = load_policy(args.model)
@@ -63,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
                 optima[scenario.name] = None
         return optima[scenario.name]
 
-    kind = "validation" if args.validation else "held-out"
+    kind = "validation" if args.validation else "held-out" if args.first_seed is None else "fresh"
     figures = {}
     for rollout, shielded in (("greedy", False), ("shielded", True)):
         by_count: dict[int, list[bool]] = {2: [], 3: [], 4: []}
