@@ -138,15 +138,14 @@ def test_the_shield_makes_the_vehicle_with_less_to_lose_yield(a_gap, b_gap, expe
     assert not any(resolve(walls, placements, joint, [True, True]).collided)
 
 
-def test_the_shield_avoids_a_joint_state_already_met_and_gives_up_when_nothing_is_left():
+def test_the_shield_avoids_a_joint_state_already_met_and_falls_back_to_greedy_when_nothing_is_left():
     walls, placements = _head_on()
     q = np.stack([_scores(BACKWARD, STOP_ACTION, 5.0), _scores(BACKWARD, STOP_ACTION, 1.0)])
     backed = resolve(walls, placements, [BACKWARD, BACKWARD], [True, True]).placements
     assert shielded_actions(walls, placements, np.array([0, 1]), q, set()) == [BACKWARD, BACKWARD]
     assert shielded_actions(walls, placements, np.array([0, 1]), q, {backed}) == [BACKWARD, STOP_ACTION]
     every = {resolve(walls, placements, [a, b], [True, True]).placements for a in range(7) for b in range(7)}
-    joint = shielded_actions(walls, placements, np.array([0, 1]), q, every)
-    assert resolve(walls, placements, joint, [True, True]).placements in every  # the last one tried
+    assert shielded_actions(walls, placements, np.array([0, 1]), q, every) == [BACKWARD, BACKWARD]  # greedy
 
 
 def test_the_shielded_rollout_resolves_where_the_greedy_one_loops_and_every_copy_agrees():
@@ -163,3 +162,17 @@ def test_the_shielded_rollout_resolves_where_the_greedy_one_loops_and_every_copy
         assert rollout_for_vehicle(scenario, policy, vid, shielded=True) == shared.of(vid)
     with pytest.raises(StrategyError, match="ranks actions by the policy's q_values"):
         rollout_strategy(scenario, ConstantPolicy(0), shielded=True)
+
+
+def test_a_vehicle_of_lower_priority_gives_way_even_if_it_was_not_bounced():
+    """a drives east into the cell b backs out of; b's back would go where c stands (c stops: it is not bounced,
+    b is). c has the least to lose, so c backs off and a and b keep their best actions."""
+    walls = np.zeros((10, 3), dtype=bool)
+    a, b, c = Placement((2, 1), (1, 1)), Placement((3, 1), (4, 1)), Placement((5, 1), (6, 1))
+    q = np.stack([_scores(FORWARD, STOP_ACTION, 5.0), _scores(BACKWARD, STOP_ACTION, 3.0),
+                  _scores(STOP_ACTION, BACKWARD, 1.0)])
+    greedy = resolve(walls, (a, b, c), [FORWARD, BACKWARD, STOP_ACTION], [True] * 3)
+    assert greedy.collided == (True, True, False)  # b backs into c, and a into b, who is bounced back
+    joint = shielded_actions(walls, (a, b, c), np.array([0, 1, 2]), q, set())
+    assert joint == [FORWARD, BACKWARD, BACKWARD]
+    assert not any(resolve(walls, (a, b, c), joint, [True] * 3).collided)

@@ -8,17 +8,19 @@ of the world and simulating everyone (`rollout_for_vehicle`) gets exactly the st
 
 `shielded` (not in the paper) wraps the greedy policy in a shield, still deterministic and the same in every
 copy: each vehicle ranks its actions by its Q-values, and where the joint step of everyone's best action
-would bounce a vehicle (a collision or a wall) or repeat a joint state of the roll-out, the vehicle of lowest
-priority among those bounced (or, for a repeat, among all) takes its next action, until the step is clean.
-Priority goes to the vehicle with the most to lose by yielding, the largest gap between its best and its
-second-best Q-value. (On validation seeds 30_000_000.. (300 scenarios) the shield resolved 279 with this rule,
-272 giving priority to the larger best Q-value, 270 to the lower vehicle index.)
+would bounce a vehicle (a collision or a wall) or repeat a joint state of the roll-out, vehicles of lower
+priority take their next-ranked actions first, until the step is clean (`shielded_actions`). Priority goes to
+the vehicle with the most to lose by yielding, the largest gap between its best and its second-best Q-value.
+(On validation seeds 30_000_000.. (300 scenarios) the shield resolved 284 so; 279 when only the bounced
+vehicle of lowest priority moved on to its next action, one step at a time, and of those variants 272 with
+priority to the larger best Q-value, 270 to the lower vehicle index.)
 A greedy roll-out that bounces or repeats a state has failed; most failures of the generalist policy are two
 vehicles driving into each other step after step, and the search's optimum makes one of them yield.
 """
 
 from __future__ import annotations
 
+import itertools
 from typing import Protocol
 
 import numpy as np
@@ -59,27 +61,28 @@ def _steps(t: int) -> str:
 def shielded_actions(walls: np.ndarray, placements: tuple[Placement, ...], driving: np.ndarray, q: np.ndarray,
                      seen: set | dict) -> list[int]:
     """The shield's joint action (see the module docstring) for the vehicles `driving` (indices), whose
-    action scores are q (len(driving), 7); `seen` holds the joint states (placement tuples) met so far. If no
-    clean step is found (every candidate exhausted), the last joint action tried is returned."""
+    action scores are q (len(driving), 7); `seen` holds the joint states (placement tuples) met so far.
+
+    Joint actions are tried in the order of a counter whose digits are the vehicles' action ranks, the vehicle
+    of highest priority the leading digit: the lowest-priority vehicle goes through its actions first, and a
+    vehicle gives up its best only when no choice of those below it makes the step clean. The first clean one
+    is returned; if there is none, everyone's best (the greedy step)."""
     ranks = np.argsort(-q, axis=1, kind="stable")
     best, second = np.take_along_axis(q, ranks[:, :2], axis=1).T
     priority = sorted(range(len(driving)), key=lambda n: (second[n] - best[n], n))  # most to lose first
-    level = [0] * len(driving)
     moving = [False] * len(placements)
     for i in driving:
         moving[i] = True
-    while True:
+    greedy = None
+    for levels in itertools.product(range(N_ACTIONS), repeat=len(driving)):
         joint = [0] * len(placements)
-        for n, i in enumerate(driving):
-            joint[i] = int(ranks[n, level[n]])
+        for n, level in zip(priority, levels):
+            joint[driving[n]] = int(ranks[n, level])
+        greedy = greedy or joint
         step = resolve(walls, placements, joint, moving)
-        bounced = [n for n, i in enumerate(driving) if step.collided[i] or step.wall_hit[i]]
-        if not bounced and tuple(step.placements) not in seen:
+        if not any(step.collided[i] or step.wall_hit[i] for i in driving) and tuple(step.placements) not in seen:
             return joint
-        left = [n for n in (bounced or range(len(driving))) if level[n] < N_ACTIONS - 1]
-        if not left:
-            return joint
-        level[max(left, key=priority.index)] += 1
+    return greedy
 
 
 def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int, shielded: bool) -> list[list[Placement]]:
