@@ -10,8 +10,8 @@ VALIDATION_SEED_START + k (30_000_000 + k) instead, for tuning and model selecti
 judge only the model finally chosen.
 
 Per scenario the policy is rolled out for all vehicles (`rlcr.strategy.rollout`), greedily and then with the
-shield (`shielded`: where the greedy joint step would bounce a vehicle or repeat a joint state, the vehicle of
-lowest priority takes its next-best action by Q); it succeeds when every vehicle reaches its goal and the
+shield (`shielded`: where the greedy joint step would bounce a vehicle or repeat a joint state, vehicles of
+lower priority take their next-ranked actions by Q first); it succeeds when every vehicle reaches its goal and the
 strategy replays without a bounce. On the scenarios it solves, the exact
 search (`rlcr.strategy.search`: minimum makespan, then minimum total steps) gives the optimum; we print the
 mean extra total steps (sum over vehicles of L) and the mean extra makespan. Last line: JSON.

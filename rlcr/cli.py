@@ -15,7 +15,7 @@ from rlcr.errors import RlcrError
 
 SCENARIO_HELP = f"built-in name ({', '.join(BUILTIN_SCENARIOS)}) or TOML file"
 SHIELDED_HELP = ("roll the policy out with the shield: where the greedy joint step would bounce a vehicle or "
-                 "repeat a joint state, the vehicle of lowest priority takes its next-best action by Q")
+                 "repeat a joint state, vehicles of lower priority take their next-ranked actions by Q first")
 
 # Errors of the operating system mean "the user asked for something that cannot be done here" (a missing file,
 # a folder that cannot be written, a full disk); rlcr's own errors derive from RlcrError. Both are reported in

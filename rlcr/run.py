@@ -51,8 +51,8 @@ class RunConfig:
     """Model file for `strategy = policy`; empty means the shipped paper-scenario model."""
     shielded: bool = False
     """Roll the policy out with the shield (`rlcr.strategy.rollout`): where everyone's greedy step would bounce a
-    vehicle or repeat a joint state, the vehicle of lowest priority takes its next-best action by Q. Not in
-    the paper; the generalist policy resolves a third of random scenarios greedily, nearly all shielded."""
+    vehicle or repeat a joint state, vehicles of lower priority take their next-ranked actions by Q first. Not
+    in the paper; the generalist policy resolves 33 % of held-out random scenarios greedily, 95 % shielded."""
     search_if_policy_fails: bool = True
     """When the policy does not resolve the scenario, use the exact search instead (reported, not silent)."""
     plant: str = "mujoco"

@@ -36,21 +36,14 @@ class GridPolicy(Protocol):
     """A policy for the grid world, shared by all vehicles (`rlcr.rl.policy.GreedyPolicy` is one).
 
     `act` must depend on the observations only, as a greedy Q-network does: the roll-out stops at the first
-    repeated joint state, from which such a policy would loop forever.
+    repeated joint state, from which such a policy would loop forever. The shielded roll-out ranks actions by
+    a further method, `q_values(obs)`: scores (B, 7) whose argmax is `act`.
     """
 
     obs_mode: str  # one of rlcr.grid.observe.OBS_MODES
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Greedy actions (B,) in 0..6 for a batch of observations (B, *observation shape)."""
-        ...
-
-
-class RankingPolicy(GridPolicy, Protocol):
-    """A policy that also scores every action (the shielded roll-out ranks them)."""
-
-    def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Scores (B, 7) for a batch of observations; act is their argmax."""
         ...
 
 
@@ -73,15 +66,16 @@ def shielded_actions(walls: np.ndarray, placements: tuple[Placement, ...], drivi
     moving = [False] * len(placements)
     for i in driving:
         moving[i] = True
-    greedy = None
     for levels in itertools.product(range(N_ACTIONS), repeat=len(driving)):
         joint = [0] * len(placements)
         for n, level in zip(priority, levels):
             joint[driving[n]] = int(ranks[n, level])
-        greedy = greedy or joint
         step = resolve(walls, placements, joint, moving)
         if not any(step.collided[i] or step.wall_hit[i] for i in driving) and tuple(step.placements) not in seen:
             return joint
+    greedy = [0] * len(placements)
+    for n, i in enumerate(driving):
+        greedy[i] = int(ranks[n, 0])
     return greedy
 
 
