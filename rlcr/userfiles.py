@@ -1,0 +1,98 @@
+"""Reading the files a user hands rlcr (scenarios, suites, configs, models, checkpoints), within limits.
+
+Every reader of a user's file goes through here, so that a FIFO, a device, a folder, a file that is too large,
+bytes that are not UTF-8 or TOML nested too deep are one-line errors (`InputFileError`) before any work, not a
+hang, a memory blow-up or a traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from rlcr.errors import RlcrError
+
+MAX_TEXT_BYTES = 1_000_000
+"""The largest text file rlcr reads (scenario, suite, config TOML; strategy JSON): 1 MB is a hundred times the
+largest lot or suite a user writes by hand, and small enough to parse in well under a second."""
+MAX_BINARY_BYTES = 512_000_000
+"""The largest binary file rlcr reads (a model or a training checkpoint with its replay buffer; run arrays)."""
+MAX_NESTING = 32
+"""The deepest nesting of tables and arrays accepted in a TOML file; rlcr's own files nest at most 4 deep."""
+
+
+class InputFileError(RlcrError):
+    """A user's file that cannot be read as what it should be."""
+
+    def __init__(self, path: str | Path, problem: str):
+        super().__init__(f"{path}: {problem}")
+        self.path, self.problem = str(path), problem
+
+
+def read_user_bytes(path: str | Path, what: str, max_bytes: int = MAX_BINARY_BYTES) -> bytes:
+    """The bytes of a regular file of at most `max_bytes`; `what` names the file's role in errors."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise InputFileError(path, f"no such {what} file") from None
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read the {what} file: {exc.strerror}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise InputFileError(path, f"is a folder, not a {what} file")
+    if not stat.S_ISREG(info.st_mode):
+        raise InputFileError(path, f"is not a regular file (a pipe, device or socket), not a {what} file")
+    if info.st_size > max_bytes:
+        raise InputFileError(path, f"{info.st_size} bytes, larger than the {max_bytes} a {what} file may have")
+    try:
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)  # the file may grow after the stat
+    except OSError as exc:
+        raise InputFileError(path, f"cannot read the {what} file: {exc.strerror}") from None
+    if len(data) > max_bytes:
+        raise InputFileError(path, f"larger than the {max_bytes} bytes a {what} file may have")
+    return data
+
+
+def read_user_text(path: str | Path, what: str, max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most `max_bytes`."""
+    data = read_user_bytes(path, what, max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputFileError(path, f"not a UTF-8 text file (a {what} file is TOML or JSON text)") from None
+
+
+def parse_user_toml(text: str, source: str | Path) -> dict[str, Any]:
+    """Parse TOML text, refusing nesting deeper than MAX_NESTING; errors name `source`."""
+    if len(text.encode("utf-8", errors="surrogatepass")) > MAX_TEXT_BYTES:
+        raise InputFileError(source, f"larger than the {MAX_TEXT_BYTES} bytes a TOML file may have")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(source, f"invalid TOML: {exc}") from None
+    except RecursionError:
+        raise InputFileError(source, f"nested deeper than the {MAX_NESTING} levels a TOML file may have") from None
+    if nesting_depth(data) > MAX_NESTING:
+        raise InputFileError(source, f"nested deeper than the {MAX_NESTING} levels a TOML file may have")
+    return data
+
+
+def read_user_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """Read and parse a user's TOML file within the limits above."""
+    return parse_user_toml(read_user_text(path, what), path)
+
+
+def nesting_depth(value: Any) -> int:
+    """How deep dicts and lists nest in `value` (a scalar is 0), counted without recursion."""
+    deepest, todo = 0, [(value, 0)]
+    while todo:
+        item, depth = todo.pop()
+        if isinstance(item, dict | list | tuple):
+            deepest = max(deepest, depth + 1)
+            if depth + 1 > MAX_NESTING:
+                return depth + 1
+            todo.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
