@@ -87,7 +87,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from rlcr.rl.policy import ModelError
 
     out = Path(args.out)
-    if args.resume and not (out / "checkpoint.pt").is_file():
+    # before its config is read; a checkpoint.pt that is a folder, a pipe or not a checkpoint is train's to report
+    if args.resume and not (out / "checkpoint.pt").exists():
         raise UserError(f"cannot resume: {out / 'checkpoint.pt'} does not exist")
     try:
         config_file = args.config or (out / "config.toml" if args.resume else None)

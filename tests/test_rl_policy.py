@@ -1,12 +1,16 @@
 """Model files: save/load round trip, and a clear ModelError for every kind of bad file."""
 
+import os
+
 import numpy as np
 import pytest
 import torch
 
+from rlcr.cli import main as cli_main
 from rlcr.grid.env import ParkingGridEnv
 from rlcr.rl.dqn import build_network
 from rlcr.rl.policy import MODEL_FORMAT_VERSION, ModelError, load_policy, save_model
+from rlcr.userfiles import MAX_BINARY_BYTES
 
 GRID_SHAPE = (10, 14, 14)
 
@@ -42,13 +46,13 @@ def test_truncated_file(tmp_path):
     _save(tmp_path / "m.pt")
     data = (tmp_path / "m.pt").read_bytes()
     (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
-    with pytest.raises(ModelError, match="corrupt or truncated"):
+    with pytest.raises(ModelError, match="corrupt, truncated"):
         load_policy(tmp_path / "cut.pt")
 
 
 def test_garbage_file(tmp_path):
     (tmp_path / "g.pt").write_bytes(b"not a model at all")
-    with pytest.raises(ModelError, match="corrupt or truncated"):
+    with pytest.raises(ModelError, match="corrupt, truncated"):
         load_policy(tmp_path / "g.pt")
 
 
@@ -86,3 +90,75 @@ def test_rgb_model_on_grid_shape_is_rejected(tmp_path):
     _save(tmp_path / "m.pt", obs_mode="rgb")
     with pytest.raises(ModelError, match="rgb observations"):
         load_policy(tmp_path / "m.pt")
+
+
+class CreatesAFile:
+    """Unpickled by a full unpickler, this opens (creates) the file `path`."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return open, (str(self.path), "w")
+
+
+def test_a_model_whose_pickle_would_run_code_is_refused_and_the_code_does_not_run(tmp_path):
+    marker = tmp_path / "ran"
+    torch.save(CreatesAFile(marker), tmp_path / "evil.pt")
+    with pytest.raises(ModelError, match="names code"):
+        load_policy(tmp_path / "evil.pt")
+    assert not marker.exists()
+
+
+def _network_for_another_grid(path):
+    data = torch.load(path, weights_only=True)
+    data["state_dict"] = build_network("grid-cnn", (10, 20, 20)).state_dict()
+    torch.save(data, path)
+
+
+def _nan_weights(path):
+    data = torch.load(path, weights_only=True)
+    name = next(iter(data["state_dict"]))
+    data["state_dict"][name] = torch.full_like(data["state_dict"][name], float("nan"))
+    torch.save(data, path)
+
+
+def _network_of_another_kind(path):
+    data = torch.load(path, weights_only=True)
+    data["network"] = "nature-cnn"  # whose kernels do not fit a 14 x 14 grid
+    torch.save(data, path)
+
+
+@pytest.mark.parametrize("damage, phrase", [
+    (lambda p: p.write_text("weights = [1, 2, 3]\n"), "corrupt, truncated or not a torch file"),
+    (lambda p: p.write_bytes(b""), "corrupt, truncated or not a torch file"),
+    (lambda p: (p.unlink(), p.mkdir()), "is a folder"),
+    (lambda p: (p.unlink(), os.mkfifo(p)), "not a regular file"),
+    (lambda p: os.truncate(p, MAX_BINARY_BYTES + 1), "larger than"),
+    (_network_for_another_grid, "weights do not fit"),
+    (_network_of_another_kind, "does not take grid observations"),
+    (_nan_weights, "not finite"),
+])
+def test_a_bad_model_file_is_a_model_error_and_a_one_line_cli_error(tmp_path, capsys, damage, phrase):
+    _save(tmp_path / "m.pt")
+    damage(tmp_path / "m.pt")
+    with pytest.raises(ModelError, match=phrase):
+        load_policy(tmp_path / "m.pt")
+    code = cli_main(["strategy", "paper-2v", "--out", str(tmp_path / "s.json"), "--model",
+                     str(tmp_path / "m.pt")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("rlcr: error: ") and phrase in err[0], err
+
+
+def test_a_training_checkpoint_given_as_a_model_is_named_as_such(tmp_path):
+    from types import SimpleNamespace
+
+    from rlcr.rl.config import DQNConfig
+    from rlcr.rl.dqn import _Progress, _save_checkpoint
+
+    net = build_network("grid-cnn", GRID_SHAPE)
+    rng = np.random.default_rng(0)
+    _save_checkpoint(tmp_path / "checkpoint.pt", DQNConfig(), net, net, torch.optim.Adam(net.parameters()),
+                     _Progress(), rng, rng, SimpleNamespace(rng=rng))
+    with pytest.raises(ModelError, match="a training checkpoint, not a model file"):
+        load_policy(tmp_path / "checkpoint.pt")

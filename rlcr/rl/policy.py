@@ -13,13 +13,16 @@ A model file (`torch.save` of a plain dict, loaded with `weights_only=True`, so 
     state_dict      the network's weights
 
 `load_policy` checks every entry and raises ModelError naming the problem for a missing, corrupt, truncated
-or incompatible file.
+or incompatible file. Model files and training checkpoints are read by `read_torch_file`: the bytes through
+rlcr.userfiles (a regular file within the size limit), unpickled with `weights_only=True`.
 """
 
 from __future__ import annotations
 
+import io
 import pickle
-import zipfile
+import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +34,7 @@ from rlcr.errors import RlcrError
 from rlcr.grid.observe import Observer
 from rlcr.grid.world import N_ACTIONS
 from rlcr.scenario import paper_lot
+from rlcr.userfiles import InputFileError, read_user_bytes
 
 MODEL_FORMAT = "rlcr-dqn"
 MODEL_FORMAT_VERSION = 1
@@ -80,28 +84,56 @@ def save_model(path: str | Path, net: nn.Module, config: dict, card: str, *, obs
     return path
 
 
+def read_torch_file(path: str | Path, what: str, error: type[RlcrError]) -> object:
+    """The contents of a torch file of the user's (a `what` file), tensors and plain data only.
+
+    Unpickled with `weights_only=True`, so a file naming any other class or function is refused before
+    anything in it runs. Every problem (missing, a folder or a pipe, too large, empty, truncated, not a torch
+    file, code inside) is raised as `error` with a one-line message naming the file.
+    """
+    try:
+        data = read_user_bytes(path, what)
+    except InputFileError as exc:
+        raise error(str(exc)) from None
+    try:
+        with warnings.catch_warnings():  # torch warns about odd pickle protocols: the error below says it all
+            warnings.simplefilter("ignore")
+            return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # a hostile file can fail the zip reader or the unpickler in any way
+        raise error(f"{path}: not a readable {what} file ({_load_failure(exc)})") from None
+
+
+def _load_failure(exc: Exception) -> str:
+    """One line on why torch.load failed, without torch's advice to load the file with weights_only=False."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    if lines and lines[0].startswith("Weights only load failed"):
+        advice = ("Please file an issue", "Check the documentation")
+        lines = [line for line in lines[1:] if not line.startswith(advice)]
+        if any("GLOBAL" in line for line in lines):
+            return f"it names code, not only tensors and plain data, and is refused unread: {lines[0]}"
+    reason = re.sub(r"^\[enforce fail at [^\]]*\]\s*\.?\s*", "", lines[0]) if lines else ""
+    if not isinstance(exc, RuntimeError | pickle.UnpicklingError):
+        reason = f"{type(exc).__name__} {reason}".strip()
+    return f"corrupt, truncated or not a torch file: {reason.split('. ')[0]}"
+
+
 def read_model_file(path: str | Path) -> dict:
     """The checked contents of a model file; raises ModelError naming the problem."""
-    from rlcr.rl.dqn import NETWORKS
+    from rlcr.rl.dqn import CHECKPOINT_FORMAT, NETWORKS
 
     path = Path(path)
-    if not path.exists():
-        raise ModelError(f"{path}: no such model file")
-    if path.is_dir():
-        raise ModelError(f"{path}: is a folder, not a model file")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, OSError) as exc:
-        reason = str(exc).strip().splitlines()[0].split(". ")[0] if str(exc).strip() else type(exc).__name__
-        raise ModelError(f"{path}: not a readable model file (corrupt or truncated: {reason})") from None
+    data = read_torch_file(path, "model", ModelError)
+    if isinstance(data, dict) and data.get("format") == CHECKPOINT_FORMAT:
+        raise ModelError(f"{path}: a training checkpoint, not a model file (training writes its model to "
+                         "model.pt)")
     if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
         raise ModelError(f"{path}: not an rlcr DQN model file (no format {MODEL_FORMAT!r})")
     if data.get("version") != MODEL_FORMAT_VERSION:
         raise ModelError(f"{path}: model format version {data.get('version')!r}, this rlcr reads version "
                          f"{MODEL_FORMAT_VERSION}; retrain or convert the model")
     for key, kind in _REQUIRED.items():
-        if not isinstance(data.get(key), kind):
-            raise ModelError(f"{path}: entry {key!r} is missing or not a {kind}")
+        if not isinstance(data.get(key), kind) or isinstance(data.get(key), bool):
+            raise ModelError(f"{path}: entry {key!r} is missing or not a {_kind_name(kind)}")
     if data["n_actions"] != N_ACTIONS:
         raise ModelError(f"{path}: model has {data['n_actions']} actions, the grid world has {N_ACTIONS}")
     if data["network"] not in NETWORKS:
@@ -113,7 +145,16 @@ def read_model_file(path: str | Path) -> dict:
     if tuple(data["obs_shape"]) != expected:
         raise ModelError(f"{path}: model takes {data['obs_mode']} observations of shape {tuple(data['obs_shape'])}, "
                          f"the grid world gives {expected}")
+    for name, value in data["state_dict"].items():
+        if not isinstance(name, str) or not isinstance(value, torch.Tensor) or value.layout != torch.strided:
+            raise ModelError(f"{path}: the weights hold {name!r}, not a named dense tensor")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise ModelError(f"{path}: weight {name!r} is not finite (NaN or infinite)")
     return data
+
+
+def _kind_name(kind: type | tuple[type, ...]) -> str:
+    return " or ".join(k.__name__ for k in kind) if isinstance(kind, tuple) else kind.__name__
 
 
 def load_policy(path: str | Path = PAPER_MODEL) -> GreedyPolicy:
@@ -122,10 +163,14 @@ def load_policy(path: str | Path = PAPER_MODEL) -> GreedyPolicy:
 
     data = read_model_file(path)
     shape = tuple(int(s) for s in data["obs_shape"])
-    net = build_network(data["network"], shape, data["n_actions"])
+    try:
+        net = build_network(data["network"], shape, data["n_actions"])
+    except (RuntimeError, ValueError) as exc:  # e.g. nature-cnn's kernels are larger than a grid observation
+        raise ModelError(f"{path}: the {data['network']} network does not take {data['obs_mode']} "
+                         f"observations of shape {shape}: {str(exc).splitlines()[0]}") from None
     try:
         net.load_state_dict(data["state_dict"])
-    except (RuntimeError, KeyError) as exc:
+    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"{path}: weights do not fit the {data['network']} network for {shape}: "
                          f"{str(exc).splitlines()[0]}") from None
     net.eval()
