@@ -1,6 +1,8 @@
 """Gymnasium views: the registered single-agent env and the shared-parameter vector adapter's contract."""
 
 import importlib
+import subprocess
+import sys
 import warnings
 
 import gymnasium
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import rlcr.grid
+import rlcr
 from grid_scenarios import two_car_scenario
 from rlcr.grid.env import ParkingGridEnv
 from rlcr.grid.gym import ENV_ID, ParkingGridEgoEnv, SharedPolicyVectorEnv, pool_sampler, random_policy
@@ -30,8 +32,17 @@ def test_registered_env_passes_the_gymnasium_checker(kwargs):
 def test_registration_is_idempotent():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        importlib.reload(rlcr.grid)
-    assert ENV_ID in gymnasium.registry
+        importlib.reload(rlcr)
+    assert ENV_ID in rlcr.GYMNASIUM_ENVS and ENV_ID in gymnasium.registry
+
+
+def test_every_id_is_made_in_a_fresh_interpreter_after_import_rlcr():
+    code = ("import gymnasium, rlcr\n"
+            "for env_id in rlcr.GYMNASIUM_ENVS:\n"
+            "    gymnasium.make(env_id).reset(seed=0)\n"
+            "print('made', len(rlcr.GYMNASIUM_ENVS))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == f"made {len(rlcr.GYMNASIUM_ENVS)}"
 
 
 def test_others_stop_by_default_and_the_episode_is_the_egos():

@@ -1,11 +1,5 @@
-"""The discrete grid world of the paper: mechanics (`world`), episodes, observations, pictures, and the
-PettingZoo (`env.ParkingGridEnv`) and Gymnasium (`gym`) interfaces. Importing it registers `rlcr/ParkingGrid-v0`.
+"""The discrete grid world of the paper: pure mechanics (`world`, `episode`), then observations and pictures
+(`observe`, `render`), then the PettingZoo (`env.ParkingGridEnv`) and Gymnasium (`gym`) adapters.
+
+Importing the mechanics loads neither PettingZoo nor the adapters; `import rlcr` registers the Gymnasium id.
 """
-
-import gymnasium
-
-from rlcr.grid.gym import ENV_ID
-
-# Guarded: registering an id twice makes Gymnasium warn, and importlib.reload would do just that.
-if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="rlcr.grid.gym:ParkingGridEgoEnv")
