@@ -10,16 +10,23 @@
 - Determinism: a scenario's metrics depend only on its RunConfig (seeded faults, deterministic solvers), the
   same on either backend and any number of workers; wall times excepted.
 - Threads: one per worker (OMP, MKL, OpenBLAS and torch), so N workers use N cores.
+- Orphans: a local worker dies with the process that runs the suite, even one killed with SIGKILL (Linux's
+  parent-death signal, and a pipe each worker watches), so a killed `rlcr eval` leaves no scenario running
+  beside the one a resumed suite starts.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import json
 import multiprocessing as mp
 import multiprocessing.connection
 import os
+import signal
+import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -34,6 +41,11 @@ RESULTS_DIR = "results"
 RUNS_DIR = "runs"
 OUTCOMES = ("completed", "failed", "crashed")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+MAX_WORKERS = 64
+"""The most scenarios run at once (local processes or Ray CPUs). Each local worker is a Python process of a
+few hundred MB with one thread; 64 fills a large machine, and a count beyond it is a typo, not a plan."""
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal the kernel sends this process when its parent dies (Linux)."""
 
 
 def fingerprint(job: SuiteJob) -> str:
@@ -76,8 +88,6 @@ def is_finished(result: dict | None) -> bool:
 
 
 def _limit_threads() -> None:
-    import sys
-
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
 
@@ -119,6 +129,41 @@ def _child(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> None:
     store_result(out_dir, execute_job(job, out_dir, keep_run, stamp))
 
 
+def check_workers(workers: object) -> int:
+    """`workers` if it is a whole number from 1 to MAX_WORKERS; SuiteError otherwise."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_WORKERS:
+        raise SuiteError(f"workers must be a whole number from 1 to {MAX_WORKERS}, got {workers!r}")
+    return workers
+
+
+def die_with_parent(parent_pid: int, watch: mp.connection.Connection | None = None) -> None:
+    """Make this worker process end when the process `parent_pid` that started it ends, however it ends.
+
+    On Linux the kernel sends SIGKILL at the parent's death (PR_SET_PDEATHSIG); a parent that died before that
+    was set shows as a changed parent pid. `watch`, the read end of a pipe whose write end only the parent
+    holds, reports end-of-file at its death on any system; a daemon thread then ends the process.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)  # orphaned before any of this was in place
+    if watch is not None:
+        def end_when_parent_ends() -> None:
+            with contextlib.suppress(OSError, EOFError):
+                mp.connection.wait([watch])  # the parent never writes: readable means it is gone
+            os._exit(1)
+
+        threading.Thread(target=end_when_parent_ends, name="rlcr-parent-watch", daemon=True).start()
+
+
+def _worker_main(worker: Callable[[SuiteJob, str, bool, str], None], parent_pid: int,
+                 watch: mp.connection.Connection, *args) -> None:
+    """The entry of a local worker process: tie its life to the parent's, then run `worker(*args)`."""
+    die_with_parent(parent_pid, watch)
+    worker(*args)
+
+
 @contextlib.contextmanager
 def one_thread_per_process() -> Iterator[None]:
     """Children inherit one-thread settings for the native libraries; the parent's environment is restored."""
@@ -140,17 +185,19 @@ Done = Callable[[dict], None]
 def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done,
               worker: Callable[[SuiteJob, str, bool, str], None] = _child) -> None:
     """Each job in a fresh spawned process running `worker(job, out_dir, keep_runs, fingerprint)`, at most
-    `workers` at a time."""
+    `workers` at a time; the processes die with this one (`die_with_parent`)."""
+    check_workers(workers)
     ctx = mp.get_context("spawn")
     pending = list(jobs)
     running: dict[int, tuple[mp.process.BaseProcess, SuiteJob]] = {}
+    watch, alive = ctx.Pipe(duplex=False)  # this process holds the only write end, `alive`, until it ends
     try:
         with one_thread_per_process():
             while pending or running:
                 while pending and len(running) < workers:
                     job = pending.pop(0)
-                    proc = ctx.Process(target=worker, args=(job, str(out_dir), keep_runs, fingerprint(job)),
-                                       name=f"rlcr-eval-{job.key}")
+                    args = (worker, os.getpid(), watch, job, str(out_dir), keep_runs, fingerprint(job))
+                    proc = ctx.Process(target=_worker_main, args=args, name=f"rlcr-eval-{job.key}")
                     proc.start()
                     running[proc.sentinel] = (proc, job)
                 for sentinel in mp.connection.wait(list(running)):
@@ -166,6 +213,8 @@ def run_local(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool
         for proc, _ in running.values():
             proc.terminate()
             proc.join(timeout=10)
+        watch.close()
+        alive.close()
 
 
 def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, done: Done,
@@ -175,6 +224,7 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
     With `address` None a local Ray instance with `workers` CPUs is started (or the cluster in RAY_ADDRESS is
     used). On a cluster of several machines, `keep_runs` writes run folders on the machine that ran the task.
     """
+    check_workers(workers)
     ray = _ray(address)
     started = not ray.is_initialized()
     with one_thread_per_process():
@@ -229,8 +279,7 @@ def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str 
     """Run the suite's unfinished scenarios into `out_dir` and return every scenario's result, in suite order."""
     if backend not in BACKENDS:
         raise SuiteError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise SuiteError(f"workers must be a whole number >= 1, got {workers!r}")
+    check_workers(workers)
     if backend == "ray":
         _ray(ray_address)  # before the progress bar: a missing Ray is a one-line error
     out = Path(out_dir)
@@ -241,8 +290,6 @@ def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str 
         counts[r["outcome"]] += 1
     bar = None
     if progress:
-        import sys
-
         from tqdm import tqdm
 
         # off a terminal (CI logs, pipes) a line every half minute is enough
