@@ -1,11 +1,11 @@
 """Fuzzing the command line with hostile files: scenarios, suites, models, checkpoints and run folders.
 
-Every input is one `rlcr` command on files made from rlcr's own (the built-in scenario paper-2v, a one-scenario
-suite, the shipped model, a checkpoint and a run folder made at the start) by a hypothesis strategy: byte flips,
-truncations, deleted lines, numbers swapped for NaN, infinities or 400-digit integers, hostile strings
-(`../x`, NUL, 100 000 characters), nesting 10 000 deep, huge grids, thousands of obstacles, pickles that run
-code, lying array headers, FIFOs, folders and devices in place of files. Each command runs in a subprocess in a
-fresh sandbox folder, and every input must give:
+Every input is one `rlcr` command on files made from rlcr's own (the built-in scenario paper-2v, a
+one-scenario suite, the shipped model, a checkpoint and a run folder made at the start) by a hypothesis
+strategy: byte flips, truncations, deleted lines, numbers swapped for NaN, infinities or 400-digit integers,
+hostile strings (`../x`, NUL, 100 000 characters), nesting 10 000 deep, huge grids, thousands of obstacles,
+pickles that run code, lying array headers, FIFOs, folders and devices in place of files. Each command runs in
+a subprocess in a fresh sandbox folder, and every input must give:
 
 - exit code 0, 1 or 2 (0 success; 1 valid input the method could not deliver, or a check that found problems;
   2 bad input), and 0 or 2 for commands that only read and convert (`scenario show`, `sim export`, ...);
@@ -89,6 +89,8 @@ MAX_HASHED_BYTES = 64 * 2**20
 """Files up to this size are compared by content; larger ones (outputs, not inputs) by size and mtime."""
 MAX_OUTPUT_READ = 2**20
 """Bytes of a command's stdout or stderr kept (its head and tail)."""
+DRAW_ATTEMPTS = 4
+"""Rounds of drawing for n distinct inputs of a family (distinct draws may give equal inputs)."""
 POLL_S = 0.02
 """Interval at which a running command is checked for its end."""
 READ_ONLY_COMMANDS = ("scenario show", "scenario export", "sim export", "grid render")
@@ -190,8 +192,9 @@ class FuzzInput:
         return self.expect or self.command.exit_codes
 
     def describe(self) -> str:
-        files = ", ".join(f"{p}: {_content_summary(c)}" for p, c in self.files)
-        return f"{self.family}/{self.mutation} ({self.detail}): rlcr {' '.join(map(_shell_word, self.argv))} [{files}]"
+        files = ", ".join(f"{_shell_word(p)}: {_content_summary(c)}" for p, c in self.files)
+        argv = " ".join(map(_shell_word, self.argv))
+        return f"{self.family}/{self.mutation} ({self.detail}): rlcr {argv} [{files}]"
 
 
 def _content_summary(content: FileContent) -> str:
@@ -233,7 +236,8 @@ HOSTILE_STRINGS = ("../x", "../../x", "a/b", "a\nb", "\u00e9", "", " ", "x" * 50
 NESTINGS = (33, 1000, 10_000)
 NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.])")
 STRING = re.compile(r'"(?:[^"\\\n]|\\.)*"')
-FILE_NAMES = ("in.toml", "in.toml", "in.toml", "in.toml", "a b \u00e9.toml", "new\nline.toml", "x" * 200 + ".toml")
+FILE_NAMES = ("in.toml", "in.toml", "in.toml", "in.toml", "a b \u00e9.toml", "new\nline.toml",
+              "x" * 200 + ".toml")
 
 
 def toml_string(text: str) -> str:
@@ -313,9 +317,12 @@ def lot_scenario_text(scenario_text: str, cell_size: str = "2.5", grid_shape: st
                       grid_origin: str = "[0.0, 0.0]", fence_rows: int = 0, extra_obstacles: int = 0) -> str:
     """paper-2v with the paper's lot written out as a [lot] table (so its fields can be mutated); `fence_rows`
     replaces the box geofence by a polygon of that many half-planes, `extra_obstacles` adds tiny boxes."""
-    rows = [("bottom row, spots 1-5", (2.85, 14.65), (7.5, 13.75)), ("bottom, spot 7", (17.85, 19.65), (7.5, 13.75)),
-            ("bottom row, spots 9-12", (22.85, 32.15), (7.5, 13.75)), ("top row, spots 1-5", (2.85, 14.65), (21.25, 27.5)),
-            ("top row, spots 7-8", (17.85, 22.15), (21.25, 27.5)), ("top row, spots 10-12", (25.35, 32.15), (21.25, 27.5))]
+    rows = [("bottom row, spots 1-5", (2.85, 14.65), (7.5, 13.75)),
+            ("bottom, spot 7", (17.85, 19.65), (7.5, 13.75)),
+            ("bottom row, spots 9-12", (22.85, 32.15), (7.5, 13.75)),
+            ("top row, spots 1-5", (2.85, 14.65), (21.25, 27.5)),
+            ("top row, spots 7-8", (17.85, 22.15), (21.25, 27.5)),
+            ("top row, spots 10-12", (25.35, 32.15), (21.25, 27.5))]
     head, _, vehicles = scenario_text.partition("[[vehicles]]")
     head = head.replace('lot = "paper"\n', "")
     out = [head.rstrip() + "\n", "[lot]", f"cell_size = {cell_size}", f"grid_shape = {grid_shape}",
@@ -328,7 +335,8 @@ def lot_scenario_text(scenario_text: str, cell_size: str = "2.5", grid_shape: st
     else:
         out += ["[lot.geofence]", "x = [2.5, 32.5]", "y = [7.5, 27.5]", ""]
     for name, x, y in rows:
-        out += ["[[lot.obstacles]]", f"name = {toml_string(name)}", f"x = [{x[0]}, {x[1]}]", f"y = [{y[0]}, {y[1]}]", ""]
+        out += ["[[lot.obstacles]]", f"name = {toml_string(name)}", f"x = [{x[0]}, {x[1]}]",
+                f"y = [{y[0]}, {y[1]}]", ""]
     for k in range(extra_obstacles):
         out += ["[[lot.obstacles]]", f'name = "o{k}"', "x = [3.0, 3.01]", "y = [8.0, 8.01]", ""]
     return "\n".join(out) + "\n[[vehicles]]" + vehicles
@@ -375,9 +383,11 @@ def file_variant(draw, asset: str, data: bytes, op: str) -> FileContent | None:
     if op == "truncate":
         return Derived(asset, "truncate", (draw(st.integers(0, max(0, len(data) - 1))),))
     if op == "flip":
-        return Derived(asset, "flip", (draw(st.integers(0, max(0, len(data) - 1))), draw(st.integers(1, 255))))
+        pos = draw(st.integers(0, max(0, len(data) - 1)))
+        return Derived(asset, "flip", (pos, draw(st.integers(1, 255))))
     if op == "garbage":
-        return Derived(asset, "garbage", (draw(st.sampled_from((1, 100, 10_000, 1_000_000))), draw(st.integers(0, 99))))
+        size = draw(st.sampled_from((1, 100, 10_000, 1_000_000)))
+        return Derived(asset, "garbage", (size, draw(st.integers(0, 99))))
     if op == "text":
         return b"this is not the file you are looking for\n" * 10
     if op == "folder":
@@ -410,7 +420,12 @@ def _with_loop(path: str, content: FileContent | None) -> tuple[tuple[str, FileC
 
 # ---------------------------------------------------------------- families
 
-RUN_ARGS = ("--plant", "kinematic", "--no-video", "--no-figures", "--no-progress", "--max-time", "1", "--out", "out")
+RUN_ARGS = ("--plant", "kinematic", "--no-video", "--no-figures", "--no-progress", "--max-time", "1",
+            "--out", "out")
+STRATEGY_SEARCH = Command("strategy search", ("strategy", "{F}", "--source", "search", "--out", "s.json"),
+                          ("s.json", "s.png"), heavy=True)
+STRATEGY_POLICY = Command("strategy policy", ("strategy", "paper-2v", "--source", "policy", "--model", "{F}",
+                                              "--out", "s.json"), ("s.json", "s.png"), heavy=True)
 SCENARIO_COMMANDS = (
     Command("scenario check", ("scenario", "check", "{F}")),
     Command("scenario check", ("scenario", "check", "{F}")),
@@ -422,21 +437,19 @@ SCENARIO_COMMANDS = (
     Command("sim export", ("sim", "export", "{F}", "--out", "x.xml"), ("x.xml",)),
     Command("grid render", ("grid", "render", "{F}", "--out", "g.png"), ("g.png",)),
     Command("grid render", ("grid", "render", "{F}", "--out", "g.png"), ("g.png",)),
-    Command("strategy search", ("strategy", "{F}", "--source", "search", "--out", "s.json"), ("s.json", "s.png"), heavy=True),
-    Command("strategy search", ("strategy", "{F}", "--source", "search", "--out", "s.json"), ("s.json", "s.png"), heavy=True),
+    STRATEGY_SEARCH,
+    STRATEGY_SEARCH,
     Command("run", ("run", "{F}", "--strategy", "search", *RUN_ARGS), ("out",), slow=True),
 )
 MODEL_COMMANDS = (
-    Command("strategy policy", ("strategy", "paper-2v", "--source", "policy", "--model", "{F}", "--out", "s.json"),
-            ("s.json", "s.png"), heavy=True),
-    Command("strategy policy", ("strategy", "paper-2v", "--source", "policy", "--model", "{F}", "--out", "s.json"),
-            ("s.json", "s.png"), heavy=True),
-    Command("strategy policy", ("strategy", "paper-2v", "--source", "policy", "--model", "{F}", "--out", "s.json"),
-            ("s.json", "s.png"), heavy=True),
+    STRATEGY_POLICY,
+    STRATEGY_POLICY,
+    STRATEGY_POLICY,
     Command("run policy", ("run", "paper-2v", "--strategy", "policy", "--model", "{F}", *RUN_ARGS), ("out",),
             slow=True),
 )
-TRAIN_RESUME = Command("train resume", ("train", "--out", "D", "--resume", "--no-progress"), ("D",), heavy=True)
+TRAIN_RESUME = Command("train resume", ("train", "--out", "D", "--resume", "--no-progress"), ("D",),
+                       heavy=True)
 TRAIN_RESUME_CONFIG = Command("train resume --config",
                               ("train", "--out", "D", "--resume", "--config", "{F}", "--no-progress"), ("D",),
                               heavy=True)
@@ -461,25 +474,29 @@ def scenario_inputs(draw, assets: Assets) -> FuzzInput:
     if draw(st.integers(0, 9)) == 0:
         op = draw(st.sampled_from(SPECIAL_OPS))
         content = file_variant(draw, "scenario", b"", op)
-        return FuzzInput("scenario", f"file-{op}", op, command, _argv(command, name), _with_loop(name, content))
+        return FuzzInput("scenario", f"file-{op}", op, command, _argv(command, name),
+                         _with_loop(name, content))
     tag, detail, data = draw(scenario_texts(assets))
     expect = ((0, 1) if command.slow else (0,)) if tag == "copy" else None
     return FuzzInput("scenario", tag, detail, command, _argv(command, name), ((name, data),), expect)
 
 
 SUITE_SETTINGS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    ("scenarios", "random_count", ("10000000", "1000000000000000000", "-1", BIG_INT, '"x"', "1.5", "nan", "true",
-                                   "2")),
-    ("scenarios", "random_first_seed", ("1000000000000000001", "9223372036854775808", "-1", BIG_INT, '"x"', "inf")),
-    ("scenarios", "random_vehicles", ("[0]", "[5]", "[]", '["x"]', "[2.5]", "[1000000000000000000]", "[[2]]", "3")),
-    ("scenarios", "names", ('["../../x.toml"]', '["/dev/zero"]', '["fifo.toml"]', '["folder"]', '["suite.toml"]',
-                            '["hostile.toml"]', '["hostile.toml"]', '["random-99v-seed1"]',
-                            '["random-2v-seed' + "9" * 19 + '"]', "[]", '"paper-2v"', '["paper-2v", "paper-2v"]',
-                            "[1]", f'["{SANDBOX_TOKEN}/precious/notes.txt"]', '["' + "x" * 5000 + '"]',
-                            '["' + "../" * 40 + 'etc/passwd"]')),
+    ("scenarios", "random_count", ("10000000", "1000000000000000000", "-1", BIG_INT, '"x"', "1.5", "nan",
+                                   "true", "2")),
+    ("scenarios", "random_first_seed", ("1000000000000000001", "9223372036854775808", "-1", BIG_INT, '"x"',
+                                        "inf")),
+    ("scenarios", "random_vehicles", ("[0]", "[5]", "[]", '["x"]', "[2.5]", "[1000000000000000000]", "[[2]]",
+                                      "3")),
+    ("scenarios", "names", ('["../../x.toml"]', '["/dev/zero"]', '["fifo.toml"]', '["folder"]',
+                            '["suite.toml"]', '["hostile.toml"]', '["hostile.toml"]', '["random-99v-seed1"]',
+                            '["random-2v-seed' + "9" * 19 + '"]', "[]", '"paper-2v"',
+                            '["paper-2v", "paper-2v"]', "[1]", f'["{SANDBOX_TOKEN}/precious/notes.txt"]',
+                            '["' + "x" * 5000 + '"]', '["' + "../" * 40 + 'etc/passwd"]')),
     ("run", "plant", ('"x"', '""', "1")),
     ("run", "strategy", ('"x"', "[]")),
-    ("run", "model", ('"bad.pt"', '"bad.pt"', '"bad.pt"', '"fifo.pt"', '"/dev/zero"', '"folder"', '"missing.pt"')),
+    ("run", "model", ('"bad.pt"', '"bad.pt"', '"bad.pt"', '"fifo.pt"', '"/dev/zero"', '"folder"',
+                      '"missing.pt"')),
     ("run", "video", ('"yes"', "1")),
     ("run", "bogus", ("1",)),
     ("", "name", tuple(toml_string(s) for s in HOSTILE_STRINGS)),
@@ -504,7 +521,8 @@ def suite_text(base: str, table: str, key: str, value: str) -> str:
     """The suite text with `key = value` set in [table] ("" is the top level), replacing an existing key."""
     lines = base.splitlines()
     header = f"[{table}]" if table else None
-    start = 0 if header is None else next((k + 1 for k, line in enumerate(lines) if line.strip() == header), None)
+    start = 0 if header is None else next((k + 1 for k, line in enumerate(lines) if line.strip() == header),
+                                          None)
     if start is None:
         return base.rstrip() + f"\n\n[{table}]\n{key} = {value}\n"
     end = next((k for k in range(start, len(lines)) if lines[k].startswith("[")), len(lines))
@@ -522,7 +540,8 @@ def suite_inputs(draw, assets: Assets) -> FuzzInput:
     if draw(st.integers(0, 9)) == 0:
         op = draw(st.sampled_from(SPECIAL_OPS))
         content = file_variant(draw, "suite", b"", op)
-        return FuzzInput("suite", f"file-{op}", op, EVAL, _argv(EVAL, "suite.toml"), _with_loop("suite.toml", content))
+        return FuzzInput("suite", f"file-{op}", op, EVAL, _argv(EVAL, "suite.toml"),
+                         _with_loop("suite.toml", content))
     if draw(st.booleans()):
         table, key, values = draw(st.sampled_from(SUITE_SETTINGS))
         value = draw(st.sampled_from(values))
@@ -564,7 +583,8 @@ def model_inputs(draw, assets: Assets) -> FuzzInput:
         op = draw(st.sampled_from(SPECIAL_OPS))
         content, tag = file_variant(draw, "model-real", b"", op), f"file-{op}"
     expect = ((0, 1) if command.slow else (0,)) if tag == "model-real" else None
-    return FuzzInput("model", tag, str(content), command, _argv(command, "m.pt"), _with_loop("m.pt", content), expect)
+    return FuzzInput("model", tag, str(content), command, _argv(command, "m.pt"), _with_loop("m.pt", content),
+                     expect)
 
 
 @st.composite
@@ -609,10 +629,12 @@ def config_inputs(draw, assets: Assets) -> FuzzInput:
 def rundir_inputs(draw, assets: Assets) -> FuzzInput:
     command = draw(st.sampled_from(AUDIT_COMMANDS))
     files = {name: Derived(f"run/{name}") for name in assets.run_files}
-    target = draw(st.sampled_from(("folder",) + assets.run_files + ("trajectories.npz",) * 4 + ("scenario.toml",) * 2))
+    targets = ("folder",) + assets.run_files + ("trajectories.npz",) * 4 + ("scenario.toml",) * 2
+    target = draw(st.sampled_from(targets))
     expect = None
     if target == "folder":
-        op = draw(st.sampled_from(("copy", "copy", "is-file", "is-fifo", "missing", "empty-folder", "dev-zero")))
+        op = draw(st.sampled_from(("copy", "copy", "is-file", "is-fifo", "missing", "empty-folder",
+                                   "dev-zero")))
         tag, detail = f"rundir-{op}", op
         if op == "copy":
             expect = (0, 1)
@@ -640,6 +662,8 @@ def rundir_inputs(draw, assets: Assets) -> FuzzInput:
             files[target] = content
         if op == "copy":
             expect = (0, 1)
+    if expect and "nofolder" in command.may_change:
+        expect = (2,)  # a valid run folder, but --out in a folder that does not exist
     made = tuple(item for name, content in files.items() for item in _with_loop(f"R/{name}", content))
     if not made:
         made = (("R", Special("folder")),)
@@ -647,8 +671,8 @@ def rundir_inputs(draw, assets: Assets) -> FuzzInput:
 
 
 FAMILIES: dict[str, Callable[[Assets], st.SearchStrategy[FuzzInput]]] = {
-    "scenario": scenario_inputs, "suite": suite_inputs, "model": model_inputs, "checkpoint": checkpoint_inputs,
-    "config": config_inputs, "rundir": rundir_inputs,
+    "scenario": scenario_inputs, "suite": suite_inputs, "model": model_inputs,
+    "checkpoint": checkpoint_inputs, "config": config_inputs, "rundir": rundir_inputs,
 }
 FAMILY_SHARES = {"scenario": 0.34, "suite": 0.16, "model": 0.13, "checkpoint": 0.11, "config": 0.08,
                  "rundir": 0.18}
@@ -712,18 +736,21 @@ def draw_inputs(strategy: st.SearchStrategy[FuzzInput], n: int, seed: int) -> li
     subprocess, and the failure report shows each failing input whole)."""
     drawn: list[FuzzInput] = []
     seen: set[FuzzInput] = set()
+    for attempt in range(DRAW_ATTEMPTS):  # distinct draws may give equal inputs: draw again for the rest
 
-    @hypothesis_seed(seed)
-    @settings(max_examples=n, database=None, phases=[Phase.generate], deadline=None, derandomize=False,
-              suppress_health_check=list(HealthCheck))
-    @given(strategy.filter(lambda inp: not uses_forbidden_seeds(inp)))
-    def collect(inp: FuzzInput) -> None:
-        if inp not in seen:
-            seen.add(inp)
-            drawn.append(inp)
+        @hypothesis_seed(seed * DRAW_ATTEMPTS + attempt)
+        @settings(max_examples=n - len(drawn), database=None, phases=[Phase.generate], deadline=None,
+                  derandomize=False, suppress_health_check=list(HealthCheck))
+        @given(strategy.filter(lambda inp: not uses_forbidden_seeds(inp)))
+        def collect(inp: FuzzInput) -> None:
+            if inp not in seen and len(drawn) < n:
+                seen.add(inp)
+                drawn.append(inp)
 
-    collect()
-    return drawn[:n]
+        collect()
+        if len(drawn) >= n:
+            break
+    return drawn
 
 
 def draw_profile(assets: Assets, total: int, seed: int) -> list[FuzzInput]:
@@ -749,7 +776,8 @@ class Session:
     python: str = sys.executable
 
     @classmethod
-    def prepare(cls, root: str | Path, python: str = sys.executable, log: Callable[[str], None] = print) -> Session:
+    def prepare(cls, root: str | Path, python: str = sys.executable,
+                log: Callable[[str], None] = print) -> Session:
         """Make the real run folder and checkpoint with rlcr itself (about 30 s), and every asset."""
         root = Path(root)
         home = root / "home"
@@ -779,17 +807,17 @@ class Session:
 
     def env(self, extra: dict[str, str] | None = None) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST", "HYPOTHESIS"))}
-        env.update(HOME=str(self.home), MPLCONFIGDIR=str(self.home / "mpl"), XDG_CACHE_HOME=str(self.home / "cache"),
-                   TMPDIR=str(self.home / "tmp"), MUJOCO_GL="egl", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
-                   OPENBLAS_NUM_THREADS="1", PYTHONFAULTHANDLER="1")
+        env.update(HOME=str(self.home), MPLCONFIGDIR=str(self.home / "mpl"),
+                   XDG_CACHE_HOME=str(self.home / "cache"), TMPDIR=str(self.home / "tmp"), MUJOCO_GL="egl",
+                   OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", PYTHONFAULTHANDLER="1")
         env.update(extra or {})
         return env
 
     def run_command(self, argv: Sequence[str], cwd: Path, timeout: float, module: str = "rlcr.cli",
                     extra_env: dict[str, str] | None = None) -> Completed:
-        return run_command([self.python, "-P", "-c", CHILD_CODE.format(mem=MEMORY_LIMIT_BYTES,
-                                                                       fsize=FILE_SIZE_LIMIT_BYTES, module=module),
-                            *argv], cwd, timeout, self.env(extra_env), self.root / "sandboxes")
+        child = CHILD_CODE.format(mem=MEMORY_LIMIT_BYTES, fsize=FILE_SIZE_LIMIT_BYTES, module=module)
+        return run_command([self.python, "-P", "-c", child, *argv], cwd, timeout, self.env(extra_env),
+                           self.root / "sandboxes")
 
 
 TINY_TRAIN_CONFIG = """\
@@ -873,8 +901,8 @@ def model_variants() -> dict[str, bytes]:
         "model-no-state-dict": saved({k: v for k, v in model.items() if k != "state_dict"}),
         "model-bad-shapes": saved({**model, "state_dict": {k: torch.zeros(1) for k in state}}),
         "model-extra-weights": saved({**model, "state_dict": {**state, "bogus.weight": torch.zeros(3)}}),
-        "model-nan-weights": saved({**model, "state_dict": {k: torch.full_like(v, float("nan")) if v.is_floating_point()
-                                                             else v for k, v in state.items()}}),
+        "model-nan-weights": saved({**model, "state_dict": {
+            k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in state.items()}}),
         "model-obs-shape-huge": saved({**model, "obs_shape": [10**9, 14, 14]}),
         "model-obs-shape-negative": saved({**model, "obs_shape": [-1, 14, 14]}),
         "model-obs-mode-nul": saved({**model, "obs_mode": "\0"}),
@@ -931,14 +959,15 @@ def trajectory_variants(run_dir: Path) -> dict[str, bytes]:
     return {
         "traj-missing-id": npz({**traj, "vehicles": np.array(["v1", "v9"])}),
         "traj-duplicate-id": npz({**traj, "vehicles": np.array(["v1", "v1"])}),
-        "traj-hostile-id": npz({**traj, "vehicles": np.array(["../x", f"{SANDBOX_TOKEN}/precious/notes.txt"])}),
+        "traj-hostile-id": npz({**traj, "vehicles": np.array(["../x", "../../precious/notes.txt"])}),
         "traj-no-vehicles": npz({**traj, "vehicles": np.array([], dtype=str), "states": np.zeros((0, T, 5)),
                                  "inputs": np.zeros((0, T, 2))}),
         "traj-int-vehicles": npz({**traj, "vehicles": np.array([1, 2])}),
         "traj-states-shape": npz({**traj, "states": traj["states"][..., :4]}),
         "traj-states-transposed": npz({**traj, "states": traj["states"].transpose(1, 0, 2)}),
         "traj-t-decreasing": npz({**traj, "t": traj["t"][::-1].copy()}),
-        "traj-t-one": npz({**traj, "t": traj["t"][:1], "states": traj["states"][:, :1], "inputs": traj["inputs"][:, :1]}),
+        "traj-t-one": npz({**traj, "t": traj["t"][:1], "states": traj["states"][:, :1],
+                           "inputs": traj["inputs"][:, :1]}),
         "traj-nan": npz({**traj, "states": np.full_like(traj["states"], np.nan)}),
         "traj-huge": npz({**traj, "states": np.full_like(traj["states"], 1e300)}),
         "traj-strings": npz({**traj, "states": traj["states"].astype(str)}),
@@ -954,8 +983,10 @@ def trajectory_variants(run_dir: Path) -> dict[str, bytes]:
                                       "contact_counts": np.array([5])}),
         "traj-contacts-negative": npz({**traj, "contact_pairs": np.array([["v1", "v2"]]),
                                        "contact_counts": np.array([-5])}),
-        "traj-object-array": npz({**traj, "vehicles": np.array(["v1", "v2"], dtype=object)}, allow_pickle=True),
-        "traj-evil-object": npz({**traj, "vehicles": np.array([_Evil(), "v2"], dtype=object)}, allow_pickle=True),
+        "traj-object-array": npz({**traj, "vehicles": np.array(["v1", "v2"], dtype=object)},
+                                 allow_pickle=True),
+        "traj-evil-object": npz({**traj, "vehicles": np.array([_Evil(), "v2"], dtype=object)},
+                                allow_pickle=True),
         "traj-lying-header": _lying_npz(traj, "states", (V, 10**8, 5)),
         "traj-lying-header-huge": _lying_npz(traj, "states", (10**6, 10**6, 5)),
         "traj-long": npz({**traj, "t": np.arange(long_T) * 0.01,
@@ -1027,8 +1058,8 @@ def run_command(cmd: Sequence[str], cwd: Path, timeout: float, env: dict[str, st
             _kill_group(proc.pid)
         code = proc.returncode
         return Completed(None if timed_out else (code if code >= 0 else None),
-                         None if timed_out or code >= 0 else -code, timed_out, leftover, wall, usage.ru_maxrss,
-                         _read_output(out), _read_output(err))
+                         None if timed_out or code >= 0 else -code, timed_out, leftover, wall,
+                         usage.ru_maxrss, _read_output(out), _read_output(err))
 
 
 def _kill_group(pgid: int) -> None:
@@ -1107,7 +1138,8 @@ def file_changes(before: dict[str, Entry], after: dict[str, Entry], may_change: 
 def precious_files() -> tuple[tuple[str, FileContent], ...]:
     """Files next to every input that no command may touch (relative to the sandbox root)."""
     return (("precious/notes.txt", b"do not touch\n"), ("precious/sub/data.bin", bytes(range(256)) * 4),
-            ("precious/link", Special("symlink", "notes.txt")), ("work/precious.toml", SCENARIO_FILE.read_bytes()),
+            ("precious/link", Special("symlink", "notes.txt")),
+            ("work/precious.toml", SCENARIO_FILE.read_bytes()),
             ("work/precious-dir/keep.json", b'{"keep": true}\n'))
 
 
@@ -1164,7 +1196,8 @@ def output_problems(inp: FuzzInput, r: Completed) -> list[Problem]:
         problems.append(Problem("leftover_process", "processes of the command still ran after it ended"))
     if r.exit_code is not None:
         if r.exit_code not in inp.exit_codes:
-            problems.append(Problem("bad_exit_code", f"exit {r.exit_code}, expected one of {list(inp.exit_codes)}"))
+            problems.append(Problem("bad_exit_code",
+                                    f"exit {r.exit_code}, expected one of {list(inp.exit_codes)}"))
         lines = [line for line in r.stderr.splitlines() if line.strip()]
         if r.exit_code != 0 and not any(p.kind == "traceback" for p in problems):
             one_line = len(lines) == 1 and lines[0].startswith("rlcr: error: ")
@@ -1217,7 +1250,7 @@ def run_input(inp: FuzzInput, session: Session, timeout: float = TIMEOUT_S) -> O
             problems.append(Problem("files_changed", "; ".join(changes[:8])
                                     + (f"; and {len(changes) - 8} more" if len(changes) > 8 else "")))
         if any(MARKER in path for path in after):
-            problems.append(Problem("code_executed", f"a pickle in the input ran code ({MARKER} was created)"))
+            problems.append(Problem("code_executed", f"the input ran code ({MARKER} was created)"))
         if inp.command is EVAL:
             problems += suite_crashes(root / "work" / "E")
         return Outcome(inp, r, problems)
@@ -1269,7 +1302,7 @@ def failure_report(outcomes: Iterable[Outcome], max_groups: int = 60) -> str:
     groups = grouped_failures(outcomes)
     for (command, mutation, kinds, _), members in groups[:max_groups]:
         o = members[0]
-        lines.append(f"- {command} / {mutation}: {kinds} ({len(members)} input{'s' if len(members) > 1 else ''})")
+        lines.append(f"- {command} / {mutation}: {kinds} ({len(members)} input{'s' * (len(members) > 1)})")
         lines.append(f"    input: {o.input.describe()[:600]}")
         for p in o.problems:
             lines.append(f"    {p.kind}: {p.detail[:700]}")
@@ -1286,7 +1319,8 @@ def counts(outcomes: Sequence[Outcome], wall_s: float, skipped: int = 0) -> dict
         return sum(any(p.kind == kind for p in o.problems) for o in outcomes)
 
     return {"inputs": len(outcomes), "tracebacks": n("traceback"), "timeouts": n("timeout"),
-            "files_changed": n("files_changed"), "memory_exceeded": n("memory"), "bad_exit_codes": n("bad_exit_code"),
+            "files_changed": n("files_changed"), "memory_exceeded": n("memory"),
+            "bad_exit_codes": n("bad_exit_code"),
             "bad_output": n("bad_output"), "crashes": n("crash"), "code_executed": n("code_executed"),
             "leftover_processes": n("leftover_process"), "failed_inputs": sum(o.failed for o in outcomes),
             "failure_classes": len(grouped_failures(outcomes)), "skipped": skipped,
@@ -1304,7 +1338,8 @@ def save_failure(folder: Path, k: int, outcome: Outcome, assets: Assets) -> None
     (where / "input.json").write_text(json.dumps({
         "family": inp.family, "mutation": inp.mutation, "detail": inp.detail, "argv": list(inp.argv),
         "files": {p: _content_summary(c) for p, c in inp.files}, "exit_code": outcome.completed.exit_code,
-        "problems": [[p.kind, p.detail] for p in outcome.problems]}, indent=1, ensure_ascii=False), encoding="utf-8")
+        "problems": [[p.kind, p.detail] for p in outcome.problems]}, indent=1, ensure_ascii=False),
+        encoding="utf-8")
     (where / "stdout.txt").write_text(outcome.completed.stdout, encoding="utf-8")
     (where / "stderr.txt").write_text(outcome.completed.stderr, encoding="utf-8")
 
@@ -1314,10 +1349,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--examples", type=int, default=300, help="inputs to try (default 300)")
     p.add_argument("--seed", type=int, default=1, help="seed of the inputs (default 1)")
     p.add_argument("--timeout", type=float, default=TIMEOUT_S,
-                   help=f"seconds per command that only reads and answers (default {TIMEOUT_S:g}); strategy and "
-                        f"train get {TORCH_FACTOR} times this, run and eval {SLOW_FACTOR} times")
+                   help=f"seconds per command that only reads and answers (default {TIMEOUT_S:g}); strategy "
+                        f"and train get {TORCH_FACTOR} times this, run and eval {SLOW_FACTOR} times")
     p.add_argument("--workers", type=int, default=2, help="commands at once (default 2)")
-    p.add_argument("--out", help="folder for the failing inputs and fuzz.json (default: a new temporary folder)")
+    p.add_argument("--verbose", action="store_true", help="a line for every input, not only the failing ones")
+    p.add_argument("--out", help="folder for the failing inputs and fuzz.json (default: a new temporary "
+                                 "folder)")
     args = p.parse_args(argv)
     if args.examples < 1 or args.workers < 1 or not args.timeout > 0:
         p.error("--examples and --workers must be >= 1 and --timeout > 0")
@@ -1328,9 +1365,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         session = Session.prepare(work)
         inputs = draw_profile(session.assets, args.examples, args.seed)
-        print(f"{len(inputs)} inputs (seed {args.seed}); failing ones are saved in {out / 'failures'}", flush=True)
+        print(f"{len(inputs)} inputs (seed {args.seed}); failing ones are saved in {out / 'failures'}",
+              flush=True)
 
         def report(k: int, o: Outcome) -> None:
+            if args.verbose:
+                print(f"[{k + 1}/{len(inputs)}] {'FAIL' if o.failed else 'ok'} exit {o.completed.exit_code} "
+                      f"{o.completed.wall_s:.1f} s: {o.input.describe()[:160]} -> "
+                      f"{_last_lines(o.completed.stderr or o.completed.stdout, 1)[:200]}", flush=True)
             if o.failed:
                 save_failure(out / "failures", k, o, session.assets)
                 kinds = ", ".join(sorted({p.kind for p in o.problems}))

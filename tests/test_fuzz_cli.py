@@ -1,8 +1,8 @@
 """The command line against hostile files: the fast profile of eval/fuzz_cli.py, and checks of its harness.
 
-Each fuzz input runs `rlcr` in a subprocess on mutated scenario, suite, model, checkpoint, config or run-folder
-files (drawn by hypothesis from a fixed seed) and must end with exit 0, 1 or 2, no traceback, a one-line
-error, within its timeout and memory limit, touching no file outside its outputs. The long profile is
+Each fuzz input runs `rlcr` in a subprocess on mutated scenario, suite, model, checkpoint, config or
+run-folder files (drawn by hypothesis from a fixed seed) and must end with exit 0, 1 or 2, no traceback, a
+one-line error, within its timeout and memory limit, touching no file outside its outputs. The long profile is
 `eval/fuzz_cli.py --examples 300`.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 FUZZ_PATH = Path(__file__).resolve().parents[1] / "eval" / "fuzz_cli.py"
-FAST_INPUTS = 30  # with the session's set-up (a real run and a tiny training, ~30 s) about 2 minutes on 2 cores
+FAST_INPUTS = 30  # with the set-up (a real run and a tiny training, ~30 s): about 2 minutes on 2 cores
 FAST_SEED = 0
 
 
@@ -54,7 +54,8 @@ def test_judge_flags_tracebacks_bad_exits_and_chatty_errors():
     trace = "Traceback (most recent call last):\n  File x\nKeyError: 'v9'\n"
     assert "traceback" in _kinds(fuzz.output_problems(_input(), _completed(1, "", trace)))
     assert "bad_exit_code" in _kinds(fuzz.output_problems(_input(), _completed(3, "", "rlcr: error: x\n")))
-    assert "bad_exit_code" in _kinds(fuzz.output_problems(_input("scenario show"), _completed(1, "", "rlcr: error: x")))
+    show = _input("scenario show")
+    assert "bad_exit_code" in _kinds(fuzz.output_problems(show, _completed(1, "", "rlcr: error: x")))
     two_lines = "rlcr: error: in.toml: bad\nsecond line\n"
     assert "bad_output" in _kinds(fuzz.output_problems(_input(), _completed(2, "", two_lines)))
     assert "bad_output" in _kinds(fuzz.output_problems(_input(), _completed(2, "", "")))
@@ -74,7 +75,8 @@ def test_file_changes_outside_the_outputs_are_flagged(tmp_path):
     (tmp_path / "work" / "R" / "audit.json").write_text('{"new": 1}')
     outputs = ["work/R/audit.json"]
     assert fuzz.file_changes(before, fuzz.snapshot(tmp_path), outputs, refused=False) == []
-    assert fuzz.file_changes(before, fuzz.snapshot(tmp_path), outputs, refused=True) == ["changed work/R/audit.json"]
+    refused = fuzz.file_changes(before, fuzz.snapshot(tmp_path), outputs, refused=True)
+    assert refused == ["changed work/R/audit.json"]  # a refused input leaves even its outputs as they were
     (tmp_path / "precious" / "notes.txt").write_text("KEEP")  # same size, other content
     (tmp_path / "work" / "x").write_text("")
     (tmp_path / "work" / "R" / "trajectories.npz").unlink()
@@ -87,12 +89,14 @@ def test_seed_guard_keeps_random_scenarios_below_the_reserved_range():
         return fuzz.FuzzInput("suite", "t", "t", fuzz.EVAL, fuzz.EVAL.argv, (("suite.toml", text.encode()),))
 
     reserved = fuzz.FORBIDDEN_SEED_START
-    assert fuzz.uses_forbidden_seeds(suite(f"[scenarios]\nrandom_first_seed = {reserved}\nrandom_count = 1\n"))
-    assert fuzz.uses_forbidden_seeds(suite(f"[scenarios]\nrandom_first_seed = {reserved - 1}\nrandom_count = 2\n"))
+    def seeds(first: int, count: int) -> object:
+        return suite(f"[scenarios]\nrandom_first_seed = {first}\nrandom_count = {count}\n")
+
+    assert fuzz.uses_forbidden_seeds(seeds(reserved, 1))
+    assert fuzz.uses_forbidden_seeds(seeds(reserved - 1, 2))
     assert fuzz.uses_forbidden_seeds(suite(f'[scenarios]\nnames = ["random-2v-seed{reserved + 5}"]\n'))
-    assert not fuzz.uses_forbidden_seeds(suite("[scenarios]\nrandom_first_seed = 20000000\nrandom_count = 100\n"))
-    assert not fuzz.uses_forbidden_seeds(suite("[scenarios]\nrandom_first_seed = 1\nrandom_count = "
-                                               f"{fuzz.SUITE_SEED_LIMIT}\n"))  # refused by rlcr's seed range
+    assert not fuzz.uses_forbidden_seeds(seeds(20_000_000, 100))
+    assert not fuzz.uses_forbidden_seeds(seeds(1, fuzz.SUITE_SEED_LIMIT))  # refused by rlcr's seed range
 
 
 PROBE = textwrap.dedent("""\
@@ -152,5 +156,5 @@ def test_fast_profile_hostile_files_give_clear_errors(session, tmp_path):
 
     outcomes = fuzz.run_inputs(inputs, session, workers=2, report=keep)
     failed = [o for o in outcomes if o.failed]
-    assert not failed, (f"{len(failed)} of {len(outcomes)} hostile inputs mishandled (inputs and output saved in "
-                        f"{failures}):\n{fuzz.failure_report(failed)}")
+    assert not failed, (f"{len(failed)} of {len(outcomes)} hostile inputs mishandled (inputs and output "
+                        f"saved in {failures}):\n{fuzz.failure_report(failed)}")
