@@ -17,30 +17,50 @@ collision height). Measured on random poses the two agree to 2e-11 m for separat
 overlap they agree that it is a collision, and only that is required: penetration depths come from two EPA
 implementations whose depths differ (1.1e-5 m on a 0.2 mm overlap in the random-100 suite; centimetres as the
 depth approaches the box height). A disagreement raises `EngineDisagreement`.
+
+`audit.json` (`Audit.write`) is strict JSON: `min_vehicle_vehicle` and `min_vehicle_obstacle` are null when
+the scenario has no pair of that kind (one vehicle; no obstacles). `Audit.read` reads it back, checking every
+field, and recomputes the derived figures (violations, contacts, ok) from the pairs.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import fcl
 import mujoco
 import numpy as np
 
-from rlcr.runfiles import Trajectories, interpolate_states, load_run_scenario, load_trajectories
+from rlcr.errors import RlcrError, RlcrFailure
+from rlcr.runfiles import (
+    RunFileError,
+    Trajectories,
+    interpolate_states,
+    load_run_scenario,
+    load_trajectories,
+    read_json,
+    write_json,
+)
 from rlcr.scenario import Scenario
 from rlcr.sim.mjcf import VehiclePhysics, polytope_rectangle
 from rlcr.sim.mujoco_plant import MujocoWorld
-from rlcr.errors import RlcrFailure
 
 AUDIT_FILE = "audit.json"
+MAX_AUDIT_SAMPLES = 2_000_000
+"""Most samples one audit checks (after densifying): 20 000 s of driving at 10 samples per 0.1-s period, a
+hundred times the longest closed loop rlcr runs by default; more means a corrupt control period or time axis,
+and would take days."""
 
 
 class EngineDisagreement(RlcrFailure):
     """FCL and MuJoCo disagree about a distance: one of them is wrong, the audit cannot be trusted."""
+
+
+class AuditInputError(ValueError, RlcrError):
+    """Trajectories that cannot be audited in the given scenario (names, shapes, sampling)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +68,7 @@ class AuditConfig:
     engine_tolerance: float = 1e-6  # m, largest allowed |FCL - MuJoCo| distance
     min_samples_per_period: int = 10  # samples per control period; coarser trajectories are interpolated
     distance_cap: float = 100.0  # m, MuJoCo reports distances up to this (larger than any lot)
-    physics: VehiclePhysics = VehiclePhysics()  # collision box heights shared with the MJCF
+    physics: VehiclePhysics = field(default_factory=VehiclePhysics)  # collision box heights shared with the MJCF
 
 
 @dataclass(frozen=True)
@@ -108,10 +128,14 @@ class Audit:
         return self.violations == 0 and self.contacts == 0
 
     def summary(self) -> str:
-        lines = [f"audit of {self.scenario}: {self.n_samples} samples (max interval {self.max_sample_interval:.4f} s), "
-                 f"d_min {self.d_min} m, FCL vs MuJoCo max disagreement {self.engine_max_disagreement:.2e} m",
-                 f"  min distance vehicle-vehicle {self.min_vehicle_vehicle:.4f} m, vehicle-obstacle "
-                 f"{self.min_vehicle_obstacle:.4f} m, {self.violations} interval(s) below d_min, {self.contacts} contact(s)"]
+        def metres(d: float) -> str:
+            return f"{d:.4f} m" if math.isfinite(d) else "- (no such pair)"
+
+        lines = [(f"audit of {self.scenario}: {self.n_samples} samples (max interval {self.max_sample_interval:.4f} s), "
+                  f"d_min {self.d_min} m, FCL vs MuJoCo max disagreement {self.engine_max_disagreement:.2e} m"),
+                 (f"  min distance vehicle-vehicle {metres(self.min_vehicle_vehicle)}, vehicle-obstacle "
+                  f"{metres(self.min_vehicle_obstacle)}, {self.violations} interval(s) below d_min, "
+                  f"{self.contacts} contact(s)")]
         for p in self.pairs:
             if p.below_d_min or p.contact_samples or p.plant_contacts:
                 spans = ", ".join(f"[{i.start:.2f}, {i.end:.2f}] s min {i.min_distance:.4f} m" for i in p.below_d_min)
@@ -121,41 +145,84 @@ class Audit:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
+        """The fields, plus the derived figures; a minimum over no pairs is None (null in JSON)."""
         data = asdict(self)
-        data.update(min_vehicle_vehicle=self.min_vehicle_vehicle, min_vehicle_obstacle=self.min_vehicle_obstacle,
+        data.update(min_vehicle_vehicle=_finite_or_none(self.min_vehicle_vehicle),
+                    min_vehicle_obstacle=_finite_or_none(self.min_vehicle_obstacle),
                     violations=self.violations, contacts=self.contacts, ok=self.ok)
         return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> Audit:
-        pairs = tuple(
-            PairAudit(**{**p, "below_d_min": tuple(Interval(**i) for i in p["below_d_min"])}) for p in data["pairs"]
-        )
-        keys = ("scenario", "d_min", "n_samples", "max_sample_interval", "engine_max_disagreement", "engine_tolerance")
-        return cls(**{k: data[k] for k in keys}, pairs=pairs)
+    def from_dict(cls, data: Any, source: str = "audit") -> Audit:
+        """The audit `to_dict` gave; every field is checked (RunFileError naming `source`), derived ones
+        are recomputed."""
+        problems: list[str] = []
+        table = _fields_of(cls, data, "audit", problems, skip=("pairs",))
+        raw_pairs = data.get("pairs") if isinstance(data, dict) else None
+        if not isinstance(raw_pairs, list):
+            problems.append("audit: pairs must be a list")
+            raw_pairs = []
+        pairs = []
+        for k, raw in enumerate(raw_pairs):
+            pair = _fields_of(PairAudit, raw, f"pairs[{k}]", problems, skip=("below_d_min",))
+            spans = raw.get("below_d_min") if isinstance(raw, dict) else None
+            if not isinstance(spans, list):
+                problems.append(f"pairs[{k}]: below_d_min must be a list")
+                spans = []
+            intervals = [_fields_of(Interval, i, f"pairs[{k}].below_d_min[{j}]", problems) for j, i in enumerate(spans)]
+            if pair is not None and None not in intervals:
+                pairs.append(PairAudit(**pair, below_d_min=tuple(Interval(**i) for i in intervals)))
+        if problems or table is None:
+            raise RunFileError(f"{source}: not an audit of rlcr's: {'; '.join(problems[:3])}"
+                               f"{f' (and {len(problems) - 3} more)' if len(problems) > 3 else ''}")
+        return cls(**table, pairs=tuple(pairs))
 
     def write(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=2, allow_nan=False, default=_json_number) + "\n",
-                        encoding="utf-8")
-        return path
+        """Write the audit as strict JSON, atomically (see the module docstring for null)."""
+        return write_json(self.to_dict(), path)
 
     @classmethod
     def read(cls, path: str | Path) -> Audit:
-        return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
+        return cls.from_dict(read_json(path, "audit"), str(path))
 
 
-def _json_number(value: object) -> object:
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+# JSON value types accepted for a field of each annotation, and how an error names them
+_FIELD_TYPES = {"str": ((str,), "a string"), "float": ((int, float), "a finite number"), "int": ((int,), "an integer")}
+
+
+def _fields_of(cls: type, data: Any, where: str, problems: list[str], skip: tuple[str, ...] = ()) -> dict | None:
+    """The fields of dataclass `cls` (str, float, int) taken from the JSON object `data`, or None with the
+    problems appended; floats must be finite."""
+    if not isinstance(data, dict):
+        problems.append(f"{where} must be an object")
+        return None
+    values, before = {}, len(problems)
+    for f in fields(cls):
+        if f.name in skip:
+            continue
+        value = data.get(f.name)
+        kinds, described = _FIELD_TYPES[f.type]
+        if isinstance(value, bool) or not isinstance(value, kinds) or (f.type == "float" and not math.isfinite(value)):
+            problems.append(f"{where}: {f.name} must be {described}, got {value!r:.40}")
+            continue
+        values[f.name] = float(value) if f.type == "float" else value
+    return values if len(problems) == before else None
 
 
 def densify(t: np.ndarray, states: np.ndarray, max_interval: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples (t, states (V, T, 5)) refined so that no interval exceeds max_interval; new poses are linear
-    interpolations (heading unwrapped). Original samples are kept."""
+    interpolations (heading unwrapped). Original samples are kept. More than MAX_AUDIT_SAMPLES samples in all
+    raise AuditInputError."""
     t = np.asarray(t, dtype=float)
-    pieces = np.maximum(1, np.ceil(np.diff(t) / max_interval - 1e-9).astype(int))
+    pieces = np.maximum(1.0, np.ceil(np.diff(t) / max_interval - 1e-9))
+    if not np.isfinite(pieces).all() or pieces.sum() + 1 > MAX_AUDIT_SAMPLES:
+        raise AuditInputError(f"sampling {t[-1] - t[0]:.6g} s every {max_interval:.3g} s takes more than the "
+                              f"{MAX_AUDIT_SAMPLES} samples an audit checks (is the control period right?)")
+    pieces = pieces.astype(int)
     if np.all(pieces == 1):
         return t, states
     fine = np.concatenate([t[k] + (t[k + 1] - t[k]) * np.arange(n) / n for k, n in enumerate(pieces)] + [t[-1:]])
@@ -182,19 +249,31 @@ def _rotation(psi: float) -> np.ndarray:
 
 def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scenario: Scenario, control_period: float,
           plant_contacts: dict[tuple[str, str], int] | None = None, config: AuditConfig = AuditConfig()) -> Audit:
-    """The audit of trajectories (t (T,), states (V, T, 5) for `vehicle_ids`) in the scenario's lot."""
+    """The audit of trajectories (t (T,), states (V, T, 5) for `vehicle_ids`) in the scenario's lot.
+
+    Trajectories that do not fit the scenario (unknown vehicles, shapes, contacts of unknown bodies, a
+    sampling finer than MAX_AUDIT_SAMPLES allows) raise AuditInputError before any distance is computed."""
     t, states = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
     vehicle_ids = tuple(vehicle_ids)
-    if states.ndim != 3 or states.shape[0] != len(vehicle_ids) or states.shape[1] != t.shape[0] or states.shape[2] < 3:
-        raise ValueError(f"states must have shape ({len(vehicle_ids)}, {t.shape[0]}, 5), got {states.shape}")
-    if not (control_period > 0):
-        raise ValueError(f"control_period must be > 0, got {control_period}")
+    if t.ndim != 1 or states.ndim != 3 or states.shape[:2] != (len(vehicle_ids), t.shape[0]) or states.shape[2] < 3:
+        raise AuditInputError(f"states must have shape ({len(vehicle_ids)}, {t.shape[0]}, 5), got {states.shape}")
+    unknown = [v for v in vehicle_ids if v not in scenario.vehicle_ids]
+    if unknown or len(set(vehicle_ids)) != len(vehicle_ids) or not vehicle_ids:
+        raise AuditInputError(f"the trajectories' vehicles {list(vehicle_ids)} are not distinct vehicles of scenario "
+                              f"{scenario.name!r}, which has {', '.join(scenario.vehicle_ids)}")
+    if not (control_period > 0 and math.isfinite(control_period)):
+        raise AuditInputError(f"control_period must be > 0, got {control_period}")
     t, states = densify(t, states, control_period / config.min_samples_per_period)
     world = MujocoWorld(scenario.subset(vehicle_ids), config.physics)
     spec, H = scenario.vehicle, config.physics.collision_height
     names = (*vehicle_ids, *world.obstacle_names)
     V = len(vehicle_ids)
     pairs = [(a, b) for a in range(V) for b in range(a + 1, len(names))]
+    reported = plant_contacts or {}
+    pair_index = {(names[a], names[b]): k for k, (a, b) in enumerate(pairs)}
+    unknown_pairs = [p for p in reported if p not in pair_index and p[::-1] not in pair_index]
+    if unknown_pairs:
+        raise AuditInputError(f"plant contacts name unknown pairs {unknown_pairs[:3]}; bodies are {list(names)}")
 
     centre_offset = (spec.front_length - spec.rear_overhang) / 2
     shapes = [(spec.length, spec.width, None)] * V
@@ -211,7 +290,6 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
 
     distances = np.empty((len(pairs), t.shape[0]))
     contact_samples = np.zeros(len(pairs), dtype=int)
-    pair_index = {(names[a], names[b]): k for k, (a, b) in enumerate(pairs)}
     worst = 0.0
     m, d, geoms = world.model, world.data, world.collision_geoms
     for s in range(t.shape[0]):
@@ -242,10 +320,6 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
         for pair in world.contact_pairs():
             contact_samples[pair_index[pair]] += 1
 
-    reported = plant_contacts or {}
-    unknown = [p for p in reported if p not in pair_index and p[::-1] not in pair_index]
-    if unknown:
-        raise ValueError(f"plant contacts name unknown pairs {unknown}; bodies are {list(names)}")
     results = []
     for k, (a, b) in enumerate(pairs):
         row = distances[k]
@@ -271,5 +345,10 @@ def audit_trajectories(trajectories: Trajectories, scenario: Scenario, config: A
 
 
 def audit_run_dir(run_dir: str | Path, config: AuditConfig = AuditConfig()) -> Audit:
-    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`)."""
-    return audit_trajectories(load_trajectories(run_dir), load_run_scenario(run_dir), config)
+    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`); files that do not
+    fit each other raise RunFileError."""
+    trajectories, scenario = load_trajectories(run_dir), load_run_scenario(run_dir)
+    try:
+        return audit_trajectories(trajectories, scenario, config)
+    except AuditInputError as exc:
+        raise RunFileError(f"{Path(run_dir)}: cannot audit trajectories.npz in scenario.toml: {exc}") from None

@@ -19,7 +19,6 @@ colours (on the grid's black background Fig. 5 shows the third vehicle white ins
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -50,6 +49,7 @@ from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.sim.mjcf import MjcfError, parked_car_slots, polytope_rectangle
 from rlcr.strategy.core import Strategy, StrategyError
 from rlcr.strategy.sets import strategy_sets
+from rlcr.userfiles import read_user_toml
 
 PANEL_COLUMNS = 4
 CAR_INSET = 0.08  # blank border of a car square, in cells, so that touching cars stay apart
@@ -477,11 +477,11 @@ def run_set_shrink(run_dir: str | Path) -> float:
         raise RunFileError(f"{path}: no such file; it gives the strategy-set shrink of Fig. 6 "
                            f"(or pass shrink to write_run_figures)")
     try:
-        shrink = tomllib.loads(path.read_text(encoding="utf-8"))["reference"]["shrink"]
-    except (tomllib.TOMLDecodeError, KeyError, TypeError) as exc:
+        shrink = read_user_toml(path, "run config")["reference"]["shrink"]
+    except (KeyError, TypeError) as exc:
         raise RunFileError(f"{path}: cannot read [reference] shrink ({exc!r})") from None
-    if not isinstance(shrink, int | float) or isinstance(shrink, bool):
-        raise RunFileError(f"{path}: [reference] shrink must be a number, got {shrink!r}")
+    if not isinstance(shrink, int | float) or isinstance(shrink, bool) or not math.isfinite(shrink):
+        raise RunFileError(f"{path}: [reference] shrink must be a finite number, got {shrink!r}")
     return float(shrink)
 
 

@@ -18,25 +18,39 @@ plotting it also holds a dense sampling: `t_dense` (M,) from 0 to the longest du
 
 `solves.csv` holds one row per vehicle and control period: vehicle, step, time_s (start of the period),
 wall_time_s, iterations, status (IPOPT's), fallback (1 when the braking plan was applied).
+
+JSON files (`audit.json`, `metrics.json`, a suite's `summary.json`) are strict JSON (`json_text`): a number
+that is not defined, such as the smallest vehicle-vehicle distance of a one-vehicle run, is `null`.
+
+Writing a run folder (`RunFolderWriter`): everything goes into a hidden sibling `.NAME.rlcr-new-PID` that is
+renamed to NAME once complete, under a lock on the sibling file `.NAME.lock`, so a crash never leaves a
+half-written folder under the run's name and two runs into one folder never interleave. A run folder carries
+the marker file `.rlcr-run`; a suite's report folder the marker `.rlcr-suite` (`SuiteFolder`).
 """
 
 from __future__ import annotations
 
 import csv
+import fcntl
+import io
+import json
 import math
+import os
+import shutil
 import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Self
 
 import numpy as np
 
 from rlcr.errors import RlcrError
 from rlcr.planning.trajectory import PiecewisePolynomial, Reference
-from rlcr.scenario import Scenario, load_scenario, save_scenario
+from rlcr.scenario import Scenario, save_scenario, scenario_from_dict
+from rlcr.userfiles import MAX_BINARY_BYTES, InputFileError, parse_user_toml, read_user_text, read_user_toml
 
 if TYPE_CHECKING:  # only for the annotation: reading run files needs no optimiser
     from rlcr.control.dmpc import SolveRecord
@@ -47,10 +61,76 @@ REFERENCES_FILE = "references.npz"
 SOLVES_FILE = "solves.csv"
 DENSE_REFERENCE_DT = 0.05  # s, spacing of the dense reference sampling in references.npz
 PAPER_CONTROL_PERIOD = 0.1  # s, the paper's tau: the default for the period start times in solves.csv
+MAX_RUN_MAGNITUDE = 1e6
+"""Largest magnitude of a time (s), state or input component in trajectories.npz: a lot is tens of metres and
+a run minutes long, so larger values are a corrupt file (and would overflow the geometry of the audit)."""
+MAX_NPZ_UNPACKED_BYTES = 2_000_000_000
+"""Largest total size the arrays of a run's .npz may declare unpacked: 2 GB is a hundred times the arrays of a
+long 4-vehicle run, and keeps a small file that unpacks to terabytes (a zip bomb) from being read."""
+RUN_MARKER = ".rlcr-run"  # the file that marks a folder as a run folder written by rlcr
+SUITE_MARKER = ".rlcr-suite"  # the file that marks a folder as a suite's report folder written by rlcr
+LOCK_ATTEMPTS = 5
+"""Times a lock is retried when its file was replaced between opening and locking it (the previous holder
+removes its lock file on release); more than a couple means something else keeps replacing it."""
 
 
 class RunFileError(ValueError, RlcrError):
     """A run file that is missing or malformed."""
+
+
+class RunFolderError(RlcrError):
+    """An output folder rlcr may not write (not empty and not rlcr's, in use, or not writable)."""
+
+
+# ---------------------------------------------------------------- JSON
+
+
+def _strict(value: Any) -> Any:
+    """`value` with numpy scalars and arrays as Python numbers and lists, and non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _strict(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def json_text(data: Any) -> str:
+    """Strict JSON (RFC 8259: no NaN or Infinity) of `data`, indented, with a final newline.
+
+    A float that is not finite is written as null: rlcr uses infinity and NaN only for "no value" (no pair of
+    that kind, no solve, never reached), and each file's documentation says what null means in it."""
+    return json.dumps(_strict(data), indent=1, allow_nan=False) + "\n"
+
+
+def write_json(data: Any, path: str | Path) -> Path:
+    """Write `json_text(data)` to `path` atomically: a reader sees the old file or the whole new one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json_text(data), encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def read_json(path: str | Path, what: str) -> Any:
+    """A strict JSON file of rlcr's (NaN and Infinity refused), read within the limits of `rlcr.userfiles`."""
+    text = read_user_text(path, what)
+    try:
+        return json.loads(text, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as exc:
+        raise RunFileError(f"{path}: not a valid {what} JSON file ({str(exc).splitlines()[0]})") from None
 
 
 @dataclass(frozen=True)
@@ -70,7 +150,10 @@ class Trajectories:
 
 def trajectory_problems(tr: Trajectories) -> list[str]:
     t, states, inputs = np.asarray(tr.t), np.asarray(tr.states), np.asarray(tr.inputs)
-    problems = []
+    problems = [f"{name} must be real numbers, got {values.dtype}" for name, values in
+                (("t", t), ("states", states), ("inputs", inputs)) if values.dtype.kind not in "iuf"]
+    if problems:
+        return problems
     if t.ndim != 1 or t.size < 2:
         problems.append(f"t must have shape (T,) with T >= 2, got {t.shape}")
     elif not np.all(np.diff(t) > 0):
@@ -80,10 +163,15 @@ def trajectory_problems(tr: Trajectories) -> list[str]:
         problems.append(f"states must have shape (V, T, 5) = ({V}, {T}, 5), got {states.shape}")
     if inputs.shape != (V, T, 2):
         problems.append(f"inputs must have shape (V, T, 2) = ({V}, {T}, 2), got {inputs.shape}")
+    if V == 0:
+        problems.append("there must be at least one vehicle")
     if len(set(tr.vehicles)) != V:
         problems.append(f"vehicle ids must be unique, got {list(tr.vehicles)}")
-    if not np.isfinite(states).all() or not np.isfinite(inputs).all():
-        problems.append("states and inputs must be finite")
+    for name, values in (("t", t), ("states", states), ("inputs", inputs)):
+        if not np.isfinite(values).all():
+            problems.append(f"{name} must be finite")
+        elif values.size and np.abs(values).max() > MAX_RUN_MAGNITUDE:
+            problems.append(f"{name} must lie within +-{MAX_RUN_MAGNITUDE:g}")
     if not (np.isfinite(tr.control_period) and tr.control_period > 0):
         problems.append(f"control_period must be > 0, got {tr.control_period}")
     return problems
@@ -115,14 +203,25 @@ def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
 
 
 @contextmanager
-def _npz(path: Path) -> Iterator:
-    """np.load of a run's .npz; a truncated or foreign file is a RunFileError, whenever it shows."""
+def _npz(path: Path, what: str) -> Iterator:
+    """np.load of a run's .npz, read within the limits of `rlcr.userfiles`; a truncated or foreign file, or one
+    that unpacks too large, is a RunFileError, whenever it shows."""
+    from rlcr.userfiles import read_user_bytes
+
+    raw = read_user_bytes(path, what, MAX_BINARY_BYTES)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            unpacked = sum(member.file_size for member in archive.infolist())
+        if unpacked > MAX_NPZ_UNPACKED_BYTES:
+            raise RunFileError(f"{path}: its arrays unpack to {unpacked} bytes, more than the "
+                               f"{MAX_NPZ_UNPACKED_BYTES} a run file may hold")
+        with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             yield data
-    except RunFileError:
+    except (RunFileError, InputFileError):
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+    except MemoryError:
+        raise RunFileError(f"{path}: an array declares a shape too large to hold in memory") from None
+    except (OSError, ValueError, TypeError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
         reason = str(exc).strip().split(". ")[0] or type(exc).__name__
         raise RunFileError(f"{path}: not a readable .npz file (corrupt or truncated: {reason})") from None
 
@@ -135,17 +234,22 @@ def load_trajectories(path: str | Path) -> Trajectories:
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
     required = ("t", "states", "inputs", "vehicles", "control_period", "contact_pairs", "contact_counts")
-    with _npz(path) as data:
+    with _npz(path, "trajectories") as data:
         missing = [k for k in required if k not in data]
         if missing:
             raise RunFileError(f"{path}: missing arrays {missing}")
         pairs, counts = data["contact_pairs"], data["contact_counts"]
         if pairs.ndim != 2 or pairs.shape[1:] != (2,) or counts.shape != (pairs.shape[0],):
             raise RunFileError(f"{path}: contact_pairs must be (K, 2) and contact_counts (K,)")
+        if not np.issubdtype(counts.dtype, np.integer) or (counts.size and counts.min() < 0):
+            raise RunFileError(f"{path}: contact_counts must be counts (integers >= 0)")
+        vehicles, period = data["vehicles"], data["control_period"]
+        if vehicles.ndim != 1 or period.shape != () or not np.issubdtype(period.dtype, np.floating):
+            raise RunFileError(f"{path}: vehicles must be (V,) and control_period a number")
         try:
             return Trajectories(
                 t=data["t"], states=data["states"], inputs=data["inputs"],
-                vehicles=tuple(str(v) for v in data["vehicles"]), control_period=float(data["control_period"]),
+                vehicles=tuple(str(v) for v in vehicles), control_period=float(period),
                 contacts={(str(a), str(b)): int(c) for (a, b), c in zip(pairs, counts)},
             )
         except RunFileError as exc:
@@ -157,10 +261,11 @@ def save_run_scenario(scenario: Scenario, run_dir: str | Path) -> Path:
 
 
 def load_run_scenario(run_dir: str | Path) -> Scenario:
+    """The scenario of a run folder (`scenario.toml`), read within the limits of `rlcr.userfiles`."""
     path = Path(run_dir) / SCENARIO_FILE
     if not path.exists():
         raise RunFileError(f"{path}: no such file (a run folder holds the scenario as {SCENARIO_FILE})")
-    return load_scenario(path)
+    return scenario_from_dict(parse_user_toml(read_user_text(path, "scenario"), path), str(path))
 
 
 # ---------------------------------------------------------------- references
@@ -208,7 +313,7 @@ def load_references(path: str | Path) -> dict[str, Reference]:
     path = _file_in(path, REFERENCES_FILE)
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
-    with _npz(path) as data:
+    with _npz(path, "references") as data:
         if "vehicles" not in data:
             raise RunFileError(f"{path}: missing array 'vehicles'")
         ids = tuple(str(v) for v in data["vehicles"])
@@ -282,8 +387,10 @@ def load_solves(path: str | Path) -> tuple[SolveEntry, ...]:
     path = _file_in(path, SOLVES_FILE)
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
-    with path.open(newline="", encoding="utf-8") as f:
-        rows = list(csv.reader(f))
+    try:
+        rows = list(csv.reader(io.StringIO(read_user_text(path, "solve records"), newline="")))
+    except csv.Error as exc:
+        raise RunFileError(f"{path}: not a CSV file ({exc})") from None
     if not rows or tuple(rows[0]) != _SOLVE_COLUMNS:
         raise RunFileError(f"{path}: the header must be {','.join(_SOLVE_COLUMNS)}")
     entries = []
@@ -299,3 +406,232 @@ def load_solves(path: str | Path) -> tuple[SolveEntry, ...]:
         except ValueError as exc:
             raise RunFileError(f"{path}:{line}: {exc}") from None
     return tuple(entries)
+
+
+# ---------------------------------------------------------------- output folders
+
+
+def _output_path(path: str | Path) -> Path:
+    """The absolute path an output folder names, symbolic links followed (so the lock and the temporary
+    sibling sit next to the folder that is written)."""
+    folder = Path(os.path.realpath(path))
+    if not folder.name:
+        raise RunFolderError(f"{path}: cannot write an output folder at the file system's root")
+    return folder
+
+
+def _make_parent(folder: Path) -> None:
+    """Make the folder that holds output folder `folder` (and its lock and temporary sibling)."""
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = "Not a directory" if isinstance(exc, FileExistsError) else exc.strerror
+        raise RunFolderError(f"cannot write to output folder {folder}: {reason}") from None
+
+
+def folder_kind(path: str | Path) -> str:
+    """What `path` is to rlcr: "missing", "empty", "run" (a run folder of rlcr's), "suite" (a suite's report
+    folder), "other" (a folder with other files) or "file" (not a folder)."""
+    path = Path(path)
+    if not path.exists():
+        return "missing"
+    if not path.is_dir():
+        return "file"
+    if not any(path.iterdir()):
+        return "empty"
+    if (path / RUN_MARKER).is_file() or _is_legacy_run(path):
+        return "run"
+    if (path / SUITE_MARKER).is_file() or _is_legacy_suite(path):
+        return "suite"
+    return "other"
+
+
+def _is_legacy_run(path: Path) -> bool:
+    """A run folder written before the marker existed: its config.toml is rlcr's (version and scenario)."""
+    config = path / "config.toml"
+    if not config.is_file():
+        return False
+    try:
+        document = read_user_toml(config, "run config")
+    except InputFileError:
+        return False
+    return "rlcr_version" in document and isinstance(document.get("scenario_definition"), dict)
+
+
+def _is_legacy_suite(path: Path) -> bool:
+    """A suite folder written before the marker existed: its suite.toml and results/ (JSON files only)."""
+    results = path / "results"
+    if not results.is_dir() or not (path / "suite.toml").is_file():
+        return False
+    return all(f.suffix in (".json", ".tmp") for f in results.iterdir())
+
+
+class FolderLock:
+    """An exclusive lock on an output folder, held while rlcr writes it: `fcntl.flock` on the sibling file
+    `.NAME.lock`, which names the holder (pid and command). Not blocking: a second writer gets a one-line
+    `RunFolderError` at once. The lock file is removed on release; the kernel releases the lock of a process
+    that dies, and a lock file left behind by one is taken over."""
+
+    def __init__(self, folder: str | Path, command: str):
+        self.folder, self.command = _output_path(folder), command
+        self.path = self.folder.with_name(f".{self.folder.name}.lock")
+        self._fd: int | None = None
+
+    def __enter__(self) -> Self:
+        for _ in range(LOCK_ATTEMPTS):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise RunFolderError(f"cannot write to output folder {self.folder} (its lock file "
+                                     f"{self.path.name}): {exc.strerror}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
+                os.close(fd)
+                pid, command = (holder + ["?", "run"])[:2] if holder else ("?", "run")
+                raise RunFolderError(f"{self.folder} is being written by another rlcr {command} (pid {pid})") from None
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:  # the previous holder removed it after we opened it
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()} {self.command}\n".encode(), 0)
+                self._fd = fd
+                return self
+            os.close(fd)
+        raise RunFolderError(f"cannot lock {self.folder}: its lock file {self.path} keeps being replaced")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._fd is not None:
+            self.path.unlink(missing_ok=True)  # while still holding it: a waiting opener then retries
+            os.close(self._fd)
+            self._fd = None
+
+
+class RunFolderWriter:
+    """Writes run folder `target` whole or not at all.
+
+    On entry: the folder is locked (`FolderLock`), checked (missing or empty: written; an rlcr run folder:
+    refused unless `overwrite`, then replaced as a whole; anything else: refused), and an empty temporary
+    sibling `.NAME.rlcr-new-PID` is made: write the run's files into `folder`. `commit()` (or a clean exit
+    from the `with` block) writes the marker `.rlcr-run` and renames the temporary folder to `target`; an old
+    run folder is moved aside first and deleted after. Leaving the block with an exception before `commit()`
+    deletes the temporary folder and leaves `target` as it was. A process killed mid-way leaves only the
+    hidden sibling, which the next writer of `target` deletes (or, killed between the two renames, moves back).
+    """
+
+    def __init__(self, target: str | Path, overwrite: bool = False):
+        self.target, self.overwrite = _output_path(target), overwrite
+        self._lock = FolderLock(self.target, "run")
+        self.folder = self.target.with_name(f".{self.target.name}.rlcr-new-{os.getpid()}")
+        self.committed = False
+
+    def _siblings(self, kind: str) -> list[Path]:
+        prefix = f".{self.target.name}.rlcr-{kind}-"
+        return [p for p in self.target.parent.iterdir() if p.name.startswith(prefix) and p.name[len(prefix):].isdigit()]
+
+    def __enter__(self) -> Self:
+        _make_parent(self.target)
+        self._lock.__enter__()
+        try:
+            self._recover()
+            kind = folder_kind(self.target)
+            if kind == "file":
+                raise RunFolderError(f"{self.target} is a file, not a run folder")
+            if kind == "run" and not self.overwrite:
+                raise RunFolderError(f"{self.target} holds a run already; pass --overwrite to replace it as a whole")
+            if kind in ("suite", "other"):
+                what = "a suite's report folder" if kind == "suite" else "not an rlcr run folder"
+                raise RunFolderError(f"{self.target} is not empty and {what}; a run is written into a new or "
+                                     f"empty folder, or replaces a run folder (--overwrite)")
+            self.folder.mkdir()
+        except OSError as exc:
+            self._lock.__exit__()
+            raise RunFolderError(f"cannot write to output folder {self.target}: {exc.strerror}") from None
+        except BaseException:
+            self._lock.__exit__()
+            raise
+        return self
+
+    def _recover(self) -> None:
+        """Clear what an interrupted writer left: its temporary folder, and an old run it had moved aside
+        (moved back when the new one never arrived)."""
+        for leftover in self._siblings("new"):
+            shutil.rmtree(leftover, ignore_errors=True)
+        for old in self._siblings("old"):
+            if not self.target.exists():
+                os.rename(old, self.target)
+            else:
+                shutil.rmtree(old, ignore_errors=True)
+
+    def commit(self) -> Path:
+        """Put the written folder in place of `target` (idempotent)."""
+        if self.committed:
+            return self.target
+        write_json({"rlcr_version": _version(), "kind": "run"}, self.folder / RUN_MARKER)
+        old = None
+        if self.target.is_dir() and any(self.target.iterdir()):
+            old = self.target.with_name(f".{self.target.name}.rlcr-old-{os.getpid()}")
+            os.rename(self.target, old)
+        try:
+            os.replace(self.folder, self.target)  # an empty folder is replaced in one step
+        except OSError:
+            if old is not None:
+                os.rename(old, self.target)
+            raise
+        self.committed = True
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return self.target
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        try:
+            if exc_type is None:
+                self.commit()
+        finally:
+            if not self.committed:
+                shutil.rmtree(self.folder, ignore_errors=True)
+            self._lock.__exit__()
+
+
+class SuiteFolder:
+    """A suite's report folder, locked while `rlcr eval` writes it (`FolderLock`). Missing or empty: made and
+    marked `.rlcr-suite`; a suite folder of rlcr's: kept, so that its results/ make the rerun resume; anything
+    else (a run folder, a folder of other files, a file): refused."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = _output_path(folder)
+        self._lock = FolderLock(self.folder, "eval")
+
+    def __enter__(self) -> Path:
+        _make_parent(self.folder)
+        self._lock.__enter__()
+        try:
+            kind = folder_kind(self.folder)
+            if kind == "file":
+                raise RunFolderError(f"{self.folder} is a file, not a report folder")
+            if kind in ("run", "other"):
+                what = "a run folder" if kind == "run" else "not an rlcr suite folder"
+                raise RunFolderError(f"{self.folder} is not empty and {what}; a suite is written into a new or "
+                                     f"empty folder, or resumed in its own")
+            self.folder.mkdir(exist_ok=True)
+            if not (self.folder / SUITE_MARKER).is_file():
+                write_json({"rlcr_version": _version(), "kind": "suite"}, self.folder / SUITE_MARKER)
+        except OSError as exc:
+            self._lock.__exit__()
+            raise RunFolderError(f"cannot write to output folder {self.folder}: {exc.strerror}") from None
+        except BaseException:
+            self._lock.__exit__()
+            raise
+        return self.folder
+
+    def __exit__(self, *exc: object) -> None:
+        self._lock.__exit__()
+
+
+def _version() -> str:
+    from rlcr import __version__
+
+    return __version__

@@ -4,12 +4,12 @@ Collisions are counted by FCL: `collisions` is the number of vehicle-vehicle and
 signed distance went negative in some scenario; `intervals_below_d_min` counts the stretches any pair spent
 closer than d_min; `contacts` are MuJoCo's (sampled poses and the plant's own). A scenario that failed or
 crashed counts as not successful. Solve-time percentiles pool every MPC solve of every completed scenario.
+`summary.json` is strict JSON: a figure over no values (no completed scenario, no solve) is null.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections import Counter
 from pathlib import Path
@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from rlcr.evaluation.suite import Suite
+from rlcr.runfiles import write_json
 
 CSV_COLUMNS = ("key", "outcome", "success", "status", "vehicles", "strategy_source", "policy_failed",
                "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m", "intervals_below_d_min",
@@ -105,7 +106,8 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "min_distance_vehicle_obstacle_m": _distribution(vo),
         "status": dict(Counter(m["status"] for m in ms)),
         "strategy_sources": dict(Counter(source_label(m["strategy_source"]) for m in ms)),
-        "step_durations_s": {f"{d:g}": k for d, k in sorted(Counter(m["step_duration_s"] for m in ms).items())},
+        "step_durations_s": {("-" if d is None else f"{d:g}"): k for d, k in
+                             sorted(Counter(m["step_duration_s"] for m in ms).items(), key=_none_first)},
         "policy_failures": sum(row["policy_failed"] is True for row in rows),
         "strategy_failures": strategy_failures,
         "stale_solves": sum(r.get("stale_solves", 0) for r in completed),
@@ -114,6 +116,10 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "unsuccessful_scenarios": [r["key"] for r in completed if not r["metrics"]["success"]],
         "wall_s": sum(r["wall_s"] or 0.0 for r in results),
     }
+
+
+def _none_first(item: tuple) -> tuple:
+    return (item[0] is not None, item[0] or 0.0)
 
 
 def _distribution(values) -> dict:
@@ -134,7 +140,7 @@ def write_report(suite: Suite, results: list[dict], out_dir: str | Path) -> dict
         writer.writeheader()
         writer.writerows(scenario_row(r) for r in results)
     summary = summarize(suite, results)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    write_json(summary, out / "summary.json")
     plots = write_plots(results, out / "plots")
     (out / "summary.md").write_text(summary_markdown(suite, summary, results, plots, out), encoding="utf-8")
     return summary
