@@ -38,7 +38,7 @@ gl-libs:
 
 # Algorithm 1 on the paper's scenario with the shipped policy and the MuJoCo plant; prints the summary table.
 demo: $(STAMP) gl-libs
-	$(BIN)/rlcr run paper-4v --out results/paper-4v
+	$(BIN)/rlcr run paper-4v --out results/paper-4v --overwrite
 
 test: $(STAMP) gl-libs
 	$(BIN)/python -m pytest -q

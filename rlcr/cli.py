@@ -154,26 +154,58 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
 def _cmd_audit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from rlcr.audit import AUDIT_FILE, audit_run_dir
     from rlcr.runfiles import RunFileError
+    from rlcr.sim.render import check_gl_setting
 
-    if not Path(args.run_dir).is_dir():
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
         raise UserError(f"{args.run_dir} is not a run folder")
+    check_gl_setting(video=False)  # before `import mujoco` reads MUJOCO_GL
+    from rlcr.audit import audit_run_dir
+
+    out = _audit_out(run_dir, args.out)
+
     try:
-        result = audit_run_dir(args.run_dir)
+        result = audit_run_dir(run_dir)
     except RunFileError as exc:
         raise UserError(str(exc)) from None
-    out = Path(args.out) if args.out else Path(args.run_dir) / AUDIT_FILE
     result.write(out)
     print(result.summary())
     print(f"wrote {out}")
     return 0 if result.ok else 1
 
 
+def _audit_out(run_dir, out: str | None):
+    """The file `rlcr audit` writes: RUN_DIR/audit.json, or --out, a .json file in an existing folder. A file
+    there already is replaced when it is an audit JSON of rlcr's or the audit.json of a run folder of rlcr's;
+    anything else is refused, not overwritten."""
+    from pathlib import Path
+
+    from rlcr.audit import AUDIT_FILE, Audit
+    from rlcr.runfiles import folder_kind
+    from rlcr.userfiles import InputFileError
+
+    path = run_dir / AUDIT_FILE if out is None else Path(out)
+    if path.suffix.lower() != ".json":
+        raise UserError(f"--out must be a .json file, got {out}")
+    if not path.parent.is_dir():
+        raise UserError(f"folder {path.parent} does not exist")
+    if out is None and folder_kind(run_dir) == "run" and not path.is_symlink():
+        return path  # the run folder's own audit.json
+    if path.exists() or path.is_symlink():
+        try:
+            Audit.read(path)
+        except (InputFileError, ValueError):
+            raise UserError(f"{path} exists and is not an audit JSON of rlcr's; it is not overwritten: "
+                            f"remove it or choose another --out") from None
+    return path
+
+
 def _add_audit(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("audit", help="recompute the collision-margin audit of a saved run (FCL and MuJoCo)")
     p.add_argument("run_dir", help="a run folder with trajectories.npz and scenario.toml")
-    p.add_argument("--out", help="where to write the audit JSON (default RUN_DIR/audit.json)")
+    p.add_argument("--out", help="the audit JSON to write, and nothing else (default RUN_DIR/audit.json); a .json "
+                                 "file that is new or an earlier audit, never any other file")
     p.set_defaults(func=_cmd_audit)
 
 
@@ -352,20 +384,24 @@ def _add_strategy(sub: argparse._SubParsersAction) -> None:
 # Each entry adds one subcommand; stages of the pipeline add theirs here.
 def _cmd_run(args: argparse.Namespace) -> int:
     from dataclasses import replace
+    from pathlib import Path
 
-    from rlcr.run import RunConfig, run, summary_table, write_run
+    from rlcr.sim.render import check_gl_setting
 
     if args.shielded and args.strategy == "search":
         raise UserError("--shielded goes with --strategy policy only")
+    check_gl_setting(video=not args.no_video)  # before `import mujoco` reads MUJOCO_GL, and before the long work
+    from rlcr.run import RunConfig, run, summary_table, write_run_files
+
     config = RunConfig(scenario=args.scenario, strategy=args.strategy, model=args.model or "", plant=args.plant,
                        shielded=args.shielded, video=not args.no_video, figures=not args.no_figures)
     if args.max_time is not None:
         config = replace(config, closed_loop=replace(config.closed_loop, max_time=args.max_time))
     config = replace(config, faults=_faults_from_args(args))
-    out = _writable_folder(args.out)
-    with _StageBars(enabled=not args.no_progress) as bars:
+    with _writable_folder(args.out, args.overwrite) as writer, _StageBars(enabled=not args.no_progress) as bars:
         outcome = run(config, progress=bars)
-        write_run(outcome, out, progress=bars)
+        write_run_files(outcome, writer, progress=bars)
+    out = Path(args.out)
     print(summary_table(outcome))
     print(f"wrote {out}/ (config.toml, metrics.json, audit.json, trajectories.npz, references.npz, strategy.json"
           f"{', video.mp4' if config.video else ''}{', figures/' if config.figures else ''})")
@@ -388,18 +424,12 @@ def _faults_from_args(args: argparse.Namespace):
                        seed=args.fault_seed)
 
 
-def _writable_folder(path: str):
-    from pathlib import Path
+def _writable_folder(path: str, overwrite: bool = False, suite: bool = False):
+    """The output folder of `rlcr run` (a RunFolderWriter) or `rlcr eval` (`suite`: a SuiteFolder), to use in a
+    `with` block: entering it locks the folder and refuses one rlcr may not write (see rlcr.runfiles)."""
+    from rlcr.runfiles import RunFolderWriter, SuiteFolder
 
-    folder = Path(path)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".rlcr-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise UserError(f"cannot write to output folder {path}: {exc.strerror}") from None
-    return folder
+    return SuiteFolder(path) if suite else RunFolderWriter(path, overwrite)
 
 
 class _StageBars:
@@ -440,7 +470,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        description="Run a scenario end to end and write a run folder (config, metrics, audit, "
                                    "trajectories, references, strategy, video, figures).")
     p.add_argument("scenario", nargs="?", default="paper-4v", help="built-in name or TOML file (default paper-4v)")
-    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--out", required=True,
+                   help="run folder to write: a new or empty folder, or (with --overwrite) a run folder of rlcr's, "
+                        "replaced as a whole; any other folder is refused. Written beside it and renamed into place "
+                        "once complete")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace OUT when it holds a run already (everything in it is deleted)")
     p.add_argument("--plant", choices=PLANTS, default="mujoco", help="simulator driven by the MPC (default mujoco)")
     p.add_argument("--strategy", choices=STRATEGY_SOURCES, default="policy",
                    help="strategy source: the shipped DQN policy (default) or the exact search")
@@ -474,10 +509,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("plant", args.plant), ("strategy", args.strategy)) if v is not None}
     if overrides:
         suite = replace(suite, jobs=tuple(replace(j, config=replace(j.config, **overrides)) for j in suite.jobs))
-    out = _writable_folder(args.out)
-    results = run_suite(suite, out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
-                        progress=not args.no_progress)
-    s = write_report(suite, results, out)
+    with _writable_folder(args.out, suite=True) as out:
+        results = run_suite(suite, out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
+                            progress=not args.no_progress)
+        s = write_report(suite, results, out)
     st = s["solve_time_s"]
     rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f} %"
     print(f"suite {suite.name}: {s['scenarios']} scenarios, success {rate} ({s['completed']} completed, "
@@ -499,7 +534,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                                    "scenarios) and write metrics.csv, summary.md, summary.json and plots/. "
                                    "Exit 1 when a scenario crashed.")
     p.add_argument("suite", help=f"built-in suite ({', '.join(BUILTIN_SUITES)}) or suite TOML file")
-    p.add_argument("--out", required=True, help="report folder (results/ inside it make reruns resume)")
+    p.add_argument("--out", required=True,
+                   help="report folder: new, empty or a suite's own (results/ inside it make reruns resume); "
+                        "any other folder is refused")
     p.add_argument("--workers", type=int, default=1, help="scenarios run at once, one core each (default 1)")
     p.add_argument("--backend", choices=BACKENDS, default="local", help="local processes (default) or Ray")
     p.add_argument("--ray-address", help="Ray cluster to join (default: RAY_ADDRESS, else a local instance)")

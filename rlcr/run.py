@@ -1,17 +1,22 @@
 """Algorithm 1 end to end: scenario -> strategy -> references -> distributed MPC in a plant -> audit -> files.
 
 `run(config)` computes; `write_run(outcome, out_dir)` writes the run folder; `rlcr run` does both with
-progress bars and prints a summary table. A run folder holds:
+progress bars and prints a summary table. A run folder is written whole or not at all, and only into a new or
+empty folder or over a run folder of rlcr's with `overwrite` (`rlcr.runfiles.RunFolderWriter`). It holds:
 
 - `config.toml`: everything the run used (the scenario in full, every stage's settings);
 - `scenario.toml`, `strategy.json`, `references.npz`, `trajectories.npz`, `solves.csv`;
 - `audit.json` (FCL distances cross-checked with MuJoCo), `metrics.json` (the headline numbers);
-- `video.mp4` (unless disabled) and `figures/`.
+- `video.mp4` (unless disabled) and `figures/`;
+- `.rlcr-run`, the marker that says rlcr wrote the folder.
+
+`audit.json` and `metrics.json` are strict JSON; in `metrics.json` null means "none": no pair of that kind
+(`min_distance_vehicle_vehicle_m` of a one-vehicle run), no solve (the solve-time figures), never arrived
+(`time_to_goal_s`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -29,6 +34,7 @@ from rlcr.control.mpc_problem import MpcConfig
 from rlcr.errors import RlcrError
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_references
 from rlcr.planning.replan import Replanner, replan_settings
+from rlcr.runfiles import RunFolderWriter, write_json
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
 from rlcr.sim import PLANTS
 from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
@@ -198,10 +204,11 @@ def _version() -> str:
 
 
 def metrics(outcome: RunOutcome) -> dict:
-    """The headline numbers of a run (`metrics.json`)."""
+    """The headline numbers of a run (`metrics.json`): plain JSON values, None where there is no value (see
+    the module docstring)."""
     closed, result = outcome.closed_loop, outcome.audit
     solve = closed.solve_times()
-    percentile = (lambda q: float(np.percentile(solve, q))) if solve.size else (lambda q: math.nan)
+    percentile = (lambda q: float(np.percentile(solve, q))) if solve.size else (lambda q: None)
     fallbacks = closed.fallbacks
     return {
         "scenario": outcome.scenario.name,
@@ -224,9 +231,9 @@ def metrics(outcome: RunOutcome) -> dict:
         "min_distance_vehicle_obstacle_m": _finite_or_none(result.min_vehicle_obstacle),
         "intervals_below_d_min": result.violations,
         "contacts": result.contacts,
-        "engines_max_disagreement_m": result.engine_max_disagreement,
+        "engines_max_disagreement_m": float(result.engine_max_disagreement),
         "solve_time_s": {"median": percentile(50), "p95": percentile(95), "p99": percentile(99),
-                         "max": float(solve.max()) if solve.size else math.nan, "count": int(solve.size)},
+                         "max": float(solve.max()) if solve.size else None, "count": int(solve.size)},
         "fallbacks": int(sum(fallbacks.values())),
         "plant": outcome.config.plant,
         "plant_model_mismatch_m": _mismatch(closed),
@@ -235,25 +242,38 @@ def metrics(outcome: RunOutcome) -> dict:
     }
 
 
-def _step_duration(references: dict[str, ReferenceSolution]) -> float:
-    """The clock the references share: seconds per strategy step (the paper's Ts, or the slower one needed)."""
+def _step_duration(references: dict[str, ReferenceSolution]) -> float | None:
+    """The clock the references share: seconds per strategy step (the paper's Ts, or the slower one needed);
+    None when no vehicle takes a step."""
     steps = np.concatenate([np.diff(r.reference.step_times) for r in references.values()])
-    return float(np.median(steps)) if steps.size else math.nan
+    return float(np.median(steps)) if steps.size else None
 
 
 def _mismatch(closed: ClosedLoopResult) -> dict:
     """One-period-ahead position error of every vehicle's MPC prediction against the plant, max and RMS."""
     errors = closed.prediction_errors
+    if not errors.size:
+        return {"max": None, "rms": None, "per_vehicle_max": dict.fromkeys(closed.vehicle_ids)}
     return {"max": float(errors.max()), "rms": float(np.sqrt(np.mean(errors**2))),
-            "per_vehicle_max": {v: float(e.max()) for v, e in zip(closed.vehicle_ids, errors)}}
+            "per_vehicle_max": {v: float(e.max()) if e.size else None for v, e in zip(closed.vehicle_ids, errors)}}
 
 
 def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no_progress) -> Path:
-    """Write the run folder; the video and figures last, so a failure there leaves the numbers on disk."""
+def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no_progress,
+              overwrite: bool = False) -> Path:
+    """Write the run folder `out_dir`, whole or not at all; an existing run folder of rlcr's is replaced only
+    with `overwrite`, any other non-empty folder is refused (RunFolderError). Returns the folder."""
+    with RunFolderWriter(out_dir, overwrite) as writer:
+        write_run_files(outcome, writer, progress)
+    return writer.target
+
+
+def write_run_files(outcome: RunOutcome, writer: RunFolderWriter, progress: Progress = _no_progress) -> None:
+    """Write the run's files into `writer.folder`; the video and figures last, so that when one of them fails
+    the folder is still put in place with the numbers (and the error raised)."""
     from rlcr.runfiles import (
         Trajectories,
         save_references,
@@ -262,8 +282,7 @@ def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no
         save_trajectories,
     )
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writer.folder
     config = outcome.config
     (out / "config.toml").write_text(tomli_w.dumps(config_document(config, outcome.scenario)), encoding="utf-8")
     save_run_scenario(outcome.scenario, out)
@@ -275,16 +294,29 @@ def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no
                                    contacts=dict(closed.contacts)), out)
     save_solve_records(closed.records, out / "solves.csv", config.mpc.tau)
     outcome.audit.write(out / "audit.json")
-    (out / "metrics.json").write_text(json.dumps(metrics(outcome), indent=1) + "\n", encoding="utf-8")
+    write_json(metrics(outcome), out / "metrics.json")
+    try:
+        _write_pictures(outcome, out, progress)
+    except Exception:
+        writer.commit()
+        raise
+
+
+def _write_pictures(outcome: RunOutcome, out: Path, progress: Progress) -> None:
+    config, closed = outcome.config, outcome.closed_loop
     if config.video:
         from rlcr.sim.render import Overlays, render_video
 
         progress("video", 0, 1)
         paths = tuple(r.reference.sample(np.arange(0.0, r.reference.duration, 0.1))[:, :2]
                       for r in outcome.references.values())
-        render_video(outcome.scenario, closed.sub_times, closed.sub_states, out / "video.mp4",
-                     overlays=Overlays(references=paths, prediction_times=closed.times[:-1],
-                                       predictions=closed.predictions))
+        try:
+            render_video(outcome.scenario, closed.sub_times, closed.sub_states, out / "video.mp4",
+                         overlays=Overlays(references=paths, prediction_times=closed.times[:-1],
+                                           predictions=closed.predictions))
+        except BaseException:
+            (out / "video.mp4").unlink(missing_ok=True)  # no half-written video in a folder put in place
+            raise
         progress("video", 1, 1)
     if config.figures:
         from rlcr.figures import write_run_figures
@@ -292,7 +324,6 @@ def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no
         progress("figures", 0, 1)
         write_run_figures(out)
         progress("figures", 1, 1)
-    return out
 
 
 def summary_table(outcome: RunOutcome) -> str:
@@ -303,16 +334,21 @@ def summary_table(outcome: RunOutcome) -> str:
         ttg = f"{v['time_to_goal_s']:.1f} s" if v["time_to_goal_s"] is not None else "-"
         rows.append(f"{vid:<8} {m['strategy_lengths'][vid]:>5} {'yes' if v['reached'] else 'NO':>8} {ttg:>13} "
                     f"{v['reference_solve_s']:>8.2f} s {v['fallbacks']:>9}")
-    st = m["solve_time_s"]
-    vv, vo = m["min_distance_vehicle_vehicle_m"], m["min_distance_vehicle_obstacle_m"]
+    st, mismatch = m["solve_time_s"], m["plant_model_mismatch_m"]
+
+    def scaled(x: float | None, unit: str, scale: float = 1.0, digits: int = 3) -> str:
+        return "-" if x is None else f"{scale * x:.{digits}f} {unit}"
+
     rows += [
         f"status: {m['status']}   success: {'yes' if m['success'] else 'NO'}   strategy: {m['strategy_source']}",
-        f"min distance (FCL, d_min {outcome.scenario.safety_distance} m): vehicle-vehicle "
-        f"{'-' if vv is None else f'{vv:.3f} m'}, vehicle-obstacle {'-' if vo is None else f'{vo:.3f} m'}; "
-        f"intervals below d_min {m['intervals_below_d_min']}; contacts {m['contacts']}",
-        f"plant-model mismatch (one period ahead): max {1e3 * m['plant_model_mismatch_m']['max']:.1f} mm, "
-        f"RMS {1e3 * m['plant_model_mismatch_m']['rms']:.2f} mm",
-        f"MPC solve time: median {1e3 * st['median']:.1f} ms, p95 {1e3 * st['p95']:.1f} ms, "
-        f"p99 {1e3 * st['p99']:.1f} ms, max {1e3 * st['max']:.1f} ms over {st['count']} solves; fallbacks {m['fallbacks']}",
+        (f"min distance (FCL, d_min {outcome.scenario.safety_distance} m): vehicle-vehicle "
+         f"{scaled(m['min_distance_vehicle_vehicle_m'], 'm')}, vehicle-obstacle "
+         f"{scaled(m['min_distance_vehicle_obstacle_m'], 'm')}; "
+         f"intervals below d_min {m['intervals_below_d_min']}; contacts {m['contacts']}"),
+        (f"plant-model mismatch (one period ahead): max {scaled(mismatch['max'], 'mm', 1e3, 1)}, "
+         f"RMS {scaled(mismatch['rms'], 'mm', 1e3, 2)}"),
+        (f"MPC solve time: median {scaled(st['median'], 'ms', 1e3, 1)}, p95 {scaled(st['p95'], 'ms', 1e3, 1)}, "
+         f"p99 {scaled(st['p99'], 'ms', 1e3, 1)}, max {scaled(st['max'], 'ms', 1e3, 1)} over {st['count']} solves; "
+         f"fallbacks {m['fallbacks']}"),
     ]
     return "\n".join(rows)

@@ -109,7 +109,7 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict
                    "stale_solves": sum(bool(r.stale) for r in outcome.closed_loop.records)}
         if keep_run:
             try:
-                write_run(outcome, Path(out_dir) / RUNS_DIR / job.key)
+                write_run(outcome, Path(out_dir) / RUNS_DIR / job.key, overwrite=True)  # a rerun replaces it
             except Exception as exc:  # the metrics stand; the folder is reported missing
                 result["run_folder_error"] = f"{type(exc).__name__}: {exc}"
     except RlcrError as exc:

@@ -1,9 +1,13 @@
 """Off-screen rendering of runs with MuJoCo's OpenGL renderer, and mp4 videos through imageio.
 
-The OpenGL backend is chosen automatically: MUJOCO_GL when it names egl or osmesa, else EGL if a test context
-opens in a subprocess, else OSMesa, else `RenderError` saying what to install. The context is created from
-the chosen backend's own module (`mujoco.egl` / `mujoco.osmesa`), so it does not matter which backend
-`import mujoco` picked up earlier in the process.
+The OpenGL backend is off-screen, egl or osmesa: MUJOCO_GL when it names one of them and a test context of it
+opens in a subprocess; when MUJOCO_GL is unset or empty, EGL if it works, else OSMesa, else `RenderError`
+saying what to install. Any other MUJOCO_GL (glx, glfw, a typing error), or one naming a backend that does not
+work here, is a `GlSettingError` naming the variable and the values that work. `check_gl_setting` makes that
+check before a run's long work; it imports mujoco only then, because `import mujoco` reads MUJOCO_GL and fails
+on a value it does not know (this module imports mujoco where it draws, for the same reason). The context is
+created from the chosen backend's own module (`mujoco.egl` / `mujoco.osmesa`), so it does not matter which
+backend `import mujoco` picked up earlier in the process.
 
 Frames come from the orthographic top-down camera `top` of the MJCF, refitted to the image's aspect ratio.
 Speed (facts.md section 7, llvmpipe): shadows and multisampling cost most; both are off by default.
@@ -20,16 +24,18 @@ import sys
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
+from typing import TYPE_CHECKING, Self
 
 import imageio.v2 as imageio
-import mujoco
 import numpy as np
 
+from rlcr.errors import RlcrFailure
 from rlcr.runfiles import interpolate_states
 from rlcr.scenario import Scenario
 from rlcr.sim.mjcf import vehicle_color
-from rlcr.sim.mujoco_plant import MujocoWorld
-from rlcr.errors import RlcrFailure
+
+if TYPE_CHECKING:
+    import mujoco
 
 BACKENDS = ("egl", "osmesa")
 INSTALL_HINT = ("no working off-screen OpenGL: install EGL (Debian: apt-get install libegl1 libegl-mesa0 "
@@ -38,8 +44,17 @@ _PROBE = ("import sys; from mujoco.{backend} import GLContext; c = GLContext(16,
           "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.MjrContext(m, 100); c.free()")
 
 
+PROBE_TIMEOUT = 60  # s a test context may take to open in its subprocess (a hung driver must not hang a run)
+
+
 class RenderError(RlcrFailure):
     """Rendering is not possible here; the message says why and what to install."""
+
+
+class GlSettingError(RenderError):
+    """MUJOCO_GL is set to a value rlcr cannot render with here: a setting of the user's, so exit code 2."""
+
+    exit_code = 2
 
 
 def probe_backend(backend: str) -> str | None:
@@ -47,7 +62,7 @@ def probe_backend(backend: str) -> str | None:
     env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
     try:
         proc = subprocess.run([sys.executable, "-c", _PROBE.format(backend=backend)], env=env, capture_output=True,
-                              text=True, timeout=60)
+                              text=True, timeout=PROBE_TIMEOUT, check=False)
     except subprocess.TimeoutExpired:
         return "timed out"
     if proc.returncode == 0:
@@ -56,13 +71,33 @@ def probe_backend(backend: str) -> str | None:
     return lines[-1] if lines else f"exit code {proc.returncode}"
 
 
+def _requested_backend() -> str:
+    return os.environ.get("MUJOCO_GL", "").strip().lower()
+
+
+def _working_values(exclude: str = "") -> str:
+    """'set MUJOCO_GL=egl' for the backends that work here (probed), or what to install when none does."""
+    working = [b for b in BACKENDS if b != exclude and probe_backend(b) is None]
+    if not working:
+        return f"no other value works here: {INSTALL_HINT}"
+    return f"values that work here: {', '.join(working)} (or unset MUJOCO_GL to choose automatically)"
+
+
 @functools.lru_cache(maxsize=1)
 def gl_backend() -> str:
-    """The off-screen backend to use: MUJOCO_GL if it is egl or osmesa, else the first that works."""
-    requested = os.environ.get("MUJOCO_GL", "").strip().lower()
-    candidates = (requested,) if requested in BACKENDS else BACKENDS
+    """The off-screen backend to use: MUJOCO_GL if it is egl or osmesa and works, else (MUJOCO_GL unset) the
+    first that works; GlSettingError for a MUJOCO_GL that does not work, RenderError when none does."""
+    requested = _requested_backend()
+    if requested and requested not in BACKENDS:
+        raise GlSettingError(f"MUJOCO_GL={requested}: rlcr renders videos off-screen, with MUJOCO_GL "
+                             f"{' or '.join(BACKENDS)} only; {_working_values()}; or pass --no-video")
+    if requested:
+        error = probe_backend(requested)
+        if error is None:
+            return requested
+        raise GlSettingError(f"MUJOCO_GL={requested} does not work here ({error}); {_working_values(requested)}")
     errors = {}
-    for backend in candidates:
+    for backend in BACKENDS:
         error = probe_backend(backend)
         if error is None:
             return backend
@@ -71,11 +106,28 @@ def gl_backend() -> str:
     raise RenderError(f"{INSTALL_HINT} ({details})")
 
 
+def check_gl_setting(video: bool) -> str | None:
+    """Check MUJOCO_GL before a run's long work: that `import mujoco` accepts it (the audit and the MuJoCo
+    plant need mujoco) and, with `video`, that it names a backend that renders here (returned)."""
+    try:
+        import mujoco  # noqa: F401  (reads MUJOCO_GL once per process)
+    except RuntimeError as exc:
+        if "MUJOCO_GL" not in str(exc):
+            raise
+        raise GlSettingError(f"MUJOCO_GL={_requested_backend()} is not a value MuJoCo knows; "
+                             f"{_working_values()}") from None
+    if not video:
+        return None
+    backend = gl_backend()
+    _gl_context_class(backend)
+    return backend
+
+
 def _gl_context_class(backend: str) -> type:
     platform = os.environ.get("PYOPENGL_PLATFORM")
     if platform and platform.lower() != backend:
-        raise RenderError(f"PYOPENGL_PLATFORM is {platform!r} in this process but the {backend} backend was chosen; "
-                          f"unset PYOPENGL_PLATFORM or set MUJOCO_GL={platform}")
+        raise GlSettingError(f"PYOPENGL_PLATFORM is {platform!r} in this process but the {backend} backend was "
+                             f"chosen; unset PYOPENGL_PLATFORM or set MUJOCO_GL={platform}")
     if backend == "egl":
         from mujoco.egl import GLContext
     else:
@@ -124,6 +176,11 @@ class OffscreenRenderer:
     """Renders states of a scenario's vehicles to RGB images (H, W, 3) uint8."""
 
     def __init__(self, scenario: Scenario, config: RenderConfig = RenderConfig()):
+        import mujoco
+
+        from rlcr.sim.mujoco_plant import MujocoWorld
+
+        backend = gl_backend()
         self.config = config
         self.world = MujocoWorld(scenario)
         self.colors = [vehicle_color(k) for k in range(len(scenario.vehicles))]
@@ -142,7 +199,7 @@ class OffscreenRenderer:
         self.scene = mujoco.MjvScene(m, maxgeom=m.ngeom + config.max_overlay_geoms)
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = config.shadows
         self.viewport = mujoco.MjrRect(0, 0, config.width, config.height)
-        self._gl = _gl_context_class(gl_backend())(config.width, config.height)
+        self._gl = _gl_context_class(backend)(config.width, config.height)
         self._gl.make_current()
         self._context = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
@@ -155,7 +212,7 @@ class OffscreenRenderer:
             self._gl.free()
             self._gl = None
 
-    def __enter__(self) -> OffscreenRenderer:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -164,6 +221,8 @@ class OffscreenRenderer:
     def render(self, states: np.ndarray, time: float | None = None, references: tuple[np.ndarray, ...] = (),
                predictions: np.ndarray | None = None) -> np.ndarray:
         """One frame of vehicles at states (V, 5); `predictions` (V, N, 2) are paths drawn as dots."""
+        import mujoco
+
         if self._gl is None:
             raise RenderError("renderer is closed")
         self.world.set_poses(states, detect_contacts=False)
@@ -195,6 +254,8 @@ class OffscreenRenderer:
     def _add_path(self, path: np.ndarray, color: tuple, z: float) -> None:
         # Opaque flat boxes on a path thinned to `path_spacing`: transparent capsules per sample cost ~30x the
         # whole frame on a software rasteriser.
+        import mujoco
+
         rgba = np.array([*color[:3], 1.0], dtype=np.float32)
         for a, b in pairwise(_thinned(path, self.config.path_spacing)):
             (dx, dy), (mx, my) = b - a, (a + b) / 2
@@ -207,6 +268,8 @@ class OffscreenRenderer:
             geom.category = mujoco.mjtCatBit.mjCAT_DECOR
 
     def _add_sphere(self, point: np.ndarray, color: tuple, z: float) -> None:
+        import mujoco
+
         rgba = np.array([*color[:3], 1.0], dtype=np.float32)
         r = self.config.prediction_dot
         geom = self._new_geom()  # a flat square: seen from above like a dot, at a fraction of a sphere's cost
