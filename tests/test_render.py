@@ -4,7 +4,7 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-import rlcr.sim.render as render
+from rlcr.sim import render
 from rlcr.scenario import load_scenario
 from rlcr.sim.mjcf import VEHICLE_COLORS
 from rlcr.sim.render import OffscreenRenderer, Overlays, RenderConfig, RenderError, frame_times, render_video
@@ -72,5 +72,20 @@ def test_no_backend_gives_an_install_message(monkeypatch):
     try:
         with pytest.raises(RenderError, match="libegl1 libegl-mesa0 libgl1-mesa-dri.*libosmesa6"):
             render.gl_backend()
+    finally:
+        render.gl_backend.cache_clear()
+
+
+def test_a_pyopengl_platform_other_than_the_backend_is_a_setting_error(monkeypatch):
+    monkeypatch.setattr(render, "probe_backend", lambda backend: None)
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setenv("PYOPENGL_PLATFORM", "osmesa")
+    render.gl_backend.cache_clear()
+    try:
+        with pytest.raises(render.GlSettingError, match="PYOPENGL_PLATFORM is 'osmesa'.*MUJOCO_GL=osmesa") as caught:
+            render.check_gl_setting(video=True)
+        assert caught.value.exit_code == 2
+        monkeypatch.setenv("PYOPENGL_PLATFORM", "egl")
+        assert render.check_gl_setting(video=True) == "egl"
     finally:
         render.gl_backend.cache_clear()

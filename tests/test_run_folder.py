@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import rlcr.runfiles as runfiles
-import rlcr.sim.render as render
+from rlcr import runfiles
 from rlcr.audit import Audit
 from rlcr.cli import main
 from rlcr.runfiles import (
@@ -36,6 +35,7 @@ from rlcr.runfiles import (
     save_trajectories,
 )
 from rlcr.scenario import load_scenario, random_scenario, save_scenario
+from rlcr.sim import render
 
 SUITE = """name = "tiny"
 [scenarios]
@@ -212,9 +212,8 @@ def test_two_writers_of_one_folder_do_not_interleave(tmp_path, capsys):
         assert_one_line_error(code, capsys.readouterr().err, "being written by another rlcr run")
         (writer.folder / "metrics.json").write_text("first")
     assert (target / "metrics.json").read_text() == "first"
-    with FolderLock(tmp_path / "suite", "eval"):
-        with pytest.raises(RunFolderError, match="being written by another rlcr eval"):
-            SuiteFolder(tmp_path / "suite").__enter__()
+    with FolderLock(tmp_path / "suite", "eval"), pytest.raises(RunFolderError, match="by another rlcr eval"):
+        SuiteFolder(tmp_path / "suite").__enter__()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # lock files are removed on release
 
 

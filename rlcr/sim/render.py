@@ -119,15 +119,20 @@ def check_gl_setting(video: bool) -> str | None:
     if not video:
         return None
     backend = gl_backend()
-    _gl_context_class(backend)
+    _check_platform(backend)
     return backend
 
 
-def _gl_context_class(backend: str) -> type:
+def _check_platform(backend: str) -> None:
+    """PyOpenGL must load the chosen backend's library: PYOPENGL_PLATFORM, when set, must name it."""
     platform = os.environ.get("PYOPENGL_PLATFORM")
     if platform and platform.lower() != backend:
         raise GlSettingError(f"PYOPENGL_PLATFORM is {platform!r} in this process but the {backend} backend was "
                              f"chosen; unset PYOPENGL_PLATFORM or set MUJOCO_GL={platform}")
+
+
+def _gl_context_class(backend: str) -> type:
+    _check_platform(backend)
     if backend == "egl":
         from mujoco.egl import GLContext
     else:
