@@ -13,10 +13,10 @@ the same poses (plus the contacts the plant reported during the run, when given)
 
 Cross-check: MuJoCo's `mj_geomDistance` on the same poses must agree with FCL to `engine_tolerance` (1e-6 m)
 wherever either engine sees the boxes apart. Both engines see the boxes of `rlcr.sim.mjcf` (footprint x
-collision height). Measured on random poses the two agree to 2e-11 m for separated boxes. Where both report an
-overlap they agree that it is a collision, and only that is required: penetration depths come from two EPA
-implementations whose depths differ (1.1e-5 m on a 0.2 mm overlap in the random-100 suite; centimetres as the
-depth approaches the box height). A disagreement raises `EngineDisagreement`.
+collision height). For separated boxes the two agree to about 1e-11 m. Where both report an overlap they
+agree that it is a collision, and only that is required: penetration depths come from two EPA implementations
+whose depths differ (by about 1e-5 m on sub-millimetre overlaps, by centimetres as the depth approaches the box
+height). A disagreement raises `EngineDisagreement`.
 
 `audit.json` (`Audit.write`) is strict JSON: `min_vehicle_vehicle` and `min_vehicle_obstacle` are null when
 the scenario has no pair of that kind (one vehicle; no obstacles). `Audit.read` reads it back, checking every

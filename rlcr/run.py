@@ -58,7 +58,7 @@ class RunConfig:
     shielded: bool = False
     """Roll the policy out with the shield (`rlcr.strategy.rollout`): where everyone's greedy step would bounce a
     vehicle or repeat a joint state, vehicles of lower priority take their next-ranked actions by Q first. Not
-    in the paper; the generalist policy resolves 33 % of held-out random scenarios greedily, 95 % shielded."""
+    in the paper; how often each roll-out resolves random scenarios is in the model cards (models/*.md)."""
     search_if_policy_fails: bool = True
     """When the policy does not resolve the scenario, use the exact search instead (reported, not silent)."""
     plant: str = "mujoco"

@@ -39,8 +39,7 @@ def intersample_deviation(spec: VehicleSpec, tau: float) -> float:
 def pass_margin(mine: np.ndarray, other: np.ndarray, spec: VehicleSpec) -> np.ndarray:
     """Extra node margin (m) against another vehicle for the dip between nodes, at nodes 1..N of two node
     sequences (N + 1, >=3): half the largest chord a body point travels in one interval relative to the other
-    vehicle's rear axle, summed over both bodies, the larger of the node's two intervals. Two cars passing
-    head-on at 2.4 m/s relative kept 0.126 m at the nodes and 1 mm between them (random-4v-seed20000026)."""
+    vehicle's rear axle, summed over both bodies, the larger of the node's two intervals."""
     corners = body_corners(mine[:, :3], spec), body_corners(other[:, :3], spec)  # (N + 1, 4, 2) each
     axle = np.diff(other[:, :2], axis=0)[:, None, :]
     chord = sum(np.linalg.norm(np.diff(c, axis=0) - axle, axis=2).max(axis=1) for c in corners) / 2

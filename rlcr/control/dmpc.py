@@ -55,10 +55,10 @@ SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 CLOCK_MESSAGE_AGE = 1.0  # s: older lags do not hold the shared clock
 RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before the margin is relaxed
 # m: in the solves that follow a failed one, a vehicle's nodes may come this far inside a margin (never below
-# d_min), or as far as the guess is already. A vehicle at rest exactly on a margin (random-3v-seed20000019's
-# v1, 0.07 mm inside an obstacle's, steered hard) is a degenerate start: every solve from its braking plan
-# hit the iteration cap, for 24 s; with 2 mm of room it solved in 61 iterations. Not relative to the guess,
-# so the distance cannot creep down by that much every period.
+# d_min), or as far as the guess is already. A vehicle at rest exactly on a margin (steered hard against an
+# obstacle, say) is a degenerate start: every solve from its braking plan can hit the iteration cap, while a
+# little room lets it solve. Not relative to the guess, so the distance cannot creep down by that much every
+# period.
 RECOVERY_SLACK = 2e-3
 HELD = "Held_After_Failures"  # the status of a period in which no solve was tried (MpcConfig.retry_max_periods)
 HOLD_SPEED = 0.05  # m/s: a vehicle slower than this may hold its braking plan without a solve
@@ -215,7 +215,7 @@ class VehicleController:
                                  extra.ravel()])
         lay = self._layout
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
-        # braked along its steering, a car ran 0.025 m from an obstacle (random-4v-seed20000005's v3)
+        # a held braking plan follows its steering, which may lead towards an obstacle
         if step < self._retry_at and abs(state[3]) <= HOLD_SPEED:
             sol, status, success, iterations = None, HELD, False, 0
         else:
@@ -288,7 +288,6 @@ class VehicleController:
         if len(self._recent) <= window:
             return now, "", 0.0
         # net, like the closed loop's deadlock test: a vehicle rocking to and fro in place is stuck too
-        # (random-3v-seed20000010's v1, 0.1 m back and forth for 8 s, ended the run as a deadlock unreplanned)
         moved = float(np.hypot(*(self._recent[0] - state[:2])))
         lag = self._off_reference(state, now)
         if moved >= cfg.resync_motion or lag <= cfg.resync_lag:
@@ -398,8 +397,7 @@ class VehicleController:
             if hazard.ndim == 2:
                 # a static obstacle: only the leading nodes the vehicle needs to get out of a margin it is
                 # already in. A guess whose tail alone runs short (the extrapolated last node) is for the
-                # solver to fix; relaxed there, plans settled at d_min and dipped 1-31 mm below it between
-                # nodes on random scenarios.
+                # solver to fix; relaxed there, plans settle at d_min and dip below it between nodes.
                 short = np.zeros(len(path), dtype=bool)
                 short[near[relax > 0]] = True
                 leading = len(path) if short.all() else int(np.argmin(short))
@@ -413,8 +411,8 @@ class VehicleController:
         """Algorithm 1, line 16: the solution one period ahead; the new last node repeats the old last pose
         (like the shifted predictions of the others) with zero input.
 
-        Letting it coast on instead was tried: the coasted node could lie inside an obstacle's margin, the
-        margin was relaxed there, and period by period the relaxation crept forward to the first node.
+        It does not coast on: a coasted node can lie inside an obstacle's margin, the margin is then relaxed
+        there, and period by period the relaxation creeps forward to the first node.
         """
         last = sol.x[-1].copy()
         last[:NU] = 0.0

@@ -2,9 +2,9 @@
 clearance to obstacles and to the other vehicles' predictions, or go on with the plan the vehicle broadcast in
 the period before, if that keeps a larger clearance.
 
-The others planned against that broadcast. A vehicle that had promised to move out of another's way and then
-braked in place instead, because its solve failed, was run into (random-4v-seed20000098: v3 failed at rest,
-v1 was reversing towards the spot v3 had broadcast it would leave, too fast to stop; 0.012 m of overlap).
+The others planned against that broadcast: a vehicle that promised to move out of another's way and brakes in
+place instead, because its solve failed, can be run into by a vehicle that counted on its leaving and is too
+fast to stop.
 
 Every candidate is simulated with the model itself from the measured state (RK4, inputs within limits), so it
 is dynamically feasible by construction; a braking profile's speed never changes sign.

@@ -43,24 +43,22 @@ class MpcConfig:
     steer_rate_weight: float = 1.0  # on (v omega)^2
     accel_weight: float = 1.0  # on a^2
     obstacle_slots: int = 4  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed;
-    # with 3, paper-4v had hundreds of periods with a 4th obstacle within reach)
-    obstacle_allowance: float = 0.01  # extra node margin (m) against obstacles for corners passing between
-    # nodes (rlcr.control.clearance); without it random scenarios dipped 1-3 mm below d_min at spot entrances
+    # fewer slots leave obstacles within reach unslotted, counted in SolveRecord.obstacle_overflow)
+    obstacle_allowance: float = 0.01  # extra node margin (m) against obstacles on top of the inter-sample
+    # deviation, for corners passing corners between nodes (rlcr.control.clearance)
     vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
-    # (its first step differs from the broadcast one by its new u_0; 0.02 m let paper-3v reach d_min - 1.75 mm)
+    # (its first step differs from the broadcast one by its new u_0)
     margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
     pass_margin: bool = True  # (not paper) widen each node's margin against another vehicle by how far the two
-    # bodies move relative to each other (rlcr.control.clearance.pass_margin): the node margin alone let
-    # random-4v-seed20000026's v2 and v3 pass head-on at 2.4 m/s 0.126 m apart at the nodes, 1 mm between them
-    # (-6 mm on MuJoCo)
+    # bodies move relative to each other (rlcr.control.clearance.pass_margin): OBCA between two vehicles holds
+    # at the nodes only, and two vehicles passing at speed dip far below their node distance between nodes
     clock_slow_lag: float | None = None  # m (not paper; off): all references run on one clock, which slows
     # while any vehicle is more than this off its reference point (rear or front axle) and stops at
     # clock_stop_lag; None gives the paper's clock, t. Each vehicle advances its copy of the clock from the
     # lags in the messages (its own included) of the period before, so all copies agree. The references are
     # solved to keep apart at equal times (ReferenceConfig.yield_to_earlier), and with the paper's clock a
-    # vehicle held up falls behind while the others run on. Yet on random-100's first 29 scenarios (MuJoCo,
-    # 0.3/0.8 m) it succeeded on 17 against 20 with the paper's clock: a vehicle wedged at a corner then holds
-    # everyone until its replan, and the others' moving on is what frees many a jam.
+    # vehicle held up falls behind while the others run on. Off all the same: on one clock a vehicle wedged at
+    # a corner holds everyone until its replan, and the others' moving on is what frees many a jam.
     clock_stop_lag: float = 0.8  # m
     resync_after: float | None = 3.0  # s (not paper): a vehicle less than resync_motion from where it was this
     # long ago, and more than resync_lag off its reference point, gets a new reference from where it stands
@@ -72,18 +70,18 @@ class MpcConfig:
     resync_motion: float = 0.05  # m
     resync_backoff: float = 2.0  # (not paper) after each stuck test that fires, a vehicle waits this many
     # times longer for the next (3, 6, 12 s, up to resync_max_after) until it gets resync_lag away from where
-    # it was; 1 waits resync_after every time. A replan from the same spot rarely frees it, and in
-    # random-100's jams replanning every 3 s took most of the wall time (random-4v-seed20000071: 28 min)
+    # it was; 1 waits resync_after every time. A replan from the same spot rarely frees it, and replanning
+    # again and again in a jam costs most of a run's wall time.
     resync_max_after: float = 12.0  # s
-    retry_max_periods: int = 8  # (not paper) after n failed periods in a row a vehicle at rest holds its braking
-    # plan min(2^(n-1), this) periods before it tries to solve again (a moving one tries every period); 1 tries every period. In random-100's jams a
-    # vehicle at rest could fail every period for 20 s or more, 150-300 IPOPT iterations each (random-3v-
-    # seed20000019: 239 periods, 217 of its 260 s); at rest, holding a while more loses little
+    retry_max_periods: int = 8  # (not paper) after n failed periods in a row a vehicle at rest holds its
+    # braking plan min(2^(n-1), this) periods before it tries to solve again (a moving one tries every period);
+    # 1 tries every period. A vehicle at rest in a jam can fail period after period, each solve up to
+    # max_iter iterations; at rest, holding a while more loses little.
     restart_cost: float | None = 30.0  # (not paper) a solved plan costing more than this (about 0.1 m off the
     # reference at every node) is solved once more from the reference as a cold guess, and the cheaper plan is
-    # kept; None never does. Warm started from its own shifted plan, IPOPT keeps a separating line it once chose:
-    # random-3v-seed20000001's v0, to swing round a corner into an aisle, kept planning to stop at the corner's
-    # margin (cost 513); from the reference the same problem solved at cost 6.7, and it had deadlocked there
+    # kept; None never does. Warm started from its own shifted plan, IPOPT keeps a separating line it once
+    # chose: a vehicle swinging round a corner can keep planning to stop at the corner's margin, where a start
+    # from the reference finds a plan round it.
     restart_every: int = 5  # periods between such restarts while the cost stays high (waiting behind another
     # vehicle is costly too, and a restart there rarely helps)
     geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
@@ -93,19 +91,16 @@ class MpcConfig:
     # a wall-clock limit makes results depend on the machine's load (runs and suites must be reproducible), and
     # max_iter already bounds every solve. Set it for a deployment that must answer within a deadline.
     mu_init: float = 1e-5  # IPOPT barrier start when warm started, used by mu_strategy "monotone" only (not
-    # paper: measured with monotone, 1e-3 needs ~5 iterations, 1e-5 ~1; with "adaptive" 1e-4 and 1e-6 gave
-    # the same iterates on paper-4v)
+    # paper: a small start lets a warm solve from the shifted plan finish in about one iteration)
     linear_solver: str = "mumps"  # no HSL on this platform
     warm_start_push: float = 1e-3  # how far IPOPT pushes a warm start's values off their bounds (not paper:
-    # measured on paper-4v's closed loop, 1e-3 against 1e-6: same mean iterations, worst 67 instead of 166, and
-    # ~0.6x the time per iteration, since iterates hugging their bounds make ill-conditioned KKT systems; 1e-4
-    # and 1e-2 each had one failed solve)
-    mu_strategy: str = "adaptive"  # IPOPT barrier update (not paper: measured on paper-4v's periods needing 20+
-    # iterations, "adaptive" took 0.56x the iterations of IPOPT's default "monotone" and 0.6x the CPU time;
-    # closed loop with warm_start_push 1e-3: p99 109 ms and worst 67 iterations against monotone's 125 ms and
-    # 176, at a higher median, 14 against 10 ms, as easy periods take 3 iterations instead of 2)
+    # iterates hugging their bounds make ill-conditioned KKT systems: pushed less, the worst solves take more
+    # iterations, each of them longer)
+    mu_strategy: str = "adaptive"  # IPOPT barrier update (not paper: "adaptive" needs fewer iterations than
+    # IPOPT's default "monotone" on hard periods, which make the tail of the solve times, at a slightly higher
+    # median)
     mumps_scaling: bool = False  # MUMPS's scaling and column permutation before each factorisation (IPOPT's
-    # default on); off measured 0.8x the CPU time per warm solve on paper-4v with the same iterations
+    # default on); off costs less CPU time per warm solve, with the same iterations
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.tau <= 0:
@@ -256,9 +251,9 @@ def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.
 
     d_min is hard; the margin is soft (slack sigma in [0, margin], cost penalty * sigma): a state already
     inside the margin (after a braking plan, or a plant that strays) leaves the problem feasible instead of
-    trapping the vehicle in failures. (The distributed MPC tightens the slack bounds
-    per solve from its guess: see VehicleController._margin_slack.) (Softening d_min too at the later nodes was tried: two vehicles then
-    planned through each other, each trusting the other to give way, and collided.) Variables: lam, mu, sigma.
+    trapping the vehicle in failures. (The distributed MPC tightens the slack bounds per solve from its guess:
+    see VehicleController._margin_slack.) d_min stays hard at every node: softened, two vehicles can plan
+    through each other, each trusting the other to give way. Variables: lam, mu, sigma.
 
     `previous` (the body (G, g) at the node before) asks one separating line for both bodies: the obstacle's
     dual mu is shared, the previous body gets its own lam_prev (between mu and sigma), and its separation and
@@ -310,8 +305,8 @@ def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
 
 
 def build_solver(name: str, nlp: dict, cfg: MpcConfig, warm: bool) -> ca.Function:
-    """The IPOPT nlpsol of an assembled program. (Compiling its functions with gcc was measured: the function
-    evaluations are under a tenth of a solve's CPU time, so it saved nothing worth a 50 s compile.)"""
+    """The IPOPT nlpsol of an assembled program. Its functions are not compiled: their evaluations are a small
+    part of a solve's CPU time, so a compile (most of a minute with gcc) would save little."""
     return ca.nlpsol(name, "ipopt", nlp, ipopt_options(cfg, warm))
 
 

@@ -44,24 +44,23 @@ class ReferenceConfig:
     """If some vehicle's reference cannot be solved at `step_duration` (IPOPT proves it infeasible, say: a car
     that must stop, reverse and swing its wheels through a spot entrance within one step), `solve_references`
     solves every vehicle's again at each of these longer durations in turn, all vehicles on the same clock.
-    Slowing a feasible trajectory down uniformly keeps it feasible, so a longer duration can only help. On the
-    100 random scenarios of the `random-100` suite, 23 strategies need more than 3 s, none more than 5 s.
+    Slowing a feasible trajectory down uniformly keeps it feasible, so a longer duration can only help.
     Empty: the paper's fixed Ts only. Not used with free step durations."""
     free_step_durations: bool = False
     """Let IPOPT choose each step's duration within `step_duration_bounds` (desynchronises the vehicles)."""
     step_duration_bounds: tuple[float, float] = (1.0, 6.0)
     """Bounds on a free step duration, seconds."""
     elements_per_step: int = 3
-    """Finite elements per strategy step (the paper: 1; the authors' code: 5). With 1, paper-4v's v0 reference
-    drifts 0.08 m per second from its own inputs integrated exactly (a degree-5 polynomial cannot follow a
-    3 s manoeuvre); with 3 the drift is below 0.1 mm and the solve still takes about a second."""
+    """Finite elements per strategy step (the paper: 1; the authors' code: 5). With 1, a degree-5 polynomial
+    cannot follow a 3 s manoeuvre, and the reference drifts from its own inputs integrated exactly; 3 keeps
+    that drift negligible with a smaller problem than 5."""
     degree: int = 5
     """Degree of the Radau collocation polynomials (paper: 5)."""
     shrink: float = 0.25
     """Strategy cells are shrunk inwards by this many metres to give the sets of (8). The authors used 0.5 m
-    (the paper gives no value). With 0.5 m, the exact search's strategy for paper-4v has a step no vehicle can
-    drive in 3 s (v0 backs out of the top spot onto a diagonal: IPOPT proves the step infeasible, the front
-    axle cannot reach its set); 0.25 m admits it and still keeps both axles well inside their cells."""
+    (the paper gives no value), which leaves some steps undrivable within Ts (a car backing out of a spot onto
+    a diagonal: its front axle cannot reach its set); 0.25 m admits them and still keeps both axles well
+    inside their cells."""
     steer_weight: float = 1.0
     """Weight of delta^2 in the stage cost (in place of the paper's psi^2, see above)."""
     steer_rate_weight: float = 1.0
@@ -85,8 +84,7 @@ class ReferenceConfig:
     start_vehicle_margin: float | None = None
     """Not in the paper. `vehicle_margin` during the first element only (None: the same). A replan starts a
     stuck vehicle where it stands, which may be closer to a neighbour than vehicle_margin; asked for that
-    little all along, its reference hugged the neighbour closer than the MPC keeps (random-3v-seed20000028's
-    v2, replanned three times along the corner of a car parked at its goal, never moved)."""
+    little all along, its reference would hug the neighbour closer than the MPC keeps."""
     start_obca_margin: float | None = None
     """Not in the paper. `obca_margin` during the first element only (None: the same), for the same reason."""
     corridor_margin: float = 1.25
@@ -94,10 +92,8 @@ class ReferenceConfig:
     obca_margin: float = 0.01
     """Extra distance (metres) on top of d_min required at the nodes: absorbs most of the between-node dip, so
     that refinement solves are rare. Less than the distributed MPC's own node margin (0.028 m at the paper's
-    settings, `MpcConfig.obstacle_margin`), so round a corner the MPC cannot follow the reference exactly.
-    0.04 m was tried: random-2v-seed20000066's v1 no longer wedged at a spot entrance, but
-    random-3v-seed20000010's v0 and v1 then passed head-on at 4 m/s and dipped 0.03 m below d_min between
-    samples (the MPC's vehicle-vehicle OBCA holds at its nodes only)."""
+    settings, `MpcConfig.obstacle_margin`), so round a corner the MPC cannot follow the reference exactly; a
+    replan asks for the MPC's margin (`rlcr.planning.replan.replan_settings`)."""
     check_dt: float = 0.025
     """Sampling interval (s) at which the solved reference is checked against the obstacles between nodes."""
     check_tolerance: float = 1e-3

@@ -31,16 +31,16 @@ START_SLACK = 0.01  # m: of the distance to a neighbour at the start, kept as sl
 
 
 REPLAN_EXTRA_MARGIN = 0.01  # m a replanned reference keeps from obstacles on top of the MPC's node margin
-REPLAN_MAX_ITER = 300  # IPOPT iterations per replan solve: a wedged start that takes more rarely converges
-# (random-3v-seed20000028's v2: 1000 iterations, 20 s, then infeasible; its feasible solves took 33-100)
+REPLAN_MAX_ITER = 300  # IPOPT iterations per replan solve: a wedged start that takes more rarely converges,
+# and the vehicle waits at rest meanwhile
 
 
 def replan_settings(config: ReferenceConfig, step_duration: float, mpc_obstacle_margin: float) -> ReferenceConfig:
     """The reference settings of replans during a run: the run's step duration (the shared clock, slowed only
     further), and at least the MPC's own node margin from obstacles. A replan is for a vehicle wedged where
     the MPC could not follow its reference, often round an obstacle corner that the reference cut at
-    `obca_margin`, closer than the MPC keeps (random-3v-seed20000028's v2). At most REPLAN_MAX_ITER
-    iterations: the vehicle waits at rest meanwhile."""
+    `obca_margin`, closer than the MPC keeps. At most REPLAN_MAX_ITER iterations: the vehicle waits at rest
+    meanwhile."""
     return replace(config, step_duration=step_duration, max_iter=min(config.max_iter, REPLAN_MAX_ITER),
                    slower_step_durations=tuple(d for d in config.slower_step_durations if d > step_duration),
                    obca_margin=max(config.obca_margin, mpc_obstacle_margin + REPLAN_EXTRA_MARGIN))
@@ -56,9 +56,8 @@ class Replanner:
     config: ReferenceConfig
     others: Mapping[str, Reference] = field(default_factory=dict)
     """The other vehicles' references on the shared clock. The new reference keeps away from them from the
-    time of the replan on, as from earlier references (`ReferenceConfig.yield_to_earlier`); without them it
-    was planned through a neighbour parked at its goal (random-4v-seed20000008's v0, replanned four times
-    into the same corner of the same car)."""
+    time of the replan on, as from earlier references (`ReferenceConfig.yield_to_earlier`); without them a
+    replan can lead through a neighbour parked at its goal, into the same corner again and again."""
 
     def replan(self, state: np.ndarray, reference: Reference, reference_time: float,
                clock_time: float = 0.0) -> Reference | None:
