@@ -14,7 +14,7 @@ import numpy as np
 from rlcr.grid.world import GridTask, Rewards, in_conflict, resolve, step_rewards
 from rlcr.scenario import Placement
 
-MAX_STEPS = 500  # the authors' episode cap (facts.md section 2)
+MAX_STEPS = 500  # the authors' episode cap
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,11 @@
-"""The discrete parking-lot world of the paper (section III; facts.md section 2), as pure functions.
+"""The discrete parking-lot world of the paper (section III), as pure functions.
 
 Vehicles occupy two cells (front, back). Seven actions move them; a move into a wall is undone, and moves that
 make two vehicles share a cell or cross diagonally are bounced back until no conflict is left. The resolution
 is simultaneous and order-free: every vehicle sees the same outcome whatever the order of the vehicles, so
-every vehicle's own copy of the world rolls out identically.
+every vehicle's own copy of the world rolls out identically. After a step no two vehicles ever share a cell
+(the authors' code can break this: a car undone for a wall hit may be reversed a second time, reversed cars
+are not checked again, and a stopped car is never checked).
 
 Vehicles that reached their goal leave the episode but stay parked on their goal cells, as they do in the
 continuous world, and keep blocking those cells.
@@ -31,7 +33,9 @@ _STEPS = tuple((round(math.cos(k * math.pi / 4)), round(math.sin(k * math.pi / 4
 
 @dataclass(frozen=True)
 class Rewards:
-    """The reward terms of the paper's design, with the authors' values (facts.md section 2)."""
+    """The reward terms of the paper's design, with the values of the authors' code: per vehicle and step,
+    `step`, plus `stop` for the Stop action, `collision` for a wall hit or a collision, `goal` on reaching the
+    goal (front and back on the goal cells), minus the distance term."""
 
     step: float = -1.0
     stop: float = -10.0

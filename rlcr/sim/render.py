@@ -10,7 +10,9 @@ created from the chosen backend's own module (`mujoco.egl` / `mujoco.osmesa`), s
 backend `import mujoco` picked up earlier in the process.
 
 Frames come from the orthographic top-down camera `top` of the MJCF, refitted to the image's aspect ratio.
-Speed (facts.md section 7, llvmpipe): shadows and multisampling cost most; both are off by default.
+Speed: without a GPU both backends rasterise on the CPU (Mesa's llvmpipe), where shadows and multisampling cost
+most (640 x 480: about 60 frames/s without either, 30 with 4x multisampling, 7 with shadows as well), so both
+are off by default; `eval/bench_render.py` measures it.
 Optional overlays: each vehicle's reference path (a thin line in its colour) and the latest broadcast
 prediction at the frame's time (dots in its colour).
 """

@@ -1,4 +1,4 @@
-"""From strategy cells to strategy-guided sets in metres (paper eq. (8); facts.md section 5).
+"""From strategy cells to strategy-guided sets in metres (paper eq. (8)).
 
 At step l, the rear-axle centre must lie in the back cell's square and the front-axle centre in the front
 cell's square, each shrunk inwards by `shrink` metres.
@@ -13,7 +13,7 @@ import numpy as np
 from rlcr.scenario import GridLayout
 from rlcr.strategy.core import StrategyError, VehicleStrategy
 
-DEFAULT_SHRINK = 0.5
+DEFAULT_SHRINK = 0.5  # m, the authors' value (the paper gives none); references use ReferenceConfig.shrink
 
 
 @dataclass(frozen=True, eq=False)
