@@ -369,7 +369,7 @@ def scenario_texts(draw, assets: Assets) -> tuple[str, str, bytes]:
     head, sep, vehicles = assets.scenario_text.partition("[[vehicles]]")
     first = (sep + vehicles.split("[[vehicles]]")[0]).replace('"v1"', '"v{k}"')
     text = head + "".join(first.replace("{k}", str(k)) for k in range(n))
-    return f"vehicles-{n}", f"{n} copies of v1 (ids v0..v{n - 1})", text.encode()
+    return f"vehicles-{n}", f"{n} copies of v1 (ids v0, v1, ...)" if n else "no vehicles", text.encode()
 
 
 def file_variant(draw, asset: str, data: bytes, op: str) -> FileContent | None:
@@ -400,6 +400,8 @@ def file_variant(draw, asset: str, data: bytes, op: str) -> FileContent | None:
         return Special("symlink", "/dev/urandom")
     if op == "symlink-loop":
         return Special("symlink", "loop-b")  # loop-b is made pointing back
+    if op == "symlink-out":  # a writer that follows it writes outside its outputs
+        return Special("symlink", "../../precious/notes.txt")
     raise ValueError(op)
 
 
@@ -649,9 +651,16 @@ def rundir_inputs(draw, assets: Assets) -> FuzzInput:
         files[target] = Derived(variant)
         tag, detail = variant, f"trajectories.npz: {variant}"
     elif target == "scenario.toml" and draw(st.booleans()):
-        s_tag, s_detail, data = draw(scenario_texts(assets))
-        files[target] = data
-        tag, detail = f"scenario.toml-{s_tag}", s_detail
+        if draw(st.integers(0, 3)) == 0:  # a valid scenario, but not the one the trajectories are of
+            files[target] = Derived("scenario-3v")
+            tag, detail = "scenario.toml-paper-3v", "scenario.toml: paper-3v"
+        else:
+            s_tag, s_detail, data = draw(scenario_texts(assets))
+            files[target] = data
+            tag, detail = f"scenario.toml-{s_tag}", s_detail
+    elif target == "audit.json" and draw(st.integers(0, 2)) == 0:
+        files[target] = file_variant(draw, "run/audit.json", b"", "symlink-out")
+        tag, detail = "audit.json-symlink-out", "audit.json: a symlink to a file outside the run folder"
     else:
         op = draw(st.sampled_from(FILE_OPS))
         content = file_variant(draw, f"run/{target}", assets.blobs[f"run/{target}"], op)
@@ -737,9 +746,10 @@ def draw_inputs(strategy: st.SearchStrategy[FuzzInput], n: int, seed: int) -> li
     drawn: list[FuzzInput] = []
     seen: set[FuzzInput] = set()
     for attempt in range(DRAW_ATTEMPTS):  # distinct draws may give equal inputs: draw again for the rest
+        wanted = n if not drawn else 2 * (n - len(drawn)) + 10  # a new seed starts with the simplest again
 
         @hypothesis_seed(seed * DRAW_ATTEMPTS + attempt)
-        @settings(max_examples=n - len(drawn), database=None, phases=[Phase.generate], deadline=None,
+        @settings(max_examples=wanted, database=None, phases=[Phase.generate], deadline=None,
                   derandomize=False, suppress_health_check=list(HealthCheck))
         @given(strategy.filter(lambda inp: not uses_forbidden_seeds(inp)))
         def collect(inp: FuzzInput) -> None:
@@ -865,7 +875,8 @@ def make_assets(made: Path) -> Assets:
 
 def finish_assets(made: Path, models: dict[str, bytes], checkpoints: dict[str, bytes],
                   trajectories: dict[str, bytes]) -> Assets:
-    blobs: dict[str, bytes] = {"scenario": SCENARIO_FILE.read_bytes(), "suite": SUITE_BASE.encode()}
+    blobs: dict[str, bytes] = {"scenario": SCENARIO_FILE.read_bytes(), "suite": SUITE_BASE.encode(),
+                               "scenario-3v": (SCENARIO_FILE.parent / "paper-3v.toml").read_bytes()}
     run_files = tuple(sorted(p.name for p in (made / "run").iterdir() if p.is_file()))
     for name in run_files:
         blobs[f"run/{name}"] = (made / "run" / name).read_bytes()
