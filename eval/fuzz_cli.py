@@ -424,6 +424,7 @@ def _with_loop(path: str, content: FileContent | None) -> tuple[tuple[str, FileC
 
 RUN_ARGS = ("--plant", "kinematic", "--no-video", "--no-figures", "--no-progress", "--max-time", "1",
             "--out", "out")
+RUN_OUTPUTS = ("out", ".out.lock")  # the run folder and the lock rlcr.runfiles documents beside it
 STRATEGY_SEARCH = Command("strategy search", ("strategy", "{F}", "--source", "search", "--out", "s.json"),
                           ("s.json", "s.png"), heavy=True)
 STRATEGY_POLICY = Command("strategy policy", ("strategy", "paper-2v", "--source", "policy", "--model", "{F}",
@@ -441,14 +442,14 @@ SCENARIO_COMMANDS = (
     Command("grid render", ("grid", "render", "{F}", "--out", "g.png"), ("g.png",)),
     STRATEGY_SEARCH,
     STRATEGY_SEARCH,
-    Command("run", ("run", "{F}", "--strategy", "search", *RUN_ARGS), ("out",), slow=True),
+    Command("run", ("run", "{F}", "--strategy", "search", *RUN_ARGS), RUN_OUTPUTS, slow=True),
 )
 MODEL_COMMANDS = (
     STRATEGY_POLICY,
     STRATEGY_POLICY,
     STRATEGY_POLICY,
-    Command("run policy", ("run", "paper-2v", "--strategy", "policy", "--model", "{F}", *RUN_ARGS), ("out",),
-            slow=True),
+    Command("run policy", ("run", "paper-2v", "--strategy", "policy", "--model", "{F}", *RUN_ARGS),
+            RUN_OUTPUTS, slow=True),
 )
 TRAIN_RESUME = Command("train resume", ("train", "--out", "D", "--resume", "--no-progress"), ("D",),
                        heavy=True)
@@ -456,7 +457,7 @@ TRAIN_RESUME_CONFIG = Command("train resume --config",
                               ("train", "--out", "D", "--resume", "--config", "{F}", "--no-progress"), ("D",),
                               heavy=True)
 EVAL = Command("eval", ("eval", "{F}", "--out", "E", "--plant", "kinematic", "--strategy", "search",
-                        "--no-progress"), ("E",), slow=True)
+                        "--no-progress"), ("E", ".E.lock"), slow=True)
 AUDIT_COMMANDS = (
     Command("audit", ("audit", "R"), ("R/audit.json",)),
     Command("audit", ("audit", "R"), ("R/audit.json",)),
