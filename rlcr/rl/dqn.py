@@ -35,62 +35,11 @@ from torch import nn
 from rlcr.errors import RlcrError
 from rlcr.grid.observe import GRID_CHANNELS
 from rlcr.grid.world import N_ACTIONS, STOP, apply_action, in_conflict
-from rlcr.rl.config import NETWORKS, TRAIN_SEED_BOUND, ConfigError, DQNConfig, save_config
+from rlcr.rl.config import TRAIN_SEED_BOUND, ConfigError, DQNConfig, save_config
+from rlcr.rl.files import CHECKPOINT_FORMAT, MODEL_FORMAT, read_torch_file
+from rlcr.rl.networks import build_network
+from rlcr.rl.policy import GreedyPolicy, save_model
 from rlcr.scenario import Placement, Scenario, load_scenario, random_scenario, task_from_placements
-
-# ---------------------------------------------------------------- networks
-
-
-class GridCNN(nn.Module):
-    """Two 3x3 convolutions (the second with stride 2) and one hidden layer: small enough for a 2-core CPU."""
-
-    def __init__(self, obs_shape: Sequence[int], n_actions: int, channels: int = 16, hidden: int = 128):
-        super().__init__()
-        c, h, w = obs_shape
-        self.features = nn.Sequential(
-            nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(channels, 2 * channels, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Flatten(),
-        )
-        with torch.no_grad():
-            n_flat = self.features(torch.zeros(1, c, h, w)).shape[1]
-        self.head = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(obs.float()))
-
-
-class NatureCNN(nn.Module):
-    """The DQN network of Mnih et al. (2015), which the paper trains on its RGB images (8/4, 4/2, 3/1 convs)."""
-
-    def __init__(self, obs_shape: Sequence[int], n_actions: int):
-        super().__init__()
-        c, h, w = obs_shape
-        self.features = nn.Sequential(
-            nn.Conv2d(c, 32, 8, stride=4), nn.ReLU(),
-            nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
-            nn.Flatten(),
-        )
-        with torch.no_grad():
-            n_flat = self.features(torch.zeros(1, c, h, w)).shape[1]
-        self.head = nn.Sequential(nn.Linear(n_flat, 512), nn.ReLU(), nn.Linear(512, n_actions))
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(obs.float() / 255.0))
-
-
-def build_network(name: str, obs_shape: Sequence[int], n_actions: int = N_ACTIONS) -> nn.Module:
-    """The network called `name` (one of NETWORKS) for channels-first observations of shape (C, H, W)."""
-    obs_shape = tuple(int(s) for s in obs_shape)
-    if len(obs_shape) != 3:
-        raise ConfigError(f"networks take channels-first images (C, H, W), got observation shape {obs_shape}")
-    if name == "grid-cnn":
-        return GridCNN(obs_shape, n_actions)
-    if name == "nature-cnn":
-        return NatureCNN(obs_shape, n_actions)
-    raise ConfigError(f"unknown network {name!r}; known: {', '.join(NETWORKS)}")
-
 
 # ---------------------------------------------------------------- replay buffer
 
@@ -602,8 +551,6 @@ def train(config: DQNConfig, out_dir: str | Path | None = None, resume: bool = F
     from tqdm import tqdm
 
     from rlcr.grid.gym import SharedPolicyVectorEnv
-    from rlcr.rl.policy import GreedyPolicy
-
     torch.set_num_threads(config.torch_threads)
     seed_everything(config.seed)
     out = Path(out_dir) if out_dir is not None else None
@@ -788,7 +735,6 @@ class _CsvLog:
         self._file.close()
 
 
-CHECKPOINT_FORMAT = "rlcr-dqn-checkpoint"
 CHECKPOINT_FORMAT_VERSION = 1
 """Version 1: tensors and plain data only, read with weights_only=True. Older checkpoints (no format entry)
 needed a full unpickler, which runs whatever code a file names, and are refused."""
@@ -839,8 +785,6 @@ def _load_checkpoint(path: Path, config: DQNConfig, online: nn.Module,
     is to continue: the config (only total_steps may differ), the weights' names, shapes and dtypes, Adam's
     moments, the counters and the generator states. Raises CheckpointError naming the problem.
     """
-    from rlcr.rl.policy import MODEL_FORMAT, read_torch_file
-
     if not path.exists():
         raise CheckpointError(f"cannot resume: {path} does not exist")
 
@@ -1098,8 +1042,6 @@ def model_card(result: TrainResult, title: str) -> str:
 
 def _save_trained_model(path: Path, net: nn.Module, config: DQNConfig, result: TrainResult,
                         obs_shape: tuple[int, int, int]) -> Path:
-    from rlcr.rl.policy import save_model
-
     card = model_card(result, f"rlcr DQN policy ({config.scenarios})")
     path.with_suffix(".md").write_text(card, encoding="utf-8")
     return save_model(path, net, config.to_dict(), card, obs_mode=config.obs_mode, obs_shape=obs_shape,

@@ -7,22 +7,18 @@ A model file (`torch.save` of a plain dict, loaded with `weights_only=True`, so 
     obs_mode        "grid", "grid-paired" or "rgb" (rlcr.grid.observe.OBS_MODES)
     obs_shape       (C, H, W) the network was trained on
     n_actions       7
-    network         a name of rlcr.rl.dqn.NETWORKS
+    network         a name of rlcr.rl.config.NETWORKS (rlcr.rl.networks)
     config          the DQNConfig of the training run, as a dict
     card            the model card (markdown)
     state_dict      the network's weights
 
 `load_policy` checks every entry and raises ModelError naming the problem for a missing, corrupt, truncated
-or incompatible file. Model files and training checkpoints are read by `read_torch_file`: the bytes through
-rlcr.userfiles (a regular file within the size limit), unpickled with `weights_only=True`.
+or incompatible file, read by `rlcr.rl.files.read_torch_file`: the bytes through rlcr.userfiles (a regular
+file within the size limit), unpickled with `weights_only=True`.
 """
 
 from __future__ import annotations
 
-import io
-import pickle
-import re
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,10 +29,11 @@ from torch import nn
 from rlcr.errors import RlcrError
 from rlcr.grid.observe import Observer
 from rlcr.grid.world import N_ACTIONS
+from rlcr.rl.config import NETWORKS
+from rlcr.rl.files import CHECKPOINT_FORMAT, MODEL_FORMAT, read_torch_file
+from rlcr.rl.networks import build_network
 from rlcr.scenario import paper_lot
-from rlcr.userfiles import InputFileError, read_user_bytes
 
-MODEL_FORMAT = "rlcr-dqn"
 MODEL_FORMAT_VERSION = 1
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 PAPER_MODEL = MODELS_DIR / "paper-4v.pt"  # trained on paper-4v and its sub-scenarios
@@ -60,8 +57,9 @@ class GreedyPolicy:
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
         if obs.ndim != 4 or tuple(obs.shape[1:]) != self.obs_shape:
-            raise ValueError(f"expected a batch of {self.obs_mode} observations of shape (B, {', '.join(map(str, self.obs_shape))}),"
-                             f" got {obs.shape}")
+            shape = ", ".join(map(str, self.obs_shape))
+            raise ValueError(f"expected a batch of {self.obs_mode} observations of shape (B, {shape}), got "
+                             f"{obs.shape}")
         with torch.no_grad():
             return self.net(torch.from_numpy(np.ascontiguousarray(obs))).numpy()
 
@@ -84,43 +82,8 @@ def save_model(path: str | Path, net: nn.Module, config: dict, card: str, *, obs
     return path
 
 
-def read_torch_file(path: str | Path, what: str, error: type[RlcrError]) -> object:
-    """The contents of a torch file of the user's (a `what` file), tensors and plain data only.
-
-    Unpickled with `weights_only=True`, so a file naming any other class or function is refused before
-    anything in it runs. Every problem (missing, a folder or a pipe, too large, empty, truncated, not a torch
-    file, code inside) is raised as `error` with a one-line message naming the file.
-    """
-    try:
-        data = read_user_bytes(path, what)
-    except InputFileError as exc:
-        raise error(str(exc)) from None
-    try:
-        with warnings.catch_warnings():  # torch warns about odd pickle protocols: the error below says it all
-            warnings.simplefilter("ignore")
-            return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as exc:  # a hostile file can fail the zip reader or the unpickler in any way
-        raise error(f"{path}: not a readable {what} file ({_load_failure(exc)})") from None
-
-
-def _load_failure(exc: Exception) -> str:
-    """One line on why torch.load failed, without torch's advice to load the file with weights_only=False."""
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    if lines and lines[0].startswith("Weights only load failed"):
-        advice = ("Please file an issue", "Check the documentation")
-        lines = [line for line in lines[1:] if not line.startswith(advice)]
-        if any("GLOBAL" in line for line in lines):
-            return f"it names code, not only tensors and plain data, and is refused unread: {lines[0]}"
-    reason = re.sub(r"^\[enforce fail at [^\]]*\]\s*\.?\s*", "", lines[0]) if lines else ""
-    if not isinstance(exc, RuntimeError | pickle.UnpicklingError):
-        reason = f"{type(exc).__name__} {reason}".strip()
-    return f"corrupt, truncated or not a torch file: {reason.split('. ')[0]}"
-
-
 def read_model_file(path: str | Path) -> dict:
     """The checked contents of a model file; raises ModelError naming the problem."""
-    from rlcr.rl.dqn import CHECKPOINT_FORMAT, NETWORKS
-
     path = Path(path)
     data = read_torch_file(path, "model", ModelError)
     if isinstance(data, dict) and data.get("format") == CHECKPOINT_FORMAT:
@@ -143,8 +106,8 @@ def read_model_file(path: str | Path) -> dict:
     except ValueError as exc:
         raise ModelError(f"{path}: {exc}") from None
     if tuple(data["obs_shape"]) != expected:
-        raise ModelError(f"{path}: model takes {data['obs_mode']} observations of shape {tuple(data['obs_shape'])}, "
-                         f"the grid world gives {expected}")
+        raise ModelError(f"{path}: model takes {data['obs_mode']} observations of shape "
+                         f"{tuple(data['obs_shape'])}, the grid world gives {expected}")
     for name, value in data["state_dict"].items():
         if not isinstance(name, str) or not isinstance(value, torch.Tensor) or value.layout != torch.strided:
             raise ModelError(f"{path}: the weights hold {name!r}, not a named dense tensor")
@@ -159,8 +122,6 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 
 def load_policy(path: str | Path = PAPER_MODEL) -> GreedyPolicy:
     """The greedy policy of a model file; raises ModelError for a missing, corrupt or incompatible file."""
-    from rlcr.rl.dqn import build_network
-
     data = read_model_file(path)
     shape = tuple(int(s) for s in data["obs_shape"])
     try:
