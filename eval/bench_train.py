@@ -18,7 +18,8 @@ import tempfile
 import time
 
 from rlcr.rl.config import DQNConfig
-from rlcr.rl.dqn import machine_summary, train
+from rlcr.rl.dqn import train
+from rlcr.rl.report import machine_summary
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from rlcr.rl.config import HELD_OUT_SEED_START, TRAIN_SEED_BOUND, VALIDATION_SEED_START
-from rlcr.rl.dqn import greedy_evaluation
+from rlcr.rl.evaluate import greedy_evaluation
 from rlcr.rl.policy import GENERALIST_MODEL, load_policy
 from rlcr.scenario import random_scenario
 

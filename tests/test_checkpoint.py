@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from rlcr.cli import main
-from rlcr.rl import dqn
+from rlcr.rl import checkpoint, dqn, networks
 from rlcr.rl.config import load_config
 
 TINY = ["--total-steps", "120", "--n-worlds", "2", "--learning-starts", "40", "--batch-size", "16",
@@ -58,11 +58,12 @@ def assert_one_line_error(code: int, err: str, phrase: str) -> None:
 
 def test_the_checkpoint_is_plain_data_and_loads_back_as_it_was_saved(trained):
     data = torch.load(trained / "checkpoint.pt", weights_only=True)  # raises on anything but plain data
-    assert data["format"] == dqn.CHECKPOINT_FORMAT and data["version"] == dqn.CHECKPOINT_FORMAT_VERSION
+    assert data["format"] == checkpoint.CHECKPOINT_FORMAT
+    assert data["version"] == checkpoint.CHECKPOINT_FORMAT_VERSION
     config = load_config(trained / "config.toml")
-    online = dqn.build_network(config.network, (10, 14, 14))
+    online = networks.build_network(config.network, (10, 14, 14))
     optimizer = torch.optim.Adam(online.parameters(), lr=config.learning_rate)
-    ckpt = dqn._load_checkpoint(trained / "checkpoint.pt", config, online, optimizer)
+    ckpt = checkpoint.load_checkpoint(trained / "checkpoint.pt", config, online, optimizer)
     assert all(torch.equal(ckpt.online[k], v) for k, v in data["online"].items())
     assert ckpt.progress.env_steps == data["progress"]["env_steps"] > 0
     assert ckpt.explore_rng == data["explore_rng"] and torch.equal(ckpt.torch_rng, data["torch_rng"])
@@ -169,6 +170,6 @@ def test_the_library_raises_a_checkpoint_error_that_is_an_rlcr_error(run):
     from rlcr.errors import RlcrError
 
     (run / "checkpoint.pt").write_bytes(b"garbage")
-    with pytest.raises(dqn.CheckpointError) as caught:
+    with pytest.raises(checkpoint.CheckpointError) as caught:
         dqn.train(load_config(run / "config.toml"), run, resume=True, progress_bar=False, log=lambda m: None)
     assert isinstance(caught.value, RlcrError) and caught.value.exit_code == 2

@@ -9,20 +9,12 @@ from grid_scenarios import two_car_scenario
 from rlcr.grid.observe import GRID_CHANNELS
 from rlcr.grid.world import apply_action
 from rlcr.rl.config import ConfigError, DQNConfig
-from rlcr.rl.dqn import (
-    ReplayBuffer,
-    build_network,
-    dagger_round,
-    demonstration_scenario,
-    ego_goal_distance,
-    expert_transitions,
-    generate_demonstrations,
-    gradient_step,
-    greedy_visited_states,
-    large_margin_loss,
-    scenario_at,
-    train,
-)
+from rlcr.rl.demos import dagger_round, expert_transitions, generate_demonstrations, greedy_visited_states
+from rlcr.rl.dqn import gradient_step, large_margin_loss, train
+from rlcr.rl.networks import build_network
+from rlcr.rl.replay import ReplayBuffer
+from rlcr.rl.rewards import ego_goal_distance
+from rlcr.rl.scenarios import demonstration_scenario, scenario_at
 from rlcr.scenario import random_scenario
 from rlcr.strategy.replay import joint_actions
 from rlcr.strategy.search import search_strategy

@@ -5,18 +5,10 @@ import pytest
 import torch
 
 from rlcr.rl.config import ConfigError, DQNConfig, load_config, save_config
-from rlcr.rl.dqn import (
-    Batch,
-    NStepCollector,
-    ReplayBuffer,
-    ScenarioSampler,
-    build_network,
-    double_dqn_loss,
-    epsilon_greedy,
-    gradient_step,
-    linear_epsilon,
-    train,
-)
+from rlcr.rl.dqn import double_dqn_loss, epsilon_greedy, gradient_step, linear_epsilon, train
+from rlcr.rl.networks import build_network
+from rlcr.rl.replay import Batch, NStepCollector, ReplayBuffer
+from rlcr.rl.scenarios import ScenarioSampler
 
 OBS_SHAPE = (10, 14, 14)
 
@@ -84,7 +76,7 @@ def test_n_step_collector_sums_discounted_rewards_and_stops_at_the_goal():
 def test_shaping_potential_is_the_rewards_goal_distance_and_vanishes_at_the_goal():
     from rlcr.grid.env import ParkingGridEnv
     from rlcr.grid.world import goal_distance
-    from rlcr.rl.dqn import ego_goal_distance, shaping_bonus
+    from rlcr.rl.rewards import ego_goal_distance, shaping_bonus
 
     env = ParkingGridEnv("paper-4v")
     obs, _ = env.reset()
@@ -109,7 +101,7 @@ def test_epsilon_schedule_and_exploration():
 
 def test_walk_starts_keep_the_goals_and_never_conflict():
     from rlcr.grid.world import in_conflict
-    from rlcr.rl.dqn import with_random_starts
+    from rlcr.rl.scenarios import with_random_starts
     from rlcr.scenario import load_scenario
 
     paper = load_scenario("paper-4v")

@@ -8,7 +8,7 @@ import torch
 
 from rlcr.cli import main as cli_main
 from rlcr.grid.env import ParkingGridEnv
-from rlcr.rl.dqn import build_network
+from rlcr.rl.networks import build_network
 from rlcr.rl.policy import MODEL_FORMAT_VERSION, ModelError, load_policy, save_model
 from rlcr.userfiles import MAX_BINARY_BYTES
 
@@ -153,12 +153,12 @@ def test_a_bad_model_file_is_a_model_error_and_a_one_line_cli_error(tmp_path, ca
 def test_a_training_checkpoint_given_as_a_model_is_named_as_such(tmp_path):
     from types import SimpleNamespace
 
+    from rlcr.rl.checkpoint import Progress, save_checkpoint
     from rlcr.rl.config import DQNConfig
-    from rlcr.rl.dqn import _Progress, _save_checkpoint
 
     net = build_network("grid-cnn", GRID_SHAPE)
     rng = np.random.default_rng(0)
-    _save_checkpoint(tmp_path / "checkpoint.pt", DQNConfig(), net, net, torch.optim.Adam(net.parameters()),
-                     _Progress(), rng, rng, SimpleNamespace(rng=rng))
+    save_checkpoint(tmp_path / "checkpoint.pt", DQNConfig(), net, net, torch.optim.Adam(net.parameters()),
+                    Progress(), rng, rng, SimpleNamespace(rng=rng))
     with pytest.raises(ModelError, match="a training checkpoint, not a model file"):
         load_policy(tmp_path / "checkpoint.pt")

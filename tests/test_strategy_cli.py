@@ -46,7 +46,7 @@ def test_policy_source_rolls_out_the_given_model(tmp_path, capsys):
 
     from rlcr.grid.observe import Observer
     from rlcr.rl.config import NETWORKS
-    from rlcr.rl.dqn import build_network
+    from rlcr.rl.networks import build_network
     from rlcr.rl.policy import save_model
 
     shape = Observer("grid").shape(load_scenario("paper-2v").lot.walls)

@@ -66,7 +66,7 @@ def test_every_vehicles_own_copy_gives_the_shared_rollout(scenario):
 
 def test_copies_agree_for_an_untrained_network_too():
     from rlcr.rl.config import NETWORKS
-    from rlcr.rl.dqn import build_network
+    from rlcr.rl.networks import build_network
     from rlcr.rl.policy import GreedyPolicy
 
     scenario = load_scenario("paper-3v")
