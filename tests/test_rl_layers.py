@@ -9,9 +9,12 @@ from pathlib import Path
 import pytest
 
 RL = Path(__file__).resolve().parents[1] / "rlcr" / "rl"
-LOWER_LAYERS = ("rlcr.errors", "rlcr.geometry", "rlcr.dynamics", "rlcr.userfiles", "rlcr.scenario", "rlcr.grid",
-                "rlcr.strategy", "rlcr.rl")
+LOWER_LAYERS = ("rlcr.errors", "rlcr.geometry", "rlcr.dynamics", "rlcr.userfiles", "rlcr.scenario",
+                "rlcr.grid", "rlcr.strategy", "rlcr.rl")
+"""What rl may import: the core, scenario, grid and strategy layers, and itself (never planning, control,
+sim, audit, run, evaluation or the command line)."""
 MAX_MODULE_LINES = 600
+"""The most lines of a module of rlcr, so that each stays readable as a whole."""
 
 
 def _modules() -> dict[str, Path]:
