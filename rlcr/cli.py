@@ -27,12 +27,18 @@ class UserError(RlcrError):
     """An error in what the user asked for, worded for the user."""
 
 
+# `rlcr scenario check` lists at most this many problems (a file of thousands of unknown keys has thousands).
+MAX_LISTED_PROBLEMS = 100
+
+
 def _cmd_scenario_check(args: argparse.Namespace) -> int:
     scenario, problems = check_scenario_file(args.file)
     if problems:
         print(f"{args.file}: {len(problems)} problem{'s' if len(problems) != 1 else ''}")
-        for p in problems:
+        for p in problems[:MAX_LISTED_PROBLEMS]:
             print(f"  - {p}")
+        if len(problems) > MAX_LISTED_PROBLEMS:
+            print(f"  ... and {len(problems) - MAX_LISTED_PROBLEMS} more")
         return 1
     print("ok")
     print(scenario.summary())

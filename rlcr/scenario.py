@@ -8,8 +8,9 @@ The metric map and the grid therefore cannot disagree.
 from __future__ import annotations
 
 import math
+import numbers
+import os
 import re
-import tomllib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields, replace
 from functools import cached_property, lru_cache
@@ -20,13 +21,54 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from rlcr.geometry import Polytope, body_polytope, front_axle, interiors_overlap, polytope_distance
 from rlcr.errors import RlcrError
+from rlcr.geometry import Polytope, body_polytope, front_axle, polytope_distance
+from rlcr.userfiles import InputFileError, parse_user_toml, read_user_text
 
 Cell = tuple[int, int]
 
 # Placement headings are multiples of pi/4; a start pose may deviate from its cells' heading by less than this.
 HEADING_TOLERANCE = math.pi / 8
+
+# ---- limits of a scenario, checked before any grid is built or anything is solved
+
+VEHICLE_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,31}")
+"""A vehicle id: 1-32 ASCII letters, digits, '-' and '_', starting with a letter or digit. Ids become file
+names, CSV cells, JSON keys, MJCF names (`v0/steer`) and command-line arguments (`--silent v1@3`): this is
+safe in all of them."""
+SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+"""A scenario name: 1-64 ASCII letters, digits, '-', '_' and '.', starting with a letter or digit. Names
+become folder and file names (a suite's results/NAME.json and runs/NAME/): no separators, spaces or leading
+dots."""
+MAX_MAGNITUDE = 1e6
+"""Largest magnitude of a number in a scenario (metres, degrees, seconds; the entries of a polytope's A and
+b): larger ones are typing errors, and their squares overflow in the geometry."""
+MAX_OBSTACLE_NAME = 64
+"""Longest obstacle name; obstacle names are free text (printable, no '/', which MJCF names use for parts)."""
+MAX_VEHICLES = 8
+"""Most vehicles in a scenario: twice the paper's four, and the eight colours the grid pictures tell vehicles
+apart by. The joint search, the shielded roll-out and the closed loop's pairs grow steeply with the count."""
+MAX_OBSTACLES = 64
+"""Most obstacles in a lot: each is a set of OBCA constraints in the reference and a body in the MJCF."""
+MAX_POLYTOPE_ROWS = 32
+"""Most half-planes of a geofence or obstacle polytope: vertex enumeration is quadratic in the rows."""
+MIN_ROW_NORM = 1e-3
+"""Shortest row of a polytope's A: vertex enumeration takes rows whose 2 x 2 determinant is below 1e-12 for
+parallel, so rows this long keep that to angles below 1e-6 rad (scale A and b together to meet it)."""
+MAX_GRID_SIDE = 64
+"""Most cells along either side of the grid."""
+MAX_GRID_CELLS = 4096
+"""Most cells in the grid (64 x 64): the wall map, the observations and the pictures are arrays of them."""
+MAX_FREE_CELLS = 100
+"""Most free cells of a grid (the paper's lot has 36): the exact joint search tabulates every pair of
+placements on free cells, for 100 cells some 700 placements, half a million pairs, 1 GB and ten seconds."""
+MAX_CELL_INDEX = 10**6
+"""Largest grid coordinate a scenario file may name; larger ones are typing errors (and not numbers a float
+position can be computed from)."""
+MAX_RANDOM_SEED = 10**18 - 1
+"""Largest seed of a random scenario: its name random-Nv-seedS carries at most 18 digits."""
+MAX_REPORTED_PROBLEMS = 20
+"""Problems a ScenarioError's one-line message lists; `problems` holds them all."""
 
 
 class ScenarioError(ValueError, RlcrError):
@@ -36,7 +78,45 @@ class ScenarioError(ValueError, RlcrError):
         self.problems = [problems] if isinstance(problems, str) else list(problems)
         self.source = source
         prefix = f"{source}: " if source else ""
-        super().__init__(prefix + "; ".join(self.problems))
+        shown = self.problems[:MAX_REPORTED_PROBLEMS]
+        more = len(self.problems) - len(shown)
+        super().__init__(prefix + "; ".join(shown) + (f"; and {more} more problems" if more else ""))
+
+
+def show(value: Any, limit: int = 40) -> str:
+    """repr(value) cut to `limit` characters, for messages about values of any size (huge ints, long text)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**limit:
+        return f"an integer of {len(str(abs(value)))} digits"  # str() first: repr of a huge int is slow
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def real_number(value: Any) -> float | None:
+    """`value` as a float when it is a finite real number and not a bool, else None (also for integers too
+    large for a float, which float() would raise OverflowError for)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    try:
+        x = float(value)
+    except (OverflowError, ValueError, TypeError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def vehicle_id_problem(vid: Any, index: int) -> str | None:
+    """The problem with vehicle `index`'s id, or None if it follows VEHICLE_ID."""
+    if isinstance(vid, str) and VEHICLE_ID.fullmatch(vid):
+        return None
+    return (f"vehicles[{index}]: id {show(vid)} must be 1-32 ASCII letters, digits, '-' or '_', starting "
+            "with a letter or digit")
+
+
+def scenario_name_problem(name: Any, what: str = "scenario name") -> str | None:
+    """The problem with a scenario name (or one made from a file's name), or None if it is a SCENARIO_NAME."""
+    if isinstance(name, str) and SCENARIO_NAME.fullmatch(name):
+        return None
+    return (f"{what} {show(name)} must be 1-64 ASCII letters, digits, '-', '_' or '.', starting with a "
+            "letter or digit")
 
 
 def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
@@ -174,16 +254,33 @@ class Lot:
 
     @cached_property
     def walls(self) -> np.ndarray:
-        """Boolean array of shape grid.shape, indexed [x, y]: True where a cell is not drivable."""
+        """Boolean array of shape grid.shape, indexed [x, y]: True where a cell is not drivable: a corner of
+        it lies outside the geofence, or an obstacle's interior overlaps its interior (separating axes, as
+        `rlcr.geometry.interiors_overlap`), for all cells at once."""
         nx, ny = self.grid.shape
-        walls = np.ones((nx, ny), dtype=bool)
-        for i in range(nx):
-            for j in range(ny):
-                box = self.grid.cell_box((i, j))
-                inside = all(self.geofence.contains(v, tol=1e-9) for v in box.vertices)
-                blocked = any(interiors_overlap(box, o.polytope) for o in self.obstacles)
-                walls[i, j] = not inside or blocked
-        return walls
+        size = self.grid.cell_size
+        xs = self.grid.origin[0] + size * np.arange(nx + 1)
+        ys = self.grid.origin[1] + size * np.arange(ny + 1)
+        lattice = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)  # (nx + 1, ny + 1, 2) cell corners
+        fence = self.geofence
+        corner_in = np.all(lattice @ fence.A.T <= fence.b + 1e-9, axis=-1)
+        inside = corner_in[:-1, :-1] & corner_in[1:, :-1] & corner_in[1:, 1:] & corner_in[:-1, 1:]
+        blocked = np.zeros((nx, ny), dtype=bool)
+        corners = np.stack([lattice[:-1, :-1], lattice[1:, :-1], lattice[1:, 1:], lattice[:-1, 1:]], axis=2)
+        for o in self.obstacles:
+            q = o.polytope.vertices
+            # the cells' own axes (x and y) first: the cells overlapping the obstacle's bounding box remain
+            rows = np.flatnonzero(np.maximum(q[:, 0].min() - xs[1:], xs[:-1] - q[:, 0].max()) < -1e-9)
+            cols = np.flatnonzero(np.maximum(q[:, 1].min() - ys[1:], ys[:-1] - q[:, 1].max()) < -1e-9)
+            if not (rows.size and cols.size):
+                continue
+            block = np.ix_(rows, cols)
+            edges = np.roll(q, -1, axis=0) - q  # then the obstacle's edge normals
+            normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+            pp, qq = corners[block] @ normals.T, q @ normals.T  # (rows, cols, 4, e), (k, e)
+            blocked[block] |= np.maximum(qq.min(0) - pp.max(2), pp.min(2) - qq.max(0)).max(-1) < -1e-9
+        return ~inside | blocked
 
     @cached_property
     def free_cells(self) -> tuple[Cell, ...]:
@@ -300,49 +397,108 @@ class Scenario:
 
 
 def scenario_problems(scenario: Scenario) -> list[str]:
-    """Every problem of a scenario, each a sentence naming the vehicle and the field; empty when valid."""
+    """Every problem of a scenario, each a sentence naming the vehicle and the field; empty when valid.
+
+    The vehicle body, the counts and the lot are checked against the limits above first, before the wall map
+    is built or any distance computed; a scenario with a problem there gets no further checks."""
     problems: list[str] = []
-    lot, spec = scenario.lot, scenario.vehicle
-    if not scenario.vehicles:
+    name_problem = scenario_name_problem(scenario.name)
+    if name_problem:
+        problems.append(name_problem)
+    spec = scenario.vehicle
+    if not isinstance(spec, VehicleSpec):
+        return problems + [f"vehicle must be a VehicleSpec, got {type(spec).__name__}"]
+    spec_problems = _vehicle_spec_problems(spec)
+    problems += spec_problems
+    d_min = real_number(scenario.safety_distance)
+    if d_min is None or not 0 <= d_min <= MAX_MAGNITUDE:
+        problems.append(f"safety_distance must be a finite number >= 0, got {show(scenario.safety_distance)}")
+    vehicles = scenario.vehicles
+    if not isinstance(vehicles, tuple | list):
+        return problems + [f"vehicles must be a tuple of VehicleTask, got {type(vehicles).__name__}"]
+    if not vehicles:
         problems.append("scenario has no vehicles")
-    if not (math.isfinite(scenario.safety_distance) and scenario.safety_distance >= 0):
-        problems.append(f"safety_distance must be a finite number >= 0, got {scenario.safety_distance}")
-    problems += _vehicle_spec_problems(spec)
+    if len(vehicles) > MAX_VEHICLES:
+        return problems + [_too_many_vehicles(len(vehicles))]
+    kinds = [f"vehicles[{k}] must be a VehicleTask, got {type(v).__name__}" for k, v in enumerate(vehicles)
+             if not isinstance(v, VehicleTask)]
+    lot_problems = lot_limit_problems(scenario.lot, None if spec_problems else spec)
+    if kinds or spec_problems or lot_problems or d_min is None:
+        return problems + kinds + lot_problems
+    lot = scenario.lot
+    n_free = len(lot.free_cells)
+    if n_free > MAX_FREE_CELLS:
+        return problems + [_too_many_free_cells(n_free)]
+
+    labels = []
     seen_ids: set[str] = set()
-    for v in scenario.vehicles:
-        if v.id in seen_ids:
+    obstacle_names = {o.name for o in lot.obstacles}
+    for k, v in enumerate(vehicles):
+        id_problem = vehicle_id_problem(v.id, k)
+        labels.append(f"vehicles[{k}]" if id_problem else f"vehicle {v.id!r}")
+        if id_problem:
+            problems.append(id_problem)
+        elif v.id in seen_ids:
             problems.append(f"vehicle {v.id!r}: id is used twice")
-        seen_ids.add(v.id)
-        for name, placement in (("grid_start", v.grid_start), ("grid_goal", v.grid_goal)):
-            problems += _placement_problems(lot, placement, f"vehicle {v.id!r}: {name}")
-        if v.grid_start == v.grid_goal:
-            problems.append(f"vehicle {v.id!r}: grid_goal equals grid_start, nothing to resolve")
-        problems += _pose_problems(scenario, v)
+        elif v.id in obstacle_names:
+            problems.append(f"vehicle {v.id!r}: id is also an obstacle's name (the simulation names bodies "
+                            "by both)")
+        if isinstance(v.id, str):
+            seen_ids.add(v.id)
+    placed = []  # the vehicles whose placements are usable cells, for the cell-sharing checks
+    for k, v in enumerate(vehicles):
+        where = labels[k]
+        cell_problems = []
+        for name in ("grid_start", "grid_goal"):
+            cell_problems += _placement_problems(lot, getattr(v, name), f"{where}: {name}")
+        problems += cell_problems
+        if not cell_problems:
+            placed.append((where, v))
+            if v.grid_start == v.grid_goal:
+                problems.append(f"{where}: grid_goal equals grid_start, nothing to resolve")
+        problems += _pose_problems(scenario, v, where, cells_ok=not cell_problems)
     for name in ("grid_start", "grid_goal"):
         owner: dict[Cell, str] = {}
-        for v in scenario.vehicles:
+        for where, v in placed:
             for cell in getattr(v, name).cells:
-                if cell in owner and owner[cell] != v.id:
+                if cell in owner and owner[cell] != where:
                     what = "start on" if name == "grid_start" else "goals collide on"
-                    problems.append(f"vehicle {v.id!r}: {name} cell {cell} is also vehicle {owner[cell]!r}'s ({what} one cell)")
-                owner.setdefault(cell, v.id)
+                    problems.append(f"{where}: {name} cell {cell} is also {owner[cell]}'s ({what} one cell)")
+                owner.setdefault(cell, where)
     if not problems:
-        bodies = [(v.id, body_polytope(v.start.as_state(), spec)) for v in scenario.vehicles]
+        bodies = [(where, body_polytope(v.start.as_state(), spec)) for where, v in zip(labels, vehicles)]
         for a in range(len(bodies)):
             for b in range(a + 1, len(bodies)):
                 d = polytope_distance(bodies[a][1], bodies[b][1])
                 if d < scenario.safety_distance:
-                    problems.append(f"vehicle {bodies[a][0]!r}: start body is {d:.3f} m from vehicle {bodies[b][0]!r}'s, "
+                    problems.append(f"{bodies[a][0]}: start body is {d:.3f} m from {bodies[b][0]}'s, "
                                     f"below safety_distance {scenario.safety_distance}")
     return problems
+
+
+def _too_many_vehicles(n: int) -> str:
+    return f"scenario has {n} vehicles, more than the {MAX_VEHICLES} a scenario may have"
+
+
+def _too_many_obstacles(n: int) -> str:
+    return f"lot has {n} obstacles, more than the {MAX_OBSTACLES} a lot may have"
+
+
+def _too_many_free_cells(n: int) -> str:
+    return f"lot has {n} free cells, more than the {MAX_FREE_CELLS} a lot may have"
 
 
 def _vehicle_spec_problems(spec: VehicleSpec) -> list[str]:
     problems = []
     for f in fields(spec):
         value = getattr(spec, f.name)
-        if not math.isfinite(value):
-            problems.append(f"vehicle.{f.name} must be finite, got {value}")
+        x = real_number(value)
+        if x is None:
+            problems.append(f"vehicle.{f.name} must be finite, got {show(value)}")
+        elif abs(x) > MAX_MAGNITUDE:
+            problems.append(f"vehicle.{f.name} = {x:g} is beyond any vehicle (|value| <= {MAX_MAGNITUDE:g})")
+    if problems:
+        return problems
     positive = ("wheelbase", "width", "delta_max", "a_max", "omega_max", "v_max")
     problems += [f"vehicle.{n} must be > 0, got {getattr(spec, n)}" for n in positive if not getattr(spec, n) > 0]
     problems += [f"vehicle.{n} must be >= 0, got {getattr(spec, n)}" for n in ("front_overhang", "rear_overhang")
@@ -354,45 +510,175 @@ def _vehicle_spec_problems(spec: VehicleSpec) -> list[str]:
     return problems
 
 
+def _is_whole(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def lot_limit_problems(lot: Lot, spec: VehicleSpec | None = None) -> list[str]:
+    """The problems of a lot with the limits above (types, magnitudes, grid size, polytope rows and shape,
+    counts, names, the grid covering the geofence and the obstacles), found without building the wall map;
+    `spec`, when given, is checked against the cell size."""
+    if not isinstance(lot, Lot):
+        return [f"lot must be a Lot, got {type(lot).__name__}"]
+    grid = lot.grid
+    if not isinstance(grid, GridLayout):
+        return [f"lot.grid must be a GridLayout, got {type(grid).__name__}"]
+    problems = []
+    size = real_number(grid.cell_size)
+    if size is None or not 0 < size <= MAX_MAGNITUDE:
+        problems.append(f"lot.cell_size must be a finite number in (0, {MAX_MAGNITUDE:g}], got "
+                        f"{show(grid.cell_size)}")
+        size = None
+    elif spec is not None and size < spec.wheelbase / 2:
+        problems.append(f"lot.cell_size {size:g} is below half the wheelbase {spec.wheelbase:g}: a vehicle's "
+                        "axles cannot lie in two adjacent cells")
+    shape = grid.shape
+    if not (isinstance(shape, tuple | list) and len(shape) == 2 and all(_is_whole(n) for n in shape)):
+        problems.append(f"lot.grid_shape must be two whole numbers, got {show(shape)}")
+        shape = None
+    elif not (1 <= shape[0] <= MAX_GRID_SIDE and 1 <= shape[1] <= MAX_GRID_SIDE
+              and shape[0] * shape[1] <= MAX_GRID_CELLS):
+        problems.append(f"lot.grid_shape {show(list(shape))} must have 1-{MAX_GRID_SIDE} cells a side and at "
+                        f"most {MAX_GRID_CELLS} cells")
+        shape = None
+    origin = grid.origin
+    pair = isinstance(origin, tuple | list) and len(origin) == 2
+    corner = [real_number(c) for c in origin] if pair else [None]
+    if None in corner or max(abs(c) for c in corner) > MAX_MAGNITUDE:
+        problems.append(f"lot.grid_origin must be two finite numbers of magnitude <= {MAX_MAGNITUDE:g}, got "
+                        f"{show(origin)}")
+        corner = None
+    area = None
+    if size is not None and shape is not None and corner is not None:
+        far = (corner[0] + size * int(shape[0]), corner[1] + size * int(shape[1]))
+        if max(abs(far[0]), abs(far[1])) > MAX_MAGNITUDE:
+            problems.append(f"lot: the grid reaches to ({far[0]:g}, {far[1]:g}), beyond any lot (|x|, |y| <= "
+                            f"{MAX_MAGNITUDE:g})")
+        else:
+            area = ((corner[0], far[0]), (corner[1], far[1]))
+    problems += polytope_problems(lot.geofence, "lot.geofence", area)
+    obstacles = lot.obstacles
+    if not isinstance(obstacles, tuple | list):
+        return problems + [f"lot.obstacles must be a tuple of Obstacle, got {type(obstacles).__name__}"]
+    if len(obstacles) > MAX_OBSTACLES:
+        return problems + [_too_many_obstacles(len(obstacles))]
+    names: set[str] = set()
+    for k, o in enumerate(obstacles):
+        if not isinstance(o, Obstacle):
+            problems.append(f"lot.obstacles[{k}] must be an Obstacle, got {type(o).__name__}")
+            continue
+        name_problem = obstacle_name_problem(o.name, k)
+        if name_problem:
+            problems.append(name_problem)
+        elif o.name in names:
+            problems.append(f"lot.obstacles[{k}]: name {o.name!r} is used twice")
+        if isinstance(o.name, str):
+            names.add(o.name)
+        where = f"lot.obstacles[{k}]" if name_problem else f"obstacle {o.name!r}"
+        problems += polytope_problems(o.polytope, where, area)
+    return problems
+
+
+def obstacle_name_problem(name: Any, index: int) -> str | None:
+    """The problem with obstacle `index`'s name, or None: 1-MAX_OBSTACLE_NAME printable characters, no '/'."""
+    text_ok = isinstance(name, str) and name.isprintable() and "/" not in name
+    if text_ok and 0 < len(name) <= MAX_OBSTACLE_NAME:
+        return None
+    return (f"lot.obstacles[{index}]: name {show(name)} must be 1-{MAX_OBSTACLE_NAME} printable characters "
+            "without '/'")
+
+
+Area = tuple[tuple[float, float], tuple[float, float]]  # (x0, x1), (y0, y1)
+
+
+def polytope_problems(poly: Any, where: str, area: Area | None = None) -> list[str]:
+    """The problems of a geofence or obstacle polytope: too many rows, entries beyond MAX_MAGNITUDE, rows
+    shorter than MIN_ROW_NORM, unbounded, vertices beyond any lot, or (with `area`, the grid's x and y ranges)
+    reaching outside the grid."""
+    if not isinstance(poly, Polytope):
+        return [f"{where} must be a Polytope, got {type(poly).__name__}"]
+    A, b = poly.A, poly.b
+    if len(b) > MAX_POLYTOPE_ROWS:
+        return [f"{where} has {len(b)} half-planes, more than the {MAX_POLYTOPE_ROWS} a polytope may have"]
+    if max(np.abs(A).max(), np.abs(b).max()) > MAX_MAGNITUDE:
+        return [f"{where}: entries of A and b must be of magnitude <= {MAX_MAGNITUDE:g}"]
+    norms = np.linalg.norm(A, axis=1)
+    short = np.flatnonzero(norms < MIN_ROW_NORM)
+    if short.size:
+        return [(f"{where}: row {int(short[0])} of A is shorter than {MIN_ROW_NORM:g} (a zero or near-zero "
+                 "normal; scale A and b together)")]
+    angles = np.sort(np.arctan2(A[:, 1], A[:, 0]))
+    gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * math.pi]))
+    if gaps.max() >= math.pi - 1e-9:  # the normals do not surround the origin: the set is unbounded
+        return [f"{where} is unbounded (its half-planes leave a direction open)"]
+    vertices = poly.vertices
+    if np.abs(vertices).max() > MAX_MAGNITUDE:
+        return [f"{where} reaches beyond any lot (|x|, |y| <= {MAX_MAGNITUDE:g})"]
+    if area is not None:
+        (x0, x1), (y0, y1) = area
+        lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+        if lo[0] < x0 - 1e-6 or lo[1] < y0 - 1e-6 or hi[0] > x1 + 1e-6 or hi[1] > y1 + 1e-6:
+            return [(f"{where} (x {lo[0]:g}..{hi[0]:g}, y {lo[1]:g}..{hi[1]:g}) reaches outside the grid "
+                     f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g}): the grid must cover the lot")]
+    return []
+
+
+def _cell_ok(cell: Any) -> bool:
+    return isinstance(cell, tuple) and len(cell) == 2 and all(_is_whole(c) for c in cell)
+
+
 def _placement_problems(lot: Lot, placement: Placement, where: str) -> list[str]:
+    if not isinstance(placement, Placement):
+        return [f"{where} must be a Placement, got {type(placement).__name__}"]
+    if not (_cell_ok(placement.front) and _cell_ok(placement.back)):
+        return [(f"{where}: front and back must be cells (two whole numbers each), got "
+                 f"{show(placement.front)} and {show(placement.back)}")]
     problems = []
     for part in ("front", "back"):
         cell = getattr(placement, part)
         if not lot.grid.on_grid(cell):
             nx, ny = lot.grid.shape
-            problems.append(f"{where}.{part} {cell} is off the {nx} x {ny} grid")
+            problems.append(f"{where}.{part} {show(cell)} is off the {nx} x {ny} grid")
         elif lot.walls[cell]:
             problems.append(f"{where}.{part} {cell} is a wall cell")
     if placement.front == placement.back or not placement.is_adjacent:
-        problems.append(f"{where}: front {placement.front} and back {placement.back} are not adjacent cells")
+        problems.append(f"{where}: front {show(placement.front)} and back {show(placement.back)} are not "
+                        "adjacent cells")
     return problems
 
 
-def _pose_problems(scenario: Scenario, v: VehicleTask) -> list[str]:
+def _pose_problems(scenario: Scenario, v: VehicleTask, where: str, cells_ok: bool) -> list[str]:
     lot, spec = scenario.lot, scenario.vehicle
-    where = f"vehicle {v.id!r}"
+    if not (isinstance(v.start, Pose) and isinstance(v.target, TargetSet)):
+        return [f"{where}: start must be a Pose and target a TargetSet"]
+    ranges = (v.target.x_range, v.target.y_range)
+    if not all(isinstance(r, tuple | list) and len(r) == 2 for r in ranges):
+        return [f"{where}: target x_range and y_range must be pairs (lo, hi)"]
+    numbers_ = (v.start.x, v.start.y, v.start.psi, *ranges[0], *ranges[1], v.target.psi)
+    values = [real_number(x) for x in numbers_]
+    if None in values or max(map(abs, values)) > MAX_MAGNITUDE:
+        return [f"{where}: start and target must be finite numbers of magnitude <= {MAX_MAGNITUDE:g}"]
     problems = []
-    values = [v.start.x, v.start.y, v.start.psi, *v.target.x_range, *v.target.y_range, v.target.psi]
-    if not all(math.isfinite(x) for x in values):
-        return [f"{where}: start and target must be finite numbers"]
     if not (v.target.x_range[0] < v.target.x_range[1] and v.target.y_range[0] < v.target.y_range[1]):
         problems.append(f"{where}: target ranges must be increasing, got x {v.target.x_range} y {v.target.y_range}")
-    if not (v.grid_start.is_adjacent and v.grid_goal.is_adjacent):
-        return problems
-    rear = np.array([v.start.x, v.start.y])
-    front = front_axle(v.start.as_state(), spec.wheelbase)
-    if not lot.grid.cell_contains(v.grid_start.back, rear):
-        problems.append(f"{where}: start rear axle ({v.start.x:g}, {v.start.y:g}) is not in grid_start.back {v.grid_start.back}")
-    if not lot.grid.cell_contains(v.grid_start.front, front):
-        problems.append(f"{where}: start front axle ({front[0]:.2f}, {front[1]:.2f}) is not in grid_start.front {v.grid_start.front}")
-    if abs(angle_difference(v.start.psi, v.grid_start.heading)) > HEADING_TOLERANCE:
-        problems.append(f"{where}: start heading {math.degrees(v.start.psi):g} deg does not match grid_start heading "
-                        f"{math.degrees(v.grid_start.heading):g} deg")
-    if not lot.grid.cell_contains(v.grid_goal.back, v.target.center):
-        problems.append(f"{where}: target box centre {tuple(v.target.center)} is not in grid_goal.back {v.grid_goal.back}")
-    if abs(angle_difference(v.target.psi, v.grid_goal.heading)) > HEADING_TOLERANCE:
-        problems.append(f"{where}: target heading {math.degrees(v.target.psi):g} deg does not match grid_goal heading "
-                        f"{math.degrees(v.grid_goal.heading):g} deg")
+    if cells_ok:
+        rear = np.array([v.start.x, v.start.y])
+        front = front_axle(v.start.as_state(), spec.wheelbase)
+        if not lot.grid.cell_contains(v.grid_start.back, rear):
+            problems.append(f"{where}: start rear axle ({v.start.x:g}, {v.start.y:g}) is not in "
+                            f"grid_start.back {v.grid_start.back}")
+        if not lot.grid.cell_contains(v.grid_start.front, front):
+            problems.append(f"{where}: start front axle ({front[0]:.2f}, {front[1]:.2f}) is not in "
+                            f"grid_start.front {v.grid_start.front}")
+        if abs(angle_difference(v.start.psi, v.grid_start.heading)) > HEADING_TOLERANCE:
+            problems.append(f"{where}: start heading {math.degrees(v.start.psi):g} deg does not match "
+                            f"grid_start heading {math.degrees(v.grid_start.heading):g} deg")
+        if not lot.grid.cell_contains(v.grid_goal.back, v.target.center):
+            problems.append(f"{where}: target box centre {tuple(v.target.center)} is not in grid_goal.back "
+                            f"{v.grid_goal.back}")
+        if abs(angle_difference(v.target.psi, v.grid_goal.heading)) > HEADING_TOLERANCE:
+            problems.append(f"{where}: target heading {math.degrees(v.target.psi):g} deg does not match "
+                            f"grid_goal heading {math.degrees(v.grid_goal.heading):g} deg")
     body = body_polytope(v.start.as_state(), spec)
     if not all(lot.geofence.contains(p, tol=1e-9) for p in body.vertices):
         problems.append(f"{where}: start body leaves the geofence")
@@ -404,9 +690,13 @@ def _pose_problems(scenario: Scenario, v: VehicleTask) -> list[str]:
 
 
 def validate_scenario(scenario: Scenario, source: str | None = None) -> Scenario:
+    """The scenario itself if it has no problems, else ScenarioError listing them."""
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"not a Scenario: {type(scenario).__name__}", source)
     problems = scenario_problems(scenario)
     if problems:
-        raise ScenarioError(problems, source or scenario.name)
+        named = isinstance(scenario.name, str) and SCENARIO_NAME.fullmatch(scenario.name)
+        raise ScenarioError(problems, source or (scenario.name if named else None))
     return scenario
 
 
@@ -435,14 +725,9 @@ class _Table:
         value = self._get(key, required=default is None)
         if value is None:
             return default
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            self.problems.append(f"{self.where}.{key} must be a number, got {value!r}")
-            return None
-        if not math.isfinite(value):
-            self.problems.append(f"{self.where}.{key} must be finite, got {value}")
-            return None
-        if abs(value) > MAX_MAGNITUDE:
-            self.problems.append(f"{self.where}.{key} = {value:g} is beyond any lot (|value| <= {MAX_MAGNITUDE:g})")
+        problem = _number_problem(value)
+        if problem:
+            self.problems.append(f"{self.where}.{key} {problem}")
             return None
         return float(value)
 
@@ -451,7 +736,7 @@ class _Table:
         if value is None:
             return default
         if not isinstance(value, str) or not value:
-            self.problems.append(f"{self.where}.{key} must be a non-empty string, got {value!r}")
+            self.problems.append(f"{self.where}.{key} must be a non-empty string, got {show(value)}")
             return None
         return value
 
@@ -459,14 +744,26 @@ class _Table:
         value = self._get(key, required=True)
         if value is None:
             return None
-        ok = isinstance(value, list) and len(value) == 2 and all(
-            isinstance(x, int) if kind is int else isinstance(x, int | float) for x in value
-        ) and not any(isinstance(x, bool) for x in value)
-        if not ok or (kind is float and not all(math.isfinite(x) for x in value)):
-            what = "two integers [x, y]" if kind is int else "two finite numbers [lo, hi]"
-            self.problems.append(f"{self.where}.{key} must be {what}, got {value!r}")
+        if kind is int:
+            ok = isinstance(value, list) and len(value) == 2 and all(_is_whole(x) for x in value)
+            if not ok:
+                self.problems.append(f"{self.where}.{key} must be two integers [x, y], got {show(value)}")
+                return None
+            if max(abs(x) for x in value) > MAX_CELL_INDEX:
+                self.problems.append(f"{self.where}.{key} = {show(value)} is beyond any grid (|value| <= "
+                                     f"{MAX_CELL_INDEX})")
+                return None
+            return tuple(int(x) for x in value)
+        finite = isinstance(value, list) and len(value) == 2 and all(
+            _number_problem(x) is None or "beyond" in _number_problem(x) for x in value)
+        if not finite:
+            self.problems.append(f"{self.where}.{key} must be two finite numbers [lo, hi], got {show(value)}")
             return None
-        return tuple(kind(x) for x in value)
+        if max(abs(x) for x in value) > MAX_MAGNITUDE:  # exact for integers too large for a float
+            self.problems.append(f"{self.where}.{key} = {show(value)} is beyond any lot (|value| <= "
+                                 f"{MAX_MAGNITUDE:g})")
+            return None
+        return tuple(float(x) for x in value)
 
     def table(self, key: str, required: bool = True) -> _Table | None:
         value = self._get(key, required=required)
@@ -475,7 +772,18 @@ class _Table:
     def finish(self) -> None:
         for key in self.data:
             if key not in self.used:
-                self.problems.append(f"{self.where}: unknown key {key!r}")
+                self.problems.append(f"{self.where}: unknown key {show(key)}")
+
+
+def _number_problem(value: Any) -> str | None:
+    """Why a TOML value is not a number of a lot (the sentence after its name), or None."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"must be a number, got {show(value)}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"must be finite, got {value}"
+    if abs(value) > MAX_MAGNITUDE:  # exact for integers of any size, which float() would overflow on
+        return f"= {show(value, 24)} is beyond any lot (|value| <= {MAX_MAGNITUDE:g})"
+    return None
 
 
 def _read_vehicle_spec(t: _Table | None) -> VehicleSpec:
@@ -487,29 +795,64 @@ def _read_vehicle_spec(t: _Table | None) -> VehicleSpec:
     return VehicleSpec(**{k: (v if v is not None else getattr(default, k)) for k, v in values.items()})
 
 
+def _read_matrix(t: _Table, key: str, columns: int | None) -> list | None:
+    """A list of numbers (columns None) or of rows of `columns` numbers, at most MAX_POLYTOPE_ROWS of them."""
+    value = t._get(key, required=True)
+    if value is None:
+        return None
+    what = "an array of numbers" if columns is None else "an array of [a_x, a_y] rows"
+    if not isinstance(value, list):
+        t.problems.append(f"{t.where}.{key} must be {what}, got {show(value)}")
+        return None
+    if len(value) > MAX_POLYTOPE_ROWS:
+        t.problems.append(f"{t.where}.{key} has {len(value)} rows, more than the {MAX_POLYTOPE_ROWS} a "
+                          "polytope may have")
+        return None
+    if columns is not None and not all(isinstance(row, list) and len(row) == columns for row in value):
+        t.problems.append(f"{t.where}.{key} must be {what}, got {show(value)}")
+        return None
+    entries = (((f"[{i}]", x) for i, x in enumerate(value)) if columns is None else
+               ((f"[{i}][{j}]", x) for i, row in enumerate(value) for j, x in enumerate(row)))
+    for index, x in entries:
+        problem = _number_problem(x)
+        if problem:
+            t.problems.append(f"{t.where}.{key}{index} {problem}")
+            return None
+    return value
+
+
 def _read_polytope(t: _Table) -> Polytope | None:
     if "A" in t.data or "b" in t.data:
-        A, b = t._get("A", True), t._get("b", True)
+        A, b = _read_matrix(t, "A", 2), _read_matrix(t, "b", None)
+        if A is None or b is None:
+            return None
+        if len(A) != len(b) or len(A) < 3:
+            t.problems.append(f"{t.where}: A and b need as many rows, at least 3; got {len(A)} and {len(b)}")
+            return None
         try:
-            return Polytope(np.array(A, dtype=float), np.array(b, dtype=float))
-        except (ValueError, TypeError) as exc:
+            poly = Polytope(np.array(A, dtype=float), np.array(b, dtype=float))
+        except ValueError as exc:
             t.problems.append(f"{t.where}: bad polytope A, b ({exc})")
             return None
-    x, y = t.pair("x"), t.pair("y")
-    if x is None or y is None:
-        return None
-    try:
-        return Polytope.box(x, y)
-    except ValueError as exc:
-        t.problems.append(f"{t.where}: {exc}")
-        return None
+    else:
+        x, y = t.pair("x"), t.pair("y")
+        if x is None or y is None:
+            return None
+        try:
+            poly = Polytope.box(x, y)
+        except ValueError as exc:
+            t.problems.append(f"{t.where}: {exc}")
+            return None
+    problems = polytope_problems(poly, t.where)
+    t.problems += problems
+    return None if problems else poly
 
 
 def _read_lot(data: Any, problems: list[str]) -> Lot | None:
     if data == "paper" or data is None:
         return paper_lot()
     if isinstance(data, str):
-        problems.append(f"lot: unknown built-in lot {data!r} (known: 'paper')")
+        problems.append(f"lot: unknown built-in lot {show(data)} (known: 'paper')")
         return None
     t = _Table(data, "lot", problems)
     default = GridLayout()
@@ -525,12 +868,18 @@ def _read_lot(data: Any, problems: list[str]) -> Lot | None:
     if not isinstance(raw, list):
         problems.append("lot.obstacles must be an array of tables")
         raw = []
+    if len(raw) > MAX_OBSTACLES:
+        problems.append(_too_many_obstacles(len(raw)))
+        raw = []
     for k, item in enumerate(raw):
         ot = _Table(item, f"lot.obstacles[{k}]", problems)
         name = ot.string("name", f"obstacle {k}")
+        name_problem = None if name is None else obstacle_name_problem(name, k)
+        if name_problem:
+            problems.append(name_problem)
         poly = _read_polytope(ot)
         ot.finish()
-        if poly is not None:
+        if poly is not None and name is not None and not name_problem:
             obstacles.append(Obstacle(name, poly))
     t.finish()
     if cell_size is not None and not cell_size > 0:
@@ -548,7 +897,12 @@ def _read_vehicle(data: Any, k: int, problems: list[str]) -> VehicleTask | None:
     t = _Table(data, f"vehicles[{k}]", problems)
     vid = t.string("id")
     if vid is not None:
-        t.where = f"vehicle {vid!r}"
+        id_problem = vehicle_id_problem(vid, k)
+        if id_problem:
+            problems.append(id_problem)
+            vid = None
+        else:
+            t.where = f"vehicle {vid!r}"
     start_t, target_t = t.table("start"), t.table("target")
     gs_t, gg_t = t.table("grid_start"), t.table("grid_goal")
     start = target = grid_start = grid_goal = None
@@ -582,7 +936,12 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
     """Build and validate a scenario from parsed TOML; raises ScenarioError listing every problem."""
     problems: list[str] = []
     t = _Table(data, "scenario", problems)
-    name = t.string("name", Path(source).stem)
+    name = t.string("name", None if "name" in t.data else Path(source).stem)
+    if name is not None:
+        name_problem = scenario_name_problem(name, "scenario name" if "name" in t.data else
+                                             "scenario name (from the file's name; set name = \"...\")")
+        if name_problem:
+            problems.append(name_problem)
     lot = _read_lot(t._get("lot", required=False), problems)
     spec = _read_vehicle_spec(t.table("vehicle", required=False))
     d_min = t.number("safety_distance", 0.05)
@@ -590,6 +949,9 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
     vehicles = []
     if raw is not None and not (isinstance(raw, list) and raw):
         problems.append("vehicles must be a non-empty array of [[vehicles]] tables")
+        raw = []
+    if raw and len(raw) > MAX_VEHICLES:
+        problems.append(_too_many_vehicles(len(raw)))
         raw = []
     for k, item in enumerate(raw or []):
         v = _read_vehicle(item, k, problems)
@@ -603,16 +965,13 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
 
 
 BUILTIN_SCENARIOS = ("paper-4v", "paper-3v", "paper-2v")
-# Largest magnitude of a number in a scenario file (metres, degrees, seconds): larger ones are typing errors,
-# and their squares overflow in the geometry.
-MAX_MAGNITUDE = 1e6
 # `random-3v-seed42` loads random_scenario(3, 42) in the paper's lot, the name that scenario carries.
 RANDOM_SCENARIO_NAME = re.compile(r"random-(?P<vehicles>[1-9][0-9]?)v-seed(?P<seed>[0-9]{1,18})")
 
 
 def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     """A built-in scenario by name (`paper-4v`, `paper-3v`, `paper-2v`), a random one by its name
-    (`random-3v-seed42`: `random_scenario(3, 42)`), or a TOML file."""
+    (`random-3v-seed42`: `random_scenario(3, 42)`), or a TOML file (read within `rlcr.userfiles`' limits)."""
     if isinstance(name_or_path, Scenario):
         return validate_scenario(name_or_path)
     text = str(name_or_path)
@@ -622,25 +981,29 @@ def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     random_name = RANDOM_SCENARIO_NAME.fullmatch(text)
     if random_name:  # the name random_scenario gives its scenarios names the scenario
         return random_scenario(int(random_name["vehicles"]), int(random_name["seed"]))
-    path = Path(text)
-    if not path.exists():
-        raise ScenarioError(f"no built-in scenario or file named {text!r} (built-ins: {', '.join(BUILTIN_SCENARIOS)})")
-    if path.is_dir():
-        raise ScenarioError(f"{text} is a folder, not a scenario TOML file")
+    unknown = (f"no built-in scenario or file named {show(text, 200)} (built-ins: "
+               f"{', '.join(BUILTIN_SCENARIOS)})")
     try:
-        raw = path.read_bytes()
-        content = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ScenarioError("not a UTF-8 text file", text) from None
-    except OSError as exc:
-        raise ScenarioError(f"cannot read: {exc.strerror}", text) from None
+        os.stat(text)
+    except FileNotFoundError:
+        raise ScenarioError(unknown) from None
+    except ValueError:  # a NUL character: no file has that name
+        raise ScenarioError(unknown) from None
+    except OSError:
+        pass  # read_user_text words it
+    try:
+        content = read_user_text(text, "scenario")
+    except InputFileError as exc:
+        raise ScenarioError(exc.problem, text) from None
     return _parse_toml(content, text)
 
 
 def _parse_toml(content: str, source: str) -> Scenario:
     try:
-        data = tomllib.loads(content)
-    except tomllib.TOMLDecodeError as exc:
+        data = parse_user_toml(content, source)
+    except InputFileError as exc:
+        raise ScenarioError(exc.problem, source) from None
+    except ValueError as exc:  # tomllib's own limit on the digits of an integer
         raise ScenarioError(f"invalid TOML: {exc}", source) from None
     return scenario_from_dict(data, source)
 
@@ -795,13 +1158,23 @@ def random_scenario(n_vehicles: int, seed: int, lot: Lot | None = None, vehicle:
     Placements come from `drivable_placements`, so every vehicle could reach its goal if it were alone. Goals never cut the lot in two: the free cells that remain once every goal is occupied stay connected, so
     a vehicle parked on its goal never walls the others off. Same arguments, same scenario.
     """
-    if isinstance(n_vehicles, bool) or not isinstance(n_vehicles, int) or n_vehicles < 1:
-        raise ScenarioError(f"n_vehicles must be a positive integer, got {n_vehicles!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"seed must be a whole number >= 0, got {seed!r}")
+    if not _is_whole(n_vehicles) or not 1 <= n_vehicles <= MAX_VEHICLES:
+        raise ScenarioError(f"n_vehicles must be a positive integer of at most {MAX_VEHICLES}, got "
+                            f"{show(n_vehicles)}")
+    if not _is_whole(seed) or not 0 <= seed <= MAX_RANDOM_SEED:
+        raise ScenarioError(f"seed must be a whole number in 0..{MAX_RANDOM_SEED} (18 digits), got "
+                            f"{show(seed)}")
     lot = lot or paper_lot()
-    rng = np.random.default_rng(seed)
+    problems = lot_limit_problems(lot, vehicle) + _vehicle_spec_problems(vehicle)
+    if problems:
+        raise ScenarioError(problems, "random_scenario")
+    if len(lot.free_cells) > MAX_FREE_CELLS:
+        raise ScenarioError(_too_many_free_cells(len(lot.free_cells)))
     candidates = drivable_placements(lot, vehicle, safety_distance)
+    if 2 * n_vehicles > len(lot.free_cells) or n_vehicles > len(candidates):
+        raise ScenarioError(f"could not place {n_vehicles} vehicles in this lot: it has "
+                            f"{len(lot.free_cells)} free cells and {len(candidates)} drivable placements")
+    rng = np.random.default_rng(int(seed))
     free = set(lot.free_cells)
     for _ in range(max_tries):
         starts = _pick_disjoint(rng, candidates, n_vehicles, lot, vehicle, safety_distance)

@@ -130,8 +130,10 @@ def test_random_scenarios_are_solvable():
 def test_random_scenario_rejects_bad_counts():
     with pytest.raises(ScenarioError, match="positive integer"):
         random_scenario(0, 1)
+    with pytest.raises(ScenarioError, match="at most 8"):
+        random_scenario(18, 1)
     with pytest.raises(ScenarioError, match="could not place"):
-        random_scenario(18, 1, max_tries=20)
+        random_scenario(8, 1, max_tries=20)
 
 
 def _write_variant(tmp_path, old, new, name="paper-4v"):
