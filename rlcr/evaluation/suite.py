@@ -26,9 +26,9 @@ Every key is checked: unknown keys, wrong types, NaN and infinite numbers are er
 from __future__ import annotations
 
 import math
-import tomllib
 import types
 import typing
+from collections import Counter
 from dataclasses import dataclass, fields, is_dataclass, replace
 from importlib import resources
 from pathlib import Path
@@ -37,7 +37,17 @@ from typing import Any
 from rlcr.errors import RlcrError
 from rlcr.evaluation import BUILTIN_SUITES
 from rlcr.run import RunConfig
-from rlcr.scenario import BUILTIN_SCENARIOS, RANDOM_SCENARIO_NAME, ScenarioError, load_scenario
+from rlcr.scenario import (
+    BUILTIN_SCENARIOS,
+    MAX_RANDOM_SEED,
+    MAX_VEHICLES,
+    RANDOM_SCENARIO_NAME,
+    ScenarioError,
+    load_scenario,
+    scenario_name_problem,
+    show,
+)
+from rlcr.userfiles import InputFileError, parse_user_toml, read_user_text
 
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
 RUN_KEYS = ("strategy", "model", "shielded", "search_if_policy_fails", "plant", "video", "figures")
@@ -46,6 +56,11 @@ SECTIONS = ("mpc", "closed_loop", "reference", "search", "audit", "faults")
 SCENARIO_KEYS = ("names", "random_first_seed", "random_count", "random_vehicles")
 TOP_KEYS = ("name", "description", "keep_runs", "scenarios", "run", *SECTIONS)
 MAX_RANDOM_VEHICLES = 4  # the grid strategies are built for at most four vehicles in the paper's lot
+MAX_SUITE_SCENARIOS = 100_000
+"""Most scenarios in a suite (names plus random_count): five hundred times random-100's, hours of work per
+thousand; a larger count is a typing error, refused before any job is built."""
+MAX_INT = 2**63 - 1
+"""Largest whole number a suite setting may have (a 64-bit integer, what every consumer can hold)."""
 
 
 class SuiteError(ValueError, RlcrError):
@@ -77,27 +92,33 @@ def load_suite(name_or_path: str | Path) -> Suite:
         content = resources.files("rlcr.evaluation").joinpath("suites", f"{text}.toml").read_text(encoding="utf-8")
         return suite_from_toml(content, text, base=None)
     path = Path(text)
-    if not path.is_file():
-        what = "a folder" if path.is_dir() else "no such file"
-        raise SuiteError(f"no built-in suite or suite file named {text!r} ({what}; built-ins: {', '.join(BUILTIN_SUITES)})")
     try:
-        content = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError:
-        raise SuiteError(f"{text}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise SuiteError(f"{text}: cannot read: {exc.strerror}") from None
+        exists, is_dir = path.exists(), path.is_dir()
+    except OSError:  # a name too long for the system: read_user_text words it
+        exists, is_dir = True, False
+    if not exists or is_dir:  # a FIFO, a device or a huge file is for read_user_text to refuse
+        what = "a folder" if is_dir else "no such file"
+        raise SuiteError(f"no built-in suite or suite file named {show(text, 200)} ({what}; built-ins: "
+                         f"{', '.join(BUILTIN_SUITES)})")
+    try:
+        content = read_user_text(path, "suite")
+    except InputFileError as exc:
+        raise SuiteError(str(exc)) from None
     return suite_from_toml(content, text, base=path.parent)
 
 
 def suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
     try:
-        data = tomllib.loads(content)
-    except tomllib.TOMLDecodeError as exc:
+        data = parse_user_toml(content, source)
+    except InputFileError as exc:
+        raise SuiteError(str(exc)) from None
+    except ValueError as exc:  # tomllib's own limit on the digits of an integer
         raise SuiteError(f"{source}: invalid TOML: {exc}") from None
     _unknown(data, TOP_KEYS, source, "the suite")
     name = _typed(data.get("name", Path(source).stem), str, f"{source}: name")
-    if not name or any(c in name for c in "/\\\0"):
-        raise SuiteError(f"{source}: name must be a non-empty name without slashes, got {name!r}")
+    name_problem = scenario_name_problem(name, "name")
+    if name_problem:
+        raise SuiteError(f"{source}: {name_problem}")
     description = _typed(data.get("description", ""), str, f"{source}: description")
     keep_runs = _typed(data.get("keep_runs", False), bool, f"{source}: keep_runs")
 
@@ -125,42 +146,61 @@ def suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
         except ModelError as exc:
             raise SuiteError(f"{source}: [run] model: {exc}") from None
 
-    jobs = []
-    for key, scenario in _scenarios(_table(data, "scenarios", source), source, base):
-        jobs.append(SuiteJob(key, replace(template, scenario=scenario)))
-    if not jobs:
+    scenarios = _scenarios(_table(data, "scenarios", source), source, base)
+    if not scenarios:
         raise SuiteError(f"{source}: the suite has no scenarios ([scenarios] names or random_count)")
-    keys = [j.key for j in jobs]
-    duplicates = sorted({k for k in keys if keys.count(k) > 1})
+    counts = Counter(key for key, _ in scenarios)
+    duplicates = sorted(k for k, n in counts.items() if n > 1)
     if duplicates:
-        raise SuiteError(f"{source}: scenarios listed twice: {', '.join(duplicates)}")
-    return Suite(name, description, keep_runs, tuple(jobs), source, content)
+        raise SuiteError(f"{source}: scenarios listed twice: {_listed(duplicates)}")
+    jobs = tuple(SuiteJob(key, replace(template, scenario=scenario)) for key, scenario in scenarios)
+    return Suite(name, description, keep_runs, jobs, source, content)
 
 
 def _scenarios(table: dict, source: str, base: Path | None) -> list[tuple[str, str]]:
+    """(key, scenario) of every scenario listed; the key names the result file and the run folder."""
     _unknown(table, SCENARIO_KEYS, source, "[scenarios]")
-    out = []
     names = _typed(table.get("names", []), list, f"{source}: [scenarios] names")
+    count = _typed(table.get("random_count", 0), int, f"{source}: [scenarios] random_count")
+    first = _typed(table.get("random_first_seed", 0), int, f"{source}: [scenarios] random_first_seed")
+    vehicles = _typed(table.get("random_vehicles", [2, 3, 4]), list,
+                      f"{source}: [scenarios] random_vehicles")
+    if count < 0 or first < 0 or max(first, first + count - 1) > MAX_RANDOM_SEED:
+        raise SuiteError(f"{source}: [scenarios] random_count and random_first_seed must be >= 0, the seeds "
+                         f"at most {MAX_RANDOM_SEED} (18 digits); got {count} and {first}")
+    if len(names) + count > MAX_SUITE_SCENARIOS:
+        raise SuiteError(f"{source}: [scenarios] lists {len(names) + count} scenarios, more than the "
+                         f"{MAX_SUITE_SCENARIOS} a suite may have")
+    out = []
+    loaded: set[Path] = set()
     for k, name in enumerate(names):
         name = _typed(name, str, f"{source}: [scenarios] names[{k}]")
-        if name in BUILTIN_SCENARIOS or RANDOM_SCENARIO_NAME.fullmatch(name):
+        random_name = RANDOM_SCENARIO_NAME.fullmatch(name)
+        if random_name and int(random_name["vehicles"]) > MAX_VEHICLES:
+            raise SuiteError(f"{source}: [scenarios] names[{k}]: {name} has more than the {MAX_VEHICLES} "
+                             "vehicles a scenario may have")
+        if name in BUILTIN_SCENARIOS or random_name:
             out.append((name, name))
             continue
         path = Path(name) if base is None or Path(name).is_absolute() else base / name
-        if not path.is_file():
-            raise SuiteError(f"{source}: [scenarios] names[{k}]: no built-in scenario or file named {name!r} "
-                             f"(built-ins: {', '.join(BUILTIN_SCENARIOS)}, random-Nv-seedS)")
-        try:  # a broken file is reported now, not after the suite has run
-            load_scenario(path)
-        except ScenarioError as exc:
-            raise SuiteError(f"{source}: [scenarios] names[{k}]: {exc}") from None
+        try:
+            is_file = path.is_file()
+        except OSError:  # a name too long for the system
+            is_file = False
+        if not is_file:
+            raise SuiteError(f"{source}: [scenarios] names[{k}]: no built-in scenario or file named "
+                             f"{show(name, 200)} (built-ins: {', '.join(BUILTIN_SCENARIOS)}, "
+                             "random-Nv-seedS)")
+        key_problem = scenario_name_problem(path.stem, "the file's name")
+        if key_problem:  # the file's name keys the scenario's result file and run folder
+            raise SuiteError(f"{source}: [scenarios] names[{k}]: {key_problem}")
+        if path not in loaded:  # a broken file is reported now, not after the suite has run
+            try:
+                load_scenario(path)
+            except ScenarioError as exc:
+                raise SuiteError(f"{source}: [scenarios] names[{k}]: {exc}") from None
+            loaded.add(path)
         out.append((path.stem, str(path)))
-    count = _typed(table.get("random_count", 0), int, f"{source}: [scenarios] random_count")
-    first = _typed(table.get("random_first_seed", 0), int, f"{source}: [scenarios] random_first_seed")
-    vehicles = _typed(table.get("random_vehicles", [2, 3, 4]), list, f"{source}: [scenarios] random_vehicles")
-    if count < 0 or first < 0 or first + count > 10**18:
-        raise SuiteError(f"{source}: [scenarios] random_count and random_first_seed must be >= 0 (seeds below 1e18), "
-                         f"got {count} and {first}")
     if count:
         if not vehicles or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_RANDOM_VEHICLES
                                    for n in vehicles):
@@ -207,7 +247,7 @@ def _typed(value: Any, kind: Any, where: str) -> Any:
     if origin is tuple:
         items = typing.get_args(kind)
         if not isinstance(value, list):
-            raise SuiteError(f"{where} must be an array, got {value!r}")
+            raise SuiteError(f"{where} must be an array, got {show(value)}")
         if len(items) == 2 and items[1] is Ellipsis:
             return tuple(_typed(v, items[0], f"{where}[{k}]") for k, v in enumerate(value))
         if len(value) != len(items):
@@ -220,15 +260,17 @@ def _typed(value: Any, kind: Any, where: str) -> Any:
         return _typed(value, options[0], where)  # TOML has no null: an optional setting is given a value
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SuiteError(f"{where} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise SuiteError(f"{where} must be a finite number, got {value!r}")
+            raise SuiteError(f"{where} must be a number, got {show(value)}")
+        if not math.isfinite(value) if isinstance(value, float) else abs(value) > MAX_INT:
+            raise SuiteError(f"{where} must be a finite number, got {show(value)}")
         return float(value)
     if kind is int and isinstance(value, float) and value.is_integer() and abs(value) < 2**53:
         return int(value)
     if kind in (bool, int, str, list):
         if kind is int and isinstance(value, bool) or not isinstance(value, kind):
-            raise SuiteError(f"{where} must be {_KIND_NAMES[kind]}, got {value!r}")
+            raise SuiteError(f"{where} must be {_KIND_NAMES[kind]}, got {show(value)}")
+        if kind is int and abs(value) > MAX_INT:
+            raise SuiteError(f"{where} = {show(value)} is beyond a 64-bit whole number")
         return value
     raise SuiteError(f"{where}: a setting of type {kind} cannot be set in a suite")
 
@@ -239,13 +281,19 @@ _KIND_NAMES = {bool: "true or false", int: "a whole number", str: "a string", li
 def _table(data: dict, key: str, source: str) -> dict:
     table = data.get(key, {})
     if not isinstance(table, dict):
-        raise SuiteError(f"{source}: {key} must be a table ([{key}]), got {table!r}")
+        raise SuiteError(f"{source}: {key} must be a table ([{key}]), got {show(table)}")
     return table
 
 
 def _unknown(table: dict, known, source: str, where: str) -> None:
     extra = sorted(set(table) - set(known))
     if extra:
-        raise SuiteError(f"{source}: unknown key{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))} in "
+        shown = _listed([show(k) for k in extra])
+        raise SuiteError(f"{source}: unknown key{'s' if len(extra) > 1 else ''} {shown} in "
                          f"{where} (known: {', '.join(known)})")
 
+
+def _listed(items: list[str], limit: int = 10) -> str:
+    """The first `limit` items, comma-separated, and how many more there are."""
+    more = f" and {len(items) - limit} more" if len(items) > limit else ""
+    return ", ".join(items[:limit]) + more
