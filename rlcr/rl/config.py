@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import ast
 import inspect
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import tomli_w
 
 from rlcr.grid.observe import OBS_MODES
+from rlcr.userfiles import MAX_TEXT_BYTES, InputFileError, parse_user_toml, read_user_bytes
 
 NETWORKS = ("grid-cnn", "nature-cnn")
 SCENARIO_SOURCES = ("paper-4v", "paper-mix", "random")
@@ -225,13 +225,36 @@ def save_config(config: DQNConfig, path: str | Path) -> Path:
     return path
 
 
+MAX_CONFIG_INT = 2**63 - 1
+"""Largest whole number a config file may hold: a 64-bit integer, what numpy and torch take (a larger one,
+which TOML allows, is a typing error)."""
+
+
 def load_config(path: str | Path) -> DQNConfig:
-    """A DQNConfig from a TOML file of its fields (any subset; the others keep their defaults)."""
+    """A DQNConfig from a TOML file of its fields (any subset; the others keep their defaults), read within
+    the limits of `rlcr.userfiles`."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such config file")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raw = read_user_bytes(path, "config", MAX_TEXT_BYTES)
+    except InputFileError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: invalid TOML: not a UTF-8 text file") from None
+    try:
+        data = parse_user_toml(text, path)
+    except InputFileError as exc:
+        raise ConfigError(str(exc)) from None
+    except ValueError as exc:  # tomllib's own limit on the digits of an integer
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    return DQNConfig.from_dict(data, str(path))
+    for key, value in data.items():
+        values = value if isinstance(value, list) else [value]
+        if any(isinstance(v, int) and abs(v) > MAX_CONFIG_INT for v in values):
+            raise ConfigError(f"{path}: {key} holds a whole number beyond 64 bits")
+    try:
+        return DQNConfig.from_dict(data, str(path))
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:  # a value of the wrong kind, met in DQNConfig's own checks
+        raise ConfigError(f"{path}: {exc}") from None
