@@ -10,16 +10,26 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from rlcr.scenario import Placement, Scenario
 from rlcr.errors import RlcrFailure
+from rlcr.scenario import MAX_CELL_INDEX, MAX_VEHICLES, Placement, Scenario, show, vehicle_id_problem
+from rlcr.userfiles import InputFileError, read_user_text
 
 STRATEGY_FORMAT_VERSION = 1
 STRATEGY_SOURCES = ("policy", "search")  # a greedy roll-out of the shared policy, or the exact joint search
+MAX_STRATEGY_STEPS = 100_000
+"""Most grid steps of one vehicle in a strategy file: a thousand times the longest roll-out the tools make."""
 
 
 class StrategyError(ValueError, RlcrFailure):
     """A strategy that cannot be built, read or used; the message names the vehicles concerned."""
+
+
+class StrategyFileError(StrategyError):
+    """A strategy file that cannot be read as one: bad input, not a failure of the method."""
+
+    exit_code = 2
 
 
 @dataclass(frozen=True)
@@ -90,22 +100,42 @@ class Strategy:
         }
 
     @classmethod
-    def from_json(cls, data: dict) -> Strategy:
-        try:
-            if data.get("format") != STRATEGY_FORMAT_VERSION:
-                raise StrategyError(f"unsupported strategy format {data.get('format')!r} (expected {STRATEGY_FORMAT_VERSION})")
-            vehicles = []
-            for vid, entry in data["vehicles"].items():
-                cells = entry["cells"]
-                if not cells:
-                    raise StrategyError(f"vehicle {vid!r} has no cells")
-                placements = tuple(Placement(tuple(map(int, f)), tuple(map(int, b))) for f, b in cells)
-                vehicles.append(VehicleStrategy(str(vid), placements))
-            return cls(scenario=str(data["scenario"]), source=str(data["source"]), vehicles=tuple(vehicles))
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            if isinstance(exc, StrategyError):
-                raise
-            raise StrategyError(f"malformed strategy JSON: {exc!r}") from None
+    def from_json(cls, data: Any) -> Strategy:
+        """The strategy of a parsed strategy JSON document (`to_json`'s form), its shape checked throughout:
+        StrategyFileError names the first entry that does not fit."""
+        if not isinstance(data, dict):
+            raise StrategyFileError("a strategy file holds a JSON object")
+        version = data.get("format")
+        if type(version) is not int or version != STRATEGY_FORMAT_VERSION:
+            raise StrategyFileError(f"unsupported strategy format {show(version)} (expected "
+                                    f"{STRATEGY_FORMAT_VERSION})")
+        for key in ("scenario", "source"):
+            if not isinstance(data.get(key), str):
+                raise _malformed(f"{key!r} must be a string, got {show(data.get(key))}")
+        entries = data.get("vehicles")
+        if not isinstance(entries, dict) or not 1 <= len(entries) <= MAX_VEHICLES:
+            raise _malformed(f"'vehicles' must map 1-{MAX_VEHICLES} vehicle ids to their cells, got "
+                             f"{show(entries)}")
+        vehicles = []
+        for k, (vid, entry) in enumerate(entries.items()):
+            problem = vehicle_id_problem(vid, k)
+            if problem:
+                raise _malformed(problem)
+            cells = entry.get("cells") if isinstance(entry, dict) else None
+            if not isinstance(cells, list):
+                raise _malformed(f"vehicle {vid!r} needs 'cells', a list of [front, back] placements")
+            if not cells:
+                raise _malformed(f"vehicle {vid!r} has no cells")
+            if len(cells) > MAX_STRATEGY_STEPS + 1:
+                raise _malformed(f"vehicle {vid!r} has {len(cells) - 1} steps, more than the "
+                                 f"{MAX_STRATEGY_STEPS} a strategy may have")
+            placements = tuple(_placement(vid, t, c) for t, c in enumerate(cells))
+            steps = entry.get("steps", len(cells) - 1)
+            if type(steps) is not int or steps != len(cells) - 1:
+                raise _malformed(f"vehicle {vid!r} has {len(cells)} placements, so 'steps' is "
+                                 f"{len(cells) - 1}, not {show(steps)}")
+            vehicles.append(VehicleStrategy(vid, placements))
+        return cls(scenario=data["scenario"], source=data["source"], vehicles=tuple(vehicles))
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
@@ -114,12 +144,32 @@ class Strategy:
 
     @classmethod
     def load(cls, path: str | Path) -> Strategy:
+        """A strategy JSON file, read within `rlcr.userfiles`' limits; StrategyFileError if it is not one."""
         try:
-            data = json.loads(Path(path).read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise StrategyError(f"{path}: not valid JSON ({exc})") from None
-        except OSError as exc:
-            raise StrategyError(f"{path}: cannot read ({exc.strerror})") from None
-        if not isinstance(data, dict):
-            raise StrategyError(f"{path}: a strategy file holds a JSON object")
-        return cls.from_json(data)
+            text = read_user_text(path, "strategy")
+        except InputFileError as exc:
+            raise StrategyFileError(f"{path}: cannot read ({exc.problem})") from None
+        try:
+            data = json.loads(text)
+        except RecursionError:
+            raise StrategyFileError(f"{path}: not a strategy file (JSON nested too deep)") from None
+        except ValueError as exc:  # JSONDecodeError, or an integer of more digits than Python converts
+            raise StrategyFileError(f"{path}: not valid JSON ({exc})") from None
+        try:
+            return cls.from_json(data)
+        except StrategyFileError as exc:
+            raise StrategyFileError(f"{path}: {exc}") from None
+
+
+def _placement(vid: str, t: int, cell_pair: Any) -> Placement:
+    """Entry t of a vehicle's cells in strategy JSON: [[front x, front y], [back x, back y]]."""
+    cells = cell_pair if isinstance(cell_pair, list) and len(cell_pair) == 2 else None
+    if cells is None or not all(isinstance(c, list) and len(c) == 2 and all(
+            type(x) is int and abs(x) <= MAX_CELL_INDEX for x in c) for c in cells):
+        raise _malformed(f"vehicle {vid!r} step {t} must be [[front x, front y], [back x, back y]] of whole "
+                         f"numbers, got {show(cell_pair)}")
+    return Placement(tuple(cells[0]), tuple(cells[1]))
+
+
+def _malformed(problem: str) -> StrategyFileError:
+    return StrategyFileError(f"malformed strategy JSON: {problem}")

@@ -94,6 +94,11 @@ def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int, shielded: 
     while not episode.success:
         driving = np.flatnonzero(episode.driving)
         obs = observe(GridFrames.from_episodes(task.walls, [episode], episode.n_vehicles))[0]
+        trained = getattr(policy, "obs_shape", None)
+        if trained is not None and tuple(obs.shape[1:]) != tuple(trained):  # another lot's grid
+            nx, ny = task.walls.shape
+            raise StrategyError(f"policy takes observations of shape {tuple(trained)}, scenario "
+                                f"{scenario.name!r} gives {tuple(obs.shape[1:])} (a grid of {nx} x {ny})")
         if shielded:
             q = np.asarray(policy.q_values(obs[driving]))
             if q.shape != (len(driving), N_ACTIONS) or not np.all(np.isfinite(q)):
