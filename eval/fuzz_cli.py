@@ -46,17 +46,18 @@ import threading
 import time
 import tomllib
 import zipfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import seed as hypothesis_seed
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENARIO_FILE = ROOT / "rlcr" / "scenarios" / "paper-2v.toml"
+SCENARIO_FILE = ROOT / "rlcr" / "scenario" / "builtin" / "paper-2v.toml"
 MODEL_FILE = ROOT / "models" / "paper-4v.pt"
 
 MEMORY_LIMIT_BYTES = 6 * 2**30
@@ -246,6 +247,7 @@ def toml_string(text: str) -> str:
 
 
 def nested(kind: str, depth: int) -> str:
+    """A TOML line nesting arrays, inline tables or dotted keys `depth` deep."""
     if kind == "array":
         return "x = " + "[" * depth + "]" * depth
     if kind == "table":
@@ -281,8 +283,10 @@ def text_mutation(draw, base: str, protect: Sequence[str] = ()) -> tuple[str, st
     if op == "swap-string":
         spots = list(STRING.finditer(base))
         m = spots[draw(st.integers(0, len(spots) - 1))]
-        new = draw(st.one_of(st.sampled_from(HOSTILE_STRINGS), st.text(max_size=12)))
-        return f"string->{new[:12]!r}", f"{m.group()} -> {new[:40]!r} ({len(new)} chars)", \
+        listed = draw(st.integers(0, 3)) > 0
+        new = draw(st.sampled_from(HOSTILE_STRINGS) if listed else st.text(max_size=12))
+        tag = f"string->{new[:12]!r}" if listed else "string->random"
+        return tag, f"{m.group()} -> {new[:40]!r} ({len(new)} chars)", \
             (base[:m.start()] + toml_string(new) + base[m.end():]).encode()
     if op == "nest":
         kind, depth = draw(st.sampled_from(("array", "table", "dotted"))), draw(st.sampled_from(NESTINGS))
@@ -680,12 +684,12 @@ def rundir_inputs(draw, assets: Assets) -> FuzzInput:
     return FuzzInput("rundir", tag, detail, command, command.argv, made, expect)
 
 
-FAMILIES: dict[str, Callable[[Assets], st.SearchStrategy[FuzzInput]]] = {
+FAMILIES: Mapping[str, Callable[[Assets], st.SearchStrategy[FuzzInput]]] = MappingProxyType({
     "scenario": scenario_inputs, "suite": suite_inputs, "model": model_inputs,
     "checkpoint": checkpoint_inputs, "config": config_inputs, "rundir": rundir_inputs,
-}
-FAMILY_SHARES = {"scenario": 0.34, "suite": 0.16, "model": 0.13, "checkpoint": 0.11, "config": 0.08,
-                 "rundir": 0.18}
+})
+FAMILY_SHARES: Mapping[str, float] = MappingProxyType({"scenario": 0.34, "suite": 0.16, "model": 0.13,
+                                                       "checkpoint": 0.11, "config": 0.08, "rundir": 0.18})
 """Share of each family in a profile: scenario files are the most common user file and the most varied."""
 
 

@@ -156,5 +156,6 @@ def test_fast_profile_hostile_files_give_clear_errors(session, tmp_path):
 
     outcomes = fuzz.run_inputs(inputs, session, workers=2, report=keep)
     failed = [o for o in outcomes if o.failed]
-    assert not failed, (f"{len(failed)} of {len(outcomes)} hostile inputs mishandled (inputs and output "
-                        f"saved in {failures}):\n{fuzz.failure_report(failed)}")
+    if failed:  # the report, not the outcomes' repr
+        pytest.fail(f"{len(failed)} of {len(outcomes)} hostile inputs mishandled (inputs and output saved in "
+                    f"{failures}):\n{fuzz.failure_report(failed)}", pytrace=False)
