@@ -28,6 +28,7 @@ from rlcr.control.mpc_problem import MpcConfig
 from rlcr.planning.reference import solve_references
 from rlcr.run import RunConfig, compute_strategy
 from rlcr.scenario import Scenario, load_scenario
+from rlcr.sim.kinematic import KinematicPlant
 
 
 def _stats(ms: np.ndarray) -> dict[str, float]:
@@ -73,7 +74,7 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
 
     mpc = MpcConfig()
     t0 = time.perf_counter()
-    result = run_closed_loop(scenario, references, mpc, ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel))
+    result = run_closed_loop(scenario, references, mpc, ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel), plant=KinematicPlant(scenario))
     run_s = time.perf_counter() - t0
     clear = sampled_clearances(scenario, result.sub_states)
     print(f"closed loop: {result.status} after {result.times[-1]:.1f} s simulated ({run_s:.0f} s wall, "
@@ -103,7 +104,7 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
         t0 = time.perf_counter()
         # the same problem settings, but room to finish: the distributed caps would fail every central solve
         central_mpc = replace(mpc, max_wall_time=60.0, max_iter=1000)
-        cres = run_centralized(scenario, references, args.central_steps, central_mpc)
+        cres = run_centralized(scenario, references, args.central_steps, central_mpc, plant=KinematicPlant(scenario))
         cms = 1000 * cres.solve_times()
         dist_first = 1000 * np.array([r.wall_time for r in result.records if r.step < args.central_steps])
         print(f"centralized MPC (problem 3), first {args.central_steps} periods ({time.perf_counter() - t0:.0f} s wall, "

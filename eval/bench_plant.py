@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from rlcr.audit import audit
-from rlcr.geometry import Polytope
+from rlcr.core.geometry import Polytope
 from rlcr.scenario import Lot, Placement, Pose, Scenario, TargetSet, VehicleTask, load_scenario
 from rlcr.sim.mujoco_plant import MujocoPlant, prediction_error
 

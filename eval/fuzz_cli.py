@@ -428,7 +428,7 @@ def _with_loop(path: str, content: FileContent | None) -> tuple[tuple[str, FileC
 
 RUN_ARGS = ("--plant", "kinematic", "--no-video", "--no-figures", "--no-progress", "--max-time", "1",
             "--out", "out")
-RUN_OUTPUTS = ("out", ".out.lock")  # the run folder and the lock rlcr.runfiles documents beside it
+RUN_OUTPUTS = ("out", ".out.lock")  # the run folder and the lock rlcr.run.files documents beside it
 STRATEGY_SEARCH = Command("strategy search", ("strategy", "{F}", "--source", "search", "--out", "s.json"),
                           ("s.json", "s.png"), heavy=True)
 STRATEGY_POLICY = Command("strategy policy", ("strategy", "paper-2v", "--source", "policy", "--model", "{F}",

@@ -34,16 +34,9 @@ import fcl
 import mujoco
 import numpy as np
 
-from rlcr.errors import RlcrError, RlcrFailure
-from rlcr.runfiles import (
-    RunFileError,
-    Trajectories,
-    interpolate_states,
-    load_run_scenario,
-    load_trajectories,
-    read_json,
-    write_json,
-)
+from rlcr.core.errors import RlcrError, RlcrFailure
+from rlcr.core.trajectory import Trajectories, interpolate_states
+from rlcr.core.userfiles import RunFileError, read_json, write_json
 from rlcr.scenario import Scenario
 from rlcr.sim.mjcf import VehiclePhysics, polytope_rectangle
 from rlcr.sim.mujoco_plant import MujocoWorld
@@ -342,13 +335,3 @@ def _intervals_below(t: np.ndarray, distance: np.ndarray, d_min: float) -> tuple
 def audit_trajectories(trajectories: Trajectories, scenario: Scenario, config: AuditConfig = AuditConfig()) -> Audit:
     return audit(trajectories.t, trajectories.states, trajectories.vehicles, scenario, trajectories.control_period,
                  trajectories.contacts, config)
-
-
-def audit_run_dir(run_dir: str | Path, config: AuditConfig = AuditConfig()) -> Audit:
-    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`); files that do not
-    fit each other raise RunFileError."""
-    trajectories, scenario = load_trajectories(run_dir), load_run_scenario(run_dir)
-    try:
-        return audit_trajectories(trajectories, scenario, config)
-    except AuditInputError as exc:
-        raise RunFileError(f"{Path(run_dir)}: cannot audit trajectories.npz in scenario.toml: {exc}") from None

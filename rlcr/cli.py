@@ -10,8 +10,8 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from rlcr.core.errors import RlcrError
 from rlcr.scenario import BUILTIN_SCENARIOS, check_scenario_file, load_scenario, save_scenario
-from rlcr.errors import RlcrError
 
 SCENARIO_HELP = f"built-in name ({', '.join(BUILTIN_SCENARIOS)}) or TOML file"
 SHIELDED_HELP = ("roll the policy out with the shield: where the greedy joint step would bounce a vehicle or "
@@ -160,14 +160,14 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
 def _cmd_audit(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from rlcr.runfiles import RunFileError
+    from rlcr.core.userfiles import RunFileError
     from rlcr.sim.render import check_gl_setting
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         raise UserError(f"{args.run_dir} is not a run folder")
     check_gl_setting(video=False)  # before `import mujoco` reads MUJOCO_GL
-    from rlcr.audit import audit_run_dir
+    from rlcr.run.files import audit_run_dir
 
     out = _audit_out(run_dir, args.out)
 
@@ -188,8 +188,8 @@ def _audit_out(run_dir, out: str | None):
     from pathlib import Path
 
     from rlcr.audit import AUDIT_FILE, Audit
-    from rlcr.runfiles import folder_kind
-    from rlcr.userfiles import InputFileError
+    from rlcr.core.userfiles import InputFileError
+    from rlcr.run.files import folder_kind
 
     path = run_dir / AUDIT_FILE if out is None else Path(out)
     if path.suffix.lower() != ".json":
@@ -327,9 +327,9 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from rlcr.figures import plot_strategy_steps
-    from rlcr.strategy.core import StrategyError
     from rlcr.run import RunConfig
+    from rlcr.run.figures import plot_strategy_steps
+    from rlcr.strategy.core import StrategyError
     from rlcr.strategy.replay import body_conflicts, replay_strategy
     from rlcr.strategy.search import SearchConfig, search_strategy
 
@@ -432,8 +432,8 @@ def _faults_from_args(args: argparse.Namespace):
 
 def _writable_folder(path: str, overwrite: bool = False, suite: bool = False):
     """The output folder of `rlcr run` (a RunFolderWriter) or `rlcr eval` (`suite`: a SuiteFolder), to use in a
-    `with` block: entering it locks the folder and refuses one rlcr may not write (see rlcr.runfiles)."""
-    from rlcr.runfiles import RunFolderWriter, SuiteFolder
+    `with` block: entering it locks the folder and refuses one rlcr may not write (see rlcr.run.files)."""
+    from rlcr.run.files import RunFolderWriter, SuiteFolder
 
     return SuiteFolder(path) if suite else RunFolderWriter(path, overwrite)
 

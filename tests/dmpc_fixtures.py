@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from rlcr.planning.trajectory import PiecewisePolynomial, Reference
+from rlcr.core.trajectory import PiecewisePolynomial, Reference
 from rlcr.scenario import Placement, Pose, Scenario, TargetSet, VehicleTask, paper_lot
 
 

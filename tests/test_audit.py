@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 
 import rlcr.audit as audit_module
-from rlcr.audit import Audit, AuditConfig, EngineDisagreement, audit, audit_run_dir, densify
+from rlcr.audit import Audit, AuditConfig, EngineDisagreement, audit, densify
 from rlcr.cli import main
-from rlcr.geometry import body_corners, polygon_distance
-from rlcr.runfiles import RunFileError, Trajectories, load_trajectories, save_run_scenario, save_trajectories
+from rlcr.core.geometry import body_corners, polygon_distance
+from rlcr.core.trajectory import Trajectories
+from rlcr.core.userfiles import RunFileError
+from rlcr.run.files import audit_run_dir, load_trajectories, save_run_scenario, save_trajectories
 from rlcr.scenario import load_scenario
 from rlcr.sim.mujoco_plant import MujocoPlant, MujocoWorld
 

@@ -167,7 +167,7 @@ def test_an_untouched_checkpoint_still_resumes(run, capsys):
 
 
 def test_the_library_raises_a_checkpoint_error_that_is_an_rlcr_error(run):
-    from rlcr.errors import RlcrError
+    from rlcr.core.errors import RlcrError
 
     (run / "checkpoint.pt").write_bytes(b"garbage")
     with pytest.raises(checkpoint.CheckpointError) as caught:

@@ -15,8 +15,8 @@ from rlcr.control.clearance import intersample_deviation, pass_margin
 from rlcr.control.dmpc import HELD, RECOVERY_SLACK, VehicleController
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_problem import MpcConfig, ObstacleSlots
-from rlcr.dynamics import rk4
-from rlcr.geometry import body_corners, polygon_distance, polygon_distances
+from rlcr.core.dynamics import rk4
+from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances
 
 SHORT = MpcConfig(horizon=10)
 CLOCKED = MpcConfig(horizon=10, clock_slow_lag=0.3, clock_stop_lag=0.8, resync_lag=0.6)  # the shared clock on

@@ -1,7 +1,7 @@
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from rlcr.dynamics import bicycle, bicycle_casadi, rk4, rk4_casadi
+from rlcr.core.dynamics import bicycle, bicycle_casadi, rk4, rk4_casadi
 from rlcr.scenario import VehicleSpec
 
 SPEC = VehicleSpec()

@@ -116,7 +116,7 @@ def test_suite_file_errors_name_the_problem(tmp_path):
 def _suite_file(folder: Path, text: str, sub: str = "", good: bool = False) -> Path:
     """A suite file in folder/sub; scenario files are found relative to it."""
     if good:
-        (folder / "good.toml").write_text((Path(__file__).parents[1] / "rlcr/scenarios/paper-2v.toml").read_text())
+        (folder / "good.toml").write_text((Path(__file__).parents[1] / "rlcr/scenario/builtin/paper-2v.toml").read_text())
     (folder / sub).mkdir(exist_ok=True)
     path = folder / sub / "suite.toml"
     path.write_text(text)

@@ -19,7 +19,7 @@ from rlcr.control.faults import (
 )
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.scenario import VehicleSpec
-from rlcr.sim.plant import KinematicPlant
+from rlcr.sim.kinematic import KinematicPlant
 
 IDS = ("a", "b", "c")
 
@@ -128,7 +128,7 @@ LOOP = ClosedLoopConfig(max_time=3.0)
 @pytest.fixture(scope="module")
 def swap():
     scenario, refs = swap_scenario(lane_gap=1.85)
-    return scenario, refs, run_closed_loop(scenario, refs, SHORT, LOOP)
+    return scenario, refs, run_closed_loop(scenario, refs, SHORT, LOOP, plant=KinematicPlant(scenario))
 
 
 @pytest.mark.parametrize("faults", [
@@ -138,9 +138,9 @@ def swap():
 ], ids=["drops", "delay", "silent", "noise"])
 def test_the_closed_loop_runs_under_each_fault_reproducibly(faults, swap):
     scenario, refs, clean = swap
-    faulty = run_closed_loop(scenario, refs, SHORT, LOOP, faults=faults)
+    faulty = run_closed_loop(scenario, refs, SHORT, LOOP, faults=faults, plant=KinematicPlant(scenario))
     assert not np.array_equal(faulty.states, clean.states)  # the fault changed the run
-    again = run_closed_loop(scenario, refs, SHORT, LOOP, faults=faults)
+    again = run_closed_loop(scenario, refs, SHORT, LOOP, faults=faults, plant=KinematicPlant(scenario))
     np.testing.assert_array_equal(faulty.states, again.states)
     if faults.communication:
         counts = faulty.bus_counts
@@ -169,4 +169,4 @@ def test_rlcr_run_takes_faults_and_records_them(tmp_path, capsys):
 def test_a_silent_vehicle_unknown_to_the_scenario_is_refused(swap):
     scenario, refs, _ = swap
     with pytest.raises(FaultError, match="silent_vehicle 'z'"):
-        run_closed_loop(scenario, refs, SHORT, LOOP, faults=FaultConfig(silent_vehicle="z"))
+        run_closed_loop(scenario, refs, SHORT, LOOP, faults=FaultConfig(silent_vehicle="z"), plant=KinematicPlant(scenario))

@@ -13,7 +13,10 @@ import tomli_w
 
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.mpc_problem import MpcConfig
-from rlcr.figures import (
+from rlcr.core.trajectory import Trajectories
+from rlcr.core.userfiles import RunFileError
+from rlcr.planning.reference import ReferenceConfig, solve_references
+from rlcr.run.figures import (
     FIGURE_FILES,
     FIGURES_DIR,
     PAPER_COLOURS,
@@ -23,13 +26,10 @@ from rlcr.figures import (
     tracking_errors,
     write_run_figures,
 )
-from rlcr.planning.reference import ReferenceConfig, solve_references
-from rlcr.runfiles import (
+from rlcr.run.files import (
     REFERENCES_FILE,
     SOLVES_FILE,
-    RunFileError,
     SolveEntry,
-    Trajectories,
     load_references,
     load_solves,
     save_references,
@@ -40,6 +40,7 @@ from rlcr.runfiles import (
     solve_entries,
 )
 from rlcr.scenario import load_scenario
+from rlcr.sim.kinematic import KinematicPlant
 from rlcr.strategy.search import search_strategy
 
 REFERENCE_CONFIG = ReferenceConfig(elements_per_step=1, degree=3)  # coarse: about 0.2 s per vehicle
@@ -52,7 +53,7 @@ def pipeline():
     scenario = load_scenario("paper-2v")
     strategy = search_strategy(scenario).strategy
     references = {v: s.reference for v, s in solve_references(scenario, strategy, REFERENCE_CONFIG).items()}
-    closed = run_closed_loop(scenario, references, MPC, LOOP)
+    closed = run_closed_loop(scenario, references, MPC, LOOP, plant=KinematicPlant(scenario))
     trajectories = Trajectories(t=closed.sub_times, states=closed.sub_states, inputs=closed.sub_inputs,
                                 vehicles=closed.vehicle_ids, control_period=MPC.tau)
     return scenario, strategy, references, closed, trajectories

@@ -20,7 +20,7 @@ from rlcr.cli import main
 from rlcr.evaluation.suite import SuiteError, suite_from_toml
 from rlcr.scenario import Placement, Scenario, paper_lot, save_scenario, task_from_placements
 
-PAPER_2V = (Path(__file__).parents[1] / "rlcr" / "scenarios" / "paper-2v.toml").read_text()
+PAPER_2V = (Path(__file__).parents[1] / "rlcr" / "scenario" / "builtin" / "paper-2v.toml").read_text()
 SUITE = """name = "s"
 [scenarios]
 names = ["paper-2v"]

@@ -21,7 +21,7 @@ import pytest
 
 from rlcr.cli import main
 from rlcr.evaluation.suite import MAX_SUITE_SCENARIOS, SuiteError, load_suite, suite_from_toml
-from rlcr.geometry import Polytope
+from rlcr.core.geometry import Polytope
 from rlcr.rl.config import ConfigError, load_config
 from rlcr.scenario import (
     MAX_FREE_CELLS,
@@ -42,7 +42,7 @@ from rlcr.scenario import (
 )
 from rlcr.strategy.core import Strategy, StrategyError
 
-PAPER_2V = (Path(__file__).parents[1] / "rlcr" / "scenarios" / "paper-2v.toml").read_text()
+PAPER_2V = (Path(__file__).parents[1] / "rlcr" / "scenario" / "builtin" / "paper-2v.toml").read_text()
 BIG = "9" * 400  # a TOML integer far beyond any float
 PAPER_OBSTACLES = [(o.name, *o.polytope.bounds()) for o in paper_lot().obstacles]
 BOX_FENCE = "{ x = [2.5, 32.5], y = [7.5, 27.5] }"

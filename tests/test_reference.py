@@ -4,8 +4,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rlcr.dynamics import rk4
-from rlcr.geometry import front_axle
+from rlcr.core.dynamics import rk4
+from rlcr.core.geometry import front_axle
 from rlcr.grid.world import apply_action
 from rlcr.planning.reference import (
     SUCCESS_STATUSES,
@@ -198,7 +198,7 @@ def test_slower_step_durations_must_increase():
 
 def _closest_bodies(scenario, solutions, dt=0.05):
     """Smallest body-body distance between two vehicles' references, sampled every dt."""
-    from rlcr.geometry import body_corners, polygon_distances
+    from rlcr.core.geometry import body_corners, polygon_distances
 
     a, b = (s.reference for s in solutions.values())
     t = np.arange(0.0, max(a.duration, b.duration) + dt, dt)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlcr.geometry import front_axle
+from rlcr.core.geometry import front_axle
 from rlcr.grid.world import apply_action
 from rlcr.planning.reference import ReferenceConfig, solve_reference
 from rlcr.planning.replan import Replanner
@@ -59,7 +59,7 @@ def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_mu
     """random-4v-seed20000008: v0 wedged 0.125 m from v1, parked at its goal. Solved alone (as before), the new
     reference runs through v1's body; yielding (from its current step, or backing out from the one before),
     it keeps d_min."""
-    from rlcr.geometry import body_corners, polygon_distances
+    from rlcr.core.geometry import body_corners, polygon_distances
     from rlcr.planning.reference import solve_references
     from rlcr.scenario import random_scenario
     from rlcr.strategy.search import SearchConfig, search_strategy
@@ -90,7 +90,7 @@ def test_a_replan_keeps_the_mpc_obstacle_margin_after_its_first_element():
     reference slid along that corner at d_min + obca_margin, closer than the MPC keeps, and the car never moved;
     with `replan_settings` it first asks only for the room it has, then for the MPC's margin."""
     from rlcr.control.mpc_problem import MpcConfig
-    from rlcr.geometry import body_corners, polygon_distances
+    from rlcr.core.geometry import body_corners, polygon_distances
     from rlcr.planning.reference import solve_references
     from rlcr.planning.replan import replan_settings
     from rlcr.scenario import random_scenario

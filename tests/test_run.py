@@ -11,7 +11,7 @@ from rlcr.cli import main as cli_main
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.planning.reference import ReferenceConfig
 from rlcr.run import RunConfig, RunError, metrics, run, write_run
-from rlcr.runfiles import load_references, load_solves, load_trajectories
+from rlcr.run.files import load_references, load_solves, load_trajectories
 
 QUICK = RunConfig(scenario="paper-2v", strategy="search", plant="kinematic", video=False, figures=False,
                   mpc=MpcConfig(horizon=12), reference=ReferenceConfig(elements_per_step=1, degree=3))

@@ -17,20 +17,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rlcr import runfiles
 from rlcr.audit import Audit
 from rlcr.cli import main
-from rlcr.runfiles import (
+from rlcr.core.trajectory import Trajectories
+from rlcr.core.userfiles import RunFileError, json_text
+from rlcr.run import files as runfiles
+from rlcr.run.files import (
     RUN_MARKER,
     SUITE_MARKER,
     FolderLock,
-    RunFileError,
     RunFolderError,
     RunFolderWriter,
     SuiteFolder,
-    Trajectories,
     folder_kind,
-    json_text,
     save_run_scenario,
     save_trajectories,
 )
@@ -175,7 +174,7 @@ def test_a_failure_mid_write_leaves_the_old_run_intact_and_no_leftovers(tmp_path
 
 KILLED_WRITER = """
 import os, sys
-from rlcr.runfiles import RunFolderWriter
+from rlcr.run.files import RunFolderWriter
 writer = RunFolderWriter(sys.argv[1], overwrite=True).__enter__()
 (writer.folder / "metrics.json").write_text("new, half")
 os._exit(9)  # killed mid-write: no clean-up runs

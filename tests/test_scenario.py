@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rlcr.cli import main as cli_main
-from rlcr.geometry import body_polytope, polytope_distance
+from rlcr.core.geometry import body_polytope, polytope_distance
 from rlcr.scenario import (
     Placement,
     ScenarioError,

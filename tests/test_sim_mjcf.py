@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rlcr.cli import main
-from rlcr.geometry import Polytope, body_corners
+from rlcr.core.geometry import Polytope, body_corners
 from rlcr.scenario import Obstacle, load_scenario, wrap_angle
 from rlcr.sim.mjcf import VEHICLE_COLORS, MjcfError, collision_geom_name, scenario_mjcf
 from rlcr.sim.mujoco_plant import MujocoWorld

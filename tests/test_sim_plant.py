@@ -8,10 +8,10 @@ servo lags by steer_time_constant * omega, and the lateral dampers allow a slip 
 import numpy as np
 import pytest
 
-from rlcr.geometry import Polytope
+from rlcr.core.geometry import Polytope
 from rlcr.scenario import Lot, Placement, Pose, Scenario, TargetSet, VehicleTask
 from rlcr.sim.mujoco_plant import MujocoPlant, prediction_error
-from rlcr.sim.plant import KinematicPlant
+from rlcr.sim.kinematic import KinematicPlant
 
 
 def open_field(*poses: tuple[float, float, float]) -> Scenario:

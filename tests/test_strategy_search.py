@@ -216,7 +216,7 @@ def brute_force_body_optimum(scenario: Scenario, gap: float) -> tuple[int, int]:
     """(makespan, total) by uniform-cost search over full joint states: every joint action applied at once,
     kept only if no wall is hit and no two vehicles' nominal bodies come closer than `gap` after the step or
     across it (or share a cell)."""
-    from rlcr.geometry import body_corners, polygon_distance
+    from rlcr.core.geometry import body_corners, polygon_distance
     from rlcr.grid.world import apply_action, in_conflict
     from rlcr.planning.warm_start import placement_pose
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from rlcr.planning.trajectory import PiecewisePolynomial, Reference
+from rlcr.core.trajectory import PiecewisePolynomial, Reference
 
 
 def test_lagrange_pieces_reproduce_polynomials_and_clamp():

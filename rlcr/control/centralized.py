@@ -18,10 +18,10 @@ from rlcr.control.dmpc import SUCCESS_STATUSES
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_problem import (BODY_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
                                       add_vehicle, build_solver, dual_guesses, slot_param_vector, slot_symbols)
-from rlcr.dynamics import NU, NX
-from rlcr.planning.trajectory import Reference
+from rlcr.core.dynamics import NU, NX
+from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
-from rlcr.sim.plant import KinematicPlant, Plant
+from rlcr.core.plant import Plant
 
 
 @dataclass(frozen=True)
@@ -139,9 +139,8 @@ class CentralizedController:
 
 
 def run_centralized(scenario: Scenario, references: Mapping[str, Reference], steps: int,
-                    config: MpcConfig = MpcConfig(), plant: Plant | None = None) -> CentralizedResult:
+                    config: MpcConfig = MpcConfig(), *, plant: Plant) -> CentralizedResult:
     """`steps` periods of the centralized MPC on the plant (a baseline for solve times, not a full run)."""
-    plant = plant or KinematicPlant(scenario)
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
     controller = CentralizedController(scenario, references, config)
     states, inputs, records = [plant.states], [], []

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.geometry import body_corners, polygon_distance
+from rlcr.core.geometry import body_corners, polygon_distance
 from rlcr.scenario import Scenario, VehicleSpec
 
 

@@ -19,11 +19,11 @@ from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord, VehicleController
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_problem import MpcConfig
-from rlcr.errors import RlcrError
+from rlcr.core.errors import RlcrError
 from rlcr.planning.replan import Replanner
-from rlcr.planning.trajectory import Reference
+from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
-from rlcr.sim.plant import KinematicPlant, Plant
+from rlcr.core.plant import Plant
 
 
 class ClosedLoopConfigError(ValueError, RlcrError):
@@ -102,11 +102,12 @@ def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) ->
 
 
 def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
-                    config: ClosedLoopConfig = ClosedLoopConfig(), plant: Plant | None = None,
+                    config: ClosedLoopConfig = ClosedLoopConfig(), *, plant: Plant,
                     progress: Callable[[int], None] | None = None,
                     faults: FaultConfig = FaultConfig(),
                     replanners: Mapping[str, Replanner] | None = None) -> ClosedLoopResult:
-    """Drive every vehicle of `scenario` along its reference with its own distributed MPC.
+    """Drive every vehicle of `scenario` along its reference with its own distributed MPC, on `plant` (a
+    `rlcr.core.plant.Plant`: rlcr.sim's kinematic or MuJoCo plant, or the caller's own).
 
     `progress(k)` is called after each control period k (for progress bars). `faults` injects communication,
     actuation and state-estimation faults (rlcr.control.faults); the returned states are the plant's truth.
@@ -115,7 +116,6 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
     faults.check_against(scenario)
-    plant = plant or KinematicPlant(scenario)
     if any(faults.actuation_noise):
         plant = NoisyPlant(plant, faults)
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))

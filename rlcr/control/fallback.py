@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.dynamics import rk4
-from rlcr.geometry import body_corners, polygon_distance
+from rlcr.core.dynamics import rk4
+from rlcr.core.geometry import body_corners, polygon_distance
 from rlcr.scenario import VehicleSpec
 
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
-from rlcr.errors import RlcrError
+from rlcr.core.errors import RlcrError
 from rlcr.scenario import Scenario, VehicleSpec
-from rlcr.sim.plant import Plant, PlantStep
+from rlcr.core.plant import Plant, PlantStep
 
 # Independent random streams, one per fault.
 _DROP_STREAM, _ACTUATION_STREAM, _MEASUREMENT_STREAM = 1, 2, 3

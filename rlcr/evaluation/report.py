@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rlcr.core.userfiles import write_json
 from rlcr.evaluation.suite import Suite
-from rlcr.runfiles import write_json
 
 CSV_COLUMNS = ("key", "outcome", "success", "status", "vehicles", "strategy_source", "policy_failed",
                "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m", "intervals_below_d_min",

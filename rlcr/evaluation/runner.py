@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from pathlib import Path
 
-from rlcr.errors import RlcrError
+from rlcr.core.errors import RlcrError
 from rlcr.evaluation import BACKENDS
 from rlcr.evaluation.suite import Suite, SuiteError, SuiteJob
 

@@ -19,16 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.scenario import Cell, Placement, Scenario
+from rlcr.core.cells import ACTION_NAMES, N_ACTIONS, STOP, Cell, Placement, apply_action, heading_index
+from rlcr.scenario import Scenario
 
-N_ACTIONS = 7
-ACTION_NAMES = ("stop", "forward-right", "forward", "forward-left", "backward, heading -pi/4", "backward",
-                "backward, heading +pi/4")
-STOP = 0
-# action -> (heading change in multiples of pi/4, +1 forward / -1 backward / 0 stop)
-_ACTION_TABLE = ((0, 0), (-1, 1), (0, 1), (1, 1), (-1, -1), (0, -1), (1, -1))
-# heading index (multiples of pi/4, counter-clockwise from +x) -> unit grid step
-_STEPS = tuple((round(math.cos(k * math.pi / 4)), round(math.sin(k * math.pi / 4))) for k in range(8))
+# The move rules live with the cells in rlcr.core.cells (random scenarios need them too); the grid world is
+# where users look for them.
+__all__ = ["ACTION_NAMES", "N_ACTIONS", "STOP", "GridTask", "Rewards", "Transition", "apply_action", "centre",
+           "goal_distance", "heading_index", "in_conflict", "resolve", "step_rewards"]
 
 
 @dataclass(frozen=True)
@@ -44,22 +41,6 @@ class Rewards:
     distance_weight: float = 1.0  # times the Euclidean grid distance from the car's centre to its goal's centre
 
 
-def heading_index(placement: Placement) -> int:
-    dx, dy = placement.front[0] - placement.back[0], placement.front[1] - placement.back[1]
-    return _STEPS.index((dx, dy))
-
-
-def apply_action(placement: Placement, action: int) -> Placement:
-    """Where a vehicle would be after `action` in a free grid."""
-    turn, direction = _ACTION_TABLE[action]
-    if direction == 0:
-        return placement
-    sx, sy = _STEPS[(heading_index(placement) + turn) % 8]
-    if direction > 0:
-        f = placement.front
-        return Placement((f[0] + sx, f[1] + sy), f)
-    b = placement.back
-    return Placement(b, (b[0] - sx, b[1] - sy))
 
 
 def _off_diagonal(p: Placement) -> tuple[Cell, Cell] | None:

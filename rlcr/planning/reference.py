@@ -45,7 +45,7 @@ from rlcr.planning.reference_problem import (
     solved_reference,
     violations,
 )
-from rlcr.planning.trajectory import Reference
+from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.geometry import body_corners, polygon_distances
+from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.planning.reference_config import ReferenceConfig
 from rlcr.planning.reference_problem import Earlier, Layout
-from rlcr.planning.trajectory import Reference
+from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario, VehicleSpec
 
 

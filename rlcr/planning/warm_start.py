@@ -7,13 +7,14 @@ guessed (and its target heading chosen) as turning a quarter to the left, not th
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from rlcr.scenario import GridLayout, Placement, TargetSet, VehicleSpec, wrap_angle
+from rlcr.core.cells import GridLayout, Placement, placement_pose, wrap_angle
+from rlcr.core.vehicle import VehicleSpec
+from rlcr.scenario import TargetSet
 
 
 def unwrapped_headings(placements: tuple[Placement, ...], start_psi: float) -> np.ndarray:
@@ -28,14 +29,6 @@ def unwrapped_headings(placements: tuple[Placement, ...], start_psi: float) -> n
 def nearest_equivalent(angle: float, near: float) -> float:
     """angle + 2 pi k for the integer k that brings it nearest to `near`."""
     return near + float(wrap_angle(angle - near))
-
-
-def placement_pose(placement: Placement, heading: float, grid: GridLayout, wheelbase: float) -> np.ndarray:
-    """Rear-axle pose (x, y, psi) with both axles centred on the line between the two cells' centres."""
-    middle = (grid.cell_center(placement.front) + grid.cell_center(placement.back)) / 2
-    direction = np.array([math.cos(heading), math.sin(heading)])
-    rear = middle - wheelbase / 2 * direction
-    return np.array([rear[0], rear[1], heading])
 
 
 @dataclass(frozen=True, eq=False)

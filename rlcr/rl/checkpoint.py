@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rlcr.errors import RlcrError
+from rlcr.core.errors import RlcrError
 from rlcr.rl.config import ConfigError, DQNConfig
 from rlcr.rl.files import CHECKPOINT_FORMAT, MODEL_FORMAT, read_torch_file
 

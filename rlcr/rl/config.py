@@ -14,7 +14,7 @@ from pathlib import Path
 import tomli_w
 
 from rlcr.grid.observe import OBS_MODES
-from rlcr.userfiles import MAX_TEXT_BYTES, InputFileError, parse_user_toml, read_user_bytes
+from rlcr.core.userfiles import MAX_TEXT_BYTES, InputFileError, parse_user_toml, read_user_bytes
 
 NETWORKS = ("grid-cnn", "nature-cnn")
 SCENARIO_SOURCES = ("paper-4v", "paper-mix", "random")
@@ -75,7 +75,7 @@ class DQNConfig:
     """Discount factor."""
     n_step: int = 1
     """Steps of the multi-step return in the TD target (1 is one-step DQN). Larger n speeds up credit for the
-    goal but carries the exploring policy's bumps into the targets (measured: n = 5 learned nothing here)."""
+    goal but carries the exploring policy's bumps into the targets."""
     reward_scale: float = 1e-3
     """Multiplies the paper's rewards for learning (see the module docstring)."""
     potential_shaping: float = 0.1
@@ -101,7 +101,7 @@ class DQNConfig:
     max_grad_norm: float = 10.0
     """Gradient clipping: the largest L2 norm of all gradients together."""
     torch_threads: int = 1
-    """torch intra-op threads; with 2 shared cores one thread is often fastest (facts.md section 7)."""
+    """torch intra-op threads; on two cores shared with other work, one thread is often faster than two."""
     eval_period: int = 10_000
     """Transitions between greedy evaluations on the paper scenarios (0 disables)."""
     eval_max_steps: int = 100
@@ -232,7 +232,7 @@ which TOML allows, is a typing error)."""
 
 def load_config(path: str | Path) -> DQNConfig:
     """A DQNConfig from a TOML file of its fields (any subset; the others keep their defaults), read within
-    the limits of `rlcr.userfiles`."""
+    the limits of `rlcr.core.userfiles`."""
     path = Path(path)
     try:
         raw = read_user_bytes(path, "config", MAX_TEXT_BYTES)

@@ -1,7 +1,7 @@
 """The torch files of rl, model files and training checkpoints: their format tags and their one reader.
 
 Both tags live here so that each reader can name the other kind of file when it is given one by mistake.
-Both kinds are read by `read_torch_file`: the bytes through rlcr.userfiles (a regular file within the size
+Both kinds are read by `read_torch_file`: the bytes through rlcr.core.userfiles (a regular file within the size
 limit), unpickled with `weights_only=True`, so no code in a file runs.
 """
 
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import torch
 
-from rlcr.errors import RlcrError
-from rlcr.userfiles import InputFileError, read_user_bytes
+from rlcr.core.errors import RlcrError
+from rlcr.core.userfiles import InputFileError, read_user_bytes
 
 MODEL_FORMAT = "rlcr-dqn"
 """The format tag of a model file (rlcr.rl.policy)."""

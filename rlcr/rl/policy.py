@@ -13,7 +13,7 @@ A model file (`torch.save` of a plain dict, loaded with `weights_only=True`, so 
     state_dict      the network's weights
 
 `load_policy` checks every entry and raises ModelError naming the problem for a missing, corrupt, truncated
-or incompatible file, read by `rlcr.rl.files.read_torch_file`: the bytes through rlcr.userfiles (a regular
+or incompatible file, read by `rlcr.rl.files.read_torch_file`: the bytes through rlcr.core.userfiles (a regular
 file within the size limit), unpickled with `weights_only=True`.
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rlcr.errors import RlcrError
+from rlcr.core.errors import RlcrError
 from rlcr.grid.observe import Observer
 from rlcr.grid.world import N_ACTIONS
 from rlcr.rl.config import NETWORKS

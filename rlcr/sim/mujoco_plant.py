@@ -34,10 +34,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from rlcr.dynamics import rk4
+from rlcr.core.dynamics import rk4
 from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.sim.mjcf import VehiclePhysics, collision_geom_name, scenario_mjcf
-from rlcr.sim.plant import PlantStep
+from rlcr.core.plant import PlantStep
 
 
 class MujocoWorld:
@@ -190,7 +190,7 @@ def prediction_error(states: np.ndarray, inputs: np.ndarray, period: float, spec
     """Compare plant states at control steps (K+1, V, 5) with the kinematic prediction for inputs (K, V, 2).
 
     From every step k, the bicycle model is rolled forward `horizon_steps` periods with the applied inputs
-    and compared with the plant's state at k + horizon_steps. As in `KinematicPlant`, inputs are clipped to
+    and compared with the plant's state at k + horizon_steps. As in `rlcr.sim.kinematic.KinematicPlant`, inputs are clipped to
     their limits and speed and steering saturate at theirs, checked `samples` times per period (RK4 with
     `substeps` steps in between): without that, inputs that push against a limit would show up as mismatch.
     """

@@ -31,8 +31,8 @@ from typing import TYPE_CHECKING, Self
 import imageio.v2 as imageio
 import numpy as np
 
-from rlcr.errors import RlcrFailure
-from rlcr.runfiles import interpolate_states
+from rlcr.core.errors import RlcrFailure
+from rlcr.core.trajectory import interpolate_states
 from rlcr.scenario import Scenario
 from rlcr.sim.mjcf import vehicle_color
 

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rlcr.errors import RlcrFailure
+from rlcr.core.errors import RlcrFailure
 from rlcr.scenario import MAX_CELL_INDEX, MAX_VEHICLES, Placement, Scenario, show, vehicle_id_problem
-from rlcr.userfiles import InputFileError, read_user_text
+from rlcr.core.userfiles import InputFileError, read_user_text
 
 STRATEGY_FORMAT_VERSION = 1
 STRATEGY_SOURCES = ("policy", "search")  # a greedy roll-out of the shared policy, or the exact joint search
@@ -144,7 +144,7 @@ class Strategy:
 
     @classmethod
     def load(cls, path: str | Path) -> Strategy:
-        """A strategy JSON file, read within `rlcr.userfiles`' limits; StrategyFileError if it is not one."""
+        """A strategy JSON file, read within `rlcr.core.userfiles`' limits; StrategyFileError if it is not one."""
         try:
             text = read_user_text(path, "strategy")
         except InputFileError as exc:

@@ -11,9 +11,7 @@ copy: each vehicle ranks its actions by its Q-values, and where the joint step o
 would bounce a vehicle (a collision or a wall) or repeat a joint state of the roll-out, vehicles of lower
 priority take their next-ranked actions first, until the step is clean (`shielded_actions`). Priority goes to
 the vehicle with the most to lose by yielding, the largest gap between its best and its second-best Q-value.
-(On validation seeds 30_000_000.. (300 scenarios) the shield resolved 284 so; 279 when only the bounced
-vehicle of lowest priority moved on to its next action, one step at a time, and of those variants 272 with
-priority to the larger best Q-value, 270 to the lower vehicle index.)
+(How this rule was chosen over simpler ones: models/generalist.md and eval/reports/tuning-notes.md.)
 A greedy roll-out that bounces or repeats a state has failed; most failures of the generalist policy are two
 vehicles driving into each other step after step, and the search's optimum makes one of them yield.
 """

@@ -32,24 +32,15 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 
 from rlcr.control.dmpc import HELD
-from rlcr.geometry import body_corners, front_axle
+from rlcr.core.geometry import body_corners, front_axle
+from rlcr.core.trajectory import Reference, Trajectories, interpolate_states
+from rlcr.core.userfiles import RunFileError, read_user_toml
 from rlcr.grid.render import FREE_COLOUR, VEHICLE_COLOURS, WALL_COLOUR
-from rlcr.planning.trajectory import Reference
-from rlcr.runfiles import (
-    RunFileError,
-    SolveEntry,
-    Trajectories,
-    interpolate_states,
-    load_references,
-    load_run_scenario,
-    load_solves,
-    load_trajectories,
-)
+from rlcr.run.files import SolveEntry, load_references, load_run_scenario, load_solves, load_trajectories
 from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.sim.mjcf import MjcfError, parked_car_slots, polytope_rectangle
 from rlcr.strategy.core import Strategy, StrategyError
 from rlcr.strategy.sets import strategy_sets
-from rlcr.userfiles import read_user_toml
 
 PANEL_COLUMNS = 4
 CAR_INSET = 0.08  # blank border of a car square, in cells, so that touching cars stay apart

@@ -17,8 +17,8 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import nnls
 
-from rlcr.geometry import Polytope, body_corners, body_halfspaces, polygon_distance, polygon_distances
-from rlcr.scenario import VehicleSpec
+from rlcr.core.geometry import Polytope, body_corners, body_halfspaces, polygon_distance, polygon_distances
+from rlcr.core.vehicle import VehicleSpec
 
 
 @dataclass(frozen=True)

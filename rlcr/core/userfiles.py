@@ -7,13 +7,17 @@ hang, a memory blow-up or a traceback.
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import stat
 import tomllib
 from pathlib import Path
 from typing import Any
 
-from rlcr.errors import RlcrError
+import numpy as np
+
+from rlcr.core.errors import RlcrError
 
 MAX_TEXT_BYTES = 1_000_000
 """The largest text file rlcr reads (scenario, suite, config TOML; strategy JSON): 1 MB is a hundred times the
@@ -96,3 +100,58 @@ def nesting_depth(value: Any) -> int:
                 return depth + 1
             todo.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
     return deepest
+
+
+class RunFileError(ValueError, RlcrError):
+    """A run file that is missing or malformed."""
+
+
+# ---------------------------------------------------------------- JSON
+
+
+def _strict(value: Any) -> Any:
+    """`value` with numpy scalars and arrays as Python numbers and lists, and non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _strict(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def json_text(data: Any) -> str:
+    """Strict JSON (RFC 8259: no NaN or Infinity) of `data`, indented, with a final newline.
+
+    A float that is not finite is written as null: rlcr uses infinity and NaN only for "no value" (no pair of
+    that kind, no solve, never reached), and each file's documentation says what null means in it."""
+    return json.dumps(_strict(data), indent=1, allow_nan=False) + "\n"
+
+
+def write_json(data: Any, path: str | Path) -> Path:
+    """Write `json_text(data)` to `path` atomically: a reader sees the old file or the whole new one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json_text(data), encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def read_json(path: str | Path, what: str) -> Any:
+    """A strict JSON file of rlcr's (NaN and Infinity refused), read within the limits of `rlcr.core.userfiles`."""
+    text = read_user_text(path, what)
+    try:
+        return json.loads(text, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as exc:
+        raise RunFileError(f"{path}: not a valid {what} JSON file ({str(exc).splitlines()[0]})") from None

@@ -1,7 +1,7 @@
 """Convex polygons in the plane: H-polytopes, the vehicle body at a pose, exact signed distances.
 
 One geometry serves the planner's and the MPC's OBCA constraints, the audit, the MJCF and the pictures, so a
-change of vehicle size is one edit (in `rlcr.scenario.VehicleSpec`).
+change of vehicle size is one edit (in `rlcr.core.vehicle.VehicleSpec`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from rlcr.scenario import VehicleSpec
+    from rlcr.core.vehicle import VehicleSpec
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,9 +7,11 @@ sample it densely. One representation serves them all.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from rlcr.core.userfiles import RunFileError
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,3 +118,61 @@ class Reference:
             return PiecewisePolynomial(p.breaks - start, p.nodes, p.values)
 
         return Reference(self.vehicle_id, shifted(self.states), shifted(self.inputs), self.step_times - start)
+
+
+MAX_RUN_MAGNITUDE = 1e6
+"""Largest magnitude of a time (s), state or input component in trajectories.npz: a lot is tens of metres and
+a run minutes long, so larger values are a corrupt file (and would overflow the geometry of the audit)."""
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    t: np.ndarray  # (T,)
+    states: np.ndarray  # (V, T, 5)
+    inputs: np.ndarray  # (V, T, 2)
+    vehicles: tuple[str, ...]
+    control_period: float
+    contacts: dict[tuple[str, str], int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        problems = trajectory_problems(self)
+        if problems:
+            raise RunFileError("trajectories: " + "; ".join(problems))
+
+
+def trajectory_problems(tr: Trajectories) -> list[str]:
+    t, states, inputs = np.asarray(tr.t), np.asarray(tr.states), np.asarray(tr.inputs)
+    problems = [f"{name} must be real numbers, got {values.dtype}" for name, values in
+                (("t", t), ("states", states), ("inputs", inputs)) if values.dtype.kind not in "iuf"]
+    if problems:
+        return problems
+    if t.ndim != 1 or t.size < 2:
+        problems.append(f"t must have shape (T,) with T >= 2, got {t.shape}")
+    elif not np.all(np.diff(t) > 0):
+        problems.append("t must be strictly increasing")
+    V, T = len(tr.vehicles), t.shape[0] if t.ndim == 1 else -1
+    if states.shape != (V, T, 5):
+        problems.append(f"states must have shape (V, T, 5) = ({V}, {T}, 5), got {states.shape}")
+    if inputs.shape != (V, T, 2):
+        problems.append(f"inputs must have shape (V, T, 2) = ({V}, {T}, 2), got {inputs.shape}")
+    if V == 0:
+        problems.append("there must be at least one vehicle")
+    if len(set(tr.vehicles)) != V:
+        problems.append(f"vehicle ids must be unique, got {list(tr.vehicles)}")
+    for name, values in (("t", t), ("states", states), ("inputs", inputs)):
+        if not np.isfinite(values).all():
+            problems.append(f"{name} must be finite")
+        elif values.size and np.abs(values).max() > MAX_RUN_MAGNITUDE:
+            problems.append(f"{name} must lie within +-{MAX_RUN_MAGNITUDE:g}")
+    if not (np.isfinite(tr.control_period) and tr.control_period > 0):
+        problems.append(f"control_period must be > 0, got {tr.control_period}")
+    return problems
+
+
+def interpolate_states(t: np.ndarray, states: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """States (V, T, n) sampled at t, linearly interpolated at `times` (clamped to [t0, tT]); the heading
+    (column 2) is interpolated along the shorter way round. Returns (V, len(times), n)."""
+    unwrapped = np.array(states, dtype=float)
+    unwrapped[..., 2] = np.unwrap(unwrapped[..., 2], axis=1)
+    return np.stack([np.stack([np.interp(times, t, unwrapped[v, :, j]) for j in range(unwrapped.shape[2])], -1)
+                     for v in range(unwrapped.shape[0])])

@@ -33,7 +33,6 @@ from __future__ import annotations
 import csv
 import fcntl
 import io
-import json
 import math
 import os
 import shutil
@@ -41,16 +40,29 @@ import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Self
+from typing import TYPE_CHECKING, Self
 
 import numpy as np
 
-from rlcr.errors import RlcrError
-from rlcr.planning.trajectory import PiecewisePolynomial, Reference
+from rlcr.audit import Audit, AuditConfig, AuditInputError, audit_trajectories
+from rlcr.core.errors import RlcrError
+from rlcr.core.trajectory import (
+    PiecewisePolynomial,
+    Reference,
+    Trajectories,
+)
+from rlcr.core.userfiles import (
+    MAX_BINARY_BYTES,
+    InputFileError,
+    RunFileError,
+    parse_user_toml,
+    read_user_text,
+    read_user_toml,
+    write_json,
+)
 from rlcr.scenario import Scenario, save_scenario, scenario_from_dict
-from rlcr.userfiles import MAX_BINARY_BYTES, InputFileError, parse_user_toml, read_user_text, read_user_toml
 
 if TYPE_CHECKING:  # only for the annotation: reading run files needs no optimiser
     from rlcr.control.dmpc import SolveRecord
@@ -61,9 +73,6 @@ REFERENCES_FILE = "references.npz"
 SOLVES_FILE = "solves.csv"
 DENSE_REFERENCE_DT = 0.05  # s, spacing of the dense reference sampling in references.npz
 PAPER_CONTROL_PERIOD = 0.1  # s, the paper's tau: the default for the period start times in solves.csv
-MAX_RUN_MAGNITUDE = 1e6
-"""Largest magnitude of a time (s), state or input component in trajectories.npz: a lot is tens of metres and
-a run minutes long, so larger values are a corrupt file (and would overflow the geometry of the audit)."""
 MAX_NPZ_UNPACKED_BYTES = 2_000_000_000
 """Largest total size the arrays of a run's .npz may declare unpacked: 2 GB is a hundred times the arrays of a
 long 4-vehicle run, and keeps a small file that unpacks to terabytes (a zip bomb) from being read."""
@@ -74,116 +83,8 @@ LOCK_ATTEMPTS = 5
 removes its lock file on release); more than a couple means something else keeps replacing it."""
 
 
-class RunFileError(ValueError, RlcrError):
-    """A run file that is missing or malformed."""
-
-
 class RunFolderError(RlcrError):
     """An output folder rlcr may not write (not empty and not rlcr's, in use, or not writable)."""
-
-
-# ---------------------------------------------------------------- JSON
-
-
-def _strict(value: Any) -> Any:
-    """`value` with numpy scalars and arrays as Python numbers and lists, and non-finite floats as None."""
-    if isinstance(value, dict):
-        return {str(k): _strict(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_strict(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _strict(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def json_text(data: Any) -> str:
-    """Strict JSON (RFC 8259: no NaN or Infinity) of `data`, indented, with a final newline.
-
-    A float that is not finite is written as null: rlcr uses infinity and NaN only for "no value" (no pair of
-    that kind, no solve, never reached), and each file's documentation says what null means in it."""
-    return json.dumps(_strict(data), indent=1, allow_nan=False) + "\n"
-
-
-def write_json(data: Any, path: str | Path) -> Path:
-    """Write `json_text(data)` to `path` atomically: a reader sees the old file or the whole new one."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json_text(data), encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
-
-
-def _no_constant(name: str) -> None:
-    raise ValueError(f"{name} is not a JSON number")
-
-
-def read_json(path: str | Path, what: str) -> Any:
-    """A strict JSON file of rlcr's (NaN and Infinity refused), read within the limits of `rlcr.userfiles`."""
-    text = read_user_text(path, what)
-    try:
-        return json.loads(text, parse_constant=_no_constant)
-    except (ValueError, RecursionError) as exc:
-        raise RunFileError(f"{path}: not a valid {what} JSON file ({str(exc).splitlines()[0]})") from None
-
-
-@dataclass(frozen=True)
-class Trajectories:
-    t: np.ndarray  # (T,)
-    states: np.ndarray  # (V, T, 5)
-    inputs: np.ndarray  # (V, T, 2)
-    vehicles: tuple[str, ...]
-    control_period: float
-    contacts: dict[tuple[str, str], int] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        problems = trajectory_problems(self)
-        if problems:
-            raise RunFileError("trajectories: " + "; ".join(problems))
-
-
-def trajectory_problems(tr: Trajectories) -> list[str]:
-    t, states, inputs = np.asarray(tr.t), np.asarray(tr.states), np.asarray(tr.inputs)
-    problems = [f"{name} must be real numbers, got {values.dtype}" for name, values in
-                (("t", t), ("states", states), ("inputs", inputs)) if values.dtype.kind not in "iuf"]
-    if problems:
-        return problems
-    if t.ndim != 1 or t.size < 2:
-        problems.append(f"t must have shape (T,) with T >= 2, got {t.shape}")
-    elif not np.all(np.diff(t) > 0):
-        problems.append("t must be strictly increasing")
-    V, T = len(tr.vehicles), t.shape[0] if t.ndim == 1 else -1
-    if states.shape != (V, T, 5):
-        problems.append(f"states must have shape (V, T, 5) = ({V}, {T}, 5), got {states.shape}")
-    if inputs.shape != (V, T, 2):
-        problems.append(f"inputs must have shape (V, T, 2) = ({V}, {T}, 2), got {inputs.shape}")
-    if V == 0:
-        problems.append("there must be at least one vehicle")
-    if len(set(tr.vehicles)) != V:
-        problems.append(f"vehicle ids must be unique, got {list(tr.vehicles)}")
-    for name, values in (("t", t), ("states", states), ("inputs", inputs)):
-        if not np.isfinite(values).all():
-            problems.append(f"{name} must be finite")
-        elif values.size and np.abs(values).max() > MAX_RUN_MAGNITUDE:
-            problems.append(f"{name} must lie within +-{MAX_RUN_MAGNITUDE:g}")
-    if not (np.isfinite(tr.control_period) and tr.control_period > 0):
-        problems.append(f"control_period must be > 0, got {tr.control_period}")
-    return problems
-
-
-def interpolate_states(t: np.ndarray, states: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """States (V, T, n) sampled at t, linearly interpolated at `times` (clamped to [t0, tT]); the heading
-    (column 2) is interpolated along the shorter way round. Returns (V, len(times), n)."""
-    unwrapped = np.array(states, dtype=float)
-    unwrapped[..., 2] = np.unwrap(unwrapped[..., 2], axis=1)
-    return np.stack([np.stack([np.interp(times, t, unwrapped[v, :, j]) for j in range(unwrapped.shape[2])], -1)
-                     for v in range(unwrapped.shape[0])])
 
 
 def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
@@ -204,9 +105,9 @@ def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
 
 @contextmanager
 def _npz(path: Path, what: str) -> Iterator:
-    """np.load of a run's .npz, read within the limits of `rlcr.userfiles`; a truncated or foreign file, or one
+    """np.load of a run's .npz, read within the limits of `rlcr.core.userfiles`; a truncated or foreign file, or one
     that unpacks too large, is a RunFileError, whenever it shows."""
-    from rlcr.userfiles import read_user_bytes
+    from rlcr.core.userfiles import read_user_bytes
 
     raw = read_user_bytes(path, what, MAX_BINARY_BYTES)
     try:
@@ -261,7 +162,7 @@ def save_run_scenario(scenario: Scenario, run_dir: str | Path) -> Path:
 
 
 def load_run_scenario(run_dir: str | Path) -> Scenario:
-    """The scenario of a run folder (`scenario.toml`), read within the limits of `rlcr.userfiles`."""
+    """The scenario of a run folder (`scenario.toml`), read within the limits of `rlcr.core.userfiles`."""
     path = Path(run_dir) / SCENARIO_FILE
     if not path.exists():
         raise RunFileError(f"{path}: no such file (a run folder holds the scenario as {SCENARIO_FILE})")
@@ -635,3 +536,13 @@ def _version() -> str:
     from rlcr import __version__
 
     return __version__
+
+
+def audit_run_dir(run_dir: str | Path, config: AuditConfig | None = None) -> Audit:
+    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`); files that do not
+    fit each other raise RunFileError."""
+    trajectories, scenario = load_trajectories(run_dir), load_run_scenario(run_dir)
+    try:
+        return audit_trajectories(trajectories, scenario, config or AuditConfig())
+    except AuditInputError as exc:
+        raise RunFileError(f"{Path(run_dir)}: cannot audit trajectories.npz in scenario.toml: {exc}") from None

@@ -2,7 +2,7 @@
 
 `run(config)` computes; `write_run(outcome, out_dir)` writes the run folder; `rlcr run` does both with
 progress bars and prints a summary table. A run folder is written whole or not at all, and only into a new or
-empty folder or over a run folder of rlcr's with `overwrite` (`rlcr.runfiles.RunFolderWriter`). It holds:
+empty folder or over a run folder of rlcr's with `overwrite` (`rlcr.run.files.RunFolderWriter`). It holds:
 
 - `config.toml`: everything the run used (the scenario in full, every stage's settings);
 - `scenario.toml`, `strategy.json`, `references.npz`, `trajectories.npz`, `solves.csv`;
@@ -31,10 +31,11 @@ from rlcr.audit import Audit, AuditConfig, audit
 from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
 from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
-from rlcr.errors import RlcrError
+from rlcr.core.errors import RlcrError
+from rlcr.core.userfiles import write_json
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_references
 from rlcr.planning.replan import Replanner, replan_settings
-from rlcr.runfiles import RunFolderWriter, write_json
+from rlcr.run.files import RunFolderWriter
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
 from rlcr.sim import PLANTS
 from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
@@ -127,7 +128,7 @@ def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, s
 
 def make_plant(scenario: Scenario, config: RunConfig):
     if config.plant == "kinematic":
-        from rlcr.sim.plant import KinematicPlant
+        from rlcr.sim.kinematic import KinematicPlant
 
         return KinematicPlant(scenario, samples_per_period=config.audit.min_samples_per_period)
     from rlcr.sim.mujoco_plant import MujocoPlant
@@ -161,7 +162,7 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     replan = replan_settings(config.reference, _step_duration(references), config.mpc.obstacle_margin(scenario.vehicle))
     replanners = {v: Replanner(scenario, strategy.of(v), replan, trajectories) for v in scenario.vehicle_ids}
     closed = run_closed_loop(scenario, trajectories, config.mpc,
-                             config.closed_loop, plant, progress=lambda k: progress("closed loop", k, steps),
+                             config.closed_loop, plant=plant, progress=lambda k: progress("closed loop", k, steps),
                              faults=config.faults, replanners=replanners)
     timings["closed_loop_s"] = time.perf_counter() - t0
 
@@ -274,13 +275,8 @@ def write_run(outcome: RunOutcome, out_dir: str | Path, progress: Progress = _no
 def write_run_files(outcome: RunOutcome, writer: RunFolderWriter, progress: Progress = _no_progress) -> None:
     """Write the run's files into `writer.folder`; the video and figures last, so that when one of them fails
     the folder is still put in place with the numbers (and the error raised)."""
-    from rlcr.runfiles import (
-        Trajectories,
-        save_references,
-        save_run_scenario,
-        save_solve_records,
-        save_trajectories,
-    )
+    from rlcr.core.trajectory import Trajectories
+    from rlcr.run.files import save_references, save_run_scenario, save_solve_records, save_trajectories
 
     out = writer.folder
     config = outcome.config
@@ -319,7 +315,7 @@ def _write_pictures(outcome: RunOutcome, out: Path, progress: Progress) -> None:
             raise
         progress("video", 1, 1)
     if config.figures:
-        from rlcr.figures import write_run_figures
+        from rlcr.run.figures import write_run_figures
 
         progress("figures", 0, 1)
         write_run_figures(out)

@@ -1,1 +1,0 @@
-"""Built-in scenarios as TOML files (read with importlib.resources)."""
