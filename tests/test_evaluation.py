@@ -77,6 +77,10 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     ("\n[faults]\nactuation_noise = [0.1]\n", "actuation_noise must have 2 entries"),
     ("\n[audit.physics]\nmass = inf\n", "mass must be a finite number"),
     ("\n[faults]\nsilent_vehicle = 3\n", "silent_vehicle must be a string"),
+    # settings that would make unbounded work are refused before any
+    ("\n[mpc]\nhorizon = 4611686018427387904\n", "horizon must be 1..300"),
+    ("\n[reference]\nelements_per_step = 1000000\n", "elements_per_step must be 1..20"),
+    ("\n[reference]\nmax_iter = 1000000000\n", "max_iter 1..100000"),
 ])
 def test_suite_settings_are_checked_key_by_key(extra, message):
     # the duplicate [mpc] / [faults] tables of SHORT + extra are TOML errors; put extra settings in fresh tables

@@ -515,3 +515,26 @@ def test_a_policy_trained_on_another_grid_is_a_strategy_error_not_a_crash():
     expected = r"shape \(10, 14, 14\), scenario 'random-2v-seed1' gives \(10, 10, 10\)"
     with pytest.raises(StrategyError, match=expected):
         rollout_strategy(random_scenario(2, 1, lot=lot), PaperGridPolicy())
+
+
+def test_a_path_with_a_nul_and_an_integer_beyond_pythons_digit_limit_are_one_line_errors(tmp_path, capsys):
+    from rlcr.cli import main
+
+    from rlcr.core.userfiles import InputFileError, read_user_bytes
+
+    with pytest.raises(InputFileError, match="NUL"):
+        read_user_bytes("bad\0name.pt", "model")
+    assert main(["scenario", "show", "bad\0name.toml"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    huge = tmp_path / "huge.toml"
+    huge.write_text("name = \"x\"\nsafety_distance = " + "9" * 5000 + "\n")
+    assert main(["scenario", "show", str(huge)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rlcr: error:") and len(err.strip().splitlines()) == 1
+
+
+def test_a_closed_loop_longer_than_an_hour_is_refused():
+    from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopConfigError
+
+    with pytest.raises(ClosedLoopConfigError, match="at most 3600 s"):
+        ClosedLoopConfig(max_time=1e9)

@@ -30,6 +30,10 @@ class ClosedLoopConfigError(ValueError, RlcrError):
     """Closed-loop settings that cannot be used."""
 
 
+MAX_SIMULATED_TIME = 3600.0
+"""Longest closed loop, in simulated seconds (36 000 control periods): the paper's runs take under a minute."""
+
+
 @dataclass(frozen=True)
 class ClosedLoopConfig:
     max_time: float | None = None  # s of simulated time before the run ends as "timeout"; None: see settle_time
@@ -42,9 +46,10 @@ class ClosedLoopConfig:
 
     def __post_init__(self) -> None:
         limits = (self.settle_time, self.deadlock_time) + (() if self.max_time is None else (self.max_time,))
-        if not all(0 < t < math.inf for t in limits):
-            raise ClosedLoopConfigError(f"max_time, settle_time and deadlock_time must be positive and finite, got "
-                                        f"{self.max_time}, {self.settle_time} and {self.deadlock_time}")
+        if not all(0 < t <= MAX_SIMULATED_TIME for t in limits):
+            raise ClosedLoopConfigError(f"max_time, settle_time and deadlock_time must be positive and at most "
+                                        f"{MAX_SIMULATED_TIME:g} s, got {self.max_time}, {self.settle_time} and "
+                                        f"{self.deadlock_time}")
 
     def time_limit(self, references: Mapping[str, Reference]) -> float:
         """Simulated seconds before the run ends as "timeout": max_time, or the latest reference end plus

@@ -31,6 +31,12 @@ OBCA_ROWS = 4  # constraint rows of one OBCA pair: separation, balance (2), dual
 SWEPT_ROWS = 3  # rows for the previous node's body against the same obstacle dual: separation, balance (2)
 
 
+MAX_HORIZON = 300
+"""Most MPC nodes: ten times the paper's N = 30; the NLP grows with N and must solve within a period."""
+MAX_OBSTACLE_SLOTS = 64
+"""Most obstacle slots: a scenario has at most 64 obstacles (rlcr.scenario.MAX_OBSTACLES)."""
+
+
 @dataclass(frozen=True)
 class MpcConfig:
     """Settings of the distributed (and centralized) MPC; defaults from the paper unless stated."""
@@ -103,10 +109,11 @@ class MpcConfig:
     # default on); off costs less CPU time per warm solve, with the same iterations
 
     def __post_init__(self) -> None:
-        if self.horizon < 1 or self.tau <= 0:
-            raise ValueError(f"horizon must be >= 1 and tau > 0; got N={self.horizon}, tau={self.tau}")
-        if self.obstacle_slots < 0:
-            raise ValueError(f"obstacle_slots must be >= 0, got {self.obstacle_slots}")
+        if not (1 <= self.horizon <= MAX_HORIZON and 0 < self.tau <= 1.0):
+            raise ValueError(f"horizon must be 1..{MAX_HORIZON} and tau in (0, 1] s; got N={self.horizon}, "
+                             f"tau={self.tau}")
+        if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
+            raise ValueError(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
         if self.resync_after is not None and not (self.resync_after > 0 and self.resync_lag >= 0
                                                   and self.resync_motion >= 0):
             raise ValueError(f"resync_after must be > 0 s or None, resync_lag and resync_motion >= 0; got "

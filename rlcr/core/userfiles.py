@@ -42,6 +42,8 @@ def read_user_bytes(path: str | Path, what: str, max_bytes: int = MAX_BINARY_BYT
         info = os.stat(path)
     except FileNotFoundError:
         raise InputFileError(path, f"no such {what} file") from None
+    except ValueError:  # a NUL byte in the path
+        raise InputFileError(repr(str(path)), f"not a file name (it holds a NUL character), not a {what} file") from None
     except OSError as exc:
         raise InputFileError(path, f"cannot read the {what} file: {exc.strerror}") from None
     if stat.S_ISDIR(info.st_mode):
@@ -79,6 +81,8 @@ def parse_user_toml(text: str, source: str | Path) -> dict[str, Any]:
         raise InputFileError(source, f"invalid TOML: {exc}") from None
     except RecursionError:
         raise InputFileError(source, f"nested deeper than the {MAX_NESTING} levels a TOML file may have") from None
+    except ValueError as exc:  # Python's limit on the digits of an integer (4300)
+        raise InputFileError(source, f"invalid TOML: {str(exc).splitlines()[0]}") from None
     if nesting_depth(data) > MAX_NESTING:
         raise InputFileError(source, f"nested deeper than the {MAX_NESTING} levels a TOML file may have")
     return data

@@ -20,6 +20,12 @@ class ReferenceSolveError(RlcrFailure):
         super().__init__(f"vehicle {vehicle_id!r}: reference failed ({status}): {detail}")
 
 
+MAX_ELEMENTS_PER_STEP = 20
+"""Most finite elements per strategy step; the NLP grows with them (the paper uses 1, rlcr 3)."""
+MAX_IPOPT_ITERATIONS = 100_000
+"""Most IPOPT iterations a solve may be given: a hundred times the default, minutes at most."""
+
+
 @dataclass(frozen=True)
 class ReferenceConfig:
     """How problem (9) is discretised, weighted and solved.
@@ -122,8 +128,8 @@ class ReferenceConfig:
                             f"{self.slower_step_durations} after {self.step_duration}")
         elif self.free_step_durations and not lo <= self.step_duration <= hi:
             problems.append(f"step_duration {self.step_duration} (the guess) is outside step_duration_bounds")
-        if self.elements_per_step < 1:
-            problems.append(f"elements_per_step must be >= 1, got {self.elements_per_step}")
+        if not 1 <= self.elements_per_step <= MAX_ELEMENTS_PER_STEP:
+            problems.append(f"elements_per_step must be 1..{MAX_ELEMENTS_PER_STEP}, got {self.elements_per_step}")
         if not 1 <= self.degree <= 9:
             problems.append(f"degree must be in 1..9, got {self.degree}")
         for name in ("steer_weight", "steer_rate_weight", "accel_weight", "time_weight", "corridor_margin",
@@ -136,8 +142,8 @@ class ReferenceConfig:
                 problems.append(f"start_{name} must be in [0, {name} = {getattr(self, name)}] or None, got {start}")
         if not self.check_dt > 0:
             problems.append(f"check_dt must be > 0, got {self.check_dt}")
-        if self.max_refinements < 0 or self.max_iter < 1:
-            problems.append("max_refinements must be >= 0 and max_iter >= 1")
+        if not (0 <= self.max_refinements <= 20 and 1 <= self.max_iter <= MAX_IPOPT_ITERATIONS):
+            problems.append(f"max_refinements must be 0..20 and max_iter 1..{MAX_IPOPT_ITERATIONS}")
         if problems:
             raise ValueError("ReferenceConfig: " + "; ".join(problems))
 
