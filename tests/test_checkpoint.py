@@ -11,10 +11,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import assert_one_line_error
 
 from rlcr.cli import main
 from rlcr.rl import checkpoint, dqn, networks
 from rlcr.rl.config import load_config
+
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 TINY = ["--total-steps", "120", "--n-worlds", "2", "--learning-starts", "40", "--batch-size", "16",
         "--buffer-size", "1000", "--eval-period", "0", "--eval-max-steps", "3", "--max-episode-steps", "20",
@@ -50,12 +53,6 @@ def resume(run: Path, capsys) -> tuple[int, str]:
     return code, capsys.readouterr().err
 
 
-def assert_one_line_error(code: int, err: str, phrase: str) -> None:
-    lines = err.strip().splitlines()
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("rlcr: error: "), err
-    assert "Traceback" not in err and phrase in lines[0], lines[0]
-
-
 def test_the_checkpoint_is_plain_data_and_loads_back_as_it_was_saved(trained):
     data = torch.load(trained / "checkpoint.pt", weights_only=True)  # raises on anything but plain data
     assert data["format"] == checkpoint.CHECKPOINT_FORMAT
@@ -78,7 +75,7 @@ def test_a_checkpoint_whose_pickle_would_run_code_is_refused_and_the_code_does_n
                   lambda p: p.write_bytes(pickle.dumps({"online": CreatesAFile(marker)}))):
         write(run / "checkpoint.pt")
         code, err = resume(run, capsys)
-        assert_one_line_error(code, err, "not a readable checkpoint file")
+        assert_one_line_error(code, err, "not a readable checkpoint file", exit_code=2)
         assert not marker.exists()
 
 
@@ -101,7 +98,7 @@ def _zip_of_text(path: Path) -> None:
 def test_a_file_that_is_not_a_checkpoint_is_a_one_line_error(run, capsys, damage, phrase):
     damage(run / "checkpoint.pt")
     code, err = resume(run, capsys)
-    assert_one_line_error(code, err, phrase)
+    assert_one_line_error(code, err, phrase, exit_code=2)
 
 
 def _edited(path: Path, edit) -> None:
@@ -158,7 +155,7 @@ def _old_format(data) -> None:
 def test_a_checkpoint_with_a_bad_entry_is_a_one_line_error_naming_it(run, capsys, edit, phrase):
     _edited(run / "checkpoint.pt", edit)
     code, err = resume(run, capsys)
-    assert_one_line_error(code, err, phrase)
+    assert_one_line_error(code, err, phrase, exit_code=2)
 
 
 def test_an_untouched_checkpoint_still_resumes(run, capsys):

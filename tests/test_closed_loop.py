@@ -4,12 +4,15 @@ deadlock and timeout endings."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from dmpc_fixtures import straight_reference, swap_scenario
 
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.sim.kinematic import KinematicPlant
+
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 SHORT = MpcConfig(horizon=12)
 

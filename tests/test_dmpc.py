@@ -18,6 +18,8 @@ from rlcr.control.mpc_problem import MpcConfig, ObstacleSlots
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 SHORT = MpcConfig(horizon=10)
 CLOCKED = MpcConfig(horizon=10, clock_slow_lag=0.3, clock_stop_lag=0.8, resync_lag=0.6)  # the shared clock on
 TOL = 1e-4  # IPOPT's constraint tolerance

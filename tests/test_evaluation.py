@@ -20,6 +20,8 @@ from rlcr.evaluation.runner import execute_job, load_result, result_path, run_lo
 from rlcr.evaluation.suite import BUILTIN_SUITES, SuiteError, load_suite, suite_from_toml
 from rlcr.rl.config import HELD_OUT_SEED_START, TRAIN_SEED_BOUND
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 SHORT = """
 name = "short"
 [scenarios]

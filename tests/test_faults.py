@@ -21,6 +21,8 @@ from rlcr.control.mpc_problem import MpcConfig
 from rlcr.scenario import VehicleSpec
 from rlcr.sim.kinematic import KinematicPlant
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 IDS = ("a", "b", "c")
 
 

@@ -43,6 +43,8 @@ from rlcr.scenario import load_scenario
 from rlcr.sim.kinematic import KinematicPlant
 from rlcr.strategy.search import search_strategy
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 REFERENCE_CONFIG = ReferenceConfig(elements_per_step=1, degree=3)  # coarse: about 0.2 s per vehicle
 MPC = MpcConfig(horizon=10)
 LOOP = ClosedLoopConfig(max_time=2.0)

@@ -3,8 +3,8 @@ import fcl
 import numpy as np
 import pytest
 
-from rlcr.core.obca import body_G_g
 from rlcr.core.geometry import Polytope, body_corners, body_polytope, polygon_distance, polygon_distances
+from rlcr.core.obca import body_G_g
 from rlcr.scenario import VehicleSpec, paper_lot
 
 SPEC = VehicleSpec()

@@ -8,10 +8,10 @@ import warnings
 import gymnasium
 import numpy as np
 import pytest
+from grid_scenarios import two_car_scenario
 from gymnasium.utils.env_checker import check_env
 
 import rlcr
-from grid_scenarios import two_car_scenario
 from rlcr.grid.env import ParkingGridEnv
 from rlcr.grid.gym import ENV_ID, ParkingGridEgoEnv, SharedPolicyVectorEnv, pool_sampler, random_policy
 from rlcr.scenario import ScenarioError, load_scenario, random_scenario

@@ -13,10 +13,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import assert_one_line_error, run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rlcr.cli import main
 from rlcr.evaluation.suite import SuiteError, suite_from_toml
 from rlcr.scenario import Placement, Scenario, paper_lot, save_scenario, task_from_placements
 
@@ -37,21 +37,6 @@ actuation_noise = [0.01, 0.01]
 """
 NUMBER = re.compile(r"(?<![\w.])-?\d+(\.\d+)?(?![\w.])")
 SWAPS = ("nan", "inf", "-inf", "\"x\"", "1e300", "-1e300", "99999999999999999999", "true", "[]", "{}")
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])  # an exception escaping main fails the test
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line_error(code: int, err: str, *phrases: str) -> None:
-    assert code != 0
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rlcr"), err
-    for phrase in phrases:
-        assert phrase in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -18,10 +18,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import assert_one_line_error, run_cli
 
 from rlcr.cli import main
-from rlcr.evaluation.suite import MAX_SUITE_SCENARIOS, SuiteError, load_suite, suite_from_toml
 from rlcr.core.geometry import Polytope
+from rlcr.evaluation.suite import MAX_SUITE_SCENARIOS, SuiteError, load_suite, suite_from_toml
 from rlcr.rl.config import ConfigError, load_config
 from rlcr.scenario import (
     MAX_FREE_CELLS,
@@ -48,21 +49,6 @@ PAPER_OBSTACLES = [(o.name, *o.polytope.bounds()) for o in paper_lot().obstacles
 BOX_FENCE = "{ x = [2.5, 32.5], y = [7.5, 27.5] }"
 BOX_A, BOX_B = [[1, 0], [0, 1], [-1, 0], [0, -1]], [32.5, 27.5, -2.5, -7.5]  # the paper's fence, A p <= b
 STRATEGY = '{"format": 1, "scenario": "s", "source": "search", "vehicles": %s}'
-
-
-def run_cli(argv, capsys) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])  # an exception escaping main fails the test
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_one_line_error(code: int, err: str, *phrases: str) -> None:
-    assert code != 0
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rlcr"), err
-    for phrase in phrases:
-        assert phrase in lines[0], lines[0]
 
 
 def custom_lot(cell="2.5", shape="[14, 14]", origin="[0.0, 0.0]", fence=BOX_FENCE, obstacles=None) -> str:
@@ -518,7 +504,6 @@ def test_a_policy_trained_on_another_grid_is_a_strategy_error_not_a_crash():
 
 
 def test_a_path_with_a_nul_and_an_integer_beyond_pythons_digit_limit_are_one_line_errors(tmp_path, capsys):
-    from rlcr.cli import main
 
     from rlcr.core.userfiles import InputFileError, read_user_bytes
 

@@ -1,8 +1,8 @@
 import casadi as ca
 import numpy as np
 
-from rlcr.core.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
 from rlcr.core.geometry import body_polytope, polytope_distance
+from rlcr.core.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
 from rlcr.scenario import VehicleSpec, paper_lot
 
 

@@ -20,6 +20,8 @@ from rlcr.scenario import Placement, load_scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 from rlcr.strategy.sets import strategy_sets
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 CONFIG = ReferenceConfig()
 
 

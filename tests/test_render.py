@@ -4,10 +4,12 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from rlcr.sim import render
 from rlcr.scenario import load_scenario
+from rlcr.sim import render
 from rlcr.sim.mjcf import VEHICLE_COLORS
 from rlcr.sim.render import OffscreenRenderer, Overlays, RenderConfig, RenderError, frame_times, render_video
+
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 
 @pytest.fixture(scope="module")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rlcr.core.geometry import front_axle
 from rlcr.grid.world import apply_action
@@ -11,6 +12,8 @@ from rlcr.planning.replan import Replanner
 from rlcr.scenario import load_scenario
 from rlcr.strategy.core import VehicleStrategy
 from rlcr.strategy.sets import strategy_sets
+
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 
 def test_replan_starts_at_the_state_and_follows_the_remaining_strategy_sets():

@@ -19,6 +19,8 @@ from rlcr.scenario import random_scenario
 from rlcr.strategy.replay import joint_actions
 from rlcr.strategy.search import search_strategy
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 OBS_SHAPE = (10, 14, 14)
 
 

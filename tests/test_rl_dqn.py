@@ -10,6 +10,8 @@ from rlcr.rl.networks import build_network
 from rlcr.rl.replay import Batch, NStepCollector, ReplayBuffer
 from rlcr.rl.scenarios import ScenarioSampler
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 OBS_SHAPE = (10, 14, 14)
 
 

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from rlcr.cli import main as cli_main
+from rlcr.core.userfiles import MAX_BINARY_BYTES
 from rlcr.grid.env import ParkingGridEnv
 from rlcr.rl.networks import build_network
 from rlcr.rl.policy import MODEL_FORMAT_VERSION, ModelError, load_policy, save_model
-from rlcr.core.userfiles import MAX_BINARY_BYTES
 
 GRID_SHAPE = (10, 14, 14)
 

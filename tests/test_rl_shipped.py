@@ -8,6 +8,8 @@ from rlcr.scenario import load_scenario
 from rlcr.strategy.replay import replay_strategy
 from rlcr.strategy.rollout import rollout_for_vehicle, rollout_strategy
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 
 @pytest.fixture(scope="module")
 def paper_policy():

@@ -8,6 +8,8 @@ from rlcr.cli import main as cli_main
 from rlcr.rl.config import load_config
 from rlcr.rl.policy import load_policy
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 TINY = ["--total-steps", "300", "--n-worlds", "2", "--learning-starts", "100", "--batch-size", "16",
         "--buffer-size", "1000", "--eval-period", "150", "--eval-max-steps", "5", "--max-episode-steps", "20",
         "--no-progress"]

@@ -13,6 +13,8 @@ from rlcr.planning.reference import ReferenceConfig
 from rlcr.run import RunConfig, RunError, metrics, run, write_run
 from rlcr.run.files import load_references, load_solves, load_trajectories
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 QUICK = RunConfig(scenario="paper-2v", strategy="search", plant="kinematic", video=False, figures=False,
                   mpc=MpcConfig(horizon=12), reference=ReferenceConfig(elements_per_step=1, degree=3))
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_one_line_error
 
 from rlcr.audit import Audit
 from rlcr.cli import main
@@ -36,6 +37,8 @@ from rlcr.run.files import (
 from rlcr.scenario import load_scenario, random_scenario, save_scenario
 from rlcr.sim import render
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 SUITE = """name = "tiny"
 [scenarios]
 names = ["paper-2v"]
@@ -51,15 +54,6 @@ def strict(path: Path):
         raise AssertionError(f"{path} holds {name}")
 
     return json.loads(path.read_text(), parse_constant=refuse)
-
-
-def assert_one_line_error(code: int, err: str, *phrases: str) -> None:
-    assert code == 2, err
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rlcr: error: "), err
-    for phrase in phrases:
-        assert phrase in lines[0], (phrase, err)
 
 
 # ---------------------------------------------------------------- one real run
@@ -109,7 +103,7 @@ def test_a_second_run_into_a_run_folder_needs_overwrite_and_then_replaces_it_who
     argv = ["run", str(scenario), "--out", str(out), "--plant", "kinematic", "--strategy", "search", "--no-video",
             "--no-figures", "--no-progress"]
     capsys.readouterr()
-    assert_one_line_error(main(argv), capsys.readouterr().err, "holds a run already", "--overwrite")
+    assert_one_line_error(main(argv), capsys.readouterr().err, "holds a run already", "--overwrite", exit_code=2)
     assert stray.exists() and (out / "metrics.json").read_bytes() == before  # refused before any work
     assert main([*argv, "--overwrite"]) in (0, 1)
     assert not stray.exists() and (out / RUN_MARKER).is_file() and strict(out / "metrics.json")
@@ -128,7 +122,7 @@ def test_run_refuses_a_folder_that_is_not_an_rlcr_run_folder(tmp_path, capsys):
                            (a_file, "is a file")):
         for extra in ([], ["--overwrite"]):
             code = main(["run", "paper-2v", "--out", str(target), "--no-video", "--no-progress", *extra])
-            assert_one_line_error(code, capsys.readouterr().err, str(target), phrase)
+            assert_one_line_error(code, capsys.readouterr().err, str(target), phrase, exit_code=2)
     assert (other / "cat.jpg").read_bytes() == b"\xff\xd8" and a_file.read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "photos", "suite"]
 
@@ -206,9 +200,9 @@ def test_two_writers_of_one_folder_do_not_interleave(tmp_path, capsys):
         with pytest.raises(RunFolderError, match=rf"being written by another rlcr run \(pid {os.getpid()}\)"):
             write_folder(target, "second")
         code = main(["run", "paper-2v", "--out", str(target), "--no-video", "--no-progress"])
-        assert_one_line_error(code, capsys.readouterr().err, f"{target} is being written by another rlcr run")
+        assert_one_line_error(code, capsys.readouterr().err, f"{target} is being written by another rlcr run", exit_code=2)
         code = main(["eval", "paper", "--out", str(target), "--no-progress"])
-        assert_one_line_error(code, capsys.readouterr().err, "being written by another rlcr run")
+        assert_one_line_error(code, capsys.readouterr().err, "being written by another rlcr run", exit_code=2)
         (writer.folder / "metrics.json").write_text("first")
     assert (target / "metrics.json").read_text() == "first"
     with FolderLock(tmp_path / "suite", "eval"), pytest.raises(RunFolderError, match="by another rlcr eval"):
@@ -225,7 +219,7 @@ def test_eval_refuses_a_folder_that_is_not_a_suite_folder_and_resumes_its_own(tm
     run_folder = write_folder(tmp_path / "run", "1")
     for target, phrase in ((other, "not an rlcr suite folder"), (run_folder, "a run folder")):
         code = main(["eval", str(suite), "--out", str(target), "--no-progress"])
-        assert_one_line_error(code, capsys.readouterr().err, str(target), phrase)
+        assert_one_line_error(code, capsys.readouterr().err, str(target), phrase, exit_code=2)
     assert sorted(p.name for p in other.iterdir()) == ["thesis.tex"]
     with SuiteFolder(tmp_path / "report") as folder:
         (folder / "results").mkdir()
@@ -362,7 +356,7 @@ def test_a_mujoco_gl_that_mujoco_does_not_know_is_a_one_line_error_before_any_wo
     for args in (["run", "paper-2v", "--out", str(tmp_path / "r"), "--no-video", "--no-progress"],
                  ["audit", str(tmp_path)]):
         proc = rlcr_subprocess(args, {"MUJOCO_GL": "bogus"}, tmp_path)
-        assert_one_line_error(proc.returncode, proc.stderr, "MUJOCO_GL=bogus")
+        assert_one_line_error(proc.returncode, proc.stderr, "MUJOCO_GL=bogus", exit_code=2)
     assert not (tmp_path / "r").exists()
 
 
@@ -380,7 +374,7 @@ def test_a_mujoco_gl_that_cannot_render_is_a_one_line_error_naming_what_works(va
                                                                               monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("MUJOCO_GL", value)
     code = main(["run", "paper-2v", "--out", str(tmp_path / "r"), "--no-progress"])
-    assert_one_line_error(code, capsys.readouterr().err, phrase, "values that work here: egl")
+    assert_one_line_error(code, capsys.readouterr().err, phrase, "values that work here: egl", exit_code=2)
     assert not (tmp_path / "r").exists()
     assert render.check_gl_setting(video=False) is None  # without a video the setting does not matter
     monkeypatch.delenv("MUJOCO_GL")

@@ -21,6 +21,8 @@ from rlcr.evaluation import runner
 from rlcr.evaluation.runner import MAX_WORKERS, check_workers, run_suite
 from rlcr.evaluation.suite import SuiteError, suite_from_toml
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 ROOT = Path(__file__).resolve().parents[1]
 # one scenario with a long closed loop, so the worker is still running when its parent is killed
 SLOW_SUITE = """

@@ -10,8 +10,10 @@ import pytest
 
 from rlcr.core.geometry import Polytope
 from rlcr.scenario import Lot, Placement, Pose, Scenario, TargetSet, VehicleTask
-from rlcr.sim.mujoco_plant import MujocoPlant, prediction_error
 from rlcr.sim.kinematic import KinematicPlant
+from rlcr.sim.mujoco_plant import MujocoPlant, prediction_error
+
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 
 def open_field(*poses: tuple[float, float, float]) -> Scenario:

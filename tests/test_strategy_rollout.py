@@ -16,6 +16,8 @@ from rlcr.strategy.replay import joint_actions, replay_strategy
 from rlcr.strategy.rollout import GridPolicy, rollout_for_vehicle, rollout_strategy, shielded_actions
 from rlcr.strategy.search import search_strategy
 
+pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
+
 STOP_ACTION, FORWARD, BACKWARD = 0, 2, 5
 
 
