@@ -56,12 +56,25 @@ class AuditInputError(ValueError, RlcrError):
     """Trajectories that cannot be audited in the given scenario (names, shapes, sampling)."""
 
 
+MAX_SAMPLES_PER_PERIOD = 1000
+"""Most audit samples per control period (every 0.1 ms at the paper's tau): finer is no more exact."""
+
+
 @dataclass(frozen=True)
 class AuditConfig:
     engine_tolerance: float = 1e-6  # m, largest allowed |FCL - MuJoCo| distance
     min_samples_per_period: int = 10  # samples per control period; coarser trajectories are interpolated
     distance_cap: float = 100.0  # m, MuJoCo reports distances up to this (larger than any lot)
     physics: VehiclePhysics = field(default_factory=VehiclePhysics)  # collision box heights shared with the MJCF
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.min_samples_per_period, int)
+                and 1 <= self.min_samples_per_period <= MAX_SAMPLES_PER_PERIOD):
+            raise AuditInputError(f"min_samples_per_period must be 1..{MAX_SAMPLES_PER_PERIOD}, got "
+                                  f"{self.min_samples_per_period}")
+        if not (self.engine_tolerance >= 0 and 0 < self.distance_cap < math.inf):
+            raise AuditInputError("engine_tolerance must be >= 0 and distance_cap positive and finite, got "
+                                  f"{self.engine_tolerance} and {self.distance_cap}")
 
 
 @dataclass(frozen=True)

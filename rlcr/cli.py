@@ -23,6 +23,11 @@ SHIELDED_HELP = ("roll the policy out with the shield: where the greedy joint st
 USER_ERRORS: tuple[type[BaseException], ...] = (OSError,)
 
 
+def one_line(text: str) -> str:
+    """`text` on one line: characters that are not printable (a newline in a file name, say) as escapes."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class UserError(RlcrError):
     """An error in what the user asked for, worded for the user."""
 
@@ -570,11 +575,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except RlcrError as exc:
-        print(f"rlcr: error: {exc}", file=sys.stderr)
+        print(f"rlcr: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
     except USER_ERRORS as exc:
         where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
-        print(f"rlcr: error: {exc.strerror or exc}{where}" if exc.strerror else f"rlcr: error: {exc}", file=sys.stderr)
+        text = f"{exc.strerror}{where}" if exc.strerror else str(exc)
+        print(f"rlcr: error: {one_line(text)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rlcr: interrupted", file=sys.stderr)

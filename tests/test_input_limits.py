@@ -523,3 +523,29 @@ def test_a_closed_loop_longer_than_an_hour_is_refused():
 
     with pytest.raises(ClosedLoopConfigError, match="at most 3600 s"):
         ClosedLoopConfig(max_time=1e9)
+
+
+def test_an_error_about_a_file_whose_name_holds_a_newline_stays_on_one_line(tmp_path, capsys):
+    from rlcr.cli import main
+
+    path = tmp_path / "new\nline.toml"
+    path.write_text('name = "x"\n')  # no vehicles
+    code = main(["scenario", "show", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "new\\nline.toml" in err, err
+
+
+def test_train_resume_refuses_a_config_whose_numbers_have_the_wrong_type(tmp_path):
+    from rlcr.rl.config import ConfigError, DQNConfig
+
+    for field, value in (("seed", float("nan")), ("seed", -0.0), ("learning_rate", "fast"), ("stop_on_success", 1),
+                         ("paper_mix_weights", [0.5, "x", 0.2, 0.3])):
+        with pytest.raises(ConfigError, match=field):
+            DQNConfig.from_dict({field: value}, "config.toml")
+
+
+def test_an_audit_asking_for_a_billion_samples_a_period_is_refused():
+    from rlcr.audit import AuditConfig, AuditInputError
+
+    with pytest.raises(AuditInputError, match="min_samples_per_period"):
+        AuditConfig(min_samples_per_period=10**9)

@@ -7,6 +7,7 @@ importing torch.
 from __future__ import annotations
 
 import ast
+import math
 import inspect
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -194,10 +195,39 @@ class DQNConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"{source}: unknown field{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}")
+        for f in fields(cls):
+            if f.name in data:
+                problem = _type_problem(data[f.name], f.type)
+                if problem:
+                    raise ConfigError(f"{source}: {f.name} {problem}")
         try:
-            return cls(**data)
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
         except TypeError as exc:
             raise ConfigError(f"{source}: {exc}") from None
+
+
+def _type_problem(value, kind: str) -> str | None:
+    """What is wrong with `value` for a DQNConfig field of type `kind` (the annotation's text), or None."""
+    if kind == "bool":
+        return None if isinstance(value, bool) else f"must be true or false, got {value!r}"
+    if kind == "int":
+        whole = isinstance(value, int) and not isinstance(value, bool)
+        return None if whole else f"must be a whole number, got {value!r}"
+    if kind == "float":
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        return None if ok else f"must be a finite number, got {value!r}"
+    if kind == "str":
+        return None if isinstance(value, str) else f"must be a string, got {value!r}"
+    if kind.startswith("tuple["):
+        if not isinstance(value, list | tuple):
+            return f"must be an array, got {value!r}"
+        items = kind[len("tuple["):-1].split(", ")
+        item_kinds = [items[0]] * len(value) if items[-1] == "..." else items
+        if len(item_kinds) != len(value):
+            return f"must have {len(item_kinds)} entries, got {len(value)}"
+        return next((f"entry {k} {p}" for k, (v, t) in enumerate(zip(value, item_kinds))
+                     if (p := _type_problem(v, t))), None)
+    return None
 
 
 def field_help(name: str) -> str:
