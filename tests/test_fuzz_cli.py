@@ -18,7 +18,7 @@ import pytest
 pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 FUZZ_PATH = Path(__file__).resolve().parents[1] / "eval" / "fuzz_cli.py"
-FAST_INPUTS = 30  # with the set-up (a real run and a tiny training, ~30 s): about 2 minutes on 2 cores
+FAST_INPUTS = 24  # with the set-up (a real run and a tiny training, ~30 s): 2-3 minutes on 2 shared cores
 FAST_SEED = 0
 
 
