@@ -82,6 +82,7 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     # settings that would make unbounded work are refused before any
     ("\n[mpc]\nhorizon = 4611686018427387904\n", "horizon must be 1..300"),
     ("\n[reference]\nelements_per_step = 1000000\n", "elements_per_step must be 1..20"),
+    ("\n[mpc]\ntau = 1e-300\n", "tau in [0.01, 1] s"),
     ("\n[reference]\nmax_iter = 1000000000\n", "max_iter 1..100000"),
 ])
 def test_suite_settings_are_checked_key_by_key(extra, message):

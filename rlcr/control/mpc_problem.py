@@ -109,8 +109,8 @@ class MpcConfig:
     # default on); off costs less CPU time per warm solve, with the same iterations
 
     def __post_init__(self) -> None:
-        if not (1 <= self.horizon <= MAX_HORIZON and 0 < self.tau <= 1.0):
-            raise ValueError(f"horizon must be 1..{MAX_HORIZON} and tau in (0, 1] s; got N={self.horizon}, "
+        if not (1 <= self.horizon <= MAX_HORIZON and 0.01 <= self.tau <= 1.0):
+            raise ValueError(f"horizon must be 1..{MAX_HORIZON} and tau in [0.01, 1] s; got N={self.horizon}, "
                              f"tau={self.tau}")
         if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
             raise ValueError(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
