@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Self
 
 import numpy as np
 
+from rlcr import __version__
 from rlcr.audit import Audit, AuditConfig, AuditInputError, audit_trajectories
 from rlcr.core.errors import RlcrError
 from rlcr.core.trajectory import (
@@ -471,7 +472,7 @@ class RunFolderWriter:
         """Put the written folder in place of `target` (idempotent)."""
         if self.committed:
             return self.target
-        write_json({"rlcr_version": _version(), "kind": "run"}, self.folder / RUN_MARKER)
+        write_json({"rlcr_version": __version__, "kind": "run"}, self.folder / RUN_MARKER)
         old = None
         if self.target.is_dir() and any(self.target.iterdir()):
             old = self.target.with_name(f".{self.target.name}.rlcr-old-{os.getpid()}")
@@ -519,7 +520,7 @@ class SuiteFolder:
                                      f"empty folder, or resumed in its own")
             self.folder.mkdir(exist_ok=True)
             if not (self.folder / SUITE_MARKER).is_file():
-                write_json({"rlcr_version": _version(), "kind": "suite"}, self.folder / SUITE_MARKER)
+                write_json({"rlcr_version": __version__, "kind": "suite"}, self.folder / SUITE_MARKER)
         except OSError as exc:
             self._lock.__exit__()
             raise RunFolderError(f"cannot write to output folder {self.folder}: {exc.strerror}") from None
@@ -530,12 +531,6 @@ class SuiteFolder:
 
     def __exit__(self, *exc: object) -> None:
         self._lock.__exit__()
-
-
-def _version() -> str:
-    from rlcr import __version__
-
-    return __version__
 
 
 def audit_run_dir(run_dir: str | Path, config: AuditConfig | None = None) -> Audit:

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from rlcr import __version__
 from rlcr.audit import Audit, AuditConfig, audit
 from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
 from rlcr.control.faults import FaultConfig
@@ -195,13 +196,7 @@ def _plain(value: Any) -> Any:
 
 def config_document(outcome_or_config: RunConfig, scenario: Scenario) -> dict:
     """The `config.toml` document: every setting and the scenario itself."""
-    return {"rlcr_version": _version(), **_plain(outcome_or_config), "scenario_definition": scenario_to_dict(scenario)}
-
-
-def _version() -> str:
-    from rlcr import __version__
-
-    return __version__
+    return {"rlcr_version": __version__, **_plain(outcome_or_config), "scenario_definition": scenario_to_dict(scenario)}
 
 
 def metrics(outcome: RunOutcome) -> dict:
