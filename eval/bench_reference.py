@@ -20,15 +20,15 @@ from dataclasses import replace
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from rlcr.planning.reference import (  # noqa: E402
+from rlcr.planning.reference import (
     ReferenceConfig,
     ReferenceSolveError,
     obstacle_clearance,
     solve_reference,
     solve_references,
 )
-from rlcr.run import RunConfig, compute_strategy  # noqa: E402
-from rlcr.scenario import load_scenario  # noqa: E402
+from rlcr.run import RunConfig, compute_strategy
+from rlcr.scenario import load_scenario
 
 TARGET_S = 3.0
 SAMPLE_DT = 0.025

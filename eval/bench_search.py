@@ -63,7 +63,7 @@ def main() -> None:
         replay_strategy(scenario, result.strategy)  # every benchmarked strategy is also a checked one
         s = result.strategy
         lengths = [s.of(v).n_steps for v in scenario.vehicle_ids]
-        print(f"{scenario.name:24s} {str(lengths):28s} {s.makespan:8d} {s.total_steps:5d} {result.expanded:9d} "
+        print(f"{scenario.name:24s} {lengths!s:28s} {s.makespan:8d} {s.total_steps:5d} {result.expanded:9d} "
               f"{seconds:9.4f}")
         figures["scenarios"][scenario.name] = {"lengths": lengths, "makespan": s.makespan, "total": s.total_steps,
                                                "expanded": result.expanded, "seconds": round(seconds, 5)}

@@ -5,7 +5,7 @@ cross, every vehicle is a valid placement, and each vehicle either kept its cell
 action asks for (parked vehicles never move). The checks below are written independently of `world.py`.
 """
 
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -58,7 +58,7 @@ def random_placements(rng: np.random.Generator, n: int, taken: set) -> list[Plac
     return None
 
 
-@lru_cache(maxsize=None)
+@cache
 def generated_task(n_vehicles: int, seed: int) -> GridTask:
     return GridTask.from_scenario(random_scenario(n_vehicles, seed))
 

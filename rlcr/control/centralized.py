@@ -16,12 +16,23 @@ import numpy as np
 
 from rlcr.control.dmpc import SUCCESS_STATUSES
 from rlcr.control.fallback import braking_plan
-from rlcr.control.mpc_problem import (BODY_ROWS, Layout, MpcConfig, NodeProgram, ObstacleSlots, add_obca,
-                                      add_vehicle, build_solver, dual_guesses, slot_param_vector, slot_symbols)
+from rlcr.control.mpc_problem import (
+    BODY_ROWS,
+    Layout,
+    MpcConfig,
+    NodeProgram,
+    ObstacleSlots,
+    add_obca,
+    add_vehicle,
+    build_solver,
+    dual_guesses,
+    slot_param_vector,
+    slot_symbols,
+)
 from rlcr.core.dynamics import NU, NX
+from rlcr.core.plant import Plant
 from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
-from rlcr.core.plant import Plant
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,10 @@ from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord, VehicleControlle
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.core.errors import RlcrError
-from rlcr.planning.replan import Replanner
-from rlcr.core.trajectory import Reference
-from rlcr.scenario import Scenario
 from rlcr.core.plant import Plant
+from rlcr.core.trajectory import Reference
+from rlcr.planning.replan import Replanner
+from rlcr.scenario import Scenario
 
 
 class ClosedLoopConfigError(ValueError, RlcrError):

@@ -44,11 +44,11 @@ from rlcr.control.mpc_problem import (
     slot_param_vector,
     slot_symbols,
 )
-from rlcr.core.obca import body_G_g
 from rlcr.core.dynamics import NU, NX
 from rlcr.core.geometry import body_corners, polygon_distances
-from rlcr.planning.replan import Replanner
+from rlcr.core.obca import body_G_g
 from rlcr.core.trajectory import Reference
+from rlcr.planning.replan import Replanner
 from rlcr.scenario import Scenario
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")

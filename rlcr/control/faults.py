@@ -23,8 +23,8 @@ import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.core.errors import RlcrError
-from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.core.plant import Plant, PlantStep
+from rlcr.scenario import Scenario, VehicleSpec
 
 # Independent random streams, one per fault.
 _DROP_STREAM, _ACTUATION_STREAM, _MEASUREMENT_STREAM = 1, 2, 3

@@ -21,9 +21,9 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.clearance import intersample_deviation
-from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
 from rlcr.core.dynamics import rk4_casadi
 from rlcr.core.geometry import Polytope, body_halfspaces
+from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
 from rlcr.scenario import VehicleSpec
 
 BODY_ROWS = 4  # the body polytope: front, left, rear, right

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from rlcr.core.errors import RlcrError
+from rlcr.core.userfiles import InputFileError, parse_user_toml, read_user_text
 from rlcr.evaluation import BUILTIN_SUITES
 from rlcr.run import RunConfig
 from rlcr.scenario import (
@@ -47,7 +48,6 @@ from rlcr.scenario import (
     scenario_name_problem,
     show,
 )
-from rlcr.core.userfiles import InputFileError, parse_user_toml, read_user_text
 
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
 RUN_KEYS = ("strategy", "model", "shielded", "search_if_policy_fails", "plant", "video", "figures")

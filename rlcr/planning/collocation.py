@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+
 @dataclass(frozen=True, eq=False)
 class Radau:
     """Radau collocation of a degree: nodes tau_0 = 0 < tau_1 < ... < tau_d = 1 on the unit element."""

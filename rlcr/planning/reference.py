@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from rlcr.core.trajectory import Reference
 from rlcr.planning.reference_checks import (
     Clearance,
     clearance_dips,
@@ -45,7 +46,6 @@ from rlcr.planning.reference_problem import (
     solved_reference,
     violations,
 )
-from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 

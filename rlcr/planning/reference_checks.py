@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from rlcr.core.geometry import body_corners, polygon_distances
+from rlcr.core.trajectory import Reference
 from rlcr.planning.reference_config import ReferenceConfig
 from rlcr.planning.reference_problem import Earlier, Layout
-from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario, VehicleSpec
 
 

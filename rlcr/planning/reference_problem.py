@@ -18,16 +18,17 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
 from rlcr.core.dynamics import NU, NX, bicycle_casadi
 from rlcr.core.geometry import Polytope, body_corners, body_halfspaces, polytope_distance
+from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
+from rlcr.core.trajectory import PiecewisePolynomial, Reference
 from rlcr.planning.collocation import Radau
 from rlcr.planning.reference_config import ReferenceConfig, ReferenceSolveError
-from rlcr.core.trajectory import PiecewisePolynomial, Reference
 from rlcr.planning.warm_start import StrategyPath, strategy_path
 from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.strategy.core import VehicleStrategy
 from rlcr.strategy.sets import StrategySets, strategy_sets
+
 
 @dataclass(frozen=True, eq=False)
 class Earlier:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rlcr.core.geometry import body_corners, polygon_distance
+from rlcr.core.trajectory import Reference
 from rlcr.planning.reference import (
     ReferenceConfig,
     ReferenceSolution,
@@ -23,7 +24,6 @@ from rlcr.planning.reference import (
     solve_reference,
     solve_references,
 )
-from rlcr.core.trajectory import Reference
 from rlcr.scenario import Pose, Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 

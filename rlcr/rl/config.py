@@ -7,15 +7,15 @@ importing torch.
 from __future__ import annotations
 
 import ast
-import math
 import inspect
+import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import tomli_w
 
-from rlcr.grid.observe import OBS_MODES
 from rlcr.core.userfiles import MAX_TEXT_BYTES, InputFileError, parse_user_toml, read_user_bytes
+from rlcr.grid.observe import OBS_MODES
 
 NETWORKS = ("grid-cnn", "nature-cnn")
 SCENARIO_SOURCES = ("paper-4v", "paper-mix", "random")

@@ -39,7 +39,7 @@ def read_torch_file(path: str | Path, what: str, error: type[RlcrError]) -> obje
         with warnings.catch_warnings():  # torch warns about odd pickle protocols: the error below says it all
             warnings.simplefilter("ignore")
             return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 (a hostile file can fail the zip reader or unpickler in any way)
+    except Exception as exc:
         raise error(f"{path}: not a readable {what} file ({_load_failure(exc)})") from None
 
 

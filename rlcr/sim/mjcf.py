@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from rlcr.core.errors import RlcrError
 from rlcr.core.geometry import Polytope
 from rlcr.scenario import Scenario, VehicleSpec
-from rlcr.core.errors import RlcrError
 
 RGBA = tuple[float, float, float, float]
 

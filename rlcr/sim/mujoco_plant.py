@@ -35,9 +35,9 @@ import mujoco
 import numpy as np
 
 from rlcr.core.dynamics import rk4
+from rlcr.core.plant import PlantStep
 from rlcr.scenario import Scenario, VehicleSpec
 from rlcr.sim.mjcf import VehiclePhysics, collision_geom_name, scenario_mjcf
-from rlcr.core.plant import PlantStep
 
 
 class MujocoWorld:

@@ -112,7 +112,7 @@ def check_gl_setting(video: bool) -> str | None:
     """Check MUJOCO_GL before a run's long work: that `import mujoco` accepts it (the audit and the MuJoCo
     plant need mujoco) and, with `video`, that it names a backend that renders here (returned)."""
     try:
-        import mujoco  # noqa: F401  (reads MUJOCO_GL once per process)
+        import mujoco
     except RuntimeError as exc:
         if "MUJOCO_GL" not in str(exc):
             raise

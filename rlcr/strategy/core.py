@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from rlcr.core.errors import RlcrFailure
-from rlcr.scenario import MAX_CELL_INDEX, MAX_VEHICLES, Placement, Scenario, show, vehicle_id_problem
 from rlcr.core.userfiles import InputFileError, read_user_text
+from rlcr.scenario import MAX_CELL_INDEX, MAX_VEHICLES, Placement, Scenario, show, vehicle_id_problem
 
 STRATEGY_FORMAT_VERSION = 1
 STRATEGY_SOURCES = ("policy", "search")  # a greedy roll-out of the shared policy, or the exact joint search

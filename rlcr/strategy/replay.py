@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcr.core.cells import placement_pose
 from rlcr.core.geometry import body_corners, polygon_distance
 from rlcr.grid.world import N_ACTIONS, STOP, GridTask, apply_action, resolve
-from rlcr.core.cells import placement_pose
 from rlcr.scenario import Placement, Scenario
 from rlcr.strategy.core import Strategy, StrategyError
 

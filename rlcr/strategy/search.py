@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcr.core.cells import placement_pose
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
-from rlcr.core.cells import placement_pose
 from rlcr.scenario import GridLayout, Placement, Scenario, VehicleSpec
 from rlcr.strategy.core import Strategy, StrategyError, VehicleStrategy
 
