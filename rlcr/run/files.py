@@ -10,11 +10,11 @@
   (for MuJoCo: physics steps in contact); K = 0 when there were none or the plant does not detect contacts.
 The scenario is `scenario.toml` (`rlcr.scenario.save_scenario`).
 
-`references.npz` holds every vehicle's reference exactly, as its collocation polynomials: for vehicle k (in the
-order of `vehicles`) `ref{k}_state_breaks` (E+1,), `ref{k}_state_nodes` (n,), `ref{k}_state_values` (E, n, 5),
-the same three for the inputs (`ref{k}_input_*`, dimension 2), and `ref{k}_step_times` (L+1,). For quick
-plotting it also holds a dense sampling: `t_dense` (M,) from 0 to the longest duration, and `states_dense`
-(V, M, 5) (a reference holds its final state after its end).
+`references.npz` holds every vehicle's reference exactly, as its collocation polynomials: for vehicle k (in
+the order of `vehicles`) `ref{k}_state_breaks` (E+1,), `ref{k}_state_nodes` (n,), `ref{k}_state_values`
+(E, n, 5), the same three for the inputs (`ref{k}_input_*`, dimension 2), and `ref{k}_step_times` (L+1,). For
+quick plotting it also holds a dense sampling: `t_dense` (M,) from 0 to the longest duration, and
+`states_dense` (V, M, 5) (a reference holds its final state after its end).
 
 `solves.csv` holds one row per vehicle and control period: vehicle, step, time_s (start of the period),
 wall_time_s, iterations, status (IPOPT's), fallback (1 when the braking plan was applied).
@@ -38,7 +38,7 @@ import os
 import shutil
 import zipfile
 import zlib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -96,7 +96,8 @@ def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
     pairs = sorted(trajectories.contacts)
     np.savez_compressed(
         path, t=np.asarray(trajectories.t, dtype=float), states=np.asarray(trajectories.states, dtype=float),
-        inputs=np.asarray(trajectories.inputs, dtype=float), vehicles=np.array(trajectories.vehicles, dtype=str),
+        inputs=np.asarray(trajectories.inputs, dtype=float),
+        vehicles=np.array(trajectories.vehicles, dtype=str),
         control_period=np.float64(trajectories.control_period),
         contact_pairs=np.array(pairs, dtype=str).reshape(len(pairs), 2),
         contact_counts=np.array([trajectories.contacts[p] for p in pairs], dtype=np.int64),
@@ -106,8 +107,8 @@ def save_trajectories(trajectories: Trajectories, path: str | Path) -> Path:
 
 @contextmanager
 def _npz(path: Path, what: str) -> Iterator:
-    """np.load of a run's .npz, read within the limits of `rlcr.core.userfiles`; a truncated or foreign file, or one
-    that unpacks too large, is a RunFileError, whenever it shows."""
+    """np.load of a run's .npz, read within the limits of `rlcr.core.userfiles`; a truncated or foreign file,
+    or one that unpacks too large, is a RunFileError, whenever it shows."""
     from rlcr.core.userfiles import read_user_bytes
 
     raw = read_user_bytes(path, what, MAX_BINARY_BYTES)
@@ -183,14 +184,16 @@ def _file_in(path: str | Path, default_name: str) -> Path:
 
 def save_references(references: Mapping[str, Reference], path: str | Path,
                     dense_dt: float = DENSE_REFERENCE_DT) -> Path:
-    """Write `references.npz` (into `path` if it is a folder): the polynomials, and a sampling every `dense_dt` s."""
+    """Write `references.npz` (into `path` if it is a folder): the polynomials, and a sampling every
+    `dense_dt` s."""
     if not references:
         raise RunFileError("save_references: no references given")
     if not dense_dt > 0:
         raise RunFileError(f"save_references: dense_dt must be > 0, got {dense_dt}")
     for vid, ref in references.items():
         if ref.vehicle_id != vid:
-            raise RunFileError(f"save_references: the reference under {vid!r} is vehicle {ref.vehicle_id!r}'s")
+            raise RunFileError(f"save_references: the reference under {vid!r} is vehicle "
+                               f"{ref.vehicle_id!r}'s")
     ids = tuple(references)
     end = max(ref.duration for ref in references.values())
     t_dense = np.linspace(0.0, end, max(2, math.ceil(end / dense_dt - 1e-9) + 1))
@@ -211,7 +214,8 @@ def save_references(references: Mapping[str, Reference], path: str | Path,
 
 
 def load_references(path: str | Path) -> dict[str, Reference]:
-    """Read `references.npz` (from `path` or the folder `path`): the references, exactly as saved, in file order."""
+    """Read `references.npz` (from `path` or the folder `path`): the references, exactly as saved, in file
+    order."""
     path = _file_in(path, REFERENCES_FILE)
     if not path.exists():
         raise RunFileError(f"{path}: no such file")
@@ -227,14 +231,16 @@ def load_references(path: str | Path) -> dict[str, Reference]:
             if missing:
                 raise RunFileError(f"{path}: vehicle {vid!r} lacks arrays {missing}")
             try:
-                states, inputs = (PiecewisePolynomial(*(data[f"ref{k}_{kind}_{part}"] for part in _POLYNOMIAL_PARTS))
+                states, inputs = (PiecewisePolynomial(*(data[f"ref{k}_{kind}_{part}"]
+                                                        for part in _POLYNOMIAL_PARTS))
                                   for kind in ("state", "input"))
             except ValueError as exc:
                 raise RunFileError(f"{path}: vehicle {vid!r}: {exc}") from None
             if states.dim != 5 or inputs.dim != 2:
                 raise RunFileError(f"{path}: vehicle {vid!r}: states must have 5 and inputs 2 components, "
                                    f"got {states.dim} and {inputs.dim}")
-            references[vid] = Reference(vid, states, inputs, np.array(data[f"ref{k}_step_times"], dtype=float))
+            references[vid] = Reference(vid, states, inputs,
+                                        np.array(data[f"ref{k}_step_times"], dtype=float))
     return references
 
 
@@ -257,13 +263,14 @@ class SolveEntry:
 _SOLVE_COLUMNS = tuple(f.name for f in fields(SolveEntry))
 
 
-def solve_entries(records: Iterable[SolveRecord], control_period: float = PAPER_CONTROL_PERIOD) -> tuple[SolveEntry, ...]:
+def solve_entries(records: Iterable[SolveRecord],
+                  control_period: float = PAPER_CONTROL_PERIOD) -> tuple[SolveEntry, ...]:
     """The rows of `solves.csv` for the closed loop's solve records."""
     if not control_period > 0:
         raise RunFileError(f"control_period must be > 0, got {control_period}")
     return tuple(SolveEntry(vehicle=r.vehicle_id, step=int(r.step), time_s=r.step * control_period,
-                            wall_time_s=float(r.wall_time), iterations=int(r.iterations), status=str(r.status),
-                            fallback=bool(r.fallback)) for r in records)
+                            wall_time_s=float(r.wall_time), iterations=int(r.iterations),
+                            status=str(r.status), fallback=bool(r.fallback)) for r in records)
 
 
 def save_solves(entries: Iterable[SolveEntry], path: str | Path) -> Path:
@@ -280,7 +287,8 @@ def save_solves(entries: Iterable[SolveEntry], path: str | Path) -> Path:
 
 def save_solve_records(records: Iterable[SolveRecord], path: str | Path,
                        control_period: float = PAPER_CONTROL_PERIOD) -> Path:
-    """Write the closed loop's solve records as `solves.csv`; pass the run's control period (MpcConfig.tau)."""
+    """Write the closed loop's solve records as `solves.csv`; pass the run's control period
+    (MpcConfig.tau)."""
     return save_solves(solve_entries(records, control_period), path)
 
 
@@ -392,7 +400,8 @@ class FolderLock:
                 holder = os.pread(fd, 200, 0).decode("utf-8", "replace").split()
                 os.close(fd)
                 pid, command = (holder + ["?", "run"])[:2] if holder else ("?", "run")
-                raise RunFolderError(f"{self.folder} is being written by another rlcr {command} (pid {pid})") from None
+                raise RunFolderError(f"{self.folder} is being written by another rlcr {command} "
+                                     f"(pid {pid})") from None
             try:
                 same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
             except FileNotFoundError:  # the previous holder removed it after we opened it
@@ -412,6 +421,21 @@ class FolderLock:
             self._fd = None
 
 
+def _lock_and_prepare(folder: Path, lock: FolderLock, prepare: Callable[[], None]) -> None:
+    """Make the parent of output folder `folder`, take its `lock` and run `prepare` under it. When `prepare`
+    fails the lock is released again; an OSError becomes a one-line RunFolderError."""
+    _make_parent(folder)
+    lock.__enter__()
+    try:
+        prepare()
+    except OSError as exc:
+        lock.__exit__()
+        raise RunFolderError(f"cannot write to output folder {folder}: {exc.strerror}") from None
+    except BaseException:
+        lock.__exit__()
+        raise
+
+
 class RunFolderWriter:
     """Writes run folder `target` whole or not at all.
 
@@ -421,7 +445,8 @@ class RunFolderWriter:
     from the `with` block) writes the marker `.rlcr-run` and renames the temporary folder to `target`; an old
     run folder is moved aside first and deleted after. Leaving the block with an exception before `commit()`
     deletes the temporary folder and leaves `target` as it was. A process killed mid-way leaves only the
-    hidden sibling, which the next writer of `target` deletes (or, killed between the two renames, moves back).
+    hidden sibling, which the next writer of `target` deletes (or, killed between the two renames, moves
+    back).
     """
 
     def __init__(self, target: str | Path, overwrite: bool = False):
@@ -432,30 +457,28 @@ class RunFolderWriter:
 
     def _siblings(self, kind: str) -> list[Path]:
         prefix = f".{self.target.name}.rlcr-{kind}-"
-        return [p for p in self.target.parent.iterdir() if p.name.startswith(prefix) and p.name[len(prefix):].isdigit()]
+        return [p for p in self.target.parent.iterdir()
+                if p.name.startswith(prefix) and p.name[len(prefix):].isdigit()]
 
     def __enter__(self) -> Self:
-        _make_parent(self.target)
-        self._lock.__enter__()
-        try:
-            self._recover()
-            kind = folder_kind(self.target)
-            if kind == "file":
-                raise RunFolderError(f"{self.target} is a file, not a run folder")
-            if kind == "run" and not self.overwrite:
-                raise RunFolderError(f"{self.target} holds a run already; pass --overwrite to replace it as a whole")
-            if kind in ("suite", "other"):
-                what = "a suite's report folder" if kind == "suite" else "not an rlcr run folder"
-                raise RunFolderError(f"{self.target} is not empty and {what}; a run is written into a new or "
-                                     f"empty folder, or replaces a run folder (--overwrite)")
-            self.folder.mkdir()
-        except OSError as exc:
-            self._lock.__exit__()
-            raise RunFolderError(f"cannot write to output folder {self.target}: {exc.strerror}") from None
-        except BaseException:
-            self._lock.__exit__()
-            raise
+        _lock_and_prepare(self.target, self._lock, self._prepare)
         return self
+
+    def _prepare(self) -> None:
+        """Under the lock: clear what an interrupted writer left, check `target` and make the temporary
+        folder."""
+        self._recover()
+        kind = folder_kind(self.target)
+        if kind == "file":
+            raise RunFolderError(f"{self.target} is a file, not a run folder")
+        if kind == "run" and not self.overwrite:
+            raise RunFolderError(f"{self.target} holds a run already; pass --overwrite to replace it "
+                                 "as a whole")
+        if kind in ("suite", "other"):
+            what = "a suite's report folder" if kind == "suite" else "not an rlcr run folder"
+            raise RunFolderError(f"{self.target} is not empty and {what}; a run is written into a new or "
+                                 f"empty folder, or replaces a run folder (--overwrite)")
+        self.folder.mkdir()
 
     def _recover(self) -> None:
         """Clear what an interrupted writer left: its temporary folder, and an old run it had moved aside
@@ -508,26 +531,21 @@ class SuiteFolder:
         self._lock = FolderLock(self.folder, "eval")
 
     def __enter__(self) -> Path:
-        _make_parent(self.folder)
-        self._lock.__enter__()
-        try:
-            kind = folder_kind(self.folder)
-            if kind == "file":
-                raise RunFolderError(f"{self.folder} is a file, not a report folder")
-            if kind in ("run", "other"):
-                what = "a run folder" if kind == "run" else "not an rlcr suite folder"
-                raise RunFolderError(f"{self.folder} is not empty and {what}; a suite is written into a new or "
-                                     f"empty folder, or resumed in its own")
-            self.folder.mkdir(exist_ok=True)
-            if not (self.folder / SUITE_MARKER).is_file():
-                write_json({"rlcr_version": __version__, "kind": "suite"}, self.folder / SUITE_MARKER)
-        except OSError as exc:
-            self._lock.__exit__()
-            raise RunFolderError(f"cannot write to output folder {self.folder}: {exc.strerror}") from None
-        except BaseException:
-            self._lock.__exit__()
-            raise
+        _lock_and_prepare(self.folder, self._lock, self._prepare)
         return self.folder
+
+    def _prepare(self) -> None:
+        """Under the lock: check the folder, make it and mark it a suite's."""
+        kind = folder_kind(self.folder)
+        if kind == "file":
+            raise RunFolderError(f"{self.folder} is a file, not a report folder")
+        if kind in ("run", "other"):
+            what = "a run folder" if kind == "run" else "not an rlcr suite folder"
+            raise RunFolderError(f"{self.folder} is not empty and {what}; a suite is written into a new or "
+                                 f"empty folder, or resumed in its own")
+        self.folder.mkdir(exist_ok=True)
+        if not (self.folder / SUITE_MARKER).is_file():
+            write_json({"rlcr_version": __version__, "kind": "suite"}, self.folder / SUITE_MARKER)
 
     def __exit__(self, *exc: object) -> None:
         self._lock.__exit__()
@@ -540,4 +558,5 @@ def audit_run_dir(run_dir: str | Path, config: AuditConfig | None = None) -> Aud
     try:
         return audit_trajectories(trajectories, scenario, config or AuditConfig())
     except AuditInputError as exc:
-        raise RunFileError(f"{Path(run_dir)}: cannot audit trajectories.npz in scenario.toml: {exc}") from None
+        raise RunFileError(f"{Path(run_dir)}: cannot audit trajectories.npz in scenario.toml: "
+                           f"{exc}") from None
