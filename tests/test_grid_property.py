@@ -8,6 +8,7 @@ action asks for (parked vehicles never move). The checks below are written indep
 from functools import cache, lru_cache
 
 import numpy as np
+import pytest
 
 from rlcr.grid.episode import GridEpisode
 from rlcr.grid.world import GridTask, apply_action
@@ -74,6 +75,7 @@ def random_task(rng: np.random.Generator) -> GridTask:
             return GridTask(WALLS, tuple(f"v{k}" for k in range(n)), tuple(starts), tuple(goals))
 
 
+@pytest.mark.slow
 def test_invariants_hold_over_random_rollouts():
     rng = np.random.default_rng(20240611)
     agent_steps = episodes = reached = collisions = 0

@@ -99,6 +99,7 @@ def test_no_module_is_over_600_lines():
     assert not long, f"modules over {MAX_MODULE_LINES} lines: {long}"
 
 
+@pytest.mark.slow
 def test_loading_a_policy_does_not_load_the_training_loop():
     code = "import sys, rlcr.rl.policy; print('rlcr.rl.dqn' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -262,6 +262,7 @@ def brute_force_body_optimum(scenario: Scenario, gap: float) -> tuple[int, int]:
     raise AssertionError("brute force found no strategy")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make", [swap_rows, head_on, lambda: load_scenario("paper-2v"),
                                   lambda: random_scenario(2, 4)], ids=["swap-rows", "head-on", "paper-2v", "random-2v-4"])
 def test_body_gap_search_matches_brute_force_under_the_same_rule(make):
