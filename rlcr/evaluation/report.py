@@ -21,8 +21,9 @@ from rlcr.evaluation.suite import Suite
 
 CSV_COLUMNS = ("key", "outcome", "success", "status", "vehicles", "strategy_source", "policy_failed",
                "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m", "intervals_below_d_min",
-               "collision_pairs", "contacts", "fallbacks", "step_duration_s", "max_time_to_goal_s", "solve_median_ms", "solve_p95_ms",
-               "solve_max_ms", "solves", "stale_solves", "messages_dropped", "messages_silenced", "wall_s", "error")
+               "collision_pairs", "contacts", "fallbacks", "step_duration_s", "max_time_to_goal_s",
+               "solve_median_ms", "solve_p95_ms", "solve_max_ms", "solves", "stale_solves",
+               "messages_dropped", "messages_silenced", "wall_s", "error")
 # rlcr.run.compute_strategy's note when the exact search stood in for a policy that failed
 POLICY_FAILED_PREFIX = "exact joint search (policy"
 
@@ -44,7 +45,8 @@ def scenario_row(result: dict) -> dict:
     """The CSV row of one scenario's result."""
     row = dict.fromkeys(CSV_COLUMNS, "")
     row |= {"key": result["key"], "outcome": result["outcome"], "success": False,
-            "wall_s": _round(result.get("wall_s"), 3), "error": (result.get("error") or "").splitlines()[0:1]}
+            "wall_s": _round(result.get("wall_s"), 3),
+            "error": (result.get("error") or "").splitlines()[0:1]}
     row["error"] = row["error"][0] if row["error"] else ""
     m = result.get("metrics")
     if m is None:
@@ -54,11 +56,13 @@ def scenario_row(result: dict) -> dict:
     messages = m.get("messages") or {}
     row |= {
         "success": m["success"], "status": m["status"], "vehicles": len(m["vehicles"]),
-        "strategy_source": m["strategy_source"], "policy_failed": m["strategy_source"].startswith(POLICY_FAILED_PREFIX),
+        "strategy_source": m["strategy_source"],
+        "policy_failed": m["strategy_source"].startswith(POLICY_FAILED_PREFIX),
         "min_distance_vehicle_vehicle_m": _round(m["min_distance_vehicle_vehicle_m"], 4),
         "min_distance_vehicle_obstacle_m": _round(m["min_distance_vehicle_obstacle_m"], 4),
         "intervals_below_d_min": m["intervals_below_d_min"], "collision_pairs": result["collision_pairs"],
-        "contacts": m["contacts"], "fallbacks": m["fallbacks"], "step_duration_s": _round(m["step_duration_s"], 2),
+        "contacts": m["contacts"], "fallbacks": m["fallbacks"],
+        "step_duration_s": _round(m["step_duration_s"], 2),
         "max_time_to_goal_s": _round(max(ttg), 2) if None not in ttg else "",
         "solve_median_ms": _round(_ms(solve["median"]), 2), "solve_p95_ms": _round(_ms(solve["p95"]), 2),
         "solve_max_ms": _round(_ms(solve["max"]), 2), "solves": solve["count"],
@@ -84,7 +88,8 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
     times = [v["time_to_goal_s"] for m in ms for v in m["vehicles"].values()]
     reached = [t for t in times if t is not None]
     vv = [m["min_distance_vehicle_vehicle_m"] for m in ms if m["min_distance_vehicle_vehicle_m"] is not None]
-    vo = [m["min_distance_vehicle_obstacle_m"] for m in ms if m["min_distance_vehicle_obstacle_m"] is not None]
+    vo = [m["min_distance_vehicle_obstacle_m"] for m in ms
+          if m["min_distance_vehicle_obstacle_m"] is not None]
     strategy_failures = [r["key"] for r in results if r["outcome"] == "failed"
                          and r.get("error", "").startswith("StrategyError")]
     outcomes = Counter(r["outcome"] for r in results)
@@ -101,7 +106,8 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "contacts": sum(m["contacts"] for m in ms),
         "fallbacks": sum(m["fallbacks"] for m in ms),
         "solve_time_s": _percentiles([t for r in completed for t in r["solve_times_s"]]),
-        "time_to_goal_s": {**_percentiles(reached, (50, 95)), "vehicles": len(times), "reached": len(reached)},
+        "time_to_goal_s": {**_percentiles(reached, (50, 95)), "vehicles": len(times),
+                           "reached": len(reached)},
         "min_distance_vehicle_vehicle_m": _distribution(vv),
         "min_distance_vehicle_obstacle_m": _distribution(vo),
         "status": dict(Counter(m["status"] for m in ms)),
@@ -126,8 +132,8 @@ def _distribution(values) -> dict:
     values = np.asarray(values, dtype=float)
     if not values.size:
         return {"min": None, "p5": None, "median": None, "count": 0}
-    return {"min": float(values.min()), "p5": float(np.percentile(values, 5)), "median": float(np.median(values)),
-            "count": int(values.size)}
+    return {"min": float(values.min()), "p5": float(np.percentile(values, 5)),
+            "median": float(np.median(values)), "count": int(values.size)}
 
 
 def write_report(suite: Suite, results: list[dict], out_dir: str | Path) -> dict:
@@ -157,40 +163,50 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
     faults = config.faults
     lines = [
         f"# Suite `{suite.name}`", "", suite.description, "",
-        f"{s['scenarios']} scenarios; plant `{config.plant}`, strategy `{config.strategy}`"
-        f"{', faults ' + str(faults) if faults.any else ', no faults'}.", "",
+        (f"{s['scenarios']} scenarios; plant `{config.plant}`, strategy `{config.strategy}`"
+         f"{', faults ' + str(faults) if faults.any else ', no faults'}."), "",
         "| figure | value |", "| --- | --- |",
-        f"| success rate | {_fmt(s['success_rate'], 100, 1, ' %')} ({s['successes']} of {s['scenarios']}) |",
+        (f"| success rate | {_fmt(s['success_rate'], 100, 1, ' %')} "
+         f"({s['successes']} of {s['scenarios']}) |"),
         f"| completed / failed / crashed | {s['completed']} / {s['failed']} / {s['crashed']} |",
         f"| end status | {', '.join(f'{k} {v}' for k, v in sorted(s['status'].items())) or '-'} |",
-        f"| collisions (FCL pairs with negative distance) | {s['collisions']} in {s['scenarios_with_collisions']} scenarios |",
-        f"| intervals below d_min (FCL) | {s['intervals_below_d_min']} in {s['scenarios_below_d_min']} scenarios |",
+        (f"| collisions (FCL pairs with negative distance) | {s['collisions']} in "
+         f"{s['scenarios_with_collisions']} scenarios |"),
+        (f"| intervals below d_min (FCL) | {s['intervals_below_d_min']} in {s['scenarios_below_d_min']} "
+         f"scenarios |"),
         f"| contacts (MuJoCo) | {s['contacts']} |",
-        f"| min distance vehicle-vehicle: min / p5 / median | {_fmt(vv['min'])} / {_fmt(vv['p5'])} / {_fmt(vv['median'])} m |",
-        f"| min distance vehicle-obstacle: min / p5 / median | {_fmt(vo['min'])} / {_fmt(vo['p5'])} / {_fmt(vo['median'])} m |",
-        f"| time to goal: median / p95 / max | {_fmt(ttg['median'], 1, 1)} / {_fmt(ttg['p95'], 1, 1)} / "
-        f"{_fmt(ttg['max'], 1, 1)} s ({ttg['reached']} of {ttg['vehicles']} vehicles reached) |",
-        f"| MPC solve time: median / p95 / p99 / max | {_fmt(st['median'], 1e3, 1)} / {_fmt(st['p95'], 1e3, 1)} / "
-        f"{_fmt(st['p99'], 1e3, 1)} / {_fmt(st['max'], 1e3, 1)} ms over {st['count']} solves |",
+        (f"| min distance vehicle-vehicle: min / p5 / median | {_fmt(vv['min'])} / {_fmt(vv['p5'])} / "
+         f"{_fmt(vv['median'])} m |"),
+        (f"| min distance vehicle-obstacle: min / p5 / median | {_fmt(vo['min'])} / {_fmt(vo['p5'])} / "
+         f"{_fmt(vo['median'])} m |"),
+        (f"| time to goal: median / p95 / max | {_fmt(ttg['median'], 1, 1)} / {_fmt(ttg['p95'], 1, 1)} / "
+         f"{_fmt(ttg['max'], 1, 1)} s ({ttg['reached']} of {ttg['vehicles']} vehicles reached) |"),
+        (f"| MPC solve time: median / p95 / p99 / max | {_fmt(st['median'], 1e3, 1)} / "
+         f"{_fmt(st['p95'], 1e3, 1)} / {_fmt(st['p99'], 1e3, 1)} / {_fmt(st['max'], 1e3, 1)} ms over "
+         f"{st['count']} solves |"),
         f"| braking fallbacks | {s['fallbacks']} |",
         f"| stale predictions used (solves) | {s['stale_solves']} |",
-        f"| messages delivered / dropped / silenced | {s['messages'].get('delivered', '-')} / "
-        f"{s['messages'].get('dropped', '-')} / {s['messages'].get('silenced', '-')} |",
-        f"| step duration (s per strategy step): scenarios | "
-        f"{'; '.join(f'{k}: {v}' for k, v in s['step_durations_s'].items()) or '-'} |",
-        f"| strategy sources | {'; '.join(f'{k}: {v}' for k, v in sorted(s['strategy_sources'].items())) or '-'} |",
+        (f"| messages delivered / dropped / silenced | {s['messages'].get('delivered', '-')} / "
+         f"{s['messages'].get('dropped', '-')} / {s['messages'].get('silenced', '-')} |"),
+        (f"| step duration (s per strategy step): scenarios | "
+         f"{'; '.join(f'{k}: {v}' for k, v in s['step_durations_s'].items()) or '-'} |"),
+        (f"| strategy sources | "
+         f"{'; '.join(f'{k}: {v}' for k, v in sorted(s['strategy_sources'].items())) or '-'} |"),
         f"| policy failures (search stood in) | {s['policy_failures']} |",
         f"| strategy failures | {len(s['strategy_failures'])} |",
         f"| worker wall time (sum) | {s['wall_s']:.0f} s |", "",
         "## Scenarios", "",
-        "| scenario | outcome | success | status | min veh-veh (m) | min veh-obs (m) | below d_min | contacts | fallbacks | max time to goal (s) |",
+        ("| scenario | outcome | success | status | min veh-veh (m) | min veh-obs (m) | below d_min | "
+         "contacts | fallbacks | max time to goal (s) |"),
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         row = scenario_row(r)
-        lines.append(f"| {row['key']} | {row['outcome']} | {'yes' if row['success'] else 'no'} | {row['status'] or '-'} | "
+        lines.append(f"| {row['key']} | {row['outcome']} | {'yes' if row['success'] else 'no'} | "
+                     f"{row['status'] or '-'} | "
                      f"{row['min_distance_vehicle_vehicle_m']} | {row['min_distance_vehicle_obstacle_m']} | "
-                     f"{row['intervals_below_d_min']} | {row['contacts']} | {row['fallbacks']} | {row['max_time_to_goal_s']} |")
+                     f"{row['intervals_below_d_min']} | {row['contacts']} | {row['fallbacks']} | "
+                     f"{row['max_time_to_goal_s']} |")
     if s["failed_scenarios"]:
         lines += ["", "## Failed and crashed", ""]
         lines += [f"- `{k}`: {e.splitlines()[0] if e else '-'}" for k, e in s["failed_scenarios"].items()]
@@ -215,7 +231,8 @@ def write_plots(results: list[dict], folder: Path) -> list[Path]:
         paths.append(path)
 
     fig = Figure(figsize=(8, 3.2))
-    for ax, key, title in zip(fig.subplots(1, 2), ("min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m"),
+    for ax, key, title in zip(fig.subplots(1, 2),
+                              ("min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m"),
                               ("vehicle-vehicle", "vehicle-obstacle")):
         values = [m[key] for m in ms if m[key] is not None]
         ax.hist(values, bins=20, color="tab:blue")
@@ -228,8 +245,8 @@ def write_plots(results: list[dict], folder: Path) -> list[Path]:
 
     fig = Figure(figsize=(5, 3.2))
     ax = fig.subplots()
-    ax.hist([v["time_to_goal_s"] for m in ms for v in m["vehicles"].values() if v["time_to_goal_s"] is not None],
-            bins=20, color="tab:green")
+    ax.hist([v["time_to_goal_s"] for m in ms for v in m["vehicles"].values()
+             if v["time_to_goal_s"] is not None], bins=20, color="tab:green")
     ax.set(title="time to goal", xlabel="s", ylabel="vehicles")
     save(fig, "time_to_goal.png")
 
@@ -237,7 +254,8 @@ def write_plots(results: list[dict], folder: Path) -> list[Path]:
     ax = fig.subplots()
     solves = np.array([t for r in results if r["outcome"] == "completed" for t in r["solve_times_s"]]) * 1e3
     if solves.size:
-        ax.hist(solves, bins=np.geomspace(max(solves.min(), 1e-2), max(solves.max(), 1e-1), 40), color="tab:purple")
+        ax.hist(solves, bins=np.geomspace(max(solves.min(), 1e-2), max(solves.max(), 1e-1), 40),
+                color="tab:purple")
         ax.set_xscale("log")
         for q, ls in ((50, "-"), (95, "--"), (99, ":")):
             ax.axvline(np.percentile(solves, q), color="k", ls=ls, label=f"p{q}")

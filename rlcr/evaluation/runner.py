@@ -2,8 +2,8 @@
 
 - Crash isolation: `execute_job` never raises. An rlcr error (the method could not deliver, e.g. no strategy)
   is recorded as `failed`; any other exception as `crashed`, with its traceback. On the local backend every
-  scenario runs in a fresh spawned process, so even a worker that dies (a segfault, the OOM killer) is recorded
-  as `crashed` with its exit code, and no scenario inherits another's solver caches.
+  scenario runs in a fresh spawned process, so even a worker that dies (a segfault, the OOM killer) is
+  recorded as `crashed` with its exit code, and no scenario inherits another's solver caches.
 - Resume: the result of a scenario is `results/KEY.json`, written by rename once complete. A rerun skips the
   scenarios whose result exists with the same settings (a fingerprint of the RunConfig); crashed ones are run
   again (a crash may be a lack of memory; the failed ones are deterministic and kept).
@@ -103,26 +103,28 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict
     try:
         outcome = run(job.config)
         _limit_threads()  # the policy imports torch
-        result |= {"outcome": "completed", "metrics": metrics(outcome), "d_min": outcome.scenario.safety_distance,
+        result |= {"outcome": "completed", "metrics": metrics(outcome),
+                   "d_min": outcome.scenario.safety_distance,
                    "collision_pairs": sum(p.min_distance < 0 for p in outcome.audit.pairs),
                    "solve_times_s": [round(float(t), 6) for t in outcome.closed_loop.solve_times()],
                    "stale_solves": sum(bool(r.stale) for r in outcome.closed_loop.records)}
         if keep_run:
             try:
                 write_run(outcome, Path(out_dir) / RUNS_DIR / job.key, overwrite=True)  # a rerun replaces it
-            except Exception as exc:  # the metrics stand; the folder is reported missing
+            except Exception as exc:  # noqa: BLE001 - any failure: the metrics stand, the folder is reported missing
                 result["run_folder_error"] = f"{type(exc).__name__}: {exc}"
     except RlcrError as exc:
         result |= {"outcome": "failed", "error": f"{type(exc).__name__}: {exc}"}
-    except Exception as exc:
-        result |= {"outcome": "crashed", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+    except Exception as exc:  # noqa: BLE001 - a worker never raises: any other exception is a crash, reported
+        result |= {"outcome": "crashed", "error": f"{type(exc).__name__}: {exc}",
+                   "traceback": traceback.format_exc()}
     result["wall_s"] = time.perf_counter() - start
     return result
 
 
 def crashed_result(job: SuiteJob, error: str, trace: str = "") -> dict:
-    return {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario, "outcome": "crashed",
-            "error": error, "traceback": trace, "wall_s": None}
+    return {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario,
+            "outcome": "crashed", "error": error, "traceback": trace, "wall_s": None}
 
 
 def _child(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> None:
@@ -236,7 +238,8 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
                 ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
                          **options)
             except (ConnectionError, RuntimeError, ValueError) as exc:
-                raise SuiteError(f"cannot start or reach Ray{f' at {address}' if address else ''}: {exc}") from None
+                raise SuiteError(f"cannot start or reach Ray{f' at {address}' if address else ''}: "
+                                 f"{exc}") from None
         try:
             task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
             refs = {task.remote(job, str(out_dir), keep_runs, fingerprint(job)): job for job in jobs}
@@ -246,7 +249,7 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
                     job = refs.pop(ref)
                     try:
                         result = ray.get(ref)
-                    except Exception as exc:  # the worker died or Ray failed the task
+                    except Exception as exc:  # noqa: BLE001 - the worker died or Ray failed the task: a crash
                         result = crashed_result(job, f"Ray task failed: {type(exc).__name__}: {exc}",
                                                 traceback.format_exc())
                     store_result(out_dir, result)
@@ -257,7 +260,8 @@ def run_ray(jobs: list[SuiteJob], out_dir: Path, workers: int, keep_runs: bool, 
 
 
 def _ray(address: str | None):
-    """The ray module, after failing fast on a HOST:PORT nobody listens on (Ray itself retries for minutes)."""
+    """The ray module, after failing fast on a HOST:PORT nobody listens on (Ray itself retries for
+    minutes)."""
     import socket
 
     try:
@@ -276,7 +280,8 @@ def _ray(address: str | None):
 
 def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str = "local",
               ray_address: str | None = None, progress: bool = True) -> list[dict]:
-    """Run the suite's unfinished scenarios into `out_dir` and return every scenario's result, in suite order."""
+    """Run the suite's unfinished scenarios into `out_dir` and return every scenario's result, in suite
+    order."""
     if backend not in BACKENDS:
         raise SuiteError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     check_workers(workers)

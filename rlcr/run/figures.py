@@ -1,9 +1,9 @@
 """Figures in the paper's style, drawn with matplotlib (Agg backend, files only).
 
-- `plot_strategy_steps` (Fig. 5): the steps of a strategy on the grid map, one panel per joint step: walls blue
-  on black, each vehicle's front (bright) and back (dark) cells in its colour, goals as circles.
-- `plot_references` (Fig. 6): the strategy-guided sets (rear-axle squares solid, front-axle squares dashed) and
-  the reference trajectories, with the bodies at the strategy step times l Ts.
+- `plot_strategy_steps` (Fig. 5): the steps of a strategy on the grid map, one panel per joint step: walls
+  blue on black, each vehicle's front (bright) and back (dark) cells in its colour, goals as circles.
+- `plot_references` (Fig. 6): the strategy-guided sets (rear-axle squares solid, front-axle squares dashed)
+  and the reference trajectories, with the bodies at the strategy step times l Ts.
 - `plot_snapshots` (Fig. 7): the closed loop at a few times: bodies, heading arrows, the paths driven so far.
 - `plot_profiles` (Fig. 8): speed, steering angle, acceleration and steering rate over time, limits dashed.
 - `plot_tracking` (Fig. 9a): references (wide, light) against the driven rear-axle paths (thin, dashed).
@@ -82,8 +82,9 @@ def plot_strategy_steps(scenario: Scenario, strategy: Strategy, path: str | Path
             cells = strategy.of(vid).placements
             here = cells[min(step, len(cells) - 1)]
             for cell, colour in ((here.front, front_colour), (here.back, back_colour)):
-                ax.add_patch(Rectangle((cell[0] - 0.5 + CAR_INSET, cell[1] - 0.5 + CAR_INSET), 1 - 2 * CAR_INSET,
-                                       1 - 2 * CAR_INSET, facecolor=colour, edgecolor="none"))
+                ax.add_patch(Rectangle((cell[0] - 0.5 + CAR_INSET, cell[1] - 0.5 + CAR_INSET),
+                                       1 - 2 * CAR_INSET, 1 - 2 * CAR_INSET, facecolor=colour,
+                                       edgecolor="none"))
             ax.text(*here.front, str(k), ha="center", va="center", fontsize=7, color="black", weight="bold")
         ax.set_xlim(x0 - 0.5, x1 + 0.5)
         ax.set_ylim(y0 - 0.5, y1 + 0.5)
@@ -142,7 +143,8 @@ def draw_lot(ax: Axes, scenario: Scenario, cells: bool = False) -> None:
     with the parked cars inside them hatched; equal aspect, limits at the geofence."""
     lot, spec = scenario.lot, scenario.vehicle
     fence = lot.geofence.vertices
-    # the axes end at the geofence's bounding box; its outline is drawn unclipped so that it is not halved there
+    # the axes end at the geofence's bounding box; its outline is drawn unclipped so that it is not halved
+    # there
     ax.add_patch(Polygon(fence, closed=True, facecolor=LOT_FACE, edgecolor="black", linewidth=1.2, zorder=0,
                          clip_on=False))
     (x0, y0), (x1, y1) = fence.min(axis=0), fence.max(axis=0)
@@ -160,8 +162,9 @@ def draw_lot(ax: Axes, scenario: Scenario, cells: bool = False) -> None:
         except MjcfError:  # not a rectangle, so not a row of parking spots: the polygon alone is the picture
             continue
         for slot in parked_car_slots(rect, spec, lot.grid.cell_size):
-            ax.add_patch(Polygon(body_corners(_centre_to_rear_axle(slot, spec), spec), closed=True, fill=False,
-                                 hatch="//////", edgecolor=PARKED_CAR_EDGE, linewidth=0.5, zorder=1.1))
+            ax.add_patch(Polygon(body_corners(_centre_to_rear_axle(slot, spec), spec), closed=True,
+                                 fill=False, hatch="//////", edgecolor=PARKED_CAR_EDGE, linewidth=0.5,
+                                 zorder=1.1))
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
@@ -170,7 +173,8 @@ def draw_lot(ax: Axes, scenario: Scenario, cells: bool = False) -> None:
 
 
 def draw_body(ax: Axes, pose: np.ndarray, spec: VehicleSpec, colour: tuple[float, float, float],
-              fill_alpha: float = 0.45, linewidth: float = 1.0, arrow: bool = True, zorder: float = 3) -> None:
+              fill_alpha: float = 0.45, linewidth: float = 1.0, arrow: bool = True,
+              zorder: float = 3) -> None:
     """A vehicle body at rear-axle pose (x, y, psi, ...), with an arrow from the rear to the front axle."""
     pose = np.asarray(pose, dtype=float)
     ax.add_patch(Polygon(body_corners(pose[:3], spec), closed=True, facecolor=(*colour, fill_alpha),
@@ -203,7 +207,8 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
 
 def _map_size(scenario: Scenario, width: float) -> tuple[float, float]:
     """Figure size (inches) of `width` for one map of the lot with its title and legend."""
-    (x0, y0), (x1, y1) = scenario.lot.geofence.vertices.min(axis=0), scenario.lot.geofence.vertices.max(axis=0)
+    vertices = scenario.lot.geofence.vertices
+    (x0, y0), (x1, y1) = vertices.min(axis=0), vertices.max(axis=0)
     return width, width * (y1 - y0) / (x1 - x0) + 0.9
 
 
@@ -221,14 +226,15 @@ def _check_references(scenario: Scenario, references: Mapping[str, Reference]) -
 
 def _reference_path(reference: Reference, dt: float = 0.05) -> np.ndarray:
     """The reference's states every `dt` s over its duration, (M, 5)."""
-    return reference.sample(np.linspace(0.0, reference.duration, max(2, math.ceil(reference.duration / dt) + 1)))
+    return reference.sample(np.linspace(0.0, reference.duration,
+                                        max(2, math.ceil(reference.duration / dt) + 1)))
 
 
 # ---------------------------------------------------------------- Fig. 6
 
 
-def plot_references(scenario: Scenario, strategy: Strategy, references: Mapping[str, Reference], path: str | Path,
-                    shrink: float) -> Path:
+def plot_references(scenario: Scenario, strategy: Strategy, references: Mapping[str, Reference],
+                    path: str | Path, shrink: float) -> Path:
     """Fig. 6: strategy-guided sets (cells shrunk by `shrink` m; rear axle solid, front axle dashed), the
     reference rear-axle paths, and the bodies at the strategy step times; returns the path."""
     strategy.check_against(scenario)
@@ -242,16 +248,19 @@ def plot_references(scenario: Scenario, strategy: Strategy, references: Mapping[
             sets = strategy_sets(strategy.of(vid), grid, shrink)
             for boxes, style in ((sets.back, "solid"), (sets.front, (0, (2.5, 1.5)))):
                 for (xa, xb), (ya, yb) in boxes:
-                    ax.add_patch(Rectangle((xa, ya), xb - xa, yb - ya, fill=False, edgecolor=_darker(colour, 0.9),
-                                           linestyle=style, linewidth=1.1, zorder=3.5))
+                    ax.add_patch(Rectangle((xa, ya), xb - xa, yb - ya, fill=False,
+                                           edgecolor=_darker(colour, 0.9), linestyle=style, linewidth=1.1,
+                                           zorder=3.5))
             for pose in ref.sample(ref.step_times):
                 draw_body(ax, pose, spec, colour, fill_alpha=0.12, linewidth=0.6, zorder=3)
             xy = _reference_path(ref)[:, :2]
             ax.plot(xy[:, 0], xy[:, 1], color=_darker(colour, 0.85), linewidth=1.4, zorder=4)
         step_times = sorted({round(float(t), 6) for r in references.values() for t in np.diff(r.step_times)})
-        ts = f"Ts = {step_times[0]:g} s" if len(step_times) == 1 else f"Ts from {step_times[0]:g} to {step_times[-1]:g} s"
-        ax.set_title(f"{scenario.name}: strategy-guided sets (cells shrunk by {shrink:g} m) and reference trajectories "
-                     f"(rear axle),\nbodies at the strategy step times t = l Ts, {ts}; strategy from {strategy.source}")
+        ts = (f"Ts = {step_times[0]:g} s" if len(step_times) == 1
+              else f"Ts from {step_times[0]:g} to {step_times[-1]:g} s")
+        ax.set_title(f"{scenario.name}: strategy-guided sets (cells shrunk by {shrink:g} m) and reference "
+                     f"trajectories (rear axle),\nbodies at the strategy step times t = l Ts, {ts}; strategy "
+                     f"from {strategy.source}")
         handles = [*_vehicle_handles(scenario),
                    Line2D([], [], color="black", linewidth=1.4, label="reference"),
                    Patch(facecolor="none", edgecolor="black", linewidth=0.8, label="rear-axle set"),
@@ -290,7 +299,8 @@ def plot_snapshots(scenario: Scenario, trajectories: Trajectories, path: str | P
     rows = -(-len(times) // columns)
     width, height = _map_size(scenario, 3.3)
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(rows, columns, figsize=(columns * width, rows * (height - 0.55) + 0.5), squeeze=False)
+        fig, axes = plt.subplots(rows, columns, figsize=(columns * width, rows * (height - 0.55) + 0.5),
+                                 squeeze=False)
         for n, ax in enumerate(axes.flat):
             if n >= len(times):
                 ax.set_axis_off()
@@ -323,7 +333,8 @@ def plot_snapshots(scenario: Scenario, trajectories: Trajectories, path: str | P
 
 def plot_profiles(scenario: Scenario, trajectories: Trajectories, path: str | Path) -> Path:
     """Fig. 8: speed, steering angle, acceleration and steering rate of every vehicle over time, the limits of
-    `scenario.vehicle` dashed (inputs are held over each control period and drawn as steps); returns the path."""
+    `scenario.vehicle` dashed (inputs are held over each control period and drawn as steps); returns the
+    path."""
     rows_of = _vehicle_order(scenario, trajectories.vehicles, "the trajectories")
     spec = scenario.vehicle
     t = np.asarray(trajectories.t, dtype=float)
@@ -350,9 +361,11 @@ def plot_profiles(scenario: Scenario, trajectories: Trajectories, path: str | Pa
         axes[-1].set_xlabel("time t [s]")
         handles = [Line2D([], [], color=vehicle_colour(k), linewidth=1.4, label=f"{k}: {vid}")
                    for k, vid in enumerate(scenario.vehicle_ids)]
-        handles.append(Line2D([], [], color=LIMIT_COLOUR, linestyle=(0, (4, 3)), linewidth=0.8, label="limits"))
+        handles.append(Line2D([], [], color=LIMIT_COLOUR, linestyle=(0, (4, 3)), linewidth=0.8,
+                              label="limits"))
         axes[0].set_title(f"{scenario.name}: state and input profiles of the closed loop")
-        fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False, bbox_to_anchor=(0.5, 0.0))
+        fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False,
+                   bbox_to_anchor=(0.5, 0.0))
         fig.tight_layout(rect=(0, 0.035, 1, 1))
         return _save(fig, path)
 
@@ -361,16 +374,18 @@ def plot_profiles(scenario: Scenario, trajectories: Trajectories, path: str | Pa
 
 
 def tracking_errors(references: Mapping[str, Reference], trajectories: Trajectories) -> dict[str, np.ndarray]:
-    """Per vehicle, the rear-axle distance (m) between the driven path and its reference at the same times (T,)."""
+    """Per vehicle, the rear-axle distance (m) between the driven path and its reference at the same times
+    (T,)."""
     t = np.asarray(trajectories.t, dtype=float)
-    return {vid: np.linalg.norm(np.asarray(trajectories.states)[k, :, :2] - references[vid].sample(t)[:, :2], axis=1)
+    states = np.asarray(trajectories.states)
+    return {vid: np.linalg.norm(states[k, :, :2] - references[vid].sample(t)[:, :2], axis=1)
             for k, vid in enumerate(trajectories.vehicles)}
 
 
 def plot_tracking(scenario: Scenario, references: Mapping[str, Reference], trajectories: Trajectories,
                   path: str | Path) -> Path:
-    """Fig. 9a: reference rear-axle paths (wide, light) against the driven ones (thin, dashed), with each vehicle's largest
-    distance from its reference at equal times in the legend; returns the path."""
+    """Fig. 9a: reference rear-axle paths (wide, light) against the driven ones (thin, dashed), with each
+    vehicle's largest distance from its reference at equal times in the legend; returns the path."""
     _check_references(scenario, references)
     rows_of = _vehicle_order(scenario, trajectories.vehicles, "the trajectories")
     errors = tracking_errors(references, trajectories)
@@ -383,13 +398,15 @@ def plot_tracking(scenario: Scenario, references: Mapping[str, Reference], traje
         for k, vid in enumerate(scenario.vehicle_ids):
             colour = vehicle_colour(k)
             ref = _reference_path(references[vid])
-            ax.plot(ref[:, 0], ref[:, 1], color=colour, linewidth=3.2, alpha=0.45, solid_capstyle="round", zorder=3)
+            ax.plot(ref[:, 0], ref[:, 1], color=colour, linewidth=3.2, alpha=0.45, solid_capstyle="round",
+                    zorder=3)
             ax.plot(states[k, :, 0], states[k, :, 1], color=_darker(colour, 0.7), linewidth=0.9,
                     linestyle=(0, (4, 1.5)), zorder=4)
             ax.plot(*states[k, 0, :2], marker="o", markersize=3.5, color=_darker(colour, 0.7), zorder=5)
             handles.append(Patch(color=colour, label=f"{k}: {vid} (max {errors[vid].max():.2f} m)"))
         handles += [Line2D([], [], color="black", linewidth=3.2, alpha=0.45, label="reference"),
-                    Line2D([], [], color="black", linewidth=0.9, linestyle=(0, (4, 1.5)), label="driven (start dot)")]
+                    Line2D([], [], color="black", linewidth=0.9, linestyle=(0, (4, 1.5)),
+                           label="driven (start dot)")]
         ax.set_title(f"{scenario.name}: references and driven rear-axle paths\n"
                      f"(in brackets: largest distance from the reference at equal times)")
         ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=min(len(handles), 3),
@@ -410,7 +427,8 @@ def plot_solve_times(scenario: Scenario, entries: Sequence[SolveEntry], control_
                   for vid in scenario.vehicle_ids}
     strangers = sorted({e.vehicle for e in entries} - set(scenario.vehicle_ids))
     if strangers or any(v.size == 0 for v in by_vehicle.values()):
-        raise ValueError(f"solve entries must cover exactly the scenario's vehicles {list(scenario.vehicle_ids)}; "
+        raise ValueError(f"solve entries must cover exactly the scenario's vehicles "
+                         f"{list(scenario.vehicle_ids)}; "
                          f"none for {[v for v, w in by_vehicle.items() if w.size == 0]}, unknown {strangers}")
     everything = np.concatenate(list(by_vehicle.values()))
     data = [*by_vehicle.values(), everything]
@@ -440,7 +458,8 @@ def plot_solve_times(scenario: Scenario, entries: Sequence[SolveEntry], control_
         ax.set_xlim(0.4, len(data) + 0.9)
         ax.set_ylabel("MPC wall time per control period [s]")
         ax.grid(True, axis="y", which="both", color=(0.92, 0.92, 0.92), linewidth=0.5)
-        ax.set_title(f"MPC solve time: {100 * below:.1f} % below {control_period:g} s; median {1e3 * np.median(everything):.0f} ms, "
+        ax.set_title(f"MPC solve time: {100 * below:.1f} % below {control_period:g} s; "
+                     f"median {1e3 * np.median(everything):.0f} ms, "
                      f"max {1e3 * everything.max():.0f} ms\n({everything.size} solves; whiskers 1st-99th "
                      f"percentile)", fontsize=8)
         return _save(fig, path)
