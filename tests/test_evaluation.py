@@ -83,7 +83,7 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     ("\n[mpc]\nhorizon = 4611686018427387904\n", "horizon must be 1..300"),
     ("\n[reference]\nelements_per_step = 1000000\n", "elements_per_step must be 1..20"),
     ("\n[mpc]\ntau = 1e-300\n", "tau in [0.01, 1] s"),
-    ("\n[reference]\nmax_iter = 1000000000\n", "max_iter 1..100000"),
+    ("\n[reference.solver]\nmax_iter = 1000000000\n", "max_iter must be 1..100000"),
 ])
 def test_suite_settings_are_checked_key_by_key(extra, message):
     # the duplicate [mpc] / [faults] tables of SHORT + extra are TOML errors; put extra settings in fresh tables

@@ -4,8 +4,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import front_axle
+from rlcr.core.solver import SolverOptions
 from rlcr.grid.world import apply_action
 from rlcr.planning.reference import (
     SUCCESS_STATUSES,
@@ -142,10 +144,17 @@ def test_solve_references_checks_the_strategy_against_the_scenario(scenario, v1_
 
 
 def test_config_rejects_bad_values_by_name():
-    with pytest.raises(ValueError, match="elements_per_step"):
+    with pytest.raises(ConfigError, match="elements_per_step"):
         ReferenceConfig(elements_per_step=0)
-    with pytest.raises(ValueError, match="step_duration"):
+    with pytest.raises(ConfigError, match="step_duration"):
         ReferenceConfig(free_step_durations=True, step_duration=9.0)
+    with pytest.raises(ConfigError, match="max_refinements must be 0..20"):
+        ReferenceConfig(max_refinements=21)
+
+
+def test_the_solver_options_are_the_ones_ipopt_is_given(scenario, v1_strategy):
+    with pytest.raises(ReferenceSolveError, match="Maximum_Iterations_Exceeded"):
+        solve_reference(scenario, v1_strategy, ReferenceConfig(solver=SolverOptions(max_iter=2)))
 
 
 def test_headings_unwrap_along_the_cells_and_targets_take_the_nearest_equivalent():

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from rlcr.core.config import ConfigError
 from rlcr.core.errors import RlcrFailure
+from rlcr.core.solver import SolverOptions
 
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -22,8 +24,6 @@ class ReferenceSolveError(RlcrFailure):
 
 MAX_ELEMENTS_PER_STEP = 20
 """Most finite elements per strategy step; the NLP grows with them (the paper uses 1, rlcr 3)."""
-MAX_IPOPT_ITERATIONS = 100_000
-"""Most IPOPT iterations a solve may be given: a hundred times the default, minutes at most."""
 
 
 @dataclass(frozen=True)
@@ -106,14 +106,11 @@ class ReferenceConfig:
     """A reference may come this close (metres) below d_min between nodes before points are added."""
     max_refinements: int = 3
     """How many times constraint points may be added and the problem solved again."""
-    max_iter: int = 1000
-    """IPOPT iteration limit per solve."""
-    tol: float = 1e-6
-    """IPOPT convergence tolerance."""
     constraint_tolerance: float = 1e-6
     """Largest constraint violation accepted in a returned solution."""
-    print_level: int = 0
-    """IPOPT print level (0 silent, 5 verbose)."""
+    solver: SolverOptions = field(default_factory=SolverOptions)
+    """IPOPT's settings for every solve of this problem (SolverOptions' defaults: tolerance 1e-6, at most 1000
+    iterations per solve, the adaptive barrier update, IPOPT's defaults otherwise)."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -142,8 +139,10 @@ class ReferenceConfig:
                 problems.append(f"start_{name} must be in [0, {name} = {getattr(self, name)}] or None, got {start}")
         if not self.check_dt > 0:
             problems.append(f"check_dt must be > 0, got {self.check_dt}")
-        if not (0 <= self.max_refinements <= 20 and 1 <= self.max_iter <= MAX_IPOPT_ITERATIONS):
-            problems.append(f"max_refinements must be 0..20 and max_iter 1..{MAX_IPOPT_ITERATIONS}")
+        if not 0 <= self.max_refinements <= 20:
+            problems.append(f"max_refinements must be 0..20, got {self.max_refinements}")
+        if not isinstance(self.solver, SolverOptions):
+            problems.append(f"solver must be SolverOptions, got {type(self.solver).__name__}")
         if problems:
-            raise ValueError("ReferenceConfig: " + "; ".join(problems))
+            raise ConfigError("ReferenceConfig: " + "; ".join(problems))
 

@@ -337,10 +337,7 @@ def build_nlp(layout: Layout, config: ReferenceConfig, check_points: dict[int, l
         b.row_step[-len(lb) * n:] = np.repeat(steps, len(lb)).tolist()
 
     nlp = {"x": ca.vertcat(*b.w), "f": ca.sum2(costs), "g": ca.vertcat(*b.g)}
-    options = {"ipopt.print_level": config.print_level, "print_time": False, "ipopt.sb": "yes",
-               "ipopt.max_iter": config.max_iter, "ipopt.tol": config.tol, "ipopt.linear_solver": "mumps",
-               "ipopt.mu_strategy": "adaptive"}
-    solver = ca.nlpsol(f"reference_{layout.vehicle_id}", "ipopt", nlp, options)
+    solver = ca.nlpsol(f"reference_{layout.vehicle_id}", "ipopt", nlp, config.solver.ipopt_options())
     return Nlp(solver, np.concatenate(b.w0), np.concatenate(b.lbw), np.concatenate(b.ubw),
                 np.concatenate(b.lbg), np.concatenate(b.ubg), np.array(b.row_step), tuple(b.row_kind),
                 state_index.reshape(1 + E * d, NX), input_index.reshape(E, d, NU), duration_index, dual_index)

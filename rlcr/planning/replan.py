@@ -41,7 +41,8 @@ def replan_settings(config: ReferenceConfig, step_duration: float, mpc_obstacle_
     the MPC could not follow its reference, often round an obstacle corner that the reference cut at
     `obca_margin`, closer than the MPC keeps. At most REPLAN_MAX_ITER iterations: the vehicle waits at rest
     meanwhile."""
-    return replace(config, step_duration=step_duration, max_iter=min(config.max_iter, REPLAN_MAX_ITER),
+    solver = replace(config.solver, max_iter=min(config.solver.max_iter, REPLAN_MAX_ITER))
+    return replace(config, step_duration=step_duration, solver=solver,
                    slower_step_durations=tuple(d for d in config.slower_step_durations if d > step_duration),
                    obca_margin=max(config.obca_margin, mpc_obstacle_margin + REPLAN_EXTRA_MARGIN))
 
