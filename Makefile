@@ -1,6 +1,6 @@
 # rlcr: two commands do all set-up on a fresh machine.
 #   make demo   creates .venv, installs rlcr, runs the paper's 4-vehicle scenario, writes results/
-#   make test   creates .venv, installs rlcr with its test extra, runs the whole test suite
+#   make test   creates .venv, installs rlcr with its test extra, runs ruff and the whole test suite
 PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -40,8 +40,11 @@ gl-libs:
 demo: $(STAMP) gl-libs
 	$(BIN)/rlcr run paper-4v --out results/paper-4v --overwrite
 
+# ruff first (seconds); then every test, on every core (pytest-xdist; a module's tests stay in one worker, so a
+# module's shared fixtures are computed once). `pytest -m "not slow"` runs the quick tests alone.
 test: $(STAMP) gl-libs
-	$(BIN)/python -m pytest -q
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -n auto --dist loadscope
 
 clean-venv:
 	rm -rf $(VENV)
