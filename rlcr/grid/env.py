@@ -6,22 +6,23 @@
         actions = {agent: policy(observations[agent]) for agent in env.agents}
         observations, rewards, terminations, truncations, infos = env.step(actions)
 
-Agents are the scenario's vehicle ids. Actions are `Discrete(7)` (see `rlcr.grid.world.ACTION_NAMES`). An agent
-that reaches its goal is terminated and leaves `agents`, but its vehicle stays parked on the goal and keeps
-blocking it. After `max_steps` steps every agent still driving is truncated.
+Agents are the scenario's vehicle ids. Actions are `Discrete(7)` (see `rlcr.grid.world.ACTION_NAMES`). An
+agent that reaches its goal is terminated and leaves `agents`, but its vehicle stays parked on the goal and
+keeps blocking it. After `max_steps` steps every agent still driving is truncated.
 
 `reset(options={"scenario": s})` starts the episode in another scenario `s` (a `Scenario` or a name for
-`load_scenario`), which stays the env's scenario from then on; `possible_agents` and the spaces follow it. This is
-how one env is trained on random scenarios; other option keys are ignored. The world is deterministic: `seed` is accepted for the API and has no
-effect on the rollout.
+`load_scenario`), which stays the env's scenario from then on; `possible_agents` and the spaces follow it.
+This is how one env is trained on random scenarios; other option keys are ignored. The world is
+deterministic: `seed` is accepted for the API and has no effect on the rollout.
 
-`infos[agent]` holds `front` and `back` (cells as (x, y) tuples, after the step), and for steps also `wall_hit`,
-`collided` (the move was undone) and `reached` (the agent arrived this step).
+`infos[agent]` holds `front` and `back` (cells as (x, y) tuples, after the step), and for steps also
+`wall_hit`, `collided` (the move was undone) and `reached` (the agent arrived this step).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 from gymnasium import logger, spaces
@@ -37,12 +38,14 @@ RENDER_PIXELS_PER_CELL = 10  # the global picture at the paper's scale; upscale 
 
 
 class ParkingGridEnv(ParallelEnv):
-    metadata = {"name": "rlcr_parking_grid_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
+    metadata: ClassVar[dict] = {"name": "rlcr_parking_grid_v0", "render_modes": ["rgb_array"],
+                                "is_parallelizable": True}
 
     def __init__(self, scenario: Scenario | str, obs_mode: str = "grid", render_mode: str | None = None,
                  max_steps: int = MAX_STEPS, rewards: Rewards = Rewards(), pixels_per_cell: int = 10):
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
         self.observer = Observer(obs_mode, pixels_per_cell)
@@ -119,8 +122,8 @@ class ParkingGridEnv(ParallelEnv):
         return {"front": p.front, "back": p.back}
 
     def _step_info(self, i: int, result: EpisodeStep) -> dict:
-        return {**self._cells_info(i), "wall_hit": bool(result.wall_hit[i]), "collided": bool(result.collided[i]),
-                "reached": bool(result.reached[i])}
+        return {**self._cells_info(i), "wall_hit": bool(result.wall_hit[i]),
+                "collided": bool(result.collided[i]), "reached": bool(result.reached[i])}
 
     def render(self) -> np.ndarray | None:
         """The global picture, uint8 (ny * 10, nx * 10, 3), when render_mode is "rgb_array"."""

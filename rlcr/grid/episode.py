@@ -30,7 +30,8 @@ class EpisodeStep:
 
 
 class GridEpisode:
-    """A running episode. Vehicles that reach their goal stop driving but stay parked on it, blocking its cells."""
+    """A running episode. Vehicles that reach their goal stop driving but stay parked on it, blocking its
+    cells."""
 
     def __init__(self, task: GridTask, rewards: Rewards = Rewards(), max_steps: int = MAX_STEPS):
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
@@ -84,7 +85,8 @@ class GridEpisode:
 
 
 def _check_starts(task: GridTask) -> None:
-    """The world's invariants must hold at the start, or resolve() cannot keep them (samplers skip validation)."""
+    """The world's invariants must hold at the start, or resolve() cannot keep them (samplers skip
+    validation)."""
     nx, ny = task.walls.shape
     for vid, p in zip(task.vehicle_ids, task.starts):
         if any(not (0 <= x < nx and 0 <= y < ny) or task.walls[x, y] for x, y in p.cells):
@@ -92,8 +94,8 @@ def _check_starts(task: GridTask) -> None:
     for i in range(len(task.starts)):
         for j in range(i + 1, len(task.starts)):
             if in_conflict(task.starts[i], task.starts[j]):
-                raise ValueError(f"vehicles {task.vehicle_ids[i]!r} and {task.vehicle_ids[j]!r} start in conflict "
-                                 f"(a shared cell or a diagonal crossing)")
+                raise ValueError(f"vehicles {task.vehicle_ids[i]!r} and {task.vehicle_ids[j]!r} start in "
+                                 f"conflict (a shared cell or a diagonal crossing)")
 
 
 @dataclass(frozen=True)

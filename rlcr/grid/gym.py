@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import gymnasium
 import numpy as np
@@ -56,7 +57,8 @@ class SlotStep:
 
 
 def pool_sampler(scenarios: Sequence[Scenario]) -> ScenarioSampler:
-    """A sampler drawing uniformly from prepared scenarios (random_scenario itself takes tens of ms per call)."""
+    """A sampler drawing uniformly from prepared scenarios (random_scenario itself takes tens of ms per
+    call)."""
     pool = tuple(scenarios)
     if not pool:
         raise ScenarioError("the scenario pool is empty")
@@ -68,22 +70,22 @@ class SharedPolicyVectorEnv:
 
     Contract (shared-parameter DQN):
 
-    - `SharedPolicyVectorEnv(scenarios, n_worlds, max_vehicles=None, obs_mode="grid", max_steps=500, seed=None)`.
-      `scenarios` is a `Scenario`, a name for `load_scenario`, or a sampler `rng -> Scenario` called with the
-      env's own generator at every world reset (keep it cheap: see `pool_sampler`). `max_vehicles` defaults to
-      the fixed scenario's vehicle count, or 4 for a sampler; a sampled scenario with more vehicles, or with
-      another lot, raises `ScenarioError`.
+    - `SharedPolicyVectorEnv(scenarios, n_worlds, max_vehicles=None, obs_mode="grid", max_steps=500,
+      seed=None)`. `scenarios` is a `Scenario`, a name for `load_scenario`, or a sampler `rng -> Scenario`
+      called with the env's own generator at every world reset (keep it cheap: see `pool_sampler`).
+      `max_vehicles` defaults to the fixed scenario's vehicle count, or 4 for a sampler; a sampled scenario
+      with more vehicles, or with another lot, raises `ScenarioError`.
     - `n_slots = n_worlds * max_vehicles`; slot `s` is vehicle `s % max_vehicles` (scenario order) of world
       `s // max_vehicles`. Worlds with fewer vehicles leave their last slots empty.
     - `reset(seed=None) -> (obs, alive)`: obs `(n_slots, *obs_shape)` (float32 for `grid`, uint8 for `rgb`;
       channels-first, see `rlcr.grid.observe`), alive bool `(n_slots,)`.
     - `step(actions) -> SlotStep`, actions int `(n_slots,)` in 0..6. Only the actions of alive slots are used
-      (others may hold anything). A transition `(obs[s], actions[s], reward[s], next_obs[s], terminated[s])` is
-      real only where `active[s]`; discard the other rows. Bootstrap on `terminated` only: `truncated` means
-      the 500-step cap cut the episode. An agent that reached its goal is dead (not alive) until its world
-      resets; its vehicle stays parked on the goal and keeps blocking it.
-    - A world resets automatically in the step in which its episode ends (every vehicle reached its goal, or the
-      cap was hit). Then `next_obs` holds the true last observation and `obs` the new episode's first;
+      (others may hold anything). A transition `(obs[s], actions[s], reward[s], next_obs[s], terminated[s])`
+      is real only where `active[s]`; discard the other rows. Bootstrap on `terminated` only: `truncated`
+      means the 500-step cap cut the episode. An agent that reached its goal is dead (not alive) until its
+      world resets; its vehicle stays parked on the goal and keeps blocking it.
+    - A world resets automatically in the step in which its episode ends (every vehicle reached its goal, or
+      the cap was hit). Then `next_obs` holds the true last observation and `obs` the new episode's first;
       elsewhere `obs` equals `next_obs`. The ended world's statistics are in `episodes`.
     - Arrays returned are fresh each step (safe to keep). The world is deterministic; the seed only drives
       the sampler.
@@ -103,7 +105,8 @@ class SharedPolicyVectorEnv:
             self._fixed = load_scenario(scenarios)  # validates a Scenario passed in, too
             default_slots = len(self._fixed.vehicles)
         self.max_vehicles = default_slots if max_vehicles is None else max_vehicles
-        if isinstance(self.max_vehicles, bool) or not isinstance(self.max_vehicles, int) or self.max_vehicles < 1:
+        if (isinstance(self.max_vehicles, bool) or not isinstance(self.max_vehicles, int)
+                or self.max_vehicles < 1):
             raise ValueError(f"max_vehicles must be a positive integer, got {max_vehicles!r}")
         self.n_worlds = n_worlds
         self.n_slots = n_worlds * self.max_vehicles
@@ -128,9 +131,10 @@ class SharedPolicyVectorEnv:
             raise ScenarioError(f"scenario {scenario.name!r} has {len(scenario.vehicles)} vehicles, "
                                 f"more than max_vehicles={self.max_vehicles}")
         task = GridTask.from_scenario(scenario)
-        if self.walls is not None and task.walls is not self.walls and not np.array_equal(task.walls, self.walls):
-            raise ScenarioError(f"sampled scenario {scenario.name!r} has another lot than the first; all worlds "
-                                "must share one lot")
+        if (self.walls is not None and task.walls is not self.walls
+                and not np.array_equal(task.walls, self.walls)):
+            raise ScenarioError(f"sampled scenario {scenario.name!r} has another lot than the first; all "
+                                "worlds must share one lot")
         return task, scenario.name
 
     def _new_episode(self) -> tuple[GridEpisode, str]:
@@ -162,11 +166,13 @@ class SharedPolicyVectorEnv:
             raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions)
         if actions.shape != (self.n_slots,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(f"actions must be integers of shape ({self.n_slots},), got {actions.dtype} {actions.shape}")
+            raise ValueError(f"actions must be integers of shape ({self.n_slots},), got {actions.dtype} "
+                             f"{actions.shape}")
         active = self._alive
         used = actions[active]
         if used.size and (used.min() < 0 or used.max() >= N_ACTIONS):
-            raise ValueError(f"actions of alive slots must be in 0..{N_ACTIONS - 1}, got {used.min()}..{used.max()}")
+            raise ValueError(f"actions of alive slots must be in 0..{N_ACTIONS - 1}, got "
+                             f"{used.min()}..{used.max()}")
         v = self.max_vehicles
         per_world = np.where(active, actions, STOP).reshape(self.n_worlds, v).tolist()
         reward = np.zeros(self.n_slots, dtype=np.float32)
@@ -199,7 +205,8 @@ class SharedPolicyVectorEnv:
             obs.reshape(self.n_worlds, v, *self.obs_shape)[ended] = self.observer(fresh)
             alive[ended] = fresh.present & ~fresh.parked
         self._alive = alive.reshape(self.n_slots)
-        return SlotStep(obs, reward, terminated, truncated, active, next_obs, self._alive.copy(), tuple(stats))
+        return SlotStep(obs, reward, terminated, truncated, active, next_obs, self._alive.copy(),
+                        tuple(stats))
 
 
 OthersPolicy = Callable[[Mapping[str, np.ndarray], np.random.Generator], Mapping[str, int]]
@@ -225,19 +232,21 @@ class ParkingGridEgoEnv(gymnasium.Env):
     scenario as there (the ego must be one of its vehicles).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, scenario: Scenario | str = "paper-4v", ego: str | None = None,
-                 others_policy: OthersPolicy = stop_policy, obs_mode: str = "grid", render_mode: str | None = None,
-                 max_steps: int = MAX_STEPS, rewards: Rewards = Rewards(), pixels_per_cell: int = 10):
+                 others_policy: OthersPolicy = stop_policy, obs_mode: str = "grid",
+                 render_mode: str | None = None, max_steps: int = MAX_STEPS, rewards: Rewards = Rewards(),
+                 pixels_per_cell: int = 10):
         self.world = ParkingGridEnv(scenario, obs_mode, None, max_steps, rewards, pixels_per_cell)
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
         self.render_mode = render_mode
         self.ego = self.world.possible_agents[0] if ego is None else ego
         if self.ego not in self.world.possible_agents:
-            raise ScenarioError(f"ego {self.ego!r} is not a vehicle of scenario {self.world.scenario.name!r}; "
-                                f"it has {self.world.possible_agents}")
+            raise ScenarioError(f"ego {self.ego!r} is not a vehicle of scenario "
+                                f"{self.world.scenario.name!r}; it has {self.world.possible_agents}")
         self.others_policy = others_policy
         self.observation_space = self.world.observation_space(self.ego)
         self.action_space = self.world.action_space(self.ego)
@@ -247,9 +256,11 @@ class ParkingGridEgoEnv(gymnasium.Env):
         super().reset(seed=seed)
         observations, infos = self.world.reset(seed=seed, options=options)
         if self.ego not in observations:
-            raise ScenarioError(f"ego {self.ego!r} is not a vehicle of scenario {self.world.scenario.name!r}")
+            raise ScenarioError(f"ego {self.ego!r} is not a vehicle of scenario "
+                                f"{self.world.scenario.name!r}")
         if self.world.observation_space(self.ego) != self.observation_space:
-            raise ScenarioError(f"scenario {self.world.scenario.name!r} has another grid shape than this env's")
+            raise ScenarioError(f"scenario {self.world.scenario.name!r} has another grid shape than this "
+                                f"env's")
         self._others_obs = {a: o for a, o in observations.items() if a != self.ego}
         return observations[self.ego], infos[self.ego]
 
@@ -258,8 +269,8 @@ class ParkingGridEgoEnv(gymnasium.Env):
         missing = set(self._others_obs) - set(others)
         if missing:
             raise ValueError(f"others_policy gave no action for {sorted(missing)}")
-        others = {a: others[a] for a in self._others_obs}
-        observations, rewards, terminations, truncations, infos = self.world.step({self.ego: action, **others})
+        joint = {self.ego: action, **{a: others[a] for a in self._others_obs}}
+        observations, rewards, terminations, truncations, infos = self.world.step(joint)
         self._others_obs = {a: observations[a] for a in self.world.agents if a != self.ego}
         return (observations[self.ego], rewards[self.ego], terminations[self.ego], truncations[self.ego],
                 infos[self.ego])

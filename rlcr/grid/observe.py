@@ -1,9 +1,9 @@
 """What an agent of the grid world observes: the compact `grid` tensor, its `grid-paired` variant, or the
 paper's `rgb` picture.
 
-All are pictures of the whole map, ego-relative in the paper's sense: the observing vehicle ("ego") and its goal
-have channels (or a colour) of their own. All are channels-first and use image orientation: array row r is grid
-row y = ny - 1 - r (north up), column c is grid column x = c.
+All are pictures of the whole map, ego-relative in the paper's sense: the observing vehicle ("ego") and its
+goal have channels (or a colour) of their own. All are channels-first and use image orientation: array row r
+is grid row y = ny - 1 - r (north up), column c is grid column x = c.
 
 `grid` channels (float32, 0 or 1; shape (10, ny, nx)):
 
@@ -37,9 +37,11 @@ from rlcr.grid.render import rgb_observations
 
 GRID_CHANNELS = ("walls", "ego front", "ego back", "ego goal front", "ego goal back", "others' fronts",
                  "others' backs", "others' goal fronts", "others' goal backs", "parked vehicles")
-PAIRED_MAX_OTHERS = 3  # `grid-paired` channel groups: the random scenarios of training have at most 4 vehicles
+# `grid-paired` channel groups: the random scenarios of training have at most 4 vehicles
+PAIRED_MAX_OTHERS = 3
 PAIRED_GRID_CHANNELS = ("walls", "ego front", "ego back", "ego goal front", "ego goal back", *(
-    f"other {k} {part}" for k in range(PAIRED_MAX_OTHERS) for part in ("front", "back", "goal front", "goal back")
+    f"other {k} {part}" for k in range(PAIRED_MAX_OTHERS)
+    for part in ("front", "back", "goal front", "goal back")
 ), "parked vehicles")
 OBS_MODES = ("grid", "grid-paired", "rgb")
 CHANNELS = {"grid": GRID_CHANNELS, "grid-paired": PAIRED_GRID_CHANNELS}  # the channel names of the grid modes
@@ -69,7 +71,8 @@ def grid_observations(frames: GridFrames, paired: bool = False) -> np.ndarray:
     if paired:
         group = np.cumsum(others, axis=2) - 1  # j's rank among slot i's other driving vehicles
         if np.any(group[others] >= PAIRED_MAX_OTHERS):
-            raise ValueError(f"grid-paired observations take at most {PAIRED_MAX_OTHERS} other driving vehicles")
+            raise ValueError(f"grid-paired observations take at most {PAIRED_MAX_OTHERS} other driving "
+                             f"vehicles")
         first = _OTHERS_FIRST_CHANNEL + 4 * group[..., None]  # (B, V, V, 1)
     else:
         first = np.full((1, 1, 1, 1), _OTHERS_FIRST_CHANNEL)  # the others share one group of channels

@@ -1,10 +1,11 @@
 """RGB pictures of the grid world in the paper's style (Fig. 2a): walls blue on black, vehicles as squares and
 their goals as circles, one colour per vehicle, the front brighter than the back.
 
-Two views of the same frames: `rgb_observations` is every agent's ego-relative observation (the ego and its goal
-always in the first colour, orange; the others in the following colours, counted on from the ego), and
-`render_global` the picture of a world with vehicle k in colour k (orange, cyan, white/grey, magenta, then more).
-Both are drawn for a whole batch at once: a content code per cell, then one lookup of pre-drawn cell tiles.
+Two views of the same frames: `rgb_observations` is every agent's ego-relative observation (the ego and its
+goal always in the first colour, orange; the others in the following colours, counted on from the ego), and
+`render_global` the picture of a world with vehicle k in colour k (orange, cyan, white/grey, magenta, then
+more). Both are drawn for a whole batch at once: a content code per cell, then one lookup of pre-drawn cell
+tiles.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ CAR_MARGIN = 0.1  # blank border of a car square, as a fraction of the cell, so 
 GOAL_RADIUS = 0.4  # goal circle radius, as a fraction of the cell
 
 _FREE, _WALL = 0, 1  # labels; vehicle k's front is 2 + 2 k, its back 3 + 2 k
-_COLOUR_TABLE = np.array([FREE_COLOUR, WALL_COLOUR, *(c for pair in VEHICLE_COLOURS for c in pair)], dtype=np.uint8)
+_COLOUR_TABLE = np.array([FREE_COLOUR, WALL_COLOUR, *(c for pair in VEHICLE_COLOURS for c in pair)],
+                         dtype=np.uint8)
 
 
 _N_LABELS = len(_COLOUR_TABLE)
@@ -40,7 +42,8 @@ _N_LABELS = len(_COLOUR_TABLE)
 
 @lru_cache(maxsize=8)
 def _tiles(ppc: int) -> np.ndarray:
-    """RGB tile uint8 (n, 3, ppc, ppc) of every cell content; index (car label * _N_LABELS + goal label) * 2 + wall.
+    """RGB tile uint8 (n, 3, ppc, ppc) of every cell content; index
+    (car label * _N_LABELS + goal label) * 2 + wall.
 
     A car square (label 0: none) is drawn over a goal disc (label 0: none) over the free or wall background.
     """
@@ -57,15 +60,18 @@ def _tiles(ppc: int) -> np.ndarray:
 
 
 def _draw(frames: GridFrames, world: np.ndarray, colour: np.ndarray, ppc: int) -> np.ndarray:
-    """Pictures uint8 (E, 3, H, W): view e shows world[e], with vehicle j of that world in colour colour[e, j]."""
+    """Pictures uint8 (E, 3, H, W): view e shows world[e], with vehicle j of that world in colour
+    colour[e, j]."""
     h, w = frames.grid_shape
     n_colours = len(VEHICLE_COLOURS)
     if frames.present.shape[1] > n_colours:
-        raise ValueError(f"pictures have {n_colours} vehicle colours, the frames have {frames.present.shape[1]} slots")
+        raise ValueError(f"pictures have {n_colours} vehicle colours, the frames have "
+                         f"{frames.present.shape[1]} slots")
     e = len(world)
     hw = h * w
     front, back = frames.flat_index(frames.cells[..., 0:2]), frames.flat_index(frames.cells[..., 2:4])
-    goal_front, goal_back = frames.flat_index(frames.goals[..., 0:2]), frames.flat_index(frames.goals[..., 2:4])
+    goal_front = frames.flat_index(frames.goals[..., 0:2])
+    goal_back = frames.flat_index(frames.goals[..., 2:4])
     cars = np.zeros((e, hw), dtype=np.int64)
     goals = np.zeros((e, hw), dtype=np.int64)
     ve, vj = np.nonzero(frames.present[world])
@@ -81,7 +87,8 @@ def _draw(frames: GridFrames, world: np.ndarray, colour: np.ndarray, ppc: int) -
 
 
 def ego_colours(n_slots: int) -> np.ndarray:
-    """colour[ego, j]: 0 for the ego itself, then 1, 2, ... for the others counted on cyclically from the ego."""
+    """colour[ego, j]: 0 for the ego itself, then 1, 2, ... for the others counted on cyclically from the
+    ego."""
     ego, other = np.meshgrid(np.arange(n_slots), np.arange(n_slots), indexing="ij")
     return (other - ego) % n_slots
 

@@ -38,7 +38,8 @@ class Rewards:
     stop: float = -10.0
     collision: float = -1000.0
     goal: float = 10000.0
-    distance_weight: float = 1.0  # times the Euclidean grid distance from the car's centre to its goal's centre
+    distance_weight: float = 1.0
+    """Times the Euclidean grid distance from the car's centre to its goal's centre."""
 
 
 
@@ -51,7 +52,8 @@ def _off_diagonal(p: Placement) -> tuple[Cell, Cell] | None:
 
 
 def in_conflict(p: Placement, q: Placement) -> bool:
-    """Two vehicles collide: they share a cell, or one diagonal car's off-diagonal cells are both the other's."""
+    """Two vehicles collide: they share a cell, or one diagonal car's off-diagonal cells are both the
+    other's."""
     if p.front in q.cells or p.back in q.cells:
         return True
     for a, b in ((p, q), (q, p)):
