@@ -1,4 +1,5 @@
-"""The kinematic bicycle model of the paper, eq. (1)-(2): numpy (batched) and CasADi forms from one definition.
+"""The kinematic bicycle model of the paper, eq. (1)-(2): numpy (batched) and CasADi forms from one
+definition.
 
 State z = (x, y, psi, v, delta) at the rear axle, input u = (a, omega) with omega the steering rate.
 """
@@ -16,7 +17,8 @@ NX, NU = 5, 2
 
 
 def _bicycle_rhs(z: Any, u: Any, wheelbase: float, cos: Any, sin: Any, tan: Any, stack: Any) -> Any:
-    x, y, psi, v, delta = (z[..., k] for k in range(NX)) if isinstance(z, np.ndarray) else (z[k] for k in range(NX))
+    _, _, psi, v, delta = ((z[..., k] for k in range(NX)) if isinstance(z, np.ndarray)
+                           else (z[k] for k in range(NX)))
     a, omega = (u[..., k] for k in range(NU)) if isinstance(u, np.ndarray) else (u[k] for k in range(NU))
     return stack([v * cos(psi), v * sin(psi), v / wheelbase * tan(delta), a, omega])
 

@@ -26,7 +26,8 @@ class Polytope:
         A = np.asarray(self.A, dtype=float)
         b = np.asarray(self.b, dtype=float).reshape(-1)
         if A.ndim != 2 or A.shape[1] != 2 or A.shape[0] != b.shape[0] or A.shape[0] < 3:
-            raise ValueError(f"a polytope needs A of shape (m, 2) and b of shape (m,), m >= 3; got {A.shape}, {b.shape}")
+            raise ValueError(f"a polytope needs A of shape (m, 2) and b of shape (m,), m >= 3; got "
+                             f"{A.shape}, {b.shape}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             raise ValueError("polytope A and b must be finite")
         object.__setattr__(self, "A", A)
@@ -51,7 +52,8 @@ class Polytope:
         return cls(normals, np.einsum("ij,ij->i", normals, v))
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, Polytope) and np.array_equal(self.A, other.A) and np.array_equal(self.b, other.b)
+        return (isinstance(other, Polytope) and np.array_equal(self.A, other.A)
+                and np.array_equal(self.b, other.b))
 
     def __hash__(self) -> int:
         return hash((self.A.tobytes(), self.b.tobytes()))

@@ -4,9 +4,9 @@ dist({p : G p <= g}, {p : A p <= b}) >= d  holds iff there are lam >= 0, mu >= 0
 
     -g' lam - b' mu >= d,    G' lam + A' mu = 0,    ||A' mu|| <= 1.
 
-The paper writes s = A' mu as an extra variable; here it is eliminated, which leaves the same feasible set with
-two fewer variables and two fewer equalities per pair. The planner and the MPC share these builders, and the
-warm start of the dual variables from a pair of known poses.
+The paper writes s = A' mu as an extra variable; here it is eliminated, which leaves the same feasible set
+with two fewer variables and two fewer equalities per pair. The planner and the MPC share these builders, and
+the warm start of the dual variables from a pair of known poses.
 """
 
 from __future__ import annotations
@@ -56,11 +56,13 @@ def obca_pair(G: Matrix, g: Matrix, A: Matrix, b: Matrix, lam: ca.SX | ca.MX, mu
     return ObcaConstraints(expr, lb, ub)
 
 
-def obca_dual_guess(G: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Dual variables (lam, mu) that certify the current distance of two separated polytopes (unit-normal rows).
+def obca_dual_guess(G: np.ndarray, g: np.ndarray, A: np.ndarray,
+                    b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dual variables (lam, mu) that certify the current distance of two separated polytopes (unit-normal
+    rows).
 
-    The optimal dual direction is the unit vector from the first polytope's closest point to the second's; lam and
-    mu express it in the cones of the active face normals (non-negative least squares). For overlapping
+    The optimal dual direction is the unit vector from the first polytope's closest point to the second's; lam
+    and mu express it in the cones of the active face normals (non-negative least squares). For overlapping
     polytopes the direction of least penetration is used, which still gives a consistent starting point.
     """
     P, Q = _vertices(G, g), _vertices(A, b)
@@ -70,8 +72,10 @@ def obca_dual_guess(G: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray) 
     return lam, mu
 
 
-def body_dual_guesses(poses: np.ndarray, spec: VehicleSpec, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`obca_dual_guess` for the body at many poses (n, >=3) against one polytope (unit-normal rows), vectorised.
+def body_dual_guesses(poses: np.ndarray, spec: VehicleSpec, A: np.ndarray,
+                      b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`obca_dual_guess` for the body at many poses (n, >=3) against one polytope (unit-normal rows),
+    vectorised.
 
     Returns lam (n, 4) in the row order of `body_halfspaces` and mu (n, len(b)). The body's normals are two
     orthonormal pairs, so its cone decomposition is the positive parts of the direction's components.
@@ -79,7 +83,8 @@ def body_dual_guesses(poses: np.ndarray, spec: VehicleSpec, A: np.ndarray, b: np
     poses = np.asarray(poses, dtype=float)
     P, Q = body_corners(poses, spec), _vertices(A, b)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    G = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1), np.stack([-c, -s], -1), np.stack([s, -c], -1)], 1)
+    G = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1), np.stack([-c, -s], -1),
+                  np.stack([s, -c], -1)], 1)
     q_edges = np.roll(Q, -1, axis=0) - Q
     q_normals = np.stack([q_edges[:, 1], -q_edges[:, 0]], axis=1)
     q_normals /= np.linalg.norm(q_normals, axis=1, keepdims=True)
@@ -124,7 +129,8 @@ def _separating_direction(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
 
 def geofence_rows(z: ca.SX, spec: VehicleSpec, fence: Polytope) -> ca.SX:
-    """A p for the four body corners p at state z, stacked (16,): all <= b keeps the body inside {A p <= b}."""
+    """A p for the four body corners p at state z, stacked (16,): all <= b keeps the body inside
+    {A p <= b}."""
     c, s = ca.cos(z[2]), ca.sin(z[2])
     half = spec.width / 2
     local = [(spec.front_length, -half), (spec.front_length, half), (-spec.rear_overhang, half),

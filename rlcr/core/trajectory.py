@@ -16,7 +16,8 @@ from rlcr.core.userfiles import RunFileError
 
 @dataclass(frozen=True, eq=False)
 class PiecewisePolynomial:
-    """Values of shape (n_elements, n_nodes, dim) at local nodes in [0, 1] of elements [breaks[k], breaks[k+1]].
+    """Values of shape (n_elements, n_nodes, dim) at local nodes in [0, 1] of elements
+    [breaks[k], breaks[k+1]].
 
     Times before the first break or after the last are clamped to the ends.
     """
@@ -34,7 +35,8 @@ class PiecewisePolynomial:
         if nodes.ndim != 1 or len(np.unique(nodes)) != len(nodes) or nodes.min() < 0 or nodes.max() > 1:
             raise ValueError("nodes must be distinct local times in [0, 1]")
         if values.shape[:2] != (len(breaks) - 1, len(nodes)) or values.ndim != 3:
-            raise ValueError(f"values must have shape ({len(breaks) - 1}, {len(nodes)}, dim); got {values.shape}")
+            raise ValueError(f"values must have shape ({len(breaks) - 1}, {len(nodes)}, dim); got "
+                             f"{values.shape}")
         object.__setattr__(self, "breaks", breaks)
         object.__setattr__(self, "nodes", nodes)
         object.__setattr__(self, "values", values)
@@ -87,7 +89,8 @@ def _lagrange_basis(nodes: np.ndarray, weights: np.ndarray, s: np.ndarray) -> np
 
 @dataclass(frozen=True, eq=False)
 class Reference:
-    """A vehicle's reference trajectory: states (x, y, psi, v, delta) and inputs (a, omega) over [0, duration].
+    """A vehicle's reference trajectory: states (x, y, psi, v, delta) and inputs (a, omega) over
+    [0, duration].
 
     `states` and `inputs` are piecewise polynomials; after the end the reference holds its final state.
     Headings are continuous along the trajectory (not wrapped), so psi can be compared with a wrapped
@@ -174,5 +177,6 @@ def interpolate_states(t: np.ndarray, states: np.ndarray, times: np.ndarray) -> 
     (column 2) is interpolated along the shorter way round. Returns (V, len(times), n)."""
     unwrapped = np.array(states, dtype=float)
     unwrapped[..., 2] = np.unwrap(unwrapped[..., 2], axis=1)
-    return np.stack([np.stack([np.interp(times, t, unwrapped[v, :, j]) for j in range(unwrapped.shape[2])], -1)
+    return np.stack([np.stack([np.interp(times, t, unwrapped[v, :, j])
+                               for j in range(unwrapped.shape[2])], -1)
                      for v in range(unwrapped.shape[0])])

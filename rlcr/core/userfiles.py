@@ -23,7 +23,8 @@ MAX_TEXT_BYTES = 1_000_000
 """The largest text file rlcr reads (scenario, suite, config TOML; strategy JSON): 1 MB is a hundred times the
 largest lot or suite a user writes by hand, and small enough to parse in well under a second."""
 MAX_BINARY_BYTES = 512_000_000
-"""The largest binary file rlcr reads (a model or a training checkpoint with its replay buffer; run arrays)."""
+"""The largest binary file rlcr reads (a model or a training checkpoint with its replay buffer; run
+arrays)."""
 MAX_NESTING = 32
 """The deepest nesting of tables and arrays accepted in a TOML file; rlcr's own files nest at most 4 deep."""
 
@@ -43,7 +44,8 @@ def read_user_bytes(path: str | Path, what: str, max_bytes: int = MAX_BINARY_BYT
     except FileNotFoundError:
         raise InputFileError(path, f"no such {what} file") from None
     except ValueError:  # a NUL byte in the path
-        raise InputFileError(repr(str(path)), f"not a file name (it holds a NUL character), not a {what} file") from None
+        raise InputFileError(repr(str(path)), f"not a file name (it holds a NUL character), not a {what} "
+                                              f"file") from None
     except OSError as exc:
         raise InputFileError(path, f"cannot read the {what} file: {exc.strerror}") from None
     if stat.S_ISDIR(info.st_mode):
@@ -51,7 +53,8 @@ def read_user_bytes(path: str | Path, what: str, max_bytes: int = MAX_BINARY_BYT
     if not stat.S_ISREG(info.st_mode):
         raise InputFileError(path, f"is not a regular file (a pipe, device or socket), not a {what} file")
     if info.st_size > max_bytes:
-        raise InputFileError(path, f"{info.st_size} bytes, larger than the {max_bytes} a {what} file may have")
+        raise InputFileError(path, f"{info.st_size} bytes, larger than the {max_bytes} a {what} file may "
+                                   f"have")
     try:
         with open(path, "rb") as f:
             data = f.read(max_bytes + 1)  # the file may grow after the stat
@@ -80,7 +83,8 @@ def parse_user_toml(text: str, source: str | Path) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(source, f"invalid TOML: {exc}") from None
     except RecursionError:
-        raise InputFileError(source, f"nested deeper than the {MAX_NESTING} levels a TOML file may have") from None
+        raise InputFileError(source, f"nested deeper than the {MAX_NESTING} levels a TOML file may "
+                                     f"have") from None
     except ValueError as exc:  # Python's limit on the digits of an integer (4300)
         raise InputFileError(source, f"invalid TOML: {str(exc).splitlines()[0]}") from None
     if nesting_depth(data) > MAX_NESTING:
@@ -153,7 +157,8 @@ def _no_constant(name: str) -> None:
 
 
 def read_json(path: str | Path, what: str) -> Any:
-    """A strict JSON file of rlcr's (NaN and Infinity refused), read within the limits of `rlcr.core.userfiles`."""
+    """A strict JSON file of rlcr's (NaN and Infinity refused), read within the limits of
+    `rlcr.core.userfiles`."""
     text = read_user_text(path, what)
     try:
         return json.loads(text, parse_constant=_no_constant)

@@ -1,8 +1,8 @@
 """The torch files of rl, model files and training checkpoints: their format tags and their one reader.
 
 Both tags live here so that each reader can name the other kind of file when it is given one by mistake.
-Both kinds are read by `read_torch_file`: the bytes through rlcr.core.userfiles (a regular file within the size
-limit), unpickled with `weights_only=True`, so no code in a file runs.
+Both kinds are read by `read_torch_file`: the bytes through rlcr.core.userfiles (a regular file within the
+size limit), unpickled with `weights_only=True`, so no code in a file runs.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def read_torch_file(path: str | Path, what: str, error: type[RlcrError]) -> obje
         with warnings.catch_warnings():  # torch warns about odd pickle protocols: the error below says it all
             warnings.simplefilter("ignore")
             return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - torch.load of a foreign file fails in many ways, all one error
         raise error(f"{path}: not a readable {what} file ({_load_failure(exc)})") from None
 
 

@@ -13,8 +13,8 @@ A model file (`torch.save` of a plain dict, loaded with `weights_only=True`, so 
     state_dict      the network's weights
 
 `load_policy` checks every entry and raises ModelError naming the problem for a missing, corrupt, truncated
-or incompatible file, read by `rlcr.rl.files.read_torch_file`: the bytes through rlcr.core.userfiles (a regular
-file within the size limit), unpickled with `weights_only=True`.
+or incompatible file, read by `rlcr.rl.files.read_torch_file`: the bytes through rlcr.core.userfiles (a
+regular file within the size limit), unpickled with `weights_only=True`.
 """
 
 from __future__ import annotations

@@ -50,7 +50,8 @@ class _CsvLog:
 
     def __init__(self, path: Path, columns: Sequence[str], append: bool):
         exists = append and path.exists()
-        self._file = open(path, "a" if exists else "w", newline="", encoding="utf-8")
+        # no `with`: the file stays open over the whole training, a row at a time; close() closes it
+        self._file = open(path, "a" if exists else "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._writer = csv.DictWriter(self._file, fieldnames=list(columns))
         if not exists:
             self._writer.writeheader()

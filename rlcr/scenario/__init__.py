@@ -48,11 +48,12 @@ from rlcr.scenario.model import Lot, Obstacle, Pose, Scenario, TargetSet, Vehicl
 from rlcr.scenario.validate import polytope_problems, scenario_problems, validate_scenario
 
 __all__ = [
-    "BUILTIN_SCENARIOS", "HEADING_TOLERANCE", "MAX_CELL_INDEX", "MAX_FREE_CELLS", "MAX_GRID_CELLS", "MAX_GRID_SIDE",
-    "MAX_MAGNITUDE", "MAX_OBSTACLES", "MAX_POLYTOPE_ROWS", "MAX_RANDOM_SEED", "MAX_VEHICLES", "RANDOM_SCENARIO_NAME",
-    "SCENARIO_NAME", "VEHICLE_ID", "Cell", "GridLayout", "Lot", "Obstacle", "Placement", "Pose", "Scenario",
-    "ScenarioError", "TargetSet", "VehicleSpec", "VehicleTask", "angle_difference", "axis_aligned_placements",
-    "check_scenario_file", "drivable_placements", "load_scenario", "paper_lot", "polytope_problems",
-    "random_scenario", "save_scenario", "scenario_from_dict", "scenario_name_problem", "scenario_problems",
-    "scenario_to_dict", "show", "task_from_placements", "validate_scenario", "vehicle_id_problem", "wrap_angle",
+    "BUILTIN_SCENARIOS", "HEADING_TOLERANCE", "MAX_CELL_INDEX", "MAX_FREE_CELLS", "MAX_GRID_CELLS",
+    "MAX_GRID_SIDE", "MAX_MAGNITUDE", "MAX_OBSTACLES", "MAX_POLYTOPE_ROWS", "MAX_RANDOM_SEED", "MAX_VEHICLES",
+    "RANDOM_SCENARIO_NAME", "SCENARIO_NAME", "VEHICLE_ID", "Cell", "GridLayout", "Lot", "Obstacle",
+    "Placement", "Pose", "Scenario", "ScenarioError", "TargetSet", "VehicleSpec", "VehicleTask",
+    "angle_difference", "axis_aligned_placements", "check_scenario_file", "drivable_placements",
+    "load_scenario", "paper_lot", "polytope_problems", "random_scenario", "save_scenario",
+    "scenario_from_dict", "scenario_name_problem", "scenario_problems", "scenario_to_dict", "show",
+    "task_from_placements", "validate_scenario", "vehicle_id_problem", "wrap_angle",
 ]

@@ -156,19 +156,21 @@ class Scenario:
         for v in self.vehicles:
             if v.id == vehicle_id:
                 return v
-        raise KeyError(f"scenario {self.name!r} has no vehicle {vehicle_id!r}; it has {list(self.vehicle_ids)}")
+        raise KeyError(f"scenario {self.name!r} has no vehicle {vehicle_id!r}; it has "
+                       f"{list(self.vehicle_ids)}")
 
     def subset(self, vehicle_ids: Iterable[str], name: str | None = None) -> Scenario:
         keep = list(vehicle_ids)
         return replace(self, name=name or self.name, vehicles=tuple(self.task(v) for v in keep))
 
     def summary(self) -> str:
-        lines = [f"scenario {self.name}: {len(self.vehicles)} vehicles, {len(self.lot.obstacles)} obstacles, "
-                 f"{len(self.lot.free_cells)} free cells, d_min {self.safety_distance} m"]
+        lines = [(f"scenario {self.name}: {len(self.vehicles)} vehicles, {len(self.lot.obstacles)} "
+                  f"obstacles, {len(self.lot.free_cells)} free cells, d_min {self.safety_distance} m")]
         for v in self.vehicles:
             lines.append(
                 f"  {v.id}: start ({v.start.x:g}, {v.start.y:g}, {math.degrees(v.start.psi):g} deg) "
                 f"grid {v.grid_start.front}/{v.grid_start.back} -> target x {list(v.target.x_range)} "
-                f"y {list(v.target.y_range)} {math.degrees(v.target.psi):g} deg, grid {v.grid_goal.front}/{v.grid_goal.back}"
+                f"y {list(v.target.y_range)} {math.degrees(v.target.psi):g} deg, "
+                f"grid {v.grid_goal.front}/{v.grid_goal.back}"
             )
         return "\n".join(lines)

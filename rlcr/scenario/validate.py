@@ -137,9 +137,10 @@ def vehicle_spec_problems(spec: VehicleSpec) -> list[str]:
     if problems:
         return problems
     positive = ("wheelbase", "width", "delta_max", "a_max", "omega_max", "v_max")
-    problems += [f"vehicle.{n} must be > 0, got {getattr(spec, n)}" for n in positive if not getattr(spec, n) > 0]
-    problems += [f"vehicle.{n} must be >= 0, got {getattr(spec, n)}" for n in ("front_overhang", "rear_overhang")
-                 if not getattr(spec, n) >= 0]
+    problems += [f"vehicle.{n} must be > 0, got {getattr(spec, n)}" for n in positive
+                 if not getattr(spec, n) > 0]
+    problems += [f"vehicle.{n} must be >= 0, got {getattr(spec, n)}"
+                 for n in ("front_overhang", "rear_overhang") if not getattr(spec, n) >= 0]
     if not spec.v_min < 0:
         problems.append(f"vehicle.v_min must be < 0 (vehicles reverse), got {spec.v_min}")
     if spec.delta_max >= math.pi / 2:
@@ -297,7 +298,8 @@ def _pose_problems(scenario: Scenario, v: VehicleTask, where: str, cells_ok: boo
         return [f"{where}: start and target must be finite numbers of magnitude <= {MAX_MAGNITUDE:g}"]
     problems = []
     if not (v.target.x_range[0] < v.target.x_range[1] and v.target.y_range[0] < v.target.y_range[1]):
-        problems.append(f"{where}: target ranges must be increasing, got x {v.target.x_range} y {v.target.y_range}")
+        problems.append(f"{where}: target ranges must be increasing, got x {v.target.x_range} "
+                        f"y {v.target.y_range}")
     if cells_ok:
         rear = np.array([v.start.x, v.start.y])
         front = front_axle(v.start.as_state(), spec.wheelbase)
@@ -322,7 +324,8 @@ def _pose_problems(scenario: Scenario, v: VehicleTask, where: str, cells_ok: boo
     for o in lot.obstacles:
         d = polytope_distance(body, o.polytope)
         if d < scenario.safety_distance:
-            problems.append(f"{where}: start body is {d:.3f} m from obstacle {o.name!r}, below safety_distance")
+            problems.append(f"{where}: start body is {d:.3f} m from obstacle {o.name!r}, below "
+                            f"safety_distance")
     return problems
 
 
