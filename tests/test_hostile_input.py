@@ -69,8 +69,8 @@ def files(tmp_path_factory) -> dict[str, Path]:
 
 
 EXPECTED = {
-    "truncated": "invalid TOML", "unknown_key": "unknown key 'bogus'", "nan": "start.x must be finite",
-    "inf": "safety_distance must be finite", "huge": "beyond any lot", "negative": "safety_distance must be",
+    "truncated": "invalid TOML", "unknown_key": "unknown key 'bogus'", "nan": "start.x must be a finite number",
+    "inf": "safety_distance must be a finite number", "huge": "beyond any lot", "negative": "safety_distance must be",
     "string": "start.x must be a number", "off_grid": "off the 14 x 14 grid", "binary": "not a UTF-8 text file",
 }
 SCENARIO_COMMANDS = {
@@ -146,8 +146,8 @@ def test_out_of_range_values_and_model_files_are_one_line_errors(files, tmp_path
         (["eval", _suite(tmp_path, 'model = "none.pt"'), "--out", tmp_path / "e"], "no such model file"),
         (["train", "--out", tmp_path / "t", "--learning-rate", "nan"], "learning_rate"),
         (["train", "--out", tmp_path / "t", "--total-steps", "-5"], "total_steps"),
-        (["train", "--out", tmp_path / "t", "--config", files["binary"]], "invalid TOML"),
-        (["train", "--out", tmp_path / "t", "--config", files["nan"]], "unknown fields"),
+        (["train", "--out", tmp_path / "t", "--config", files["binary"]], "not a UTF-8 text file"),
+        (["train", "--out", tmp_path / "t", "--config", files["nan"]], "unknown keys"),
         (["train", "--out", tmp_path / "t", "--resume"], "cannot resume"),
     ]:
         code, _, err = run_cli(argv, capsys)

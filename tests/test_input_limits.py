@@ -242,7 +242,7 @@ def test_a_strategy_file_that_is_a_fifo_or_a_device_is_refused_at_once(tmp_path)
     ({"cell": "1e5", "shape": "[14, 14]"}, "beyond any lot"),
     ({"fence": polytope_fence([[1, 0]] * 3000, [30] * 3000)}, "has 3000 rows, more than the 32"),
     ({"fence": polytope_fence([[1, 0], [0, 1], [-1, float("nan")], [0, -1]], [32.5, 27.5, -2.5, -7.5])},
-     "lot.geofence.A[2][1] must be finite, got nan"),
+     "lot.geofence.A[2][1] must be a finite number, got nan"),
     ({"fence": polytope_fence([[1e300, 0], [0, 1], [-1, 0], [0, -1]], [3e301, 27.5, -2.5, -7.5])},
      "lot.geofence.A[0][0] = 1e+300 is beyond any lot"),
     ({"fence": polytope_fence([[1e-300, 0], *BOX_A[1:]], [3e-299, *BOX_B[1:]])}, "lot.geofence"),
@@ -430,8 +430,8 @@ def test_random_scenario_refuses_more_vehicles_than_the_lot_holds():
 
 @pytest.mark.parametrize("text, phrase", [
     (DEEP_TOML, "nested deeper than the 32 levels"),
-    (f"total_steps = {BIG}", "beyond 64 bits"),
-    ("paper_mix_weights = [" + BIG + ", 1, 1, 1]", "beyond 64 bits"),
+    (f"total_steps = {BIG}", "total_steps = an integer of 400 digits is beyond a 64-bit whole number"),
+    ("paper_mix_weights = [" + BIG + ", 1, 1, 1]", "paper_mix_weights[0] must be a finite number"),
     ("x = " + "9" * 5000, "invalid TOML"),
     ('paper_mix_weights = {a = 1}', "config.toml: "),
 ])

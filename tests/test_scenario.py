@@ -154,8 +154,8 @@ def _write_variant(tmp_path, old, new, name="paper-4v"):
         ("heading_deg = 0.0\n\n[vehicles.grid_start]", "\n[vehicles.grid_start]", "vehicle 'v0'.target: missing 'heading_deg'"),
         ("id = \"v0\"", "id = \"v0\"\ncolour = \"red\"", "unknown key 'colour'"),
         ("safety_distance = 0.05", "safety_distance = \"small\"", "scenario.safety_distance must be a number"),
-        ("safety_distance = 0.05", "safety_distance = nan", "scenario.safety_distance must be finite"),
-        ("x = 16.25\ny = 18.75", "x = inf\ny = 18.75", "vehicle 'v0'.start.x must be finite"),
+        ("safety_distance = 0.05", "safety_distance = nan", "scenario.safety_distance must be a finite number"),
+        ("x = 16.25\ny = 18.75", "x = inf\ny = 18.75", "vehicle 'v0'.start.x must be a finite number"),
         ("wheelbase = 2.5", "wheelbase = -1.0", "vehicle.wheelbase must be > 0"),
     ],
 )

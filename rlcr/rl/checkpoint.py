@@ -17,7 +17,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from rlcr.core.errors import RlcrError
 from rlcr.rl.config import ConfigError, DQNConfig
 from rlcr.rl.files import CHECKPOINT_FORMAT, MODEL_FORMAT, read_torch_file
 
@@ -48,7 +47,7 @@ RNG_INT_BOUND = 2 ** 128
 """The integers of a PCG64 state (state and increment) are 128-bit."""
 
 
-class CheckpointError(ConfigError, RlcrError):
+class CheckpointError(ConfigError):
     """A checkpoint a run cannot resume from; the message names the file and the problem."""
 
 
@@ -131,7 +130,7 @@ def load_checkpoint(path: Path, config: DQNConfig, online: nn.Module,
         raise bad("entry 'config' is not a table of DQNConfig fields")
     try:
         saved = DQNConfig.from_dict(raw, f"{path}: config")
-    except (ConfigError, TypeError, ValueError) as exc:
+    except ConfigError as exc:
         message = str(exc) if str(exc).startswith(str(path)) else f"{path}: config: {exc}"
         raise CheckpointError(message) from None
     changed = [f.name for f in fields(DQNConfig) if f.name != "total_steps"

@@ -6,15 +6,16 @@ importing torch.
 
 from __future__ import annotations
 
-import ast
-import inspect
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
+from types import MappingProxyType
 
 import tomli_w
 
-from rlcr.core.userfiles import MAX_TEXT_BYTES, InputFileError, parse_user_toml, read_user_bytes
+from rlcr.core.config import ConfigError, config_from_table, config_to_table, field_docs, read_config_file
+
+# ConfigError is rlcr.core.config's, imported here for `from rlcr.rl.config import ConfigError`.
 from rlcr.grid.observe import OBS_MODES
 
 NETWORKS = ("grid-cnn", "nature-cnn")
@@ -28,11 +29,7 @@ HELD_OUT_SEED_START = 10_000_000
 VALIDATION_SEED_START = 30_000_000
 
 
-class ConfigError(ValueError):
-    """A training configuration that cannot be used; the message names the field."""
-
-
-@dataclass
+@dataclass(frozen=True)
 class DQNConfig:
     """Everything a training run depends on; the run is a function of this and the machine."""
 
@@ -140,8 +137,8 @@ class DQNConfig:
     """Node budget of the search from each labelled state; a state it cannot solve within it is skipped."""
 
     def __post_init__(self) -> None:
-        self.paper_mix_weights = tuple(float(w) for w in self.paper_mix_weights)
-        self.eval_scenarios = tuple(self.eval_scenarios)
+        object.__setattr__(self, "paper_mix_weights", tuple(float(w) for w in self.paper_mix_weights))
+        object.__setattr__(self, "eval_scenarios", tuple(self.eval_scenarios))
         problems = []
         for name in ("total_steps", "n_worlds", "buffer_size", "batch_size", "target_update_period",
                      "train_frequency", "gradient_steps", "torch_threads", "max_episode_steps",
@@ -160,6 +157,9 @@ class DQNConfig:
         for name in ("learning_rate", "reward_scale", "max_grad_norm", "demo_margin"):
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be > 0, got {getattr(self, name)}")
+        for f in fields(self):
+            if f.type == "float" and not math.isfinite(getattr(self, f.name)):
+                problems.append(f"{f.name} must be a finite number, got {getattr(self, f.name)}")
         if self.scenarios not in SCENARIO_SOURCES:
             problems.append(f"scenarios must be one of {', '.join(SCENARIO_SOURCES)}, got {self.scenarios!r}")
         if self.obs_mode not in OBS_MODES:
@@ -187,66 +187,22 @@ class DQNConfig:
             raise ConfigError("; ".join(problems))
 
     def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """The TOML-ready table of the fields (`rlcr.core.config.config_to_table`)."""
+        return config_to_table(self)
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "config") -> DQNConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"{source}: unknown field{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}")
-        for f in fields(cls):
-            if f.name in data:
-                problem = _type_problem(data[f.name], f.type)
-                if problem:
-                    raise ConfigError(f"{source}: {f.name} {problem}")
-        try:
-            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
-        except TypeError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
-
-
-def _type_problem(value, kind: str) -> str | None:
-    """What is wrong with `value` for a DQNConfig field of type `kind` (the annotation's text), or None."""
-    if kind == "bool":
-        return None if isinstance(value, bool) else f"must be true or false, got {value!r}"
-    if kind == "int":
-        whole = isinstance(value, int) and not isinstance(value, bool)
-        return None if whole else f"must be a whole number, got {value!r}"
-    if kind == "float":
-        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-        return None if ok else f"must be a finite number, got {value!r}"
-    if kind == "str":
-        return None if isinstance(value, str) else f"must be a string, got {value!r}"
-    if kind.startswith("tuple["):
-        if not isinstance(value, list | tuple):
-            return f"must be an array, got {value!r}"
-        items = kind[len("tuple["):-1].split(", ")
-        item_kinds = [items[0]] * len(value) if items[-1] == "..." else items
-        if len(item_kinds) != len(value):
-            return f"must have {len(item_kinds)} entries, got {len(value)}"
-        return next((f"entry {k} {p}" for k, (v, t) in enumerate(zip(value, item_kinds))
-                     if (p := _type_problem(v, t))), None)
-    return None
+        """The config of a table of fields (any subset; the others keep their defaults), every key and value
+        checked by `rlcr.core.config.config_from_table`; ConfigError naming `source` and the key."""
+        return config_from_table(cls(), data, source)
 
 
 def field_help(name: str) -> str:
-    """The docstring of a DQNConfig field (attribute docstrings are read from this file's source)."""
+    """The docstring of a DQNConfig field."""
     return _FIELD_DOCS.get(name, "")
 
 
-def _read_field_docs() -> dict[str, str]:
-    tree = ast.parse(inspect.getsource(DQNConfig))
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())
-    return docs
-
-
-_FIELD_DOCS = _read_field_docs()
-
+_FIELD_DOCS = MappingProxyType(field_docs(DQNConfig))
 
 
 def save_config(config: DQNConfig, path: str | Path) -> Path:
@@ -255,36 +211,7 @@ def save_config(config: DQNConfig, path: str | Path) -> Path:
     return path
 
 
-MAX_CONFIG_INT = 2**63 - 1
-"""Largest whole number a config file may hold: a 64-bit integer, what numpy and torch take (a larger one,
-which TOML allows, is a typing error)."""
-
-
 def load_config(path: str | Path) -> DQNConfig:
     """A DQNConfig from a TOML file of its fields (any subset; the others keep their defaults), read within
     the limits of `rlcr.core.userfiles`."""
-    path = Path(path)
-    try:
-        raw = read_user_bytes(path, "config", MAX_TEXT_BYTES)
-    except InputFileError as exc:
-        raise ConfigError(str(exc)) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: invalid TOML: not a UTF-8 text file") from None
-    try:
-        data = parse_user_toml(text, path)
-    except InputFileError as exc:
-        raise ConfigError(str(exc)) from None
-    except ValueError as exc:  # tomllib's own limit on the digits of an integer
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    for key, value in data.items():
-        values = value if isinstance(value, list) else [value]
-        if any(isinstance(v, int) and abs(v) > MAX_CONFIG_INT for v in values):
-            raise ConfigError(f"{path}: {key} holds a whole number beyond 64 bits")
-    try:
-        return DQNConfig.from_dict(data, str(path))
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:  # a value of the wrong kind, met in DQNConfig's own checks
-        raise ConfigError(f"{path}: {exc}") from None
+    return DQNConfig.from_dict(read_config_file(path, "config"), str(path))

@@ -15,6 +15,7 @@ import numpy as np
 import tomli_w
 
 from rlcr.core.cells import GridLayout, Placement
+from rlcr.core.config import number_problem
 from rlcr.core.geometry import Polytope
 from rlcr.core.userfiles import InputFileError, parse_user_toml, read_user_text
 from rlcr.core.vehicle import VehicleSpec
@@ -114,14 +115,13 @@ class _Table:
 
 
 def _number_problem(value: Any) -> str | None:
-    """Why a TOML value is not a number of a lot (the sentence after its name), or None."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return f"must be a number, got {show(value)}"
-    if isinstance(value, float) and not math.isfinite(value):
-        return f"must be finite, got {value}"
-    if abs(value) > MAX_MAGNITUDE:  # exact for integers of any size, which float() would overflow on
+    """Why a TOML value is not a number of a lot (the words after its name), or None: the type and finiteness
+    are checked as every setting's (`rlcr.core.config.number_problem`), the magnitude against MAX_MAGNITUDE
+    (exactly, for integers of any size, which float() would overflow on)."""
+    problem = None if is_whole(value) else number_problem(value)
+    if problem is None and abs(value) > MAX_MAGNITUDE:
         return f"= {show(value, 24)} is beyond any lot (|value| <= {MAX_MAGNITUDE:g})"
-    return None
+    return problem
 
 
 def _read_vehicle_spec(t: _Table | None) -> VehicleSpec:
@@ -309,7 +309,8 @@ RANDOM_SCENARIO_NAME = re.compile(r"random-(?P<vehicles>[1-9][0-9]?)v-seed(?P<se
 
 def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     """A built-in scenario by name (`paper-4v`, `paper-3v`, `paper-2v`), a random one by its name
-    (`random-3v-seed42`: `random_scenario(3, 42)`), or a TOML file (read within `rlcr.core.userfiles`' limits)."""
+    (`random-3v-seed42`: `random_scenario(3, 42)`), or a TOML file (read within `rlcr.core.userfiles`'
+    limits)."""
     if isinstance(name_or_path, Scenario):
         return validate_scenario(name_or_path)
     text = str(name_or_path)

@@ -9,9 +9,10 @@ import re
 from collections.abc import Sequence
 from typing import Any
 
-from rlcr.core.errors import RlcrError
+from rlcr.core.config import ConfigError, show
 
-# Placement headings are multiples of pi/4; a start pose may deviate from its cells' heading by less than this.
+# Placement headings are multiples of pi/4; a start pose may deviate from its cells' heading by less than
+# this.
 HEADING_TOLERANCE = math.pi / 8
 
 # ---- limits of a scenario, checked before any grid is built or anything is solved
@@ -55,8 +56,9 @@ MAX_REPORTED_PROBLEMS = 20
 """Problems a ScenarioError's one-line message lists; `problems` holds them all."""
 
 
-class ScenarioError(ValueError, RlcrError):
-    """A scenario that cannot be used; `problems` lists every problem found, each naming its vehicle and field."""
+class ScenarioError(ConfigError):
+    """A scenario that cannot be used; `problems` lists every problem found, each naming its vehicle and
+    field."""
 
     def __init__(self, problems: Sequence[str] | str, source: str | None = None):
         self.problems = [problems] if isinstance(problems, str) else list(problems)
@@ -65,14 +67,6 @@ class ScenarioError(ValueError, RlcrError):
         shown = self.problems[:MAX_REPORTED_PROBLEMS]
         more = len(self.problems) - len(shown)
         super().__init__(prefix + "; ".join(shown) + (f"; and {more} more problems" if more else ""))
-
-
-def show(value: Any, limit: int = 40) -> str:
-    """repr(value) cut to `limit` characters, for messages about values of any size (huge ints, long text)."""
-    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**limit:
-        return f"an integer of {len(str(abs(value)))} digits"  # str() first: repr of a huge int is slow
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def real_number(value: Any) -> float | None:
