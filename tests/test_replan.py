@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -95,7 +97,7 @@ def test_a_replan_keeps_the_mpc_obstacle_margin_after_its_first_element():
     from rlcr.control.mpc_problem import MpcConfig
     from rlcr.core.geometry import body_corners, polygon_distances
     from rlcr.planning.reference import solve_references
-    from rlcr.planning.replan import replan_settings
+    from rlcr.planning.replan import ReplanConfig, replan_settings
     from rlcr.scenario import random_scenario
     from rlcr.strategy.search import SearchConfig, search_strategy
 
@@ -112,8 +114,24 @@ def test_a_replan_keeps_the_mpc_obstacle_margin_after_its_first_element():
 
     before = Replanner(scenario, strategy.of("v2"), config, references).replan(state, references["v2"], 19.0, 22.2)
     assert obstacle_gap(before, 1.0) < scenario.safety_distance + mpc_margin
-    settings = replan_settings(config, config.step_duration, mpc_margin)
+    settings = replan_settings(config, ReplanConfig(), config.step_duration, mpc_margin)
     fresh = Replanner(scenario, strategy.of("v2"), settings, references).replan(state, references["v2"], 19.0, 22.2)
     np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
     assert obstacle_gap(fresh, 0.0) >= scenario.safety_distance
     assert obstacle_gap(fresh, 1.0) >= scenario.safety_distance + mpc_margin
+
+
+def test_replan_settings_cap_the_iterations_and_raise_the_obstacle_margin():
+    from rlcr.core.config import ConfigError
+    from rlcr.core.solver import SolverOptions
+    from rlcr.planning.replan import ReplanConfig, replan_settings
+
+    config = ReferenceConfig(slower_step_durations=(3.5, 4.0, 5.0))
+    settings = replan_settings(config, ReplanConfig(max_iter=200, extra_margin=0.02), 3.5, 0.03)
+    assert settings.solver == SolverOptions(max_iter=200) and settings.obca_margin == pytest.approx(0.05)
+    assert settings.step_duration == 3.5 and settings.slower_step_durations == (4.0, 5.0)
+    low = replace(config, solver=SolverOptions(max_iter=50))
+    assert replan_settings(low, ReplanConfig(), 3.0, 0.0).solver.max_iter == 50
+    for bad in ({"start_slack": -0.01}, {"extra_margin": float("inf")}, {"max_iter": 0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            ReplanConfig(**bad)

@@ -87,6 +87,10 @@ class ReferenceConfig:
     record says so."""
     vehicle_margin: float = 0.1
     """Extra distance (metres) on top of d_min between a reference and an earlier one, at the nodes."""
+    stray_from_guess: float = 1.5
+    """How far (metres) a solved body centre is taken to stray at most from the initial guess's, about a
+    strategy set's width: an earlier reference is kept away from at the nodes where the guessed bodies come
+    closer than two body radii, the required distance and this much."""
     start_vehicle_margin: float | None = None
     """Not in the paper. `vehicle_margin` during the first element only (None: the same). A replan starts a
     stuck vehicle where it stands, which may be closer to a neighbour than vehicle_margin; asked for that
@@ -130,7 +134,7 @@ class ReferenceConfig:
         if not 1 <= self.degree <= 9:
             problems.append(f"degree must be in 1..9, got {self.degree}")
         for name in ("steer_weight", "steer_rate_weight", "accel_weight", "time_weight", "corridor_margin",
-                     "obca_margin", "check_tolerance", "vehicle_margin"):
+                     "obca_margin", "check_tolerance", "vehicle_margin", "stray_from_guess"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("vehicle_margin", "obca_margin"):

@@ -122,7 +122,6 @@ def problem_layout(scenario: Scenario, strategy: VehicleStrategy, config: Refere
                    scenario.lot.geofence.normalized())
 
 
-STRAY_FROM_GUESS = 1.5  # m: how far a solved body centre may lie from the guess's (about a set's width)
 DualKey = tuple  # ("node", node, obstacle), ("check", element, s, obstacle) or ("vehicle", node, vehicle id)
 
 
@@ -362,12 +361,12 @@ def node_times(n_steps: int, radau: Radau, config: ReferenceConfig) -> np.ndarra
 def nearby_references(layout: Layout, config: ReferenceConfig, earlier: dict[str, Reference]) -> tuple[Earlier, ...]:
     """The earlier references at this problem's nodes where the two bodies may meet: body centres (guessed for
     this vehicle) closer than two body radii, the required distance and how far the solution may stray from
-    the guess (`STRAY_FROM_GUESS`)."""
+    the guess (`ReferenceConfig.stray_from_guess`)."""
     spec = layout.spec
     times = node_times(layout.n_steps, layout.radau, config)
     mine = layout.path.guess(times, spec)[0]
     radius = math.hypot(spec.length, spec.width) / 2
-    reach = 2 * radius + layout.d_min + config.vehicle_margin + STRAY_FROM_GUESS
+    reach = 2 * radius + layout.d_min + config.vehicle_margin + config.stray_from_guess
     out = []
     for vid, reference in earlier.items():
         theirs = reference.sample(times)

@@ -10,12 +10,15 @@ the solve is not part of a control period's budget; it is counted and timed on i
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from rlcr.core.config import ConfigError
 from rlcr.core.geometry import body_corners, polygon_distance
+from rlcr.core.solver import MAX_IPOPT_ITERATIONS
 from rlcr.core.trajectory import Reference
 from rlcr.planning.reference import (
     ReferenceConfig,
@@ -27,24 +30,44 @@ from rlcr.planning.reference import (
 from rlcr.scenario import Pose, Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 
-START_SLACK = 0.01  # m: of the distance to a neighbour at the start, kept as slack for the solver
+
+@dataclass(frozen=True)
+class ReplanConfig:
+    """How a stuck vehicle's reference is solved again during a run (`replan_settings`, `Replanner`)."""
+
+    start_slack: float = 0.01
+    """Of the room (m) a stuck vehicle has beyond d_min to a neighbour or an obstacle, how much its first
+    element leaves unasked, so that the start it is given is strictly feasible for the solver."""
+    extra_margin: float = 0.01
+    """Distance (m) a replanned reference keeps from obstacles on top of the MPC's node margin, so that the MPC
+    can follow it round the corner where the vehicle got stuck."""
+    max_iter: int = 300
+    """IPOPT iterations per replan solve at most (the run's `ReferenceConfig.solver.max_iter` if lower): a
+    wedged start that takes more rarely converges, and the vehicle waits at rest meanwhile."""
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("start_slack", "extra_margin"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                problems.append(f"{name} must be a finite number >= 0 m, got {value}")
+        if not 1 <= self.max_iter <= MAX_IPOPT_ITERATIONS:
+            problems.append(f"max_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.max_iter}")
+        if problems:
+            raise ConfigError("ReplanConfig: " + "; ".join(problems))
 
 
-REPLAN_EXTRA_MARGIN = 0.01  # m a replanned reference keeps from obstacles on top of the MPC's node margin
-REPLAN_MAX_ITER = 300  # IPOPT iterations per replan solve: a wedged start that takes more rarely converges,
-# and the vehicle waits at rest meanwhile
-
-
-def replan_settings(config: ReferenceConfig, step_duration: float, mpc_obstacle_margin: float) -> ReferenceConfig:
+def replan_settings(config: ReferenceConfig, replan: ReplanConfig, step_duration: float,
+                    mpc_obstacle_margin: float) -> ReferenceConfig:
     """The reference settings of replans during a run: the run's step duration (the shared clock, slowed only
-    further), and at least the MPC's own node margin from obstacles. A replan is for a vehicle wedged where
-    the MPC could not follow its reference, often round an obstacle corner that the reference cut at
-    `obca_margin`, closer than the MPC keeps. At most REPLAN_MAX_ITER iterations: the vehicle waits at rest
-    meanwhile."""
-    solver = replace(config.solver, max_iter=min(config.solver.max_iter, REPLAN_MAX_ITER))
+    further), and at least the MPC's own node margin (plus `replan.extra_margin`) from obstacles. A replan is
+    for a vehicle wedged where the MPC could not follow its reference, often round an obstacle corner that
+    the reference cut at `obca_margin`, closer than the MPC keeps. At most `replan.max_iter` iterations: the
+    vehicle waits at rest meanwhile."""
+    solver = replace(config.solver, max_iter=min(config.solver.max_iter, replan.max_iter))
     return replace(config, step_duration=step_duration, solver=solver,
                    slower_step_durations=tuple(d for d in config.slower_step_durations if d > step_duration),
-                   obca_margin=max(config.obca_margin, mpc_obstacle_margin + REPLAN_EXTRA_MARGIN))
+                   obca_margin=max(config.obca_margin, mpc_obstacle_margin + replan.extra_margin))
 
 
 @dataclass(frozen=True)
@@ -59,6 +82,8 @@ class Replanner:
     """The other vehicles' references on the shared clock. The new reference keeps away from them from the
     time of the replan on, as from earlier references (`ReferenceConfig.yield_to_earlier`); without them a
     replan can lead through a neighbour parked at its goal, into the same corner again and again."""
+    replan_config: ReplanConfig = field(default_factory=ReplanConfig)
+    """The replan settings; this class uses `start_slack` (the rest is in the `config` from `replan_settings`)."""
 
     def replan(self, state: np.ndarray, reference: Reference, reference_time: float,
                clock_time: float = 0.0) -> Reference | None:
@@ -93,7 +118,8 @@ class Replanner:
         return None
 
     def _room(self, gaps: list[float], margin: float) -> float:
-        return float(np.clip(min(gaps, default=np.inf) - self.scenario.safety_distance - START_SLACK, 0.0, margin))
+        room = min(gaps, default=np.inf) - self.scenario.safety_distance - self.replan_config.start_slack
+        return float(np.clip(room, 0.0, margin))
 
     def _solve(self, state: np.ndarray, remaining: tuple, config: ReferenceConfig,
                others: dict[str, Reference] | None) -> ReferenceSolution | None:

@@ -35,7 +35,7 @@ from rlcr.control.mpc_problem import MpcConfig
 from rlcr.core.errors import RlcrError
 from rlcr.core.userfiles import write_json
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_references
-from rlcr.planning.replan import Replanner, replan_settings
+from rlcr.planning.replan import Replanner, ReplanConfig, replan_settings
 from rlcr.run.files import RunFolderWriter
 from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
 from rlcr.sim import PLANTS
@@ -73,6 +73,8 @@ class RunConfig:
     """The exact search, when it is the strategy source: by default it keeps the vehicles' bodies apart, not
     just their cells (`SearchConfig.body_gap`), so the references it leads to do not overlap."""
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    replan: ReplanConfig = field(default_factory=ReplanConfig)
+    """How a vehicle stuck in the closed loop has its reference solved again (`rlcr.planning.replan`)."""
     mpc: MpcConfig = field(default_factory=MpcConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     audit: AuditConfig = field(default_factory=AuditConfig)
@@ -160,8 +162,10 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
     plant = make_plant(scenario, config)
     trajectories = {v: r.reference for v, r in references.items()}
     steps = math.ceil(config.closed_loop.time_limit(trajectories) / config.mpc.tau - 1e-9)
-    replan = replan_settings(config.reference, _step_duration(references), config.mpc.obstacle_margin(scenario.vehicle))
-    replanners = {v: Replanner(scenario, strategy.of(v), replan, trajectories) for v in scenario.vehicle_ids}
+    replan = replan_settings(config.reference, config.replan, _step_duration(references),
+                             config.mpc.obstacle_margin(scenario.vehicle))
+    replanners = {v: Replanner(scenario, strategy.of(v), replan, trajectories, config.replan)
+                  for v in scenario.vehicle_ids}
     closed = run_closed_loop(scenario, trajectories, config.mpc,
                              config.closed_loop, plant=plant, progress=lambda k: progress("closed loop", k, steps),
                              faults=config.faults, replanners=replanners)

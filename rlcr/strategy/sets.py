@@ -13,8 +13,6 @@ import numpy as np
 from rlcr.scenario import GridLayout
 from rlcr.strategy.core import StrategyError, VehicleStrategy
 
-DEFAULT_SHRINK = 0.5  # m, the authors' value (the paper gives none); references use ReferenceConfig.shrink
-
 
 @dataclass(frozen=True, eq=False)
 class StrategySets:
@@ -42,8 +40,9 @@ def cell_box(grid: GridLayout, cell: tuple[int, int], shrink: float) -> np.ndarr
     return np.array([[x0 + shrink, x1 - shrink], [y0 + shrink, y1 - shrink]])
 
 
-def strategy_sets(strategy: VehicleStrategy, grid: GridLayout, shrink: float = DEFAULT_SHRINK) -> StrategySets:
-    """The strategy-guided sets of one vehicle's strategy."""
+def strategy_sets(strategy: VehicleStrategy, grid: GridLayout, shrink: float) -> StrategySets:
+    """The strategy-guided sets of one vehicle's strategy, its cells shrunk by `shrink` metres (the references
+    use `ReferenceConfig.shrink`)."""
     if not 0 <= shrink < grid.cell_size / 2:
         raise StrategyError(f"shrink must be in [0, {grid.cell_size / 2}) m, got {shrink}")
     back = np.stack([cell_box(grid, p.back, shrink) for p in strategy.placements])
