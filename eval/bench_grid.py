@@ -1,4 +1,4 @@
-"""Throughput of the grid world: agent-steps per second (one live agent acting once = one agent-step), one core.
+"""Grid-world throughput: agent-steps per second (one live agent acting once = one agent-step), one core.
 
 Random actions, episodes reset when they end (500-step cap), for the PettingZoo env (paper-4v) and for the
 shared-parameter vector adapter (paper-4v, and random scenarios of 1 to 4 vehicles), in `grid` and `rgb`
@@ -100,7 +100,8 @@ def main() -> None:
         figures[name + "_wall"] = round(statistics.median(wall))
         print(f"  {name:26s} {figures[name]:>10,d} {figures[name + '_wall']:>11,d}")
     figures["target_grid"] = TARGET_GRID
-    figures["grid_target_met"] = figures["pettingzoo_grid"] >= TARGET_GRID and figures["vector_grid"] >= TARGET_GRID
+    figures["grid_target_met"] = (figures["pettingzoo_grid"] >= TARGET_GRID
+                                  and figures["vector_grid"] >= TARGET_GRID)
     print(f"grid-mode target {TARGET_GRID:,d} per CPU second, PettingZoo env and vector adapter: "
           f"{'met' if figures['grid_target_met'] else 'NOT met'}")
     print(json.dumps(figures))

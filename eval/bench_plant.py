@@ -51,7 +51,8 @@ def main() -> None:
     states = np.stack(states)
     one = prediction_error(states, inputs, PERIOD, scenario.vehicle, 1)
     horizon = prediction_error(states, inputs, PERIOD, scenario.vehicle, 30)
-    print(f"simulated {STEPS * PERIOD:.0f} s of 4 vehicles in {wall:.2f} s: {STEPS * PERIOD / wall:.1f}x real time")
+    print(f"simulated {STEPS * PERIOD:.0f} s of 4 vehicles in {wall:.2f} s: {STEPS * PERIOD / wall:.1f}x "
+          f"real time")
     print(one.summary())
     print(horizon.summary())
 
@@ -64,15 +65,16 @@ def main() -> None:
         result = audit(t, parked, paper.vehicle_ids, paper, PERIOD)
         times.append(time.perf_counter() - start)
     audit_s = statistics.median(times)
-    print(f"audit of paper-4v, {result.n_samples} samples x {len(result.pairs)} pairs: {audit_s:.2f} s (median of 3), "
-          f"engines agree to {result.engine_max_disagreement:.1e} m")
+    print(f"audit of paper-4v, {result.n_samples} samples x {len(result.pairs)} pairs: {audit_s:.2f} s "
+          f"(median of 3), engines agree to {result.engine_max_disagreement:.1e} m")
     print(json.dumps({
         "realtime_factor": round(STEPS * PERIOD / wall, 1),
         "one_step_position_max_m": one.position_max, "one_step_position_rms_m": one.position_rms,
         "one_step_heading_max_rad": one.heading_max, "one_step_speed_max_mps": one.speed_max,
         "horizon30_position_max_m": horizon.position_max, "horizon30_position_rms_m": horizon.position_rms,
         "horizon30_heading_max_rad": horizon.heading_max,
-        "audit_s_3000_samples": round(audit_s, 2), "engine_max_disagreement_m": result.engine_max_disagreement,
+        "audit_s_3000_samples": round(audit_s, 2),
+        "engine_max_disagreement_m": result.engine_max_disagreement,
     }))
 
 

@@ -62,8 +62,8 @@ def main() -> None:
             fps = [frames_per_second(scenario, config, args.frames, encode) for _ in range(args.repeats)]
             key = f"{name}{'_mp4' if encode else '_render'}_fps"
             results[key] = round(statistics.median(fps), 1)
-            print(f"{name:20s} {'render + mp4 encode' if encode else 'render only':20s} {results[key]:6.1f} frames/s "
-                  f"(min {min(fps):.1f}, max {max(fps):.1f})")
+            print(f"{name:20s} {'render + mp4 encode' if encode else 'render only':20s} "
+                  f"{results[key]:6.1f} frames/s (min {min(fps):.1f}, max {max(fps):.1f})")
     results["target_fps"] = 25
     results["meets_target"] = results["default_mp4_fps"] >= 25
     print(json.dumps(results))

@@ -57,7 +57,8 @@ def main() -> None:
     for name, reason in skipped.items():
         print(f"skipped {name}: {reason}")
     figures: dict = {"repeats": args.repeats, "skipped": sorted(skipped), "scenarios": {}}
-    print(f"{'scenario':24s} {'lengths':28s} {'makespan':>8s} {'total':>5s} {'expanded':>9s} {'median s':>9s}")
+    print(f"{'scenario':24s} {'lengths':28s} {'makespan':>8s} {'total':>5s} {'expanded':>9s} "
+          f"{'median s':>9s}")
     for scenario in scenarios:
         result, seconds = timed(scenario, args.repeats)
         replay_strategy(scenario, result.strategy)  # every benchmarked strategy is also a checked one
@@ -65,8 +66,9 @@ def main() -> None:
         lengths = [s.of(v).n_steps for v in scenario.vehicle_ids]
         print(f"{scenario.name:24s} {lengths!s:28s} {s.makespan:8d} {s.total_steps:5d} {result.expanded:9d} "
               f"{seconds:9.4f}")
-        figures["scenarios"][scenario.name] = {"lengths": lengths, "makespan": s.makespan, "total": s.total_steps,
-                                               "expanded": result.expanded, "seconds": round(seconds, 5)}
+        figures["scenarios"][scenario.name] = {"lengths": lengths, "makespan": s.makespan,
+                                               "total": s.total_steps, "expanded": result.expanded,
+                                               "seconds": round(seconds, 5)}
     paper = figures["scenarios"]["paper-4v"]
     figures["paper_4v_seconds"] = paper["seconds"]
     figures["paper_4v_lengths"] = paper["lengths"]

@@ -32,8 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     config = DQNConfig(seed=args.seed, torch_threads=args.threads, stop_on_success=True)
     out = args.out or tempfile.mkdtemp(prefix="rlcr-bench-train-")
     print(f"machine: {machine_summary(args.threads)}")
-    print(f"config: default DQNConfig, seed {config.seed}, budget {config.total_steps} env steps, {config.n_worlds} "
-          f"worlds, scenarios {config.scenarios}; files in {out}")
+    print(f"config: default DQNConfig, seed {config.seed}, budget {config.total_steps} env steps, "
+          f"{config.n_worlds} worlds, scenarios {config.scenarios}; files in {out}")
     t0 = time.perf_counter()
     result = train(config, out, progress_bar=sys.stderr.isatty())
     total = time.perf_counter() - t0

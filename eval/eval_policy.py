@@ -11,10 +11,10 @@ judge only the model finally chosen.
 
 Per scenario the policy is rolled out for all vehicles (`rlcr.strategy.rollout`), greedily and then with the
 shield (`shielded`: where the greedy joint step would bounce a vehicle or repeat a joint state, vehicles of
-lower priority take their next-ranked actions by Q first); it succeeds when every vehicle reaches its goal and the
-strategy replays without a bounce. On the scenarios it solves, the exact
-search (`rlcr.strategy.search`: minimum makespan, then minimum total steps) gives the optimum; we print the
-mean extra total steps (sum over vehicles of L) and the mean extra makespan. Last line: JSON.
+lower priority take their next-ranked actions by Q first); it succeeds when every vehicle reaches its goal and
+the strategy replays without a bounce. On the scenarios it solves, the exact search (`rlcr.strategy.search`:
+minimum makespan, then minimum total steps) gives the optimum; we print the mean extra total steps (sum over
+vehicles of L) and the mean extra makespan. Last line: JSON.
 """
 
 from __future__ import annotations
@@ -43,10 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=200, help="number of held-out scenarios")
     parser.add_argument("--no-search", action="store_true", help="skip the optimality gap")
     parser.add_argument("--validation", action="store_true",
-                        help=f"the validation seeds from {VALIDATION_SEED_START} instead of the held-out ones")
+                        help=f"the validation seeds from {VALIDATION_SEED_START} instead of the held-out "
+                             f"ones")
     parser.add_argument("--first-seed", type=int,
-                        help="seeds from this one instead (a fresh range for a check; must not reach the training "
-                             f"seeds below {TRAIN_SEED_BOUND})")
+                        help="seeds from this one instead (a fresh range for a check; must not reach the "
+                             f"training seeds below {TRAIN_SEED_BOUND})")
     args = parser.parse_args(argv)
     if args.first_seed is not None and (args.validation or args.first_seed < TRAIN_SEED_BOUND):
         parser.error("--first-seed goes without --validation and must be >= the training seed bound")

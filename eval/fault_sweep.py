@@ -1,10 +1,11 @@
-"""Fault sweep: a suite under each fault level (drop rates 0, 10, 30 %; delays 0, 1, 3 periods; one noise level).
+r"""Fault sweep: a suite under each fault level (drops 0, 10, 30 %; delays 0, 1, 3 periods; one noise level).
 
 Each level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
 (crash-isolated, resumable: a rerun skips finished scenarios); the table of success and FCL collisions per
 level goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
 
-    .venv/bin/python eval/fault_sweep.py --suite paper --plant kinematic --workers 2 --out eval/reports/fault-sweep
+    .venv/bin/python eval/fault_sweep.py --suite paper --plant kinematic --workers 2 \
+        --out eval/reports/fault-sweep
 """
 
 from __future__ import annotations
@@ -69,19 +70,22 @@ def main(argv: list[str] | None = None) -> int:
                      "crashed": s["crashed"], "failed": s["failed"], "status": s["status"],
                      "wall_s": round(time.perf_counter() - start, 1)})
         print(f"{level:8} success {_pct(rows[-1]['success_rate'])}, collisions {s['collisions']}, "
-              f"below d_min {s['intervals_below_d_min']}, contacts {s['contacts']}, fallbacks {s['fallbacks']}",
-              file=sys.stderr)
-    table = ["| level | faults | success | FCL collisions | intervals below d_min | contacts | fallbacks | "
-             "stale solves | min veh-veh (m) | end status |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              f"below d_min {s['intervals_below_d_min']}, contacts {s['contacts']}, "
+              f"fallbacks {s['fallbacks']}", file=sys.stderr)
+    table = [("| level | faults | success | FCL collisions | intervals below d_min | contacts | fallbacks | "
+              "stale solves | min veh-veh (m) | end status |"),
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         vv = r["min_distance_vehicle_vehicle_m"]
-        table.append(f"| {r['level']} | {_settings(r['faults'])} | {_pct(r['success_rate'])} | {r['collisions']} | "
-                     f"{r['intervals_below_d_min']} | {r['contacts']} | {r['fallbacks']} | {r['stale_solves']} | "
+        table.append(f"| {r['level']} | {_settings(r['faults'])} | {_pct(r['success_rate'])} | "
+                     f"{r['collisions']} | {r['intervals_below_d_min']} | {r['contacts']} | "
+                     f"{r['fallbacks']} | {r['stale_solves']} | "
                      f"{'-' if vv is None else f'{vv:.3f}'} | "
                      f"{', '.join(f'{k} {v}' for k, v in sorted(r['status'].items()))} |")
     plant = base.jobs[0].config.plant
-    text = (f"# Fault sweep: suite `{base.name}`, plant `{plant}`, strategy `{base.jobs[0].config.strategy}`, "
-            f"fault seed {args.seed}\n\n" + "\n".join(table) + "\n")
+    text = (f"# Fault sweep: suite `{base.name}`, plant `{plant}`, "
+            f"strategy `{base.jobs[0].config.strategy}`, fault seed {args.seed}\n\n"
+            + "\n".join(table) + "\n")
     out.mkdir(parents=True, exist_ok=True)
     (out / "fault_sweep.md").write_text(text, encoding="utf-8")
     print(text)
