@@ -20,7 +20,8 @@ P = Placement
 
 def hand_made(name: str, *start_goal: tuple[Placement, Placement]) -> Scenario:
     lot = paper_lot()
-    return Scenario(name, lot, tuple(task_from_placements(f"v{k}", lot, s, g) for k, (s, g) in enumerate(start_goal)))
+    return Scenario(name, lot, tuple(task_from_placements(f"v{k}", lot, s, g)
+                                     for k, (s, g) in enumerate(start_goal)))
 
 
 def straight() -> Scenario:
@@ -29,13 +30,16 @@ def straight() -> Scenario:
 
 
 def swap_rows() -> Scenario:
-    """Two cars side by side, both east-facing, each must end in the other's row: one of them has to wait."""
-    return hand_made("swap-rows", (P((4, 6), (3, 6)), P((9, 7), (8, 7))), (P((4, 7), (3, 7)), P((9, 6), (8, 6))))
+    """Two cars side by side, both east-facing, each must end in the other's row: one of them has to
+    wait."""
+    return hand_made("swap-rows", (P((4, 6), (3, 6)), P((9, 7), (8, 7))),
+                     (P((4, 7), (3, 7)), P((9, 6), (8, 6))))
 
 
 def head_on() -> Scenario:
     """Two cars head-on in the same aisle row: one swings into the other row to pass."""
-    return hand_made("head-on", (P((3, 6), (2, 6)), P((10, 6), (9, 6))), (P((10, 6), (11, 6)), P((3, 6), (4, 6))))
+    return hand_made("head-on", (P((3, 6), (2, 6)), P((10, 6), (9, 6))),
+                     (P((10, 6), (11, 6)), P((3, 6), (4, 6))))
 
 
 def brute_force_optimum(scenario: Scenario) -> tuple[int, int]:
@@ -84,7 +88,8 @@ def test_side_by_side_swap_makes_exactly_one_vehicle_wait():
     strategy = search_strategy(swap_rows()).strategy
     # Alone each needs 5 steps (sum 10); both waiting would total 12 at the same makespan 6.
     assert (strategy.makespan, strategy.total_steps) == (6, 11)
-    waits = {v.vehicle_id: sum(a == b for a, b in zip(v.placements, v.placements[1:])) for v in strategy.vehicles}
+    waits = {v.vehicle_id: sum(a == b for a, b in zip(v.placements, v.placements[1:]))
+             for v in strategy.vehicles}
     assert sorted(waits.values()) == [0, 1]
 
 
@@ -94,7 +99,8 @@ def test_head_on_cars_pass_without_losing_a_step():
 
 
 def test_vehicle_starting_on_its_goal_has_an_empty_strategy():
-    scenario = hand_made("parked", (P((4, 6), (3, 6)), P((4, 6), (3, 6))), (P((8, 6), (7, 6)), P((10, 6), (9, 6))))
+    scenario = hand_made("parked", (P((4, 6), (3, 6)), P((4, 6), (3, 6))),
+                         (P((8, 6), (7, 6)), P((10, 6), (9, 6))))
     strategy = search_strategy(scenario).strategy
     assert strategy.lengths == {"v0": 0, "v1": 2}
 
@@ -131,8 +137,8 @@ def test_search_is_deterministic():
 
 
 def test_too_small_step_budget_is_a_clear_error_naming_vehicles_and_budget():
-    with pytest.raises(StrategyError, match=r"no conflict-free strategy exists for vehicles \['v0', 'v1', 'v2', "
-                                            r"'v3'\].*within 6 steps"):
+    with pytest.raises(StrategyError, match=r"no conflict-free strategy exists for vehicles "
+                                            r"\['v0', 'v1', 'v2', 'v3'\].*within 6 steps"):
         search_strategy(load_scenario("paper-4v"), SearchConfig(max_steps=6))
 
 
@@ -143,13 +149,15 @@ def test_exhausted_node_budget_is_a_clear_error_naming_vehicles_and_budget():
 
 def test_vehicle_that_cannot_reach_its_goal_even_alone_is_named():
     # A car standing north-south in the 2-cell-wide aisle cannot turn: it is cut off from the rest.
-    scenario = hand_made("stuck", (P((2, 7), (2, 6)), P((8, 6), (7, 6))), (P((10, 6), (9, 6)), P((12, 6), (11, 6))))
+    scenario = hand_made("stuck", (P((2, 7), (2, 6)), P((8, 6), (7, 6))),
+                         (P((10, 6), (9, 6)), P((12, 6), (11, 6))))
     with pytest.raises(StrategyError, match=r"vehicles \['v0'\] cannot reach their goals"):
         search_strategy(scenario)
 
 
 def test_conflicting_goals_are_rejected():
-    scenario = hand_made("same-goal", (P((4, 6), (3, 6)), P((9, 6), (8, 6))), (P((4, 7), (3, 7)), P((10, 6), (9, 6))))
+    scenario = hand_made("same-goal", (P((4, 6), (3, 6)), P((9, 6), (8, 6))),
+                         (P((4, 7), (3, 7)), P((10, 6), (9, 6))))
     with pytest.raises(StrategyError, match="'v0' and 'v1' have conflicting goals"):
         search_strategy(scenario)
 
@@ -175,7 +183,8 @@ def test_joint_actions_of_the_straight_drive_are_all_forward():
 
 def test_replay_rejects_a_move_that_the_grid_world_bounces():
     # Both cars drive into the cell (6, 6) at the same step.
-    scenario = hand_made("bounce", (P((5, 6), (4, 6)), P((6, 6), (5, 6))), (P((7, 6), (8, 6)), P((6, 6), (7, 6))))
+    scenario = hand_made("bounce", (P((5, 6), (4, 6)), P((6, 6), (5, 6))),
+                         (P((7, 6), (8, 6)), P((6, 6), (7, 6))))
     bad = _strategy(scenario, [P((5, 6), (4, 6)), P((6, 6), (5, 6))], [P((7, 6), (8, 6)), P((6, 6), (7, 6))])
     with pytest.raises(StrategyError, match="step 0: action 2 is bounced back by a conflict"):
         replay_strategy(scenario, bad)
@@ -216,9 +225,9 @@ def brute_force_body_optimum(scenario: Scenario, gap: float) -> tuple[int, int]:
     """(makespan, total) by uniform-cost search over full joint states: every joint action applied at once,
     kept only if no wall is hit and no two vehicles' nominal bodies come closer than `gap` after the step or
     across it (or share a cell)."""
+    from rlcr.core.cells import PlacementAnchor, placement_pose
     from rlcr.core.geometry import body_corners, polygon_distance
     from rlcr.grid.world import apply_action, in_conflict
-    from rlcr.planning.warm_start import placement_pose
 
     task = GridTask.from_scenario(scenario)
     free = set(scenario.lot.free_cells)
@@ -226,7 +235,7 @@ def brute_force_body_optimum(scenario: Scenario, gap: float) -> tuple[int, int]:
 
     @functools.cache
     def corners(p):
-        return body_corners(placement_pose(p, p.heading, grid, spec.wheelbase)[None], spec)[0]
+        return body_corners(placement_pose(p, grid, PlacementAnchor.CENTRED, spec.wheelbase)[None], spec)[0]
 
     @functools.cache
     def clash(p, q):
@@ -264,7 +273,8 @@ def brute_force_body_optimum(scenario: Scenario, gap: float) -> tuple[int, int]:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("make", [swap_rows, head_on, lambda: load_scenario("paper-2v"),
-                                  lambda: random_scenario(2, 4)], ids=["swap-rows", "head-on", "paper-2v", "random-2v-4"])
+                                  lambda: random_scenario(2, 4)],
+                         ids=["swap-rows", "head-on", "paper-2v", "random-2v-4"])
 def test_body_gap_search_matches_brute_force_under_the_same_rule(make):
     scenario = make()
     strategy = search_strategy(scenario, SearchConfig(body_gap=BODY_GAP)).strategy
@@ -274,7 +284,8 @@ def test_body_gap_search_matches_brute_force_under_the_same_rule(make):
 
 def test_starts_whose_bodies_are_too_close_are_named():
     # Side by side in the two aisle rows the bodies are 0.7 m apart: fine at 0.3 m, not at 1 m.
-    with pytest.raises(StrategyError, match=r"'v0' and 'v1' start in conflict \(cells shared or bodies closer than 1.0 m\)"):
+    with pytest.raises(StrategyError, match=r"'v0' and 'v1' start in conflict "
+                                            r"\(cells shared or bodies closer than 1.0 m\)"):
         search_strategy(swap_rows(), SearchConfig(body_gap=1.0))
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
@@ -112,9 +113,28 @@ def apply_action(placement: Placement, action: int) -> Placement:
     return Placement(b, (b[0] - sx, b[1] - sy))
 
 
-def placement_pose(placement: Placement, heading: float, grid: GridLayout, wheelbase: float) -> np.ndarray:
-    """Rear-axle pose (x, y, psi) with both axles centred on the line between the two cells' centres."""
-    middle = (grid.cell_center(placement.front) + grid.cell_center(placement.back)) / 2
-    direction = np.array([math.cos(heading), math.sin(heading)])
-    rear = middle - wheelbase / 2 * direction
+class PlacementAnchor(Enum):
+    """Where a vehicle in a placement has its axles, for the placement's metric pose (`placement_pose`). The
+    two agree on an axis-aligned placement when the wheelbase is one cell (the paper's 2.5 m)."""
+
+    BACK_CELL = "rear axle at the back cell's centre"
+    """The rear axle at the back cell's centre, the front axle a wheelbase ahead of it."""
+    CENTRED = "axles centred between the cells' centres"
+    """Both axles on the line between the two cells' centres, centred on its midpoint: each axle equally far
+    from its own cell's centre, on a diagonal placement (cell centres a cell's diagonal apart) too."""
+
+
+def placement_pose(placement: Placement, grid: GridLayout, anchor: PlacementAnchor, wheelbase: float | None = None,
+                   heading: float | None = None) -> np.ndarray:
+    """Rear-axle pose (x, y, psi) of a vehicle in `placement` with its axles where `anchor` says. `wheelbase`
+    (m) is needed by `CENTRED` only; `heading` is the placement's own by default, or an equivalent of it (2 pi
+    k away) that keeps a sequence of headings continuous."""
+    heading = placement.heading if heading is None else heading
+    if anchor is PlacementAnchor.BACK_CELL:
+        rear = grid.cell_center(placement.back)
+    elif wheelbase is None:
+        raise ValueError("placement_pose: the centred anchor needs the wheelbase")
+    else:
+        middle = (grid.cell_center(placement.front) + grid.cell_center(placement.back)) / 2
+        rear = middle - wheelbase / 2 * np.array([math.cos(heading), math.sin(heading)])
     return np.array([rear[0], rear[1], heading])

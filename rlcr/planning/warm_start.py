@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from rlcr.core.cells import GridLayout, Placement, placement_pose, wrap_angle
+from rlcr.core.cells import GridLayout, Placement, PlacementAnchor, placement_pose, wrap_angle
 from rlcr.core.vehicle import VehicleSpec
 from rlcr.scenario import TargetSet
 
@@ -64,9 +64,14 @@ class StrategyPath:
 
 def strategy_path(placements: tuple[Placement, ...], start_state: np.ndarray, target: TargetSet,
                   step_times: np.ndarray, grid: GridLayout, spec: VehicleSpec) -> StrategyPath:
-    """The guessed poses at the step times: the start pose, cell poses, and a last pose inside the target."""
+    """The guessed poses at the step times: the start pose, cell poses, and a last pose inside the target.
+
+    A cell pose has its axles centred between the two cells' centres (`PlacementAnchor.CENTRED`): each axle as
+    deep in its strategy set as the other, on diagonal steps too, and the bodies the search keeps apart
+    (`SearchConfig.body_gap`) are the ones guessed here."""
     headings = unwrapped_headings(placements, float(start_state[2]))
-    poses = np.stack([placement_pose(p, h, grid, spec.wheelbase) for p, h in zip(placements, headings)])
+    poses = np.stack([placement_pose(p, grid, PlacementAnchor.CENTRED, spec.wheelbase, h)
+                      for p, h in zip(placements, headings)])
     poses[0] = np.asarray(start_state, dtype=float)[:3]
     end_heading = nearest_equivalent(target.psi, headings[-1])
     poses[-1, 0] = np.clip(poses[-1, 0], *target.x_range)

@@ -8,7 +8,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from rlcr.core.cells import N_ACTIONS, Cell, Placement, apply_action
+from rlcr.core.cells import N_ACTIONS, Cell, Placement, PlacementAnchor, apply_action, placement_pose
 from rlcr.core.geometry import body_polytope, polytope_distance
 from rlcr.core.vehicle import VehicleSpec
 from rlcr.scenario.limits import MAX_FREE_CELLS, MAX_RANDOM_SEED, MAX_VEHICLES, ScenarioError, show
@@ -21,10 +21,14 @@ from rlcr.scenario.validate import (
     vehicle_spec_problems,
 )
 
+ANCHOR = PlacementAnchor.BACK_CELL
+"""Where a generated vehicle stands in its placement: rear axle at the back cell's centre, as far from that
+cell's edges as it can be, and in the middle of its target set (the back cell's square) on its goal. Its body
+is checked for clearance where it will stand."""
+
 
 def _placement_clear(lot: Lot, spec: VehicleSpec, placement: Placement, d_min: float) -> bool:
-    pose = np.array([*lot.grid.cell_center(placement.back), placement.heading])
-    body = body_polytope(pose, spec)
+    body = body_polytope(placement_pose(placement, lot.grid, ANCHOR, spec.wheelbase), spec)
     if not all(lot.geofence.contains(p) for p in body.vertices):
         return False
     return all(polytope_distance(body, o.polytope) >= d_min for o in lot.obstacles)
@@ -32,7 +36,8 @@ def _placement_clear(lot: Lot, spec: VehicleSpec, placement: Placement, d_min: f
 
 @lru_cache(maxsize=16)
 def axis_aligned_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(), d_min: float = 0.05) -> tuple[Placement, ...]:
-    """Every axis-aligned placement on free cells whose body, rear axle at the back-cell centre, is clear."""
+    """Every axis-aligned placement on free cells whose body (`ANCHOR`: rear axle at the back cell's centre) is
+    clear."""
     free = set(lot.free_cells)
     out = []
     for back in lot.free_cells:
@@ -97,12 +102,13 @@ def _connected(cells: set[Cell]) -> bool:
 
 
 def task_from_placements(vid: str, lot: Lot, start: Placement, goal: Placement) -> VehicleTask:
-    """A vehicle task whose metric start and target follow its grid cells (rear axle at the back-cell centre)."""
-    rear = lot.grid.cell_center(start.back)
+    """A vehicle task whose metric start and target follow its grid cells: it starts with its rear axle at the
+    back cell's centre (`ANCHOR`), and its target is the goal's back cell's square, the goal's heading."""
+    x, y, psi = map(float, placement_pose(start, lot.grid, ANCHOR))
     (x0, x1), (y0, y1) = lot.grid.cell_bounds(goal.back)
     return VehicleTask(
         id=vid,
-        start=Pose(float(rear[0]), float(rear[1]), start.heading),
+        start=Pose(x, y, psi),
         target=TargetSet((x0, x1), (y0, y1), goal.heading),
         grid_start=start,
         grid_goal=goal,
@@ -166,7 +172,8 @@ def _pick_disjoint(rng: np.random.Generator, candidates: Sequence[Placement], n:
 
 
 class _BodyClearance:
-    """Whether the bodies of two placements (rear axle at the back-cell centre) are at least d_min apart.
+    """Whether the bodies of two placements (`ANCHOR`: rear axle at the back cell's centre) are at least d_min
+    apart.
 
     Memoised: random_scenario retries many draws over the same few candidate placements, and this distance was
     nearly all of its time (hundreds of ms per scenario; the grid-world trainer draws one per episode).
@@ -179,7 +186,7 @@ class _BodyClearance:
     def clear(self, p: Placement, q: Placement) -> bool:
         key = (p, q)
         if key not in self._known:
-            bodies = [body_polytope(np.array([*self.lot.grid.cell_center(x.back), x.heading]), self.spec)
+            bodies = [body_polytope(placement_pose(x, self.lot.grid, ANCHOR, self.spec.wheelbase), self.spec)
                       for x in (p, q)]
             self._known[key] = polytope_distance(*bodies) >= self.d_min
         return self._known[key]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.core.cells import placement_pose
+from rlcr.core.cells import PlacementAnchor, placement_pose
 from rlcr.core.geometry import body_corners, polygon_distance
 from rlcr.grid.world import N_ACTIONS, STOP, GridTask, apply_action, resolve
 from rlcr.scenario import Placement, Scenario
@@ -90,8 +90,9 @@ class BodyConflict:
 
 
 def body_conflicts(scenario: Scenario, strategy: Strategy, gap: float) -> tuple[BodyConflict, ...]:
-    """Every pair of vehicles whose nominal bodies (`placement_pose`) come closer than `gap` metres, at a joint
-    step or across one (a vehicle that has ended its strategy stays on its goal)."""
+    """Every pair of vehicles whose nominal bodies come closer than `gap` metres, at a joint step or across one
+    (a vehicle that has ended its strategy stays on its goal). A nominal body has its axles centred between its
+    cells' centres (`PlacementAnchor.CENTRED`), as the search's body gap and the references' guess have them."""
     strategy.check_against(scenario)
     ids, spec, grid = scenario.vehicle_ids, scenario.vehicle, scenario.lot.grid
     horizon = strategy.makespan + 1
@@ -99,8 +100,8 @@ def body_conflicts(scenario: Scenario, strategy: Strategy, gap: float) -> tuple[
     for vid in ids:
         cells = strategy.of(vid).placements
         padded = [cells[min(t, len(cells) - 1)] for t in range(horizon)]
-        corners.append(body_corners(np.array([placement_pose(p, p.heading, grid, spec.wheelbase) for p in padded]),
-                                    spec))
+        poses = [placement_pose(p, grid, PlacementAnchor.CENTRED, spec.wheelbase) for p in padded]
+        corners.append(body_corners(np.array(poses), spec))
     found = []
     for t in range(horizon):
         for i, a in enumerate(ids):

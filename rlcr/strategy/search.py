@@ -23,9 +23,10 @@ grid-compatible placement pairs of the paper's lot overlap by up to 0.33 m), and
 the very step another leaves it. A closed loop that drives such a strategy has to resolve the overlap itself,
 and two MPCs that each take the other's plan as fixed can block each other for good. With `body_gap` set, a
 joint step is allowed only if the nominal bodies (both axles on the line between the cell centres,
-`rlcr.planning.warm_start.placement_pose`) of any two vehicles keep that gap before, after and across the
-step (new placement of one against old of the other), so each vehicle's reference can be driven without
-meeting another's. The result is then optimal under that stricter rule, no longer under the grid's.
+`rlcr.core.cells.PlacementAnchor.CENTRED`, as the references' guess has them) of any two vehicles keep that
+gap before, after and across the step (new placement of one against old of the other), so each vehicle's
+reference can be driven without meeting another's. The result is then optimal under that stricter rule,
+no longer under the grid's.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlcr.core.cells import placement_pose
+from rlcr.core.cells import PlacementAnchor, placement_pose
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
 from rlcr.scenario import GridLayout, Placement, Scenario, VehicleSpec
@@ -103,7 +104,8 @@ class PlacementGraph:
 
     def body_conflicts(self, grid: GridLayout, spec: VehicleSpec, gap: float) -> tuple[tuple[bool, ...], ...]:
         """body_conflicts[p][q]: the nominal bodies of placements p and q are closer than `gap` metres."""
-        poses = np.array([placement_pose(p, p.heading, grid, spec.wheelbase) for p in self.placements])
+        poses = np.array([placement_pose(p, grid, PlacementAnchor.CENTRED, spec.wheelbase)
+                          for p in self.placements])
         corners = body_corners(poses, spec)
         n = len(corners)
         rows = np.repeat(np.arange(n), n)
