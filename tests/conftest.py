@@ -13,8 +13,8 @@ def run_cli(argv, capsys) -> tuple[int, str, str]:
 
 
 def assert_one_line_error(code: int, err: str, *phrases: str, exit_code: int | None = None) -> None:
-    """A failure (exit `exit_code`, or any non-zero) told in one line `rlcr...: error: ...` holding every phrase,
-    with no traceback."""
+    """A failure (exit `exit_code`, or any non-zero) told in one line `rlcr...: error: ...` holding every
+    phrase, with no traceback."""
     assert code != 0 if exit_code is None else code == exit_code, (code, err)
     assert "Traceback" not in err
     lines = err.strip().splitlines()

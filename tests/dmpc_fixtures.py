@@ -13,7 +13,8 @@ from rlcr.scenario import Placement, Pose, Scenario, TargetSet, VehicleTask, pap
 
 def straight_reference(vehicle_id: str, start: tuple[float, float], end: tuple[float, float], psi: float,
                        speed: float = 1.5, accel: float = 1.0, dt: float = 0.1) -> Reference:
-    """Drive from start to end (rear axle) along psi, accelerating, cruising and braking at rest at the end."""
+    """Drive from start to end (rear axle) along psi, accelerating, cruising and braking at rest at the
+    end."""
     start_p, end_p = np.array(start, float), np.array(end, float)
     length = float(np.linalg.norm(end_p - start_p))
     direction = (end_p - start_p) / length if length > 0 else np.zeros(2)
@@ -27,7 +28,8 @@ def straight_reference(vehicle_id: str, start: tuple[float, float], end: tuple[f
     t = np.append(np.arange(0.0, total, dt), total)
     braking = np.maximum(total - t, 0.0)
     s = np.where(t < t_acc, 0.5 * accel * t**2,
-                 np.where(t < t_acc + t_cruise, d_acc + speed * (t - t_acc), length - 0.5 * accel * braking**2))
+                 np.where(t < t_acc + t_cruise, d_acc + speed * (t - t_acc),
+                          length - 0.5 * accel * braking**2))
     v = np.where(t < t_acc, accel * t, np.where(t < t_acc + t_cruise, speed, accel * braking))
     a = np.where(t < t_acc, accel, np.where(t < t_acc + t_cruise, 0.0, -accel))
     states = np.stack([start_p[0] + s * direction[0], start_p[1] + s * direction[1], np.full_like(t, psi), v,
@@ -42,7 +44,8 @@ def swap_scenario(lane_gap: float = 1.9, length: float = 19.0) -> tuple[Scenario
     apart if they follow their references, which is less than d_min plus the MPC's margin for 1.9."""
     ya, yb = 17.5 - lane_gap / 2, 17.5 + lane_gap / 2
     xa, xb = 6.0, 6.0 + length + 4.0
-    a = VehicleTask("a", Pose(xa, ya, 0.0), TargetSet((xa + length - 1.0, xa + length + 1.0), (ya - 0.5, ya + 0.5), 0.0),
+    a = VehicleTask("a", Pose(xa, ya, 0.0),
+                    TargetSet((xa + length - 1.0, xa + length + 1.0), (ya - 0.5, ya + 0.5), 0.0),
                     Placement((3, 6), (2, 6)), Placement((10, 6), (9, 6)))
     b = VehicleTask("b", Pose(xb, yb, math.pi),
                     TargetSet((xb - length - 1.0, xb - length + 1.0), (yb - 0.5, yb + 0.5), math.pi),

@@ -20,7 +20,8 @@ def scenario():
     return load_scenario("paper-2v")
 
 
-def static_run(states: np.ndarray, duration: float = 0.5, period: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def static_run(states: np.ndarray, duration: float = 0.5,
+               period: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """Vehicles standing at states (V, 5), sampled at the control steps only (the audit densifies)."""
     t = np.arange(0.0, duration + 1e-9, period)
     return t, np.repeat(states[:, None, :], len(t), axis=1)
@@ -28,8 +29,10 @@ def static_run(states: np.ndarray, duration: float = 0.5, period: float = 0.1) -
 
 def test_two_overlapping_vehicles_are_caught(scenario):
     a, b = scenario.vehicle_ids
-    states = np.array([[12.0, 17.5, 0.0, 0.0, 0.0], [15.0, 17.9, 0.2, 0.0, 0.0]])  # bumpers 0.3 m into each other
-    expected = polygon_distance(body_corners(states[0], scenario.vehicle), body_corners(states[1], scenario.vehicle))
+    # bumpers 0.3 m into each other
+    states = np.array([[12.0, 17.5, 0.0, 0.0, 0.0], [15.0, 17.9, 0.2, 0.0, 0.0]])
+    expected = polygon_distance(body_corners(states[0], scenario.vehicle),
+                                body_corners(states[1], scenario.vehicle))
     t, traj = static_run(states)
     result = audit(t, traj, (a, b), scenario, control_period=0.1)
     pair = next(p for p in result.pairs if p.kind == "vehicle-vehicle")
@@ -43,7 +46,8 @@ def test_two_overlapping_vehicles_are_caught(scenario):
 
 def test_vehicle_driven_into_a_parked_row_is_caught_by_plant_and_audit(scenario):
     plant = MujocoPlant(scenario)
-    start = np.array([[11.25, 18.75, -np.pi / 2, 0.0, 0.0], [23.75, 18.75, np.pi, 0.0, 0.0]])  # first faces south
+    # the first faces south
+    start = np.array([[11.25, 18.75, -np.pi / 2, 0.0, 0.0], [23.75, 18.75, np.pi, 0.0, 0.0]])
     plant.reset(start)
     times, samples, contacts = [0.0], [plant.states], {}
     for _ in range(25):
@@ -77,10 +81,12 @@ def test_fcl_and_mujoco_agree_on_random_poses(scenario):
     t = np.arange(n) * 0.01
     result = audit(t, states, scenario.vehicle_ids, scenario, control_period=0.1)
     assert result.engine_max_disagreement <= 1e-6
-    exact = [polygon_distance(body_corners(states[0, k], scenario.vehicle), body_corners(states[1, k], scenario.vehicle))
+    exact = [polygon_distance(body_corners(states[0, k], scenario.vehicle),
+                              body_corners(states[1, k], scenario.vehicle))
              for k in range(n)]
     pair = next(p for p in result.pairs if p.kind == "vehicle-vehicle")
-    height = AuditConfig().physics.collision_height  # deeper overlaps than the box height are measured vertically
+    # deeper overlaps than the box height are measured vertically
+    height = AuditConfig().physics.collision_height
     assert pair.min_distance == pytest.approx(max(min(exact), -height), abs=1e-9)
     assert sum(d < 0 for d in exact) > 20 and sum(d > 0 for d in exact) > 20  # both regimes exercised
 
@@ -89,10 +95,12 @@ def test_mj_geom_distance_matches_exact_distance_for_aligned_cars(scenario):
     world = MujocoWorld(scenario)
     states = np.array([[10.0, 17.5, np.pi / 2], [10.0, 25.0, np.pi / 2]])  # one behind the other, 3.6 m apart
     world.set_poses(states)
-    d = mujoco.mj_geomDistance(world.model, world.data, world.collision_geoms[0], world.collision_geoms[1], 50.0, None)
+    d = mujoco.mj_geomDistance(world.model, world.data, world.collision_geoms[0], world.collision_geoms[1],
+                               50.0, None)
     assert d == pytest.approx(3.6, abs=1e-9)
     t, traj = static_run(np.column_stack([states, np.zeros((2, 2))]), duration=0.1)
-    vv = next(p for p in audit(t, traj, scenario.vehicle_ids, scenario, 0.1).pairs if p.kind == "vehicle-vehicle")
+    vv = next(p for p in audit(t, traj, scenario.vehicle_ids, scenario, 0.1).pairs
+              if p.kind == "vehicle-vehicle")
     assert vv.min_distance == pytest.approx(3.6, abs=1e-9)
 
 
@@ -128,7 +136,8 @@ def test_engines_that_both_see_an_overlap_agree_whatever_depth_each_measures(sce
             return 1.05 * d if d < 0 else d  # another EPA's depth: 5 % off
 
     monkeypatch.setattr(audit_module, "mujoco", DeeperOverlaps())
-    pair = next(p for p in audit(t, traj, scenario.vehicle_ids, scenario, 0.1).pairs if p.kind == "vehicle-vehicle")
+    pair = next(p for p in audit(t, traj, scenario.vehicle_ids, scenario, 0.1).pairs
+                if p.kind == "vehicle-vehicle")
     assert pair.min_distance < 0  # a collision, reported by FCL's depth
 
 

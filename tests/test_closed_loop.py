@@ -19,7 +19,8 @@ SHORT = MpcConfig(horizon=12)
 
 def test_two_vehicle_swap_reaches_both_targets_and_keeps_d_min_between_samples():
     scenario, refs = swap_scenario(lane_gap=1.85)  # references pass 0.05 m apart: the MPC must make room
-    result = run_closed_loop(scenario, refs, SHORT, ClosedLoopConfig(max_time=30.0), plant=KinematicPlant(scenario))
+    result = run_closed_loop(scenario, refs, SHORT, ClosedLoopConfig(max_time=30.0),
+                             plant=KinematicPlant(scenario))
     assert result.status == "success" and all(result.reached.values())
     assert all(t is not None and t <= 30.0 for t in result.time_to_goal.values())
     assert sum(result.fallbacks.values()) == 0
@@ -41,7 +42,8 @@ def test_sequential_and_parallel_stepping_give_identical_runs():
     loop = ClosedLoopConfig(max_time=2.0)
     mpc = MpcConfig(horizon=8)
     sequential = run_closed_loop(scenario, refs, mpc, loop, plant=KinematicPlant(scenario))
-    parallel = run_closed_loop(scenario, refs, mpc, ClosedLoopConfig(max_time=2.0, parallel=True), plant=KinematicPlant(scenario))
+    parallel = run_closed_loop(scenario, refs, mpc, ClosedLoopConfig(max_time=2.0, parallel=True),
+                               plant=KinematicPlant(scenario))
     np.testing.assert_array_equal(sequential.states, parallel.states)
     np.testing.assert_array_equal(sequential.inputs, parallel.inputs)
     assert [r.iterations for r in sequential.records] == [r.iterations for r in parallel.records]
@@ -52,7 +54,8 @@ def test_nobody_moving_ends_the_run_as_deadlock():
     scenario, _ = swap_scenario()
     parked = {v: straight_reference(v, (t.start.x, t.start.y), (t.start.x, t.start.y), t.start.psi)
               for v, t in zip(scenario.vehicle_ids, scenario.vehicles)}
-    result = run_closed_loop(scenario, parked, MpcConfig(horizon=6), ClosedLoopConfig(deadlock_time=1.0), plant=KinematicPlant(scenario))
+    result = run_closed_loop(scenario, parked, MpcConfig(horizon=6), ClosedLoopConfig(deadlock_time=1.0),
+                             plant=KinematicPlant(scenario))
     assert result.status == "deadlock" and not any(result.reached.values())
     assert result.times[-1] <= 1.2
     assert set(result.time_to_goal.values()) == {None}
@@ -60,7 +63,8 @@ def test_nobody_moving_ends_the_run_as_deadlock():
 
 def test_running_out_of_time_ends_the_run_as_timeout():
     scenario, refs = swap_scenario()
-    result = run_closed_loop(scenario, refs, MpcConfig(horizon=6), ClosedLoopConfig(max_time=0.5), plant=KinematicPlant(scenario))
+    result = run_closed_loop(scenario, refs, MpcConfig(horizon=6), ClosedLoopConfig(max_time=0.5),
+                             plant=KinematicPlant(scenario))
     assert result.status == "timeout" and not result.success
     assert result.inputs.shape == (2, 5, 2)
 
@@ -73,8 +77,9 @@ def test_time_limit_is_max_time_or_the_latest_reference_end_plus_settle_time():
 
 
 def test_two_vehicles_passing_head_on_keep_d_min_between_the_nodes():
-    """random-4v-seed20000026, first 4.6 s: v2 reverses at 2.2 m/s past v3. With the node margin alone the plans kept
-    0.126 m at the nodes and 1 mm between them (-6 mm on MuJoCo); the pass margin keeps d_min throughout."""
+    """random-4v-seed20000026, first 4.6 s: v2 reverses at 2.2 m/s past v3. With the node margin alone the
+    plans kept 0.126 m at the nodes and 1 mm between them (-6 mm on MuJoCo); the pass margin keeps d_min
+    throughout."""
     from rlcr.planning.reference import solve_references
     from rlcr.run import RunConfig, compute_strategy
     from rlcr.scenario import load_scenario
@@ -83,6 +88,7 @@ def test_two_vehicles_passing_head_on_keep_d_min_between_the_nodes():
     config = RunConfig(scenario=scenario.name, strategy="search")
     strategy, _ = compute_strategy(scenario, config)
     references = {v: s.reference for v, s in solve_references(scenario, strategy, config.reference).items()}
-    result = run_closed_loop(scenario, references, config.mpc, ClosedLoopConfig(max_time=4.6), plant=KinematicPlant(scenario))
+    result = run_closed_loop(scenario, references, config.mpc, ClosedLoopConfig(max_time=4.6),
+                             plant=KinematicPlant(scenario))
     clear = sampled_clearances(scenario, result.sub_states)
     assert clear.vehicle_vehicle >= scenario.safety_distance, clear.vehicle_vehicle_at

@@ -75,7 +75,8 @@ def _plan_checks(out, state, spec, tau):
     states, inputs = out.message.states, out.plan_inputs
     np.testing.assert_array_equal(states[0], state)
     assert np.all(inputs >= spec.input_lower - 1e-8) and np.all(inputs <= spec.input_upper + 1e-8)
-    assert np.all(np.abs(states[:, 3]) <= spec.v_max + 1e-8) and np.all(np.abs(states[:, 4]) <= spec.delta_max + 1e-8)
+    assert np.all(np.abs(states[:, 3]) <= spec.v_max + 1e-8)
+    assert np.all(np.abs(states[:, 4]) <= spec.delta_max + 1e-8)
     for k in range(len(inputs)):
         np.testing.assert_allclose(states[k + 1], rk4(states[k], inputs[k], tau, spec.wheelbase), atol=1e-6)
 
@@ -95,14 +96,16 @@ def test_one_mpc_step_meets_limits_dynamics_and_obca_distances_at_the_nodes():
     corners = body_corners(out.message.states[1:], spec)
     others = body_corners(b_nodes[1:], spec)
     vehicle_gap = min(polygon_distance(c, o) for c, o in zip(corners, others))
-    obstacle_gap = min(polygon_distance(c, p.vertices) for c in corners for p in scenario.lot.obstacle_polytopes)
+    obstacle_gap = min(polygon_distance(c, p.vertices)
+                       for c in corners for p in scenario.lot.obstacle_polytopes)
     assert vehicle_gap >= d_min + SHORT.vehicle_margin(spec) - TOL
     # the constraint was needed and binds, its margin widened for the 3 m/s closing speed (pass margin)
     passing = pass_margin(out.message.states, b_nodes, spec)
     assert 0.1 < passing.max() and vehicle_gap < d_min + SHORT.vehicle_margin(spec) + passing.max() + 0.05
     s = np.linspace(0.0, 1.0, 21)[:, None, None]
     mine, theirs = body_corners(out.message.states, spec), body_corners(b_nodes, spec)
-    assert min(polygon_distances((1 - s) * mine[k] + s * mine[k + 1], (1 - s) * theirs[k] + s * theirs[k + 1]).min()
+    assert min(polygon_distances((1 - s) * mine[k] + s * mine[k + 1],
+                                 (1 - s) * theirs[k] + s * theirs[k + 1]).min()
                for k in range(SHORT.horizon)) >= d_min  # and between the nodes
     assert obstacle_gap >= d_min + SHORT.obstacle_margin(spec) - TOL
     fence = scenario.lot.geofence.normalized()
@@ -139,15 +142,15 @@ def test_braking_plan_steers_away_from_the_nearest_hazard():
 
 
 def test_a_failed_solve_goes_on_with_its_broadcast_plan_when_braking_in_place_would_block_another():
-    """random-4v-seed20000098: v3 had broadcast that it would pull away; its solve failed at rest and it braked
-    in place, and v1, reversing into the spot v3 was to leave, ran into it."""
+    """random-4v-seed20000098: v3 had broadcast that it would pull away; its solve failed at rest and it
+    braked in place, and v1, reversing into the spot v3 was to leave, ran into it."""
     scenario, _ = swap_scenario()
     spec = scenario.vehicle
     state = np.array([10.0, 17.5, 0.0, 0.0, 0.0])
     away = np.tile([1.0, 0.0], (29, 1))  # the rest of the broadcast plan: pull away east at 1 m/s^2
     t = np.arange(31)[:, None] * 0.1
-    behind = np.hstack([np.clip(4.0 + 2.0 * t, None, 9.0), np.full_like(t, 17.5), np.zeros((31, 3))])  # the other
-    # comes up from behind to where the vehicle stands now (planned against its broadcast)
+    # the other comes up from behind to where the vehicle stands now (planned against its broadcast)
+    behind = np.hstack([np.clip(4.0 + 2.0 * t, None, 9.0), np.full_like(t, 17.5), np.zeros((31, 3))])
     kept = braking_plan(state, spec, 0.1, 30, [], [behind], away)
     assert kept.steering == "broadcast" and kept.clearance > scenario.safety_distance
     z = state
@@ -197,7 +200,8 @@ def test_pass_margin_bounds_the_dip_between_nodes_of_two_moving_bodies():
     s = np.linspace(0.0, 1.0, 101)[:, None, None]
     worst = np.inf
     for _ in range(300):
-        mine = np.array([[0.0, 0.0, rng.uniform(-math.pi, math.pi)]] * 2) + rng.normal(0, [0.2, 0.2, 0.05], (2, 3))
+        mine = np.array([[0.0, 0.0, rng.uniform(-math.pi, math.pi)]] * 2)
+        mine += rng.normal(0, [0.2, 0.2, 0.05], (2, 3))
         other = np.array([[rng.uniform(-6, 6), rng.uniform(-4, 4), rng.uniform(-math.pi, math.pi)]] * 2)
         other += rng.normal(0, [0.2, 0.2, 0.05], (2, 3))
         a, b = body_corners(mine, spec), body_corners(other, spec)
@@ -228,11 +232,13 @@ def test_centralized_step_keeps_both_vehicles_apart_at_the_nodes():
 
 def test_straight_reference_fixture_ends_at_rest_on_its_target():
     ref = straight_reference("a", (6.0, 16.0), (12.0, 16.0), 0.0)
-    np.testing.assert_allclose(ref.sample([0.0, ref.duration])[:, [0, 3]], [[6.0, 0.0], [12.0, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(ref.sample([0.0, ref.duration])[:, [0, 3]], [[6.0, 0.0], [12.0, 0.0]],
+                               atol=1e-9)
 
 
 def test_a_neighbour_already_inside_the_margin_relaxes_it_only_to_the_current_gap():
-    scenario, refs = swap_scenario(lane_gap=1.87)  # lanes 0.07 m apart: inside the vehicle margin, above d_min
+    # lanes 0.07 m apart: inside the vehicle margin, above d_min
+    scenario, refs = swap_scenario(lane_gap=1.87)
     spec, d_min = scenario.vehicle, scenario.safety_distance
     assert d_min < 0.07 < d_min + SHORT.vehicle_margin(spec)
     controller = VehicleController(scenario, "a", refs["a"], SHORT)
@@ -269,7 +275,8 @@ def test_after_a_failed_solve_nodes_on_a_margin_get_a_little_room_but_never_more
     np.testing.assert_allclose(slack(margin - 0.005, recovering=True), 0.005, atol=1e-9)
     np.testing.assert_allclose(slack(margin - 0.005, recovering=False), 0.005, atol=1e-9)
     assert not slack(margin + 2 * RECOVERY_SLACK, recovering=True).any()  # clear of the margin
-    assert slack(d_min + 0.001, recovering=True).max() <= SHORT.vehicle_margin(spec) + 1e-9  # never below d_min
+    # never below d_min
+    assert slack(d_min + 0.001, recovering=True).max() <= SHORT.vehicle_margin(spec) + 1e-9
 
 
 def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_each_try():
@@ -293,7 +300,8 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
         periods[-1:] = [step] if records[-1].status != HELD else []
     tried = [r.step for r in records if r.status != HELD]
     assert tried[:7] == [0, 1, 3, 7, 11, 15, 19]  # waits of 1, 2, 4, then capped at 4 periods
-    assert tried[7:] == list(range(20, 30)) and all(r.success for r in records[19:])  # solved: every period again
+    # solved: every period again
+    assert tried[7:] == list(range(20, 30)) and all(r.success for r in records[19:])
     held = [r for r in records if r.status == HELD]
     assert all(r.fallback and not r.success and r.iterations == 0 for r in held)
     moving = VehicleController(scenario, "a", refs["a"], replace(SHORT, retry_max_periods=4))
@@ -318,7 +326,8 @@ def test_a_costly_plan_is_solved_again_from_the_reference_at_most_every_restart_
 
         controller._restart_from_reference = spy
         held = refs["a"].sample([8.0])[0]
-        held[0], held[3] = held[0] - 1.0, 0.0  # 1 m behind its reference point, at rest: every plan costs > 30
+        # 1 m behind its reference point, at rest: every plan costs > 30
+        held[0], held[3] = held[0] - 1.0, 0.0
         outs = _hold_still(controller, held, parked_b, range(80, 90))
         assert restarts == expected and all(o.record.success for o in outs)
     with pytest.raises(ValueError, match="restart_every"):
@@ -377,7 +386,8 @@ def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
 def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     scenario, refs = swap_scenario()
     mpc = MpcConfig(horizon=10, resync_after=1.0)
-    fresh = straight_reference("a", (10.0, refs["a"].sample([0.0])[0, 1]), (20.0, refs["a"].sample([0.0])[0, 1]), 0.0)
+    lane = refs["a"].sample([0.0])[0, 1]
+    fresh = straight_reference("a", (10.0, lane), (20.0, lane), 0.0)
     replanner = _FakeReplanner(fresh)
     controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
     held = refs["a"].sample([4.0])[0]
@@ -418,7 +428,8 @@ def test_a_vehicle_stuck_again_where_it_was_waits_longer_each_time_until_it_gets
     parked_b = refs["b"].sample([30.0])[0]
     outs = _hold_still(controller, held, parked_b, range(80, 180))
     fired = [o.record.step for o in outs if o.record.unstuck]
-    assert np.diff(fired).tolist() == [21, 31, 31]  # 1 s, then 2 s, then capped at 3 s (plus the firing period)
+    # 1 s, then 2 s, then capped at 3 s (plus the firing period)
+    assert np.diff(fired).tolist() == [21, 31, 31]
     moved = held.copy()
     moved[0] -= 1.5  # it got resync_lag away: the next wait is resync_after again
     outs = _hold_still(controller, moved, parked_b, range(180, 200))

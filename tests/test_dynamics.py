@@ -15,7 +15,8 @@ def _random_state_input(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
 
 
 def _fine(z: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-    sol = solve_ivp(lambda t, x: bicycle(x, u, SPEC.wheelbase), (0.0, dt), z, rtol=1e-12, atol=1e-12, method="DOP853")
+    sol = solve_ivp(lambda t, x: bicycle(x, u, SPEC.wheelbase), (0.0, dt), z, rtol=1e-12, atol=1e-12,
+                    method="DOP853")
     return sol.y[:, -1]
 
 

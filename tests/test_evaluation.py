@@ -1,4 +1,5 @@
-"""rlcr eval: suite files, crash isolation, resume, determinism, the report, and Ray against the local backend.
+"""rlcr eval: suite files, crash isolation, resume, determinism, the report, and Ray against the local
+backend.
 
 The runs are short (kinematic plant, exact search, horizon 8, 2 s of closed loop): what is checked is the
 machinery around a run, not whether the MPC reaches the goals.
@@ -86,7 +87,8 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     ("\n[reference.solver]\nmax_iter = 1000000000\n", "max_iter must be 1..100000"),
 ])
 def test_suite_settings_are_checked_key_by_key(extra, message):
-    # the duplicate [mpc] / [faults] tables of SHORT + extra are TOML errors; put extra settings in fresh tables
+    # SHORT + extra would repeat its [mpc] / [faults] tables (a TOML error): put extra settings in fresh
+    # tables
     text = SHORT.replace("[mpc]\nhorizon = 8\n", "") + extra if "[mpc]" in extra else SHORT + extra
     with pytest.raises(SuiteError, match=message.replace("[", r"\[").replace("]", r"\]")):
         suite_from_toml(text, "short.toml", base=None)
@@ -114,7 +116,8 @@ def test_suite_file_errors_name_the_problem(tmp_path):
         suite_from_toml('[scenarios]\nrandom_count = 2\nrandom_vehicles = [9]\n', "s.toml", base=None)
     with pytest.raises(SuiteError, match="unknown plant"):
         suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nplant = "lego"\n', "s.toml", base=None)
-    shielded = suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nshielded = true\n', "s.toml", base=None)
+    shielded = suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nshielded = true\n', "s.toml",
+                               base=None)
     assert shielded.jobs[0].config.shielded
     with pytest.raises(SuiteError, match="shielded"):
         suite_from_toml('[scenarios]\nnames = ["paper-2v"]\n[run]\nshielded = "yes"\n', "s.toml", base=None)
@@ -123,7 +126,8 @@ def test_suite_file_errors_name_the_problem(tmp_path):
 def _suite_file(folder: Path, text: str, sub: str = "", good: bool = False) -> Path:
     """A suite file in folder/sub; scenario files are found relative to it."""
     if good:
-        (folder / "good.toml").write_text((Path(__file__).parents[1] / "rlcr/scenario/builtin/paper-2v.toml").read_text())
+        builtin = Path(__file__).parents[1] / "rlcr/scenario/builtin/paper-2v.toml"
+        (folder / "good.toml").write_text(builtin.read_text())
     (folder / sub).mkdir(exist_ok=True)
     path = folder / sub / "suite.toml"
     path.write_text(text)
@@ -151,7 +155,8 @@ def test_a_scenario_the_method_cannot_solve_is_recorded_as_failed_and_counted_as
     stuck = task_from_placements("v1", lot, Placement((1, 6), (1, 7)), Placement((6, 3), (6, 4)))
     save_scenario(Scenario("stuck", lot, (stuck,)), tmp_path / "stuck.toml")
     suite_file = tmp_path / "suite.toml"
-    suite_file.write_text('[scenarios]\nnames = ["stuck.toml"]\n[run]\nstrategy = "search"\nplant = "kinematic"\n')
+    suite_file.write_text('[scenarios]\nnames = ["stuck.toml"]\n'
+                          '[run]\nstrategy = "search"\nplant = "kinematic"\n')
     suite = load_suite(suite_file)
     job = suite.jobs[0]
     result = execute_job(job, str(tmp_path), keep_run=False, stamp=runner.fingerprint(job))
@@ -221,7 +226,8 @@ def test_suite_run_writes_results_and_report(local_run):
         assert key in summary
     assert set(summary["solve_time_s"]) >= {"median", "p95", "p99", "max", "count"}
     assert summary["solve_time_s"]["count"] == sum(len(r["solve_times_s"]) for r in results) > 0
-    assert summary["messages"]["dropped"] > 0 and summary["stale_solves"] > 0  # the suite's fault reached the runs
+    # the suite's fault reached the runs
+    assert summary["messages"]["dropped"] > 0 and summary["stale_solves"] > 0
     assert json.loads((out / "summary.json").read_text()) == summary
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert [r["key"] for r in rows] == ["paper-2v", "random-2v-seed20000000"]
@@ -254,7 +260,8 @@ def test_same_job_same_metrics_in_this_process_as_in_a_fresh_worker(local_run, t
 
 
 def test_same_suite_same_metrics_and_ray_agrees_with_local(local_run, tmp_path):
-    """The CI check: the suite on a local Ray instance gives the local backend's metrics (wall times aside)."""
+    """The CI check: the suite on a local Ray instance gives the local backend's metrics (wall times
+    aside)."""
     pytest.importorskip("ray", reason="ray is not installed (pip install 'rlcr[ray]')")
     suite, _, results = local_run
     on_ray = run_suite(suite, tmp_path, workers=2, backend="ray", progress=False)

@@ -83,7 +83,8 @@ def test_stale_predictions_are_inflated_by_the_distance_the_other_could_travel()
 
 
 @pytest.mark.parametrize("settings, problem", [
-    ({"drop_probability": -0.1}, "drop_probability"), ({"drop_probability": float("nan")}, "drop_probability"),
+    ({"drop_probability": -0.1}, "drop_probability"),
+    ({"drop_probability": float("nan")}, "drop_probability"),
     ({"delay_periods": -1}, "delay_periods"), ({"delay_periods": 1.5}, "delay_periods"),
     ({"silent_from": float("inf")}, "silent_from"), ({"actuation_noise": (0.1,)}, "actuation_noise"),
     ({"state_noise": (0.1, 0.1, 0.1, 0.1, -1.0)}, "state_noise"),
@@ -159,8 +160,8 @@ def test_rlcr_run_takes_faults_and_records_them(tmp_path, capsys):
     from rlcr.cli import main
 
     code = main(["run", "paper-2v", "--out", str(tmp_path), "--plant", "kinematic", "--strategy", "search",
-                 "--max-time", "1", "--no-video", "--no-figures", "--no-progress", "--drop-probability", "0.5",
-                 "--silent", "v2@0.5", "--actuation-noise", "0.05", "0.02", "--fault-seed", "3"])
+                 "--max-time", "1", "--no-video", "--no-figures", "--no-progress", "--drop-probability",
+                 "0.5", "--silent", "v2@0.5", "--actuation-noise", "0.05", "0.02", "--fault-seed", "3"])
     assert code in (0, 1) and "Traceback" not in capsys.readouterr().err
     faults = tomllib.loads((tmp_path / "config.toml").read_text())["faults"]
     assert faults["drop_probability"] == 0.5 and faults["silent_vehicle"] == "v2" and faults["seed"] == 3
@@ -171,4 +172,5 @@ def test_rlcr_run_takes_faults_and_records_them(tmp_path, capsys):
 def test_a_silent_vehicle_unknown_to_the_scenario_is_refused(swap):
     scenario, refs, _ = swap
     with pytest.raises(FaultError, match="silent_vehicle 'z'"):
-        run_closed_loop(scenario, refs, SHORT, LOOP, faults=FaultConfig(silent_vehicle="z"), plant=KinematicPlant(scenario))
+        run_closed_loop(scenario, refs, SHORT, LOOP, faults=FaultConfig(silent_vehicle="z"),
+                        plant=KinematicPlant(scenario))

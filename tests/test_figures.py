@@ -1,7 +1,7 @@
 """Run files of the figures (references.npz, solves.csv) and the paper's figures from a run folder.
 
-The run folder comes from a short real pipeline on paper-2v: the exact search's strategy, references on a coarse
-collocation, and two seconds of the distributed MPC on the kinematic plant.
+The run folder comes from a short real pipeline on paper-2v: the exact search's strategy, references on a
+coarse collocation, and two seconds of the distributed MPC on the kinematic plant.
 """
 
 from dataclasses import replace
@@ -118,7 +118,8 @@ def test_reference_files_are_checked(pipeline, tmp_path):
     path = save_references(references, tmp_path)
     with np.load(path) as data:
         arrays = {k: data[k] for k in data.files if k != "ref1_input_nodes"}
-        broken = {**arrays, "ref1_input_nodes": data["ref1_input_nodes"], "ref0_state_values": data["ref0_state_values"][:-1]}
+        broken = {**arrays, "ref1_input_nodes": data["ref1_input_nodes"],
+                  "ref0_state_values": data["ref0_state_values"][:-1]}
     np.savez(tmp_path / "missing.npz", **arrays)
     with pytest.raises(RunFileError, match=r"vehicle 'v2' lacks arrays \['ref1_input_nodes'\]"):
         load_references(tmp_path / "missing.npz")
@@ -138,8 +139,8 @@ def test_solve_records_round_trip_exactly(pipeline, tmp_path):
     assert loaded == solve_entries(closed.records, MPC.tau)
     assert len(loaded) == len(closed.records) == len(closed.vehicle_ids) * (closed.times.size - 1)
     for entry, record in zip(loaded, closed.records):
-        assert (entry.vehicle, entry.step, entry.wall_time_s, entry.status) == (record.vehicle_id, record.step,
-                                                                                 record.wall_time, record.status)
+        assert ((entry.vehicle, entry.step, entry.wall_time_s, entry.status)
+                == (record.vehicle_id, record.step, record.wall_time, record.status))
         assert entry.time_s == record.step * MPC.tau
 
 
@@ -153,8 +154,10 @@ def test_solve_entries_keep_awkward_values(tmp_path):
     ("", "the header must be"),
     ("vehicle,step,time_s,wall_time_s,iterations,status,fallback\nv1,0,0.0,0.01,3,ok,yes\n",
      r"s.csv:2: fallback must be 0 or 1"),
-    ("vehicle,step,time_s,wall_time_s,iterations,status,fallback\nv1,0,0.0,0.01,3,ok\n", r"s.csv:2: 6 fields"),
-    ("vehicle,step,time_s,wall_time_s,iterations,status,fallback\nv1,zero,0.0,0.01,3,ok,0\n", "s.csv:2: invalid literal"),
+    ("vehicle,step,time_s,wall_time_s,iterations,status,fallback\nv1,0,0.0,0.01,3,ok\n",
+     r"s.csv:2: 6 fields"),
+    ("vehicle,step,time_s,wall_time_s,iterations,status,fallback\nv1,zero,0.0,0.01,3,ok,0\n",
+     "s.csv:2: invalid literal"),
 ])
 def test_malformed_solve_files_name_the_line(tmp_path, text, message):
     (tmp_path / "s.csv").write_text(text)
@@ -224,8 +227,8 @@ def test_snapshot_times_span_the_run_on_the_control_grid(pipeline):
     trajectories = pipeline[4]
     times = snapshot_times(trajectories, 4)
     assert times[0] == trajectories.t[0] and times[-1] == pytest.approx(trajectories.t[-1])
-    np.testing.assert_allclose(times / trajectories.control_period, np.round(times / trajectories.control_period),
-                               atol=1e-9)
+    np.testing.assert_allclose(times / trajectories.control_period,
+                               np.round(times / trajectories.control_period), atol=1e-9)
 
 
 def test_tracking_error_is_zero_on_the_reference_and_measures_an_offset(pipeline):

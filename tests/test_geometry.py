@@ -56,7 +56,8 @@ def test_polygon_distance_agrees_with_fcl_on_random_poses():
 
 
 def test_obca_dual_problem_gives_the_exact_distance():
-    """max -g'lam - b'mu s.t. G'lam + A'mu = 0, ||A'mu|| <= 1, lam, mu >= 0 is the distance (strong duality)."""
+    """max -g'lam - b'mu s.t. G'lam + A'mu = 0, ||A'mu|| <= 1, lam, mu >= 0 is the distance (strong
+    duality)."""
     rng = np.random.default_rng(3)
     obstacle = paper_lot().obstacles[0].polytope.normalized()
     z, lam, mu = ca.SX.sym("z", 3), ca.SX.sym("lam", 4), ca.SX.sym("mu", 4)

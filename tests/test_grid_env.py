@@ -1,4 +1,5 @@
-"""ParkingGridEnv: PettingZoo API, episodes (goal removal, truncation), determinism, observations, pictures."""
+"""ParkingGridEnv: PettingZoo API, episodes (goal removal, truncation), determinism, observations,
+pictures."""
 
 from dataclasses import replace
 
@@ -30,7 +31,8 @@ def test_agents_spaces_and_reset_infos():
     env = ParkingGridEnv("paper-4v")
     observations, infos = env.reset(seed=3)
     assert env.possible_agents == ["v0", "v1", "v2", "v3"] == env.agents
-    assert infos["v0"] == {"front": (6, 8), "back": (6, 7)} and infos["v3"] == {"front": (5, 6), "back": (4, 6)}
+    assert infos["v0"] == {"front": (6, 8), "back": (6, 7)}
+    assert infos["v3"] == {"front": (5, 6), "back": (4, 6)}
     assert env.action_space("v1").n == 7
     for agent, obs in observations.items():
         assert obs.shape == (len(GRID_CHANNELS), 14, 14) and obs.dtype == np.float32
@@ -110,7 +112,7 @@ def test_same_actions_same_rollout():
 def test_reset_into_another_scenario():
     env = ParkingGridEnv("paper-4v")
     env.reset()
-    obs, infos = env.reset(options={"scenario": "paper-2v"})
+    obs, _ = env.reset(options={"scenario": "paper-2v"})
     assert env.possible_agents == ["v1", "v2"] == sorted(obs) and env.scenario.name == "paper-2v"
     env.reset(options={"other": 1})  # keys other than "scenario" are left alone
     assert env.possible_agents == ["v1", "v2"]
@@ -179,7 +181,8 @@ def test_paired_grid_observation_parks_arrived_vehicles_and_takes_at_most_three_
     obs = env.step({"a": 2, "b": 2})[0]["b"]  # a reaches its goal and parks
     assert _cells(obs[PAIRED_GRID_CHANNELS.index("parked vehicles")]) == {(5, 6), (4, 6)}
     assert obs[5:17].sum() == 0
-    frames = GridFrames.from_episodes(paper_lot().walls, [GridEpisode(GridTask.from_scenario(random_scenario(5, 3)))], 5)
+    frames = GridFrames.from_episodes(paper_lot().walls,
+                                      [GridEpisode(GridTask.from_scenario(random_scenario(5, 3)))], 5)
     with pytest.raises(ValueError, match="at most 3 other"):
         Observer("grid-paired")(frames)
 

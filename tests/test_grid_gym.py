@@ -51,7 +51,7 @@ def test_others_stop_by_default_and_the_episode_is_the_egos():
     assert info == {"front": (6, 5), "back": (6, 4)}
     v1_front = obs[5].copy()  # the other driving vehicle's front
     for action in (2, 2):  # v2 drives north out of its spot, v1 stays put
-        obs, reward, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(action)
         np.testing.assert_array_equal(obs[5], v1_front)
     assert info["front"] == (6, 7) and not terminated and not truncated
     with pytest.raises(ScenarioError, match="not a vehicle"):
@@ -101,7 +101,7 @@ def test_vector_matches_the_pettingzoo_env_and_marks_live_slots():
         step = vec.step(actions)
         np.testing.assert_array_equal(step.active, alive)
         live = [a for a in pz.possible_agents if a in pz.agents]
-        o, r, term, trunc, _ = pz.step({a: int(actions[5 + pz.possible_agents.index(a)]) for a in live})
+        o, r, term, _, _ = pz.step({a: int(actions[5 + pz.possible_agents.index(a)]) for a in live})
         for a in live:
             s = 5 + pz.possible_agents.index(a)
             assert step.active[s] and step.reward[s] == pytest.approx(r[a]) and step.terminated[s] == term[a]

@@ -1,11 +1,13 @@
-"""Property test: about 1e5 agent-steps of random actions on random scenarios never break the world's invariants.
+"""Property test: about 1e5 agent-steps of random actions on random scenarios never break the world's
+invariants.
 
-After every step: no two vehicles share a cell, no vehicle is on a wall or off the grid, no two diagonal vehicles
-cross, every vehicle is a valid placement, and each vehicle either kept its cells or made exactly the move its
-action asks for (parked vehicles never move). The checks below are written independently of `world.py`.
+After every step: no two vehicles share a cell, no vehicle is on a wall or off the grid, no two diagonal
+vehicles cross, every vehicle is a valid placement, and each vehicle either kept its cells or made exactly the
+move its action asks for (parked vehicles never move). The checks below are written independently of
+`world.py`.
 """
 
-from functools import cache, lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -85,7 +87,8 @@ def test_invariants_hold_over_random_rollouts():
         episode = GridEpisode(task, max_steps=int(rng.integers(20, 200)))
         check_invariants(episode.placements, episode.placements, [0] * episode.n_vehicles, episode.driving)
         while not episode.done:
-            actions = rng.choice(7, size=episode.n_vehicles, p=[0.04, 0.16, 0.2, 0.16, 0.16, 0.12, 0.16]).tolist()
+            actions = rng.choice(7, size=episode.n_vehicles,
+                                 p=[0.04, 0.16, 0.2, 0.16, 0.16, 0.12, 0.16]).tolist()
             before, driving = list(episode.placements), list(episode.driving)
             result = episode.step(actions)
             check_invariants(episode.placements, before, actions, driving)

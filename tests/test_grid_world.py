@@ -66,7 +66,8 @@ def test_grid_walls_agree_with_the_metric_obstacles():
     for x in range(14):
         for y in range(14):
             centre = lot.grid.cell_center((x, y))
-            blocked = not lot.geofence.contains(centre) or any(o.polytope.contains(centre) for o in lot.obstacles)
+            blocked = (not lot.geofence.contains(centre)
+                       or any(o.polytope.contains(centre) for o in lot.obstacles))
             assert WALLS[x, y] == blocked, (x, y)
 
 

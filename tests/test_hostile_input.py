@@ -69,9 +69,10 @@ def files(tmp_path_factory) -> dict[str, Path]:
 
 
 EXPECTED = {
-    "truncated": "invalid TOML", "unknown_key": "unknown key 'bogus'", "nan": "start.x must be a finite number",
-    "inf": "safety_distance must be a finite number", "huge": "beyond any lot", "negative": "safety_distance must be",
-    "string": "start.x must be a number", "off_grid": "off the 14 x 14 grid", "binary": "not a UTF-8 text file",
+    "truncated": "invalid TOML", "unknown_key": "unknown key 'bogus'",
+    "nan": "start.x must be a finite number", "inf": "safety_distance must be a finite number",
+    "huge": "beyond any lot", "negative": "safety_distance must be", "string": "start.x must be a number",
+    "off_grid": "off the 14 x 14 grid", "binary": "not a UTF-8 text file",
 }
 SCENARIO_COMMANDS = {
     "scenario show": lambda f, d: ["scenario", "show", f],
@@ -95,7 +96,8 @@ def test_every_scenario_command_rejects_a_bad_scenario_in_one_line(command, bad,
 
 @pytest.mark.parametrize("bad", [*EXPECTED, "unknown_name"])
 def test_scenario_check_lists_the_problems_and_exits_1(bad, files, capsys):
-    code, out, err = run_cli(["scenario", "check", "paper-9v" if bad == "unknown_name" else files[bad]], capsys)
+    code, out, err = run_cli(["scenario", "check", "paper-9v" if bad == "unknown_name" else files[bad]],
+                             capsys)
     assert code == 1 and "Traceback" not in out + err and "problem" in out
 
 
@@ -121,21 +123,26 @@ def test_unwritable_output_folders_are_one_line_errors(files, capsys):
 def test_out_of_range_values_and_model_files_are_one_line_errors(files, tmp_path, capsys):
     for argv, phrase in [
         (["scenario", "random", "--seed", "-1", "--out", tmp_path / "r.toml"], "seed must be"),
-        (["scenario", "random", "--vehicles", "0", "--seed", "1", "--out", tmp_path / "r.toml"], "n_vehicles"),
+        (["scenario", "random", "--vehicles", "0", "--seed", "1", "--out", tmp_path / "r.toml"],
+         "n_vehicles"),
         (["grid", "play", "paper-2v", "--out", tmp_path / "p", "--steps", "-3"], "--steps"),
         (["grid", "play", "paper-2v", "--out", tmp_path / "p", "--strip", "0"], "--strip"),
         (["run", "paper-2v", "--out", tmp_path / "r", "--max-time", "nan", "--no-progress"], "max_time"),
         (["run", "paper-2v", "--out", tmp_path / "r", "--max-time", "inf", "--no-progress"], "max_time"),
         (["run", "paper-2v", "--out", tmp_path / "r", "--max-time", "-1", "--no-progress"], "max_time"),
-        (["run", "paper-2v", "--out", tmp_path / "r", "--silent", "v9"], "silent_vehicle 'v9' is not a vehicle"),
+        (["run", "paper-2v", "--out", tmp_path / "r", "--silent", "v9"],
+         "silent_vehicle 'v9' is not a vehicle"),
         (["run", "paper-2v", "--out", tmp_path / "r", "--silent", "v1@soon"], "--silent takes"),
         (["run", "paper-2v", "--out", tmp_path / "r", "--drop-probability", "nan"], "drop_probability"),
         (["run", "paper-2v", "--out", tmp_path / "r", "--delay-periods", "-2"], "delay_periods"),
-        (["run", "paper-2v", "--out", tmp_path / "r", "--state-noise", "0", "0", "0", "0", "inf"], "state_noise"),
-        (["strategy", "paper-2v", "--out", tmp_path / "s.json", "--model", tmp_path / "none.pt"], "no such model"),
-        (["strategy", "paper-2v", "--out", tmp_path / "s.json", "--model", files["corrupt_model"]], "not a readable model"),
-        (["run", "paper-2v", "--out", tmp_path / "r", "--model", files["corrupt_model"], "--plant", "kinematic",
-          "--no-progress", "--no-video"], "not a readable model"),
+        (["run", "paper-2v", "--out", tmp_path / "r", "--state-noise", "0", "0", "0", "0", "inf"],
+         "state_noise"),
+        (["strategy", "paper-2v", "--out", tmp_path / "s.json", "--model", tmp_path / "none.pt"],
+         "no such model"),
+        (["strategy", "paper-2v", "--out", tmp_path / "s.json", "--model", files["corrupt_model"]],
+         "not a readable model"),
+        (["run", "paper-2v", "--out", tmp_path / "r", "--model", files["corrupt_model"], "--plant",
+          "kinematic", "--no-progress", "--no-video"], "not a readable model"),
         (["eval", files["truncated"], "--out", tmp_path / "e"], "invalid TOML"),
         (["eval", files["unknown_key"], "--out", tmp_path / "e"], "unknown keys"),
         (["eval", "random-101", "--out", tmp_path / "e"], "no built-in suite"),
@@ -218,7 +225,8 @@ def write_mutant(path: Path, text: str) -> None:
 def test_fuzzed_scenario_files_never_leak_a_traceback(data, tmp_path, capsys):
     path = tmp_path / "mutant.toml"
     write_mutant(path, mutate(PAPER_2V, data))
-    for argv in (["scenario", "check", path], ["scenario", "show", path], ["sim", "export", path, "--out", tmp_path / "m.xml"],
+    for argv in (["scenario", "check", path], ["scenario", "show", path],
+                 ["sim", "export", path, "--out", tmp_path / "m.xml"],
                  ["grid", "render", path, "--out", tmp_path / "m.png"],
                  ["strategy", path, "--source", "search", "--out", tmp_path / "m.json"]):
         code, out, err = run_cli(argv, capsys)

@@ -538,8 +538,8 @@ def test_an_error_about_a_file_whose_name_holds_a_newline_stays_on_one_line(tmp_
 def test_train_resume_refuses_a_config_whose_numbers_have_the_wrong_type(tmp_path):
     from rlcr.rl.config import ConfigError, DQNConfig
 
-    for field, value in (("seed", float("nan")), ("seed", -0.0), ("learning_rate", "fast"), ("stop_on_success", 1),
-                         ("paper_mix_weights", [0.5, "x", 0.2, 0.3])):
+    for field, value in (("seed", float("nan")), ("seed", -0.0), ("learning_rate", "fast"),
+                         ("stop_on_success", 1), ("paper_mix_weights", [0.5, "x", 0.2, 0.3])):
         with pytest.raises(ConfigError, match=field):
             DQNConfig.from_dict({field: value}, "config.toml")
 

@@ -3,7 +3,8 @@
 Every import counts, function-local ones included (a local import that dodges a cycle is still a cycle).
 The picture, lowest first (the README's "Layout" shows it too):
 
-    core -> scenario -> grid -> strategy -> rl -> planning -> control -> sim -> audit -> run -> evaluation -> cli
+    core -> scenario -> grid -> strategy -> rl -> planning -> control -> sim -> audit -> run
+         -> evaluation -> cli
 
 `rlcr/__init__.py` (the version and the Gymnasium registrations, by string) may be imported from anywhere.
 """
@@ -95,7 +96,8 @@ MAX_MODULE_LINES = 600
 
 
 def test_no_module_is_over_600_lines():
-    long = {m: n for m, p in MODULES.items() if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES}
+    long = {m: n for m, p in MODULES.items()
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES}
     assert not long, f"modules over {MAX_MODULE_LINES} lines: {long}"
 
 
@@ -108,5 +110,6 @@ def test_loading_a_policy_does_not_load_the_training_loop():
 
 def test_nothing_refers_to_files_outside_the_repository():
     outside = [f"{m}: {line.strip()}" for m, p in MODULES.items()
-               for line in p.read_text(encoding="utf-8").splitlines() if "facts.md" in line or "../shared" in line]
+               for line in p.read_text(encoding="utf-8").splitlines()
+               if "facts.md" in line or "../shared" in line]
     assert not outside, outside

@@ -68,11 +68,14 @@ def test_reference_respects_state_and_input_limits(scenario, v1_solution):
     inputs = ref.inputs.values.reshape(-1, 2)
     assert np.all(inputs >= spec.input_lower - 1e-7) and np.all(inputs <= spec.input_upper + 1e-7)
     dense = ref.sample(np.linspace(0, ref.duration, 3001))  # between nodes the polynomials barely overshoot
-    assert np.all(np.abs(dense[:, 3]) <= spec.v_max + 1e-3) and np.all(np.abs(dense[:, 4]) <= spec.delta_max + 1e-3)
-    np.testing.assert_allclose(ref.sample(np.array([0.0]))[0], scenario.task("v1").start.as_state(), atol=1e-9)
+    assert np.all(np.abs(dense[:, 3]) <= spec.v_max + 1e-3)
+    assert np.all(np.abs(dense[:, 4]) <= spec.delta_max + 1e-3)
+    np.testing.assert_allclose(ref.sample(np.array([0.0]))[0], scenario.task("v1").start.as_state(),
+                               atol=1e-9)
 
 
-def test_reference_ends_in_the_target_at_rest_with_the_heading_reached_by_a_left_quarter_turn(scenario, v1_solution):
+def test_reference_ends_in_the_target_at_rest_with_the_heading_reached_by_a_left_quarter_turn(scenario,
+                                                                                              v1_solution):
     target = scenario.task("v1").target  # heading -pi/2, start heading pi
     ref = v1_solution.reference
     final = ref.sample(np.array([ref.duration]))[0]
@@ -80,7 +83,8 @@ def test_reference_ends_in_the_target_at_rest_with_the_heading_reached_by_a_left
     np.testing.assert_allclose(final[3:], 0.0, atol=1e-7)
     assert final[2] == pytest.approx(1.5 * math.pi, abs=1e-6)  # -pi/2 + 2 pi: the turn the strategy takes
     headings = ref.sample(np.linspace(0, ref.duration, 500))[:, 2]
-    assert headings.min() > math.pi - 0.3 and headings.max() < 1.5 * math.pi + 0.3  # no detour round the circle
+    # no detour round the circle
+    assert headings.min() > math.pi - 0.3 and headings.max() < 1.5 * math.pi + 0.3
     np.testing.assert_allclose(ref.sample(np.array([ref.duration + 5.0]))[0], final)  # holds its end
 
 
@@ -160,7 +164,8 @@ def test_the_solver_options_are_the_ones_ipopt_is_given(scenario, v1_strategy):
 def test_headings_unwrap_along_the_cells_and_targets_take_the_nearest_equivalent():
     # west, then south-west, then south: pi, 5 pi / 4, 3 pi / 2 (not -3 pi / 4, -pi / 2)
     cells = (Placement((8, 7), (9, 7)), Placement((7, 6), (8, 7)), Placement((7, 5), (7, 6)))
-    np.testing.assert_allclose(unwrapped_headings(cells, -math.pi), [-math.pi, -0.75 * math.pi, -0.5 * math.pi])
+    np.testing.assert_allclose(unwrapped_headings(cells, -math.pi),
+                               [-math.pi, -0.75 * math.pi, -0.5 * math.pi])
     np.testing.assert_allclose(unwrapped_headings(cells, math.pi), [math.pi, 1.25 * math.pi, 1.5 * math.pi])
     assert nearest_equivalent(-math.pi / 2, 1.5 * math.pi) == pytest.approx(1.5 * math.pi)
     assert nearest_equivalent(math.pi, -2.9) == pytest.approx(-math.pi)
@@ -170,10 +175,12 @@ def test_headings_unwrap_along_the_cells_and_targets_take_the_nearest_equivalent
 def test_warm_start_passes_through_the_strategy_poses_within_limits(scenario, v1_strategy):
     task, spec = scenario.task("v1"), scenario.vehicle
     times = 3.0 * np.arange(6)
-    path = strategy_path(v1_strategy.placements, task.start.as_state(), task.target, times, scenario.lot.grid, spec)
+    path = strategy_path(v1_strategy.placements, task.start.as_state(), task.target, times,
+                         scenario.lot.grid, spec)
     states, inputs = path.guess(np.linspace(0, 15, 301), spec)
     np.testing.assert_allclose(states[0, :3], task.start.as_state()[:3])
-    assert task.target.contains(states[-1], heading_tol=1e-9) and states[-1, 2] == pytest.approx(1.5 * math.pi)
+    assert task.target.contains(states[-1], heading_tol=1e-9)
+    assert states[-1, 2] == pytest.approx(1.5 * math.pi)
     assert np.all(states[:, 3] <= spec.v_max) and np.all(np.abs(states[:, 4]) <= spec.delta_max)
     assert np.all(inputs >= spec.input_lower) and np.all(inputs <= spec.input_upper)
     assert np.all(states[:, 3] >= 0)  # the strategy only drives forward
@@ -187,8 +194,9 @@ def test_a_step_too_hard_for_3_s_is_solved_on_a_slower_shared_clock():
     full = random_scenario(2, 20_000_006)
     scenario = full.subset(["v1"])
     strategy = Strategy(scenario.name, "test", (VehicleStrategy("v1", (
-        Placement((5, 7), (6, 7)), Placement((6, 7), (7, 6)), Placement((6, 8), (6, 7)), Placement((6, 7), (5, 6)),
-        Placement((5, 6), (4, 6)), Placement((4, 6), (3, 6)), Placement((3, 6), (2, 6)), Placement((2, 6), (1, 6)))),))
+        Placement((5, 7), (6, 7)), Placement((6, 7), (7, 6)), Placement((6, 8), (6, 7)),
+        Placement((6, 7), (5, 6)), Placement((5, 6), (4, 6)), Placement((4, 6), (3, 6)),
+        Placement((3, 6), (2, 6)), Placement((2, 6), (1, 6)))),))
     paper_clock = replace(CONFIG, slower_step_durations=())
     with pytest.raises(ReferenceSolveError, match="vehicle 'v1': reference failed"):
         solve_references(scenario, strategy, paper_clock)
@@ -232,11 +240,13 @@ def test_later_references_keep_away_from_earlier_ones():
     assert yielding["v0"].record.yielded_to == () and yielding["v1"].record.yielded_to == ("v0",)
     assert yielding["v1"].record.alone_because == ""
     np.testing.assert_array_equal(yielding["v0"].reference.sample(np.arange(0, 10, 0.5)),
-                                  alone["v0"].reference.sample(np.arange(0, 10, 0.5)))  # the first is unchanged
-    # d_min + vehicle_margin at the nodes and, with the check points added where they came closer, between them
+                                  alone["v0"].reference.sample(np.arange(0, 10, 0.5)))  # the first: unchanged
+    # d_min + vehicle_margin at the nodes and, with the check points added where they came closer,
+    # between them
     required = scenario.safety_distance + CONFIG.vehicle_margin - CONFIG.check_tolerance
     assert _closest_bodies(scenario, yielding, dt=CONFIG.check_dt) >= required
-    assert yielding["v1"].record.vehicle_clearance >= required and yielding["v0"].record.vehicle_clearance == math.inf
+    assert yielding["v1"].record.vehicle_clearance >= required
+    assert yielding["v0"].record.vehicle_clearance == math.inf
 
 
 def test_yielding_references_keep_apart_between_nodes_too():
@@ -264,7 +274,8 @@ def test_start_margins_must_lie_between_zero_and_the_margin():
             ReferenceConfig(**bad)
 
 
-def test_a_reference_that_cannot_keep_away_is_solved_alone_or_raises_if_asked(scenario, v1_strategy, v1_solution):
+def test_a_reference_that_cannot_keep_away_is_solved_alone_or_raises_if_asked(scenario, v1_strategy,
+                                                                              v1_solution):
     """Another vehicle on v1's own reference: keeping away from it is infeasible from the first node."""
     blocker = {"x": v1_solution.reference}
     alone = solve_reference(scenario, v1_strategy, CONFIG, blocker)

@@ -18,7 +18,7 @@ def scenario():
 
 
 def straight_run(scenario, duration: float) -> tuple[np.ndarray, np.ndarray]:
-    t = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
+    t = np.linspace(0.0, duration, round(duration / 0.01) + 1)
     states = np.repeat(np.stack([v.start.as_state() for v in scenario.vehicles])[:, None, :], len(t), axis=1)
     states[1, :, 0] -= 1.0 * t  # the second vehicle (facing west) drives west at 1 m/s
     states[1, :, 3] = 1.0
@@ -41,7 +41,8 @@ def test_video_has_the_expected_frames_and_is_readable(scenario, tmp_path):
 
 
 def test_playback_speed_maps_simulated_time_to_video_time():
-    np.testing.assert_allclose(frame_times(0.0, 3.0, RenderConfig(fps=10, playback_speed=2.0)), np.arange(16) * 0.2)
+    np.testing.assert_allclose(frame_times(0.0, 3.0, RenderConfig(fps=10, playback_speed=2.0)),
+                               np.arange(16) * 0.2)
     with pytest.raises(ValueError, match="fps"):
         frame_times(0.0, 1.0, RenderConfig(fps=0))
 
@@ -58,9 +59,10 @@ def test_vehicles_are_drawn_in_their_colours_where_they_are(scenario):
         scale = 480 / extent
     spec = scenario.vehicle
     for k, state in enumerate(states):
-        middle = state[:2] + (spec.front_length - spec.rear_overhang) / 2 * np.array([np.cos(state[2]), np.sin(state[2])])
-        col = int(round(320 + (middle[0] - centre[0]) * scale))
-        row = int(round(240 - (middle[1] - centre[1]) * scale))
+        heading = np.array([np.cos(state[2]), np.sin(state[2])])
+        middle = state[:2] + (spec.front_length - spec.rear_overhang) / 2 * heading
+        col = round(320 + (middle[0] - centre[0]) * scale)
+        row = round(240 - (middle[1] - centre[1]) * scale)
         patch = image[row - 3: row + 4, col - 3: col + 4].reshape(-1, 3)
         target = np.array(VEHICLE_COLORS[k][:3]) * 255
         hue = patch / np.maximum(patch.max(axis=1, keepdims=True), 1) - target / target.max()
@@ -84,7 +86,8 @@ def test_a_pyopengl_platform_other_than_the_backend_is_a_setting_error(monkeypat
     monkeypatch.setenv("PYOPENGL_PLATFORM", "osmesa")
     render.gl_backend.cache_clear()
     try:
-        with pytest.raises(render.GlSettingError, match="PYOPENGL_PLATFORM is 'osmesa'.*MUJOCO_GL=osmesa") as caught:
+        with pytest.raises(render.GlSettingError,
+                           match="PYOPENGL_PLATFORM is 'osmesa'.*MUJOCO_GL=osmesa") as caught:
             render.check_gl_setting(video=True)
         assert caught.value.exit_code == 2
         monkeypatch.setenv("PYOPENGL_PLATFORM", "egl")

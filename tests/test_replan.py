@@ -52,7 +52,8 @@ def test_a_reference_seen_from_a_later_time_is_the_same_trajectory_shifted():
     placements = [task.grid_start]
     for action in (2, 3, 3, 2, 2):
         placements.append(apply_action(placements[-1], action))
-    reference = solve_reference(scenario, VehicleStrategy("v1", tuple(placements)), ReferenceConfig()).reference
+    reference = solve_reference(scenario, VehicleStrategy("v1", tuple(placements)),
+                                ReferenceConfig()).reference
     later = reference.from_time(4.0)
     times = np.array([0.0, 1.3, 7.9, reference.duration - 4.0, 100.0])
     np.testing.assert_allclose(later.sample(times), reference.sample(times + 4.0))
@@ -61,9 +62,9 @@ def test_a_reference_seen_from_a_later_time_is_the_same_trajectory_shifted():
 
 
 def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_must():
-    """random-4v-seed20000008: v0 wedged 0.125 m from v1, parked at its goal. Solved alone (as before), the new
-    reference runs through v1's body; yielding (from its current step, or backing out from the one before),
-    it keeps d_min."""
+    """random-4v-seed20000008: v0 wedged 0.125 m from v1, parked at its goal. Solved alone (as before), the
+    new reference runs through v1's body; yielding (from its current step, or backing out from the one
+    before), it keeps d_min."""
     from rlcr.core.geometry import body_corners, polygon_distances
     from rlcr.planning.reference import solve_references
     from rlcr.scenario import random_scenario
@@ -73,7 +74,8 @@ def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_mu
     strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
     config = ReferenceConfig()
     references = {v: s.reference for v, s in solve_references(scenario, strategy, config).items()}
-    state = np.array([23.495, 15.514, 0.564, 0.0, 0.0])  # where it stood, 13.8 s in, 10.5 s along its reference
+    # where it stood, 13.8 s in, 10.5 s along its reference
+    state = np.array([23.495, 15.514, 0.564, 0.0, 0.0])
 
     def closest_to_others(fresh, others, clock):
         t = np.arange(0.0, fresh.duration, 0.05)
@@ -83,17 +85,19 @@ def test_a_replan_keeps_away_from_a_parked_neighbour_backing_out_a_step_if_it_mu
 
     alone = Replanner(scenario, strategy.of("v0"), config).replan(state, references["v0"], 10.5, 13.8)
     assert closest_to_others(alone, references, 13.8) < 0
-    fresh = Replanner(scenario, strategy.of("v0"), config, references).replan(state, references["v0"], 10.5, 13.8)
+    fresh = Replanner(scenario, strategy.of("v0"), config, references).replan(state, references["v0"],
+                                                                               10.5, 13.8)
     np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
     assert closest_to_others(fresh, references, 13.8) >= scenario.safety_distance
-    assert len(fresh.step_times) - len(alone.step_times) in (0, 1)  # this step or, backing out, the one before
+    # this step or, backing out, the one before
+    assert len(fresh.step_times) - len(alone.step_times) in (0, 1)
 
 
 def test_a_replan_keeps_the_mpc_obstacle_margin_after_its_first_element():
-    """random-3v-seed20000028: v2 stopped 22.2 s in, its left side at the MPC's margin from the corner of a parked
-    row and its right front near v0, parked at its goal. Replanned with the run's reference settings, the new
-    reference slid along that corner at d_min + obca_margin, closer than the MPC keeps, and the car never moved;
-    with `replan_settings` it first asks only for the room it has, then for the MPC's margin."""
+    """random-3v-seed20000028: v2 stopped 22.2 s in, its left side at the MPC's margin from the corner of a
+    parked row and its right front near v0, parked at its goal. Replanned with the run's reference settings,
+    the new reference slid along that corner at d_min + obca_margin, closer than the MPC keeps, and the car
+    never moved; with `replan_settings` it first asks only for the room it has, then for the MPC's margin."""
     from rlcr.control.mpc_problem import MpcConfig
     from rlcr.core.geometry import body_corners, polygon_distances
     from rlcr.planning.reference import solve_references
@@ -112,10 +116,12 @@ def test_a_replan_keeps_the_mpc_obstacle_margin_after_its_first_element():
         corners = body_corners(fresh.sample(np.arange(after, fresh.duration, 0.02)), scenario.vehicle)
         return min(polygon_distances(corners, o.vertices).min() for o in scenario.lot.obstacle_polytopes)
 
-    before = Replanner(scenario, strategy.of("v2"), config, references).replan(state, references["v2"], 19.0, 22.2)
+    before = Replanner(scenario, strategy.of("v2"), config, references).replan(state, references["v2"],
+                                                                                19.0, 22.2)
     assert obstacle_gap(before, 1.0) < scenario.safety_distance + mpc_margin
     settings = replan_settings(config, ReplanConfig(), config.step_duration, mpc_margin)
-    fresh = Replanner(scenario, strategy.of("v2"), settings, references).replan(state, references["v2"], 19.0, 22.2)
+    fresh = Replanner(scenario, strategy.of("v2"), settings, references).replan(state, references["v2"],
+                                                                                 19.0, 22.2)
     np.testing.assert_allclose(fresh.sample([0.0])[0, :3], state[:3], atol=1e-6)
     assert obstacle_gap(fresh, 0.0) >= scenario.safety_distance
     assert obstacle_gap(fresh, 1.0) >= scenario.safety_distance + mpc_margin

@@ -1,5 +1,5 @@
-"""Demonstrations from the exact search (DQfD): optimal replayable actions, the large-margin loss, training with them;
-DAgger: the search labels the states of the policy's own failed roll-outs."""
+"""Demonstrations from the exact search (DQfD): optimal replayable actions, the large-margin loss, training
+with them; DAgger: the search labels the states of the policy's own failed roll-outs."""
 
 import numpy as np
 import pytest
@@ -142,7 +142,8 @@ def test_dagger_round_labels_every_state_of_the_failed_roll_outs():
     parts = dagger_round(config, _ConstantPolicy(0), 0, lambda m: None)  # stopping fails at once everywhere
     # the only state of each roll-out is its start: the labels are the first steps of the optimal plans
     rng = np.random.default_rng([config.seed, 4, 0])
-    expected = [expert_transitions(demonstration_scenario(config, rng), config, max_joint_steps=1) for _ in range(3)]
+    expected = [expert_transitions(demonstration_scenario(config, rng), config, max_joint_steps=1)
+                for _ in range(3)]
     assert len(parts) == 3
     for got, want in zip(parts, expected):
         for g, w in zip(got, want):
@@ -150,9 +151,9 @@ def test_dagger_round_labels_every_state_of_the_failed_roll_outs():
 
 
 def test_training_with_dagger_adds_its_gradient_steps_and_cannot_resume(tmp_path):
-    config = DQNConfig(scenarios="random", obs_mode="grid-paired", total_steps=20, n_worlds=1, learning_starts=100,
-                       batch_size=8, eval_period=0, eval_max_steps=5, demo_scenarios=2, demo_pretrain_steps=5,
-                       dagger_rounds=2, dagger_scenarios=2, dagger_steps=3)
+    config = DQNConfig(scenarios="random", obs_mode="grid-paired", total_steps=20, n_worlds=1,
+                       learning_starts=100, batch_size=8, eval_period=0, eval_max_steps=5, demo_scenarios=2,
+                       demo_pretrain_steps=5, dagger_rounds=2, dagger_scenarios=2, dagger_steps=3)
     result = train(config, tmp_path, progress_bar=False, log=lambda m: None)
     assert result.gradient_steps == 5 + 2 * 3  # no DQN step: learning_starts is never reached
     assert "DAgger" in (tmp_path / "model.md").read_text()

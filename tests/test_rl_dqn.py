@@ -1,4 +1,5 @@
-"""The DQN learner: the update reduces the loss, seeding makes runs identical, the config rejects bad values."""
+"""The DQN learner: the update reduces the loss, seeding makes runs identical, the config rejects bad
+values."""
 
 import numpy as np
 import pytest
@@ -116,7 +117,8 @@ def test_walk_starts_keep_the_goals_and_never_conflict():
         assert all(v.grid_start != v.grid_goal and v.grid_start.is_adjacent for v in s.vehicles)
         assert not any(paper.lot.walls[c] for v in s.vehicles for c in v.grid_start.cells)
     one_step = with_random_starts(paper.subset(["v1"]), rng, max_walk=1).vehicles[0]
-    assert max(abs(a - b) for c, g in zip(one_step.grid_start.cells, one_step.grid_goal.cells) for a, b in zip(c, g)) <= 2
+    assert max(abs(a - b) for c, g in zip(one_step.grid_start.cells, one_step.grid_goal.cells)
+               for a, b in zip(c, g)) <= 2
 
 
 def test_paper_mix_sampler_draws_the_paper_scenario_and_its_sub_scenarios():
@@ -128,7 +130,8 @@ def test_paper_mix_sampler_draws_the_paper_scenario_and_its_sub_scenarios():
 
 
 def test_random_curriculum_grows_the_vehicle_count():
-    sampler = ScenarioSampler(DQNConfig(scenarios="random", curriculum_fraction=0.4, random_paper_fraction=0.0))
+    sampler = ScenarioSampler(DQNConfig(scenarios="random", curriculum_fraction=0.4,
+                                        random_paper_fraction=0.0))
     rng = np.random.default_rng(0)
     sampler.progress = 0.0
     assert {len(sampler(rng).vehicles) for _ in range(5)} == {1}
@@ -161,13 +164,14 @@ def test_same_seed_gives_the_same_weights():
     for (name, wa), wb in zip(a.net.state_dict().items(), b.net.state_dict().values()):
         assert torch.equal(wa, wb), name
     c = train(DQNConfig(**{**config.to_dict(), "seed": 4}), progress_bar=False, log=lambda m: None)
-    assert not all(torch.equal(x, y) for x, y in zip(a.net.state_dict().values(), c.net.state_dict().values()))
+    assert not all(torch.equal(x, y)
+                   for x, y in zip(a.net.state_dict().values(), c.net.state_dict().values()))
 
 
 def test_rgb_observations_train_the_nature_cnn():
-    config = DQNConfig(obs_mode="rgb", network="nature-cnn", potential_shaping=0.0, total_steps=60, n_worlds=1,
-                       buffer_size=200, batch_size=8, learning_starts=40, eval_period=0, eval_max_steps=3,
-                       scenarios="paper-4v")
+    config = DQNConfig(obs_mode="rgb", network="nature-cnn", potential_shaping=0.0, total_steps=60,
+                       n_worlds=1, buffer_size=200, batch_size=8, learning_starts=40, eval_period=0,
+                       eval_max_steps=3, scenarios="paper-4v")
     result = train(config, progress_bar=False, log=lambda m: None)
     assert result.gradient_steps > 0
     assert next(result.net.parameters()).shape[1] == 3  # the first convolution reads the 3 colour channels

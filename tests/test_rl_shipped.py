@@ -44,11 +44,13 @@ def test_eval_policy_reports_the_greedy_and_the_shielded_roll_out(capsys):
     assert module.main(["--validation", "--n", "6", "--no-search"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     figures = json.loads(lines[-1])
-    assert any("greedy roll-out: " in line for line in lines) and any("shielded roll-out: " in line for line in lines)
+    assert any("greedy roll-out: " in line for line in lines)
+    assert any("shielded roll-out: " in line for line in lines)
     assert figures["n_scenarios"] == 6 and figures["seed_range"] == [30_000_000, 30_000_005]
     # on these six the greedy roll-out resolves one, the shield all
     assert figures["success_rate"] == pytest.approx(1 / 6) and figures["shielded"]["success_rate"] == 1.0
     assert module.main(["--first-seed", "40000000", "--n", "1", "--no-search"]) == 0
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["seed_range"] == [40_000_000, 40_000_000]
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["seed_range"] == [40_000_000, 40_000_000]
     with pytest.raises(SystemExit):  # a range reaching the training seeds
         module.main(["--first-seed", "5", "--n", "1"])

@@ -18,16 +18,19 @@ TINY = ["--total-steps", "300", "--n-worlds", "2", "--learning-starts", "100", "
 def test_smoke_training_writes_its_files_and_resumes(tmp_path, capsys):
     out = tmp_path / "run"
     assert cli_main(["train", "--out", str(out), *TINY]) == 0
-    for name in ("train.csv", "eval.csv", "learning_curve.png", "checkpoint.pt", "config.toml", "model.pt", "model.md"):
+    for name in ("train.csv", "eval.csv", "learning_curve.png", "checkpoint.pt", "config.toml", "model.pt",
+                 "model.md"):
         assert (out / name).stat().st_size > 0, name
-    rows = list(csv.DictReader(open(out / "train.csv")))
-    assert rows and {"episode_return", "success", "length", "epsilon", "loss", "env_steps", "wall_time"} <= set(rows[0])
+    rows = list(csv.DictReader((out / "train.csv").read_text(encoding="utf-8").splitlines()))
+    columns = {"episode_return", "success", "length", "epsilon", "loss", "env_steps", "wall_time"}
+    assert rows and columns <= set(rows[0])
     assert load_config(out / "config.toml").total_steps == 300
     assert load_policy(out / "model.pt").obs_mode == "grid"
 
     assert cli_main(["train", "--out", str(out), "--resume", "--total-steps", "500", "--no-progress"]) == 0
     assert "resumed from" in capsys.readouterr().out
-    steps = [int(r["env_steps"]) for r in csv.DictReader(open(out / "train.csv"))]
+    steps = [int(r["env_steps"])
+             for r in csv.DictReader((out / "train.csv").read_text(encoding="utf-8").splitlines())]
     assert steps == sorted(steps) and steps[-1] > 300 and len(steps) > len(rows)
 
 

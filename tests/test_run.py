@@ -32,7 +32,8 @@ def test_paper_2v_resolves_on_the_kinematic_plant_with_safe_margins(kinematic_ou
     assert m["min_distance_vehicle_vehicle_m"] >= d_min - 1e-3
     assert m["min_distance_vehicle_obstacle_m"] >= d_min - 1e-3
     assert m["contacts"] == 0 and m["intervals_below_d_min"] == 0
-    assert m["strategy_lengths"] == {"v1": 5, "v2": 5}  # the search optimum with bodies kept apart (grid rule: 4, 5)
+    # the search optimum with bodies kept apart (grid rule: 4, 5)
+    assert m["strategy_lengths"] == {"v1": 5, "v2": 5}
     # the kinematic plant is the MPC's own model integrated finely: the one-period prediction error is tiny
     assert m["plant_model_mismatch_m"]["max"] < 0.01
 
@@ -90,5 +91,6 @@ def test_random_scenarios_that_used_to_fail_now_succeed(n, seed, needs):
     name = f"random-{n}v-seed{seed}"
     outcome = run(RunConfig(scenario=name, strategy="search", plant="kinematic", video=False, figures=False))
     m = metrics(outcome)
-    assert m["success"], f"{name} ({needs}): {m['status']}, {m['intervals_below_d_min']} intervals below d_min"
+    assert m["success"], (f"{name} ({needs}): {m['status']}, {m['intervals_below_d_min']} intervals below "
+                          f"d_min")
     assert m["intervals_below_d_min"] == 0 and m["contacts"] == 0

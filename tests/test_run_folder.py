@@ -61,7 +61,8 @@ def strict(path: Path):
 
 @pytest.fixture(scope="module")
 def one_vehicle_run(tmp_path_factory):
-    """`rlcr run` of a one-vehicle scenario: there is no vehicle-vehicle pair, so that distance is undefined."""
+    """`rlcr run` of a one-vehicle scenario: there is no vehicle-vehicle pair, so that distance is
+    undefined."""
     folder = tmp_path_factory.mktemp("one")
     scenario = save_scenario(random_scenario(1, 5), folder / "s.toml")
     out = folder / "run"
@@ -100,10 +101,11 @@ def test_a_second_run_into_a_run_folder_needs_overwrite_and_then_replaces_it_who
     stray = out / "notes.txt"
     stray.write_text("mine")
     before = (out / "metrics.json").read_bytes()
-    argv = ["run", str(scenario), "--out", str(out), "--plant", "kinematic", "--strategy", "search", "--no-video",
-            "--no-figures", "--no-progress"]
+    argv = ["run", str(scenario), "--out", str(out), "--plant", "kinematic", "--strategy", "search",
+            "--no-video", "--no-figures", "--no-progress"]
     capsys.readouterr()
-    assert_one_line_error(main(argv), capsys.readouterr().err, "holds a run already", "--overwrite", exit_code=2)
+    assert_one_line_error(main(argv), capsys.readouterr().err, "holds a run already", "--overwrite",
+                          exit_code=2)
     assert stray.exists() and (out / "metrics.json").read_bytes() == before  # refused before any work
     assert main([*argv, "--overwrite"]) in (0, 1)
     assert not stray.exists() and (out / RUN_MARKER).is_file() and strict(out / "metrics.json")
@@ -148,7 +150,8 @@ def test_the_folder_rule_missing_empty_run_other(tmp_path):
     write_folder(tmp_path / "new", "3", overwrite=True)
     assert (tmp_path / "new" / "metrics.json").read_text() == "3"
     (tmp_path / "legacy").mkdir()  # a run folder written before the marker: config.toml of rlcr's
-    (tmp_path / "legacy" / "config.toml").write_text('rlcr_version = "0.1"\n[scenario_definition]\nname = "x"\n')
+    (tmp_path / "legacy" / "config.toml").write_text('rlcr_version = "0.1"\n'
+                                                     '[scenario_definition]\nname = "x"\n')
     assert folder_kind(tmp_path / "legacy") == "run"
     (tmp_path / "legacy" / "config.toml").write_text('name = "not rlcr"\n')
     assert folder_kind(tmp_path / "legacy") == "other"
@@ -159,7 +162,8 @@ def test_the_folder_rule_missing_empty_run_other(tmp_path):
 
 def test_a_failure_mid_write_leaves_the_old_run_intact_and_no_leftovers(tmp_path):
     target = write_folder(tmp_path / "run", "old")
-    with pytest.raises(RuntimeError, match="solver crashed"), RunFolderWriter(target, overwrite=True) as writer:
+    with (pytest.raises(RuntimeError, match="solver crashed"),
+          RunFolderWriter(target, overwrite=True) as writer):
         (writer.folder / "metrics.json").write_text("new, half")
         raise RuntimeError("solver crashed")
     assert (target / "metrics.json").read_text() == "old"
@@ -180,8 +184,10 @@ def test_a_killed_writer_leaves_the_old_run_and_the_next_writer_clears_its_lefto
     subprocess.run([sys.executable, "-c", KILLED_WRITER, str(target)], check=False, timeout=60)
     assert (target / "metrics.json").read_text() == "old"
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "run"]
-    assert any(".rlcr-new-" in name for name in leftovers)  # the half-written sibling, not under the run's name
-    write_folder(target, "newer", overwrite=True)  # the lock died with the process; the leftovers are cleared
+    # the half-written sibling, not under the run's name
+    assert any(".rlcr-new-" in name for name in leftovers)
+    # the lock died with the process; the leftovers are cleared
+    write_folder(target, "newer", overwrite=True)
     assert (target / "metrics.json").read_text() == "newer"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
@@ -200,7 +206,8 @@ def test_two_writers_of_one_folder_do_not_interleave(tmp_path, capsys):
         with pytest.raises(RunFolderError, match=rf"being written by another rlcr run \(pid {os.getpid()}\)"):
             write_folder(target, "second")
         code = main(["run", "paper-2v", "--out", str(target), "--no-video", "--no-progress"])
-        assert_one_line_error(code, capsys.readouterr().err, f"{target} is being written by another rlcr run", exit_code=2)
+        assert_one_line_error(code, capsys.readouterr().err, f"{target} is being written by another rlcr run",
+                              exit_code=2)
         code = main(["eval", "paper", "--out", str(target), "--no-progress"])
         assert_one_line_error(code, capsys.readouterr().err, "being written by another rlcr run", exit_code=2)
         (writer.folder / "metrics.json").write_text("first")
@@ -224,7 +231,8 @@ def test_eval_refuses_a_folder_that_is_not_a_suite_folder_and_resumes_its_own(tm
     with SuiteFolder(tmp_path / "report") as folder:
         (folder / "results").mkdir()
     assert (tmp_path / "report" / SUITE_MARKER).is_file() and folder_kind(tmp_path / "report") == "suite"
-    with SuiteFolder(tmp_path / "report"):  # its own folder is kept as it is: its results/ make a rerun resume
+    # its own folder is kept as it is: its results/ make a rerun resume
+    with SuiteFolder(tmp_path / "report"):
         assert (tmp_path / "report" / "results").is_dir()
 
 
@@ -308,7 +316,8 @@ def test_audit_refuses_an_npz_that_unpacks_too_large(small_run, monkeypatch, cap
         unpacked = sum(m.file_size for m in archive.infolist())
     monkeypatch.setattr(runfiles, "MAX_NPZ_UNPACKED_BYTES", unpacked - 1)  # as a zip bomb would exceed it
     capsys.readouterr()
-    assert_one_line_error(main(["audit", str(small_run)]), capsys.readouterr().err, "trajectories.npz", "unpack")
+    assert_one_line_error(main(["audit", str(small_run)]), capsys.readouterr().err, "trajectories.npz",
+                          "unpack")
 
 
 def test_audit_of_an_invalid_scenario_names_the_problem(small_run, capsys):
@@ -328,9 +337,11 @@ def test_audit_out_writes_only_that_file_and_never_over_another_kind_of_file(sma
     notes = tmp_path / "notes.json"
     notes.write_text('{"mine": true}')
     capsys.readouterr()
-    for target, phrase in ((notes, "not an audit JSON of rlcr's"), (tmp_path / "a.txt", "must be a .json file"),
+    for target, phrase in ((notes, "not an audit JSON of rlcr's"),
+                           (tmp_path / "a.txt", "must be a .json file"),
                            (tmp_path / "no" / "a.json", "does not exist")):
-        assert_one_line_error(main(["audit", str(small_run), "--out", str(target)]), capsys.readouterr().err, phrase)
+        assert_one_line_error(main(["audit", str(small_run), "--out", str(target)]), capsys.readouterr().err,
+                              phrase)
     assert notes.read_text() == '{"mine": true}'
 
 
@@ -362,14 +373,17 @@ def test_a_mujoco_gl_that_mujoco_does_not_know_is_a_one_line_error_before_any_wo
 
 @pytest.fixture()
 def only_egl_works(monkeypatch):
-    monkeypatch.setattr(render, "probe_backend", lambda backend: None if backend == "egl" else "libOSMesa missing")
+    monkeypatch.setattr(render, "probe_backend",
+                        lambda backend: None if backend == "egl" else "libOSMesa missing")
     render.gl_backend.cache_clear()
     yield
     render.gl_backend.cache_clear()
 
 
-@pytest.mark.parametrize("value, phrase", [("glx", "MUJOCO_GL=glx: rlcr renders videos off-screen"),
-                                           ("osmesa", "MUJOCO_GL=osmesa does not work here (libOSMesa missing)")])
+@pytest.mark.parametrize("value, phrase", [
+    ("glx", "MUJOCO_GL=glx: rlcr renders videos off-screen"),
+    ("osmesa", "MUJOCO_GL=osmesa does not work here (libOSMesa missing)"),
+])
 def test_a_mujoco_gl_that_cannot_render_is_a_one_line_error_naming_what_works(value, phrase, only_egl_works,
                                                                               monkeypatch, tmp_path, capsys):
     monkeypatch.setenv("MUJOCO_GL", value)

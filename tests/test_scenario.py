@@ -87,7 +87,8 @@ def test_toml_round_trip_custom_lot(tmp_path):
     s = load_scenario("paper-2v")
     text = save_scenario(s, tmp_path / "a.toml").read_text()
     custom = text.replace('lot = "paper"', "")
-    custom += "\n[lot]\ncell_size = 2.5\ngrid_shape = [14, 14]\ngeofence = { x = [2.5, 32.5], y = [7.5, 27.5] }\n"
+    custom += ("\n[lot]\ncell_size = 2.5\ngrid_shape = [14, 14]\n"
+               "geofence = { x = [2.5, 32.5], y = [7.5, 27.5] }\n")
     for o in paper_lot().obstacles:
         (x0, x1), (y0, y1) = o.polytope.bounds()
         custom += f'[[lot.obstacles]]\nname = "{o.name}"\nx = [{x0}, {x1}]\ny = [{y0}, {y1}]\n'
@@ -147,14 +148,21 @@ def _write_variant(tmp_path, old, new, name="paper-4v"):
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ("front = [\n    6,\n    8,\n]", "front = [\n    14,\n    8,\n]", "vehicle 'v0': grid_start.front (14, 8) is off the 14 x 14 grid"),
-        ("front = [\n    6,\n    8,\n]", "front = [\n    7,\n    8,\n]", "vehicle 'v0': grid_start.front (7, 8) is a wall cell"),
-        ("front = [\n    12,\n    6,\n]", "front = [\n    9,\n    6,\n]", "vehicle 'v0': grid_goal: front (9, 6) and back (11, 6) are not adjacent"),
-        ("x = 16.25\ny = 18.75", "x = 16.25\ny = 17.25", "start rear axle (16.25, 17.25) is not in grid_start.back (6, 7)"),
-        ("heading_deg = 0.0\n\n[vehicles.grid_start]", "\n[vehicles.grid_start]", "vehicle 'v0'.target: missing 'heading_deg'"),
+        ("front = [\n    6,\n    8,\n]", "front = [\n    14,\n    8,\n]",
+         "vehicle 'v0': grid_start.front (14, 8) is off the 14 x 14 grid"),
+        ("front = [\n    6,\n    8,\n]", "front = [\n    7,\n    8,\n]",
+         "vehicle 'v0': grid_start.front (7, 8) is a wall cell"),
+        ("front = [\n    12,\n    6,\n]", "front = [\n    9,\n    6,\n]",
+         "vehicle 'v0': grid_goal: front (9, 6) and back (11, 6) are not adjacent"),
+        ("x = 16.25\ny = 18.75", "x = 16.25\ny = 17.25",
+         "start rear axle (16.25, 17.25) is not in grid_start.back (6, 7)"),
+        ("heading_deg = 0.0\n\n[vehicles.grid_start]", "\n[vehicles.grid_start]",
+         "vehicle 'v0'.target: missing 'heading_deg'"),
         ("id = \"v0\"", "id = \"v0\"\ncolour = \"red\"", "unknown key 'colour'"),
-        ("safety_distance = 0.05", "safety_distance = \"small\"", "scenario.safety_distance must be a number"),
-        ("safety_distance = 0.05", "safety_distance = nan", "scenario.safety_distance must be a finite number"),
+        ("safety_distance = 0.05", "safety_distance = \"small\"",
+         "scenario.safety_distance must be a number"),
+        ("safety_distance = 0.05", "safety_distance = nan",
+         "scenario.safety_distance must be a finite number"),
         ("x = 16.25\ny = 18.75", "x = inf\ny = 18.75", "vehicle 'v0'.start.x must be a finite number"),
         ("wheelbase = 2.5", "wheelbase = -1.0", "vehicle.wheelbase must be > 0"),
     ],
@@ -169,7 +177,8 @@ def test_validation_names_vehicle_and_field(tmp_path, old, new, message):
 def test_two_vehicles_on_one_cell_and_colliding_goals(tmp_path):
     text = save_scenario(load_scenario("paper-2v"), tmp_path / "a.toml").read_text()
     # v2's goal moved onto v1's goal cells
-    text = text.replace("front = [\n    1,\n    7,\n]\nback = [\n    2,\n    7,\n]", "front = [\n    6,\n    3,\n]\nback = [\n    6,\n    4,\n]")
+    text = text.replace("front = [\n    1,\n    7,\n]\nback = [\n    2,\n    7,\n]",
+                        "front = [\n    6,\n    3,\n]\nback = [\n    6,\n    4,\n]")
     (tmp_path / "b.toml").write_text(text)
     with pytest.raises(ScenarioError) as info:
         load_scenario(tmp_path / "b.toml")
@@ -206,8 +215,8 @@ def test_cli_scenario_check(tmp_path, capsys):
 
 
 def test_cli_entry_point_runs_without_traceback(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "rlcr.cli", "scenario", "check", str(tmp_path / "missing.toml")],
-                            capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "rlcr.cli", "scenario", "check",
+                             str(tmp_path / "missing.toml")], capture_output=True, text=True, check=False)
     assert result.returncode == 1
     assert "Traceback" not in result.stderr and "no built-in scenario or file" in result.stdout
 

@@ -36,7 +36,8 @@ def test_vehicle_collision_boxes_are_the_body_at_the_start_pose(exported):
     scenario, model, data = exported
     for v in scenario.vehicles:
         expected = body_corners(v.start.as_state(), scenario.vehicle)  # ccw from front-right
-        np.testing.assert_allclose(geom_footprint(model, data, collision_geom_name(v.id)), expected, atol=1e-9)
+        np.testing.assert_allclose(geom_footprint(model, data, collision_geom_name(v.id)), expected,
+                                   atol=1e-9)
         np.testing.assert_allclose(data.body(v.id).xpos[:2], [v.start.x, v.start.y], atol=1e-12)
 
 
@@ -61,7 +62,8 @@ def test_contact_filter_vehicle_pairs_and_vehicle_obstacle_pairs_only(exported):
 
     def collides(a: str, b: str) -> bool:
         ga, gb = model.geom(collision_geom_name(a)).id, model.geom(collision_geom_name(b)).id
-        return bool(model.geom_contype[ga] & model.geom_conaffinity[gb] or model.geom_contype[gb] & model.geom_conaffinity[ga])
+        return bool(model.geom_contype[ga] & model.geom_conaffinity[gb]
+                    or model.geom_contype[gb] & model.geom_conaffinity[ga])
 
     obstacles = [o.name for o in scenario.lot.obstacles]
     assert collides("v0", "v1") and collides("v2", "v3")
@@ -81,7 +83,8 @@ def test_paper_colours_in_vehicle_order(exported):
 def test_parked_cars_are_drawn_in_every_row(exported):
     scenario, model, data = exported
     row = scenario.lot.obstacles[0]  # spots 1-5
-    cars = [model.body(b).name for b in range(model.nbody) if model.body(b).name.startswith(f"{row.name}/car")]
+    cars = [model.body(b).name for b in range(model.nbody)
+            if model.body(b).name.startswith(f"{row.name}/car")]
     assert len(cars) == 5
     for name in cars:
         x, y = data.body(name).xpos[:2]

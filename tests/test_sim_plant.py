@@ -54,7 +54,8 @@ def test_straight_line_matches_the_kinematic_model():
     inputs = np.array([[[1.0, 0.0]]] * 25 + [[[0.0, 0.0]]] * 50)
     mj, kin = drive(MujocoPlant(scenario), inputs), drive(KinematicPlant(scenario), inputs)
     assert kin[-1, 0, 3] == pytest.approx(2.5)  # accelerated to the speed limit
-    np.testing.assert_allclose(mj[..., :2], kin[..., :2], atol=0.01)  # 5 ms lag at 1 m/s^2: 1.3 cm of travel less
+    # 5 ms lag at 1 m/s^2: 1.3 cm of travel less
+    np.testing.assert_allclose(mj[..., :2], kin[..., :2], atol=0.01)
     np.testing.assert_allclose(mj[..., 2], 0.4, atol=1e-9)  # no yaw without steering
     np.testing.assert_allclose(mj[..., 3], kin[..., 3], atol=0.006)
 
@@ -73,7 +74,8 @@ def test_constant_steering_drives_a_circle_of_radius_L_over_tan_delta():
     np.testing.assert_allclose(states[:, 3], v, atol=2e-3)
     np.testing.assert_allclose(states[:, 4], delta, atol=1e-3)
     wheel = plant.world.data.qpos[plant.world.qpos_steer[0]]
-    np.testing.assert_allclose(wheel, delta, atol=5e-3)  # drawn wheels follow the hinge (soft equality: ~2 mrad)
+    # drawn wheels follow the hinge (soft equality: ~2 mrad)
+    np.testing.assert_allclose(wheel, delta, atol=5e-3)
 
 
 def test_prediction_error_of_a_varied_drive_is_small():

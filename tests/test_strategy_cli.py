@@ -27,7 +27,8 @@ def test_search_strategy_of_paper_2v_is_written_with_its_picture(tmp_path, capsy
 @pytest.mark.parametrize("argv, message", [
     (["strategy", "paper-2v", "--out", "s.txt", "--source", "search"], "must be a .json file"),
     (["strategy", "paper-2v", "--out", "missing/s.json", "--source", "search"], "does not exist"),
-    (["strategy", "paper-2v", "--out", "s.json", "--source", "search", "--model", "m.pt"], "--source policy only"),
+    (["strategy", "paper-2v", "--out", "s.json", "--source", "search", "--model", "m.pt"],
+     "--source policy only"),
     (["strategy", "paper-2v", "--out", "s.json", "--source", "policy", "--model", "nothere.pt"],
      "no such model file"),
     (["strategy", "no-such", "--out", "s.json", "--source", "search"], "no built-in scenario"),
@@ -51,8 +52,8 @@ def test_policy_source_rolls_out_the_given_model(tmp_path, capsys):
 
     shape = Observer("grid").shape(load_scenario("paper-2v").lot.walls)
     torch.manual_seed(0)
-    model = save_model(tmp_path / "untrained.pt", build_network(NETWORKS[0], shape), {}, "untrained, for a test",
-                       obs_mode="grid", obs_shape=shape, network=NETWORKS[0])
+    model = save_model(tmp_path / "untrained.pt", build_network(NETWORKS[0], shape), {},
+                       "untrained, for a test", obs_mode="grid", obs_shape=shape, network=NETWORKS[0])
     code = main(["strategy", "paper-2v", "--out", str(tmp_path / "s.json"), "--model", str(model)])
     captured = capsys.readouterr()
     # An untrained network most likely gets stuck; either way the roll-out ran and reported in the right form.
@@ -69,7 +70,8 @@ def test_strategy_command_reports_close_bodies_and_searches_with_bodies_apart_un
     assert main(["strategy", "paper-4v", "--source", "search", "--out", str(tmp_path / "a.json")]) == 0
     out = capsys.readouterr().out
     assert "bodies kept 0.3 m apart" in out and "nominal bodies closer than 0.3 m: 0 times" in out
-    assert main(["strategy", "paper-4v", "--source", "search", "--grid-rule", "--out", str(tmp_path / "b.json")]) == 0
+    assert main(["strategy", "paper-4v", "--source", "search", "--grid-rule",
+                 "--out", str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
     assert "grid rule only" in out and "makespan 7, total 23 steps" in out
     assert "nominal bodies closer than 0.3 m: 11 times (11 overlapping)" in out

@@ -28,8 +28,10 @@ def test_json_round_trip_keeps_every_cell(tmp_path):
     ("[1, 2]", "holds a JSON object"),
     ('{"format": 99, "scenario": "s", "source": "search", "vehicles": {}}', "unsupported strategy format 99"),
     ('{"format": 1, "scenario": "s", "source": "search"}', "malformed strategy JSON"),
-    ('{"format": 1, "scenario": "s", "source": "search", "vehicles": {"v0": {"cells": []}}}', "'v0' has no cells"),
-    ('{"format": 1, "scenario": "s", "source": "search", "vehicles": {"v0": {"cells": [[["a", 1], [2, 3]]]}}}',
+    ('{"format": 1, "scenario": "s", "source": "search", "vehicles": {"v0": {"cells": []}}}',
+     "'v0' has no cells"),
+    (('{"format": 1, "scenario": "s", "source": "search", '
+      '"vehicles": {"v0": {"cells": [[["a", 1], [2, 3]]]}}}'),
      "malformed strategy JSON"),
     ('{"format": 1, "scenario": "s", "source": "search", "vehicles": {"v0": {"cells": [[[1, 2]]]}}}',
      "malformed strategy JSON"),
@@ -59,7 +61,8 @@ def test_sets_are_the_shrunk_squares_of_the_back_and_front_cells_in_metres():
     grid = GridLayout()  # 2.5 m cells from the origin
     strategy = VehicleStrategy("v1", (P((6, 5), (6, 4)), P((6, 4), (6, 3))))
     sets = strategy_sets(strategy, grid, shrink=0.5)
-    np.testing.assert_allclose(sets.back[0], [[15.5, 17.0], [10.5, 12.0]])  # cell (6, 4) = [15, 17.5] x [10, 12.5]
+    # cell (6, 4) = [15, 17.5] x [10, 12.5]
+    np.testing.assert_allclose(sets.back[0], [[15.5, 17.0], [10.5, 12.0]])
     np.testing.assert_allclose(sets.front[0], [[15.5, 17.0], [13.0, 14.5]])  # cell (6, 5)
     np.testing.assert_allclose(sets.back[1], [[15.5, 17.0], [8.0, 9.5]])  # cell (6, 3)
     assert sets.n_steps == 1

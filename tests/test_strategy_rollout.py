@@ -1,5 +1,6 @@
-"""Policy roll-outs: a scripted pure policy replays the search's strategy, every vehicle's own copy of the world
-gives the same steps, stuck or broken policies fail with clear errors, and the shield's yielding rule."""
+"""Policy roll-outs: a scripted pure policy replays the search's strategy, every vehicle's own copy of the
+world gives the same steps, stuck or broken policies fail with clear errors, and the shield's yielding
+rule."""
 
 from __future__ import annotations
 
@@ -48,7 +49,8 @@ class ConstantPolicy:
         return np.full(len(obs), self.action, dtype=np.int64)
 
 
-@pytest.mark.parametrize(("name", "obs_mode"), [("paper-4v", "grid"), ("paper-3v", "grid"), ("paper-2v", "rgb")])
+@pytest.mark.parametrize(("name", "obs_mode"),
+                         [("paper-4v", "grid"), ("paper-3v", "grid"), ("paper-2v", "rgb")])
 def test_rollout_of_a_scripted_policy_reproduces_the_search_strategy(name, obs_mode):
     scenario = load_scenario(name)
     searched = search_strategy(scenario).strategy
@@ -78,7 +80,8 @@ def test_copies_agree_for_an_untrained_network_too():
     outcomes = []
     for vid in (None, *scenario.vehicle_ids):
         try:
-            result = rollout_strategy(scenario, policy) if vid is None else rollout_for_vehicle(scenario, policy, vid)
+            result = (rollout_strategy(scenario, policy) if vid is None
+                      else rollout_for_vehicle(scenario, policy, vid))
             outcomes.append(result if vid is None else ("ok", result))
         except StrategyError as exc:
             outcomes.append(("error", str(exc)))
@@ -100,8 +103,8 @@ def test_step_cap_names_the_vehicles_still_driving():
     scenario = load_scenario("paper-4v")
     policy = LookupPolicy(scenario, search_strategy(scenario).strategy)
     # After 5 of the 7 steps, v1 (4 steps) is parked and the other three still drive.
-    with pytest.raises(StrategyError, match=r"vehicles \['v0', 'v2', 'v3'\] still not at their goals after 5 steps "
-                                            r"\(the step cap\)"):
+    with pytest.raises(StrategyError, match=r"vehicles \['v0', 'v2', 'v3'\] still not at their goals after "
+                                            r"5 steps \(the step cap\)"):
         rollout_strategy(scenario, policy, max_steps=5)
 
 
@@ -130,11 +133,13 @@ def _scores(best: int, second: int, gap: float) -> np.ndarray:
     return q
 
 
-@pytest.mark.parametrize("a_gap, b_gap, expected", [(5.0, 1.0, [FORWARD, BACKWARD]), (1.0, 5.0, [BACKWARD, FORWARD])])
+@pytest.mark.parametrize("a_gap, b_gap, expected",
+                         [(5.0, 1.0, [FORWARD, BACKWARD]), (1.0, 5.0, [BACKWARD, FORWARD])])
 def test_the_shield_makes_the_vehicle_with_less_to_lose_yield(a_gap, b_gap, expected):
     walls, placements = _head_on()
     q = np.stack([_scores(FORWARD, BACKWARD, a_gap), _scores(FORWARD, BACKWARD, b_gap)])
-    assert resolve(walls, placements, [FORWARD, FORWARD], [True, True]).collided == (True, True)  # greedy bounces
+    # greedy bounces
+    assert resolve(walls, placements, [FORWARD, FORWARD], [True, True]).collided == (True, True)
     joint = shielded_actions(walls, placements, np.array([0, 1]), q, set())
     assert joint == expected
     assert not any(resolve(walls, placements, joint, [True, True]).collided)
@@ -167,8 +172,8 @@ def test_the_shielded_rollout_resolves_where_the_greedy_one_loops_and_every_copy
 
 
 def test_a_vehicle_of_lower_priority_gives_way_even_if_it_was_not_bounced():
-    """a drives east into the cell b backs out of; b's back would go where c stands (c stops: it is not bounced,
-    b is). c has the least to lose, so c backs off and a and b keep their best actions."""
+    """a drives east into the cell b backs out of; b's back would go where c stands (c stops: it is not
+    bounced, b is). c has the least to lose, so c backs off and a and b keep their best actions."""
     walls = np.zeros((10, 3), dtype=bool)
     a, b, c = Placement((2, 1), (1, 1)), Placement((3, 1), (4, 1)), Placement((5, 1), (6, 1))
     q = np.stack([_scores(FORWARD, STOP_ACTION, 5.0), _scores(BACKWARD, STOP_ACTION, 3.0),

@@ -26,7 +26,8 @@ def test_linear_interpolant_and_reference_sampling():
     np.testing.assert_allclose(ref.sample(np.array([0.5, 1.5, 9.0]))[:, 0], [0.5, 1.5, 2.0])
 
 
-@pytest.mark.parametrize("breaks, nodes, shape", [([0.0, 0.0], [0.0, 1.0], (1, 2, 1)), ([0.0, 1.0], [0.0, 0.0], (1, 2, 1)),
+@pytest.mark.parametrize("breaks, nodes, shape", [([0.0, 0.0], [0.0, 1.0], (1, 2, 1)),
+                                                 ([0.0, 1.0], [0.0, 0.0], (1, 2, 1)),
                                                  ([0.0, 1.0], [0.0, 1.0], (2, 2, 1))])
 def test_bad_pieces_are_rejected(breaks, nodes, shape):
     with pytest.raises(ValueError):
