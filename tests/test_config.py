@@ -175,18 +175,19 @@ class Outer:
     ({"search": {"max_steps": "x"}}, "suite.toml: [search] max_steps must be a whole number, got 'x'"),
     ({"search": {"max_steps": 3.0}}, "suite.toml: [search] max_steps must be a whole number, got 3.0"),
     ({"search": {"max_steps": True}}, "suite.toml: [search] max_steps must be a whole number, got True"),
-    ({"search": {"max_steps": 2**64}}, "suite.toml: [search] max_steps = 18446744073709551616 is beyond a "
-                                       "64-bit whole number"),
+    ({"search": {"max_steps": 2**64}}, ("suite.toml: [search] max_steps = 18446744073709551616 is beyond a "
+                                        "64-bit whole number")),
     ({"search": {"max_steps": 0}}, "suite.toml: [search]: "),
-    ({"search": {"body_gap": "nothing"}}, "suite.toml: [search] body_gap must be a number or 'none', got "
-                                          "'nothing'"),
-    ({"faults": {"drop_probability": math.nan}}, "suite.toml: [faults] drop_probability must be a finite "
-                                                 "number, got nan"),
+    ({"search": {"body_gap": "nothing"}}, ("suite.toml: [search] body_gap must be a number or 'none', got "
+                                           "'nothing'")),
+    ({"faults": {"drop_probability": math.nan}}, ("suite.toml: [faults] drop_probability must be a finite "
+                                                  "number, got nan")),
     ({"faults": {"drop_probability": -math.inf}}, "drop_probability must be a finite number, got -inf"),
     ({"faults": {"drop_probability": 10**30}}, "drop_probability must be a finite number, got "),
-    ({"faults": {"actuation_noise": [0.1]}}, "suite.toml: [faults] actuation_noise must have 2 entries, got 1"),
-    ({"faults": {"actuation_noise": [0.1, "x"]}}, "suite.toml: [faults] actuation_noise[1] must be a number, "
-                                                  "got 'x'"),
+    ({"faults": {"actuation_noise": [0.1]}},
+     "suite.toml: [faults] actuation_noise must have 2 entries, got 1"),
+    ({"faults": {"actuation_noise": [0.1, "x"]}},
+     "suite.toml: [faults] actuation_noise[1] must be a number, got 'x'"),
     ({"faults": {"silent_vehicle": 3}}, "suite.toml: [faults] silent_vehicle must be a string, got 3"),
     ({"audit": 3}, "suite.toml: [audit] must be a table, got 3"),
     ({"plant": "lego"}, "suite.toml: unknown plant 'lego'"),
@@ -224,8 +225,8 @@ def test_a_where_with_a_table_names_sub_tables_below_it():
 def test_the_writer_refuses_what_no_file_can_hold():
     with pytest.raises(ConfigError, match=r"inner\.deeper\.x = inf cannot be written"):
         config_to_table(Outer(inner=Inner(Deeper(x=math.inf))))
-    assert config_to_table(Outer()) == {"flag": False, "inner": {"deeper": {"x": 1.0, "n": 2}, "pair": [0.0, 1.0],
-                                                                 "maybe": "none"}}
+    assert config_to_table(Outer()) == {"flag": False, "inner": {"deeper": {"x": 1.0, "n": 2},
+                                                                 "pair": [0.0, 1.0], "maybe": "none"}}
 
 
 def test_typed_value_is_the_check_of_one_value():
