@@ -1,6 +1,8 @@
-"""Reference solve time per vehicle (target: at most 3 s each; the authors' code about 11 s) and IPOPT iterations,
-on a scenario's strategy (exact search or the shipped policy, as `rlcr run` gets it), repeated, with medians; and the exact body-obstacle distance of each
-reference sampled every 0.025 s (the authors' plan overlapped an obstacle between nodes).
+"""Reference solve time and IPOPT iterations per vehicle (target: at most 3 s each; the authors' code: 11 s).
+
+On a scenario's strategy (exact search or the shipped policy, as `rlcr run` gets it), repeated, with medians;
+and the exact body-obstacle distance of each reference sampled every 0.025 s (the authors' plan overlapped an
+obstacle between nodes).
 
     .venv/bin/python eval/bench_reference.py [--scenario paper-4v] [--strategy search|policy] [--repeats 5]
 
@@ -45,8 +47,9 @@ def main() -> None:
     strategy, source = compute_strategy(scenario, RunConfig(scenario=args.scenario, strategy=args.strategy))
     config = ReferenceConfig()
     print(f"scenario {scenario.name}, strategy from {source}, steps {strategy.lengths}; "
-          f"Ts {config.step_duration} s, {config.elements_per_step} elements/step, Radau degree {config.degree}, "
-          f"shrink {config.shrink} m, d_min {scenario.safety_distance} m + node margin {config.obca_margin} m")
+          f"Ts {config.step_duration} s, {config.elements_per_step} elements/step, "
+          f"Radau degree {config.degree}, shrink {config.shrink} m, d_min {scenario.safety_distance} m "
+          f"+ node margin {config.obca_margin} m")
 
     wall: dict[str, list[float]] = {v: [] for v in scenario.vehicle_ids}
     solve: dict[str, list[float]] = {v: [] for v in scenario.vehicle_ids}
@@ -65,17 +68,18 @@ def main() -> None:
 
     records = {v: s.record for v, s in solutions.items()}
     step_duration = float(records[scenario.vehicle_ids[0]].step_durations[0])
-    print(f"{'vehicle':>8} {'steps':>5} {'wall s':>7} {'ipopt s':>7} {'iters':>5} {'solves':>6} {'min dist m':>10}  "
-          f"keeps away from")
+    print(f"{'vehicle':>8} {'steps':>5} {'wall s':>7} {'ipopt s':>7} {'iters':>5} {'solves':>6} "
+          f"{'min dist m':>10}  keeps away from")
     for vid in scenario.vehicle_ids:
         away = ", ".join(records[vid].yielded_to) or "-"
         alone = f" (solved alone: {records[vid].alone_because})" if records[vid].alone_because else ""
         print(f"{vid:>8} {strategy.lengths[vid]:>5} {statistics.median(wall[vid]):>7.2f} "
-              f"{statistics.median(solve[vid]):>7.2f} {statistics.median(iterations[vid]):>5.0f} {rounds[vid]:>6} "
-              f"{distance[vid]:>10.4f}  {away}{alone}")
+              f"{statistics.median(solve[vid]):>7.2f} {statistics.median(iterations[vid]):>5.0f} "
+              f"{rounds[vid]:>6} {distance[vid]:>10.4f}  {away}{alone}")
     print(f"shared clock: {step_duration:g} s per strategy step")
     medians = {v: round(statistics.median(wall[v]), 3) for v in scenario.vehicle_ids}
-    print(f"medians over {args.repeats} repeats; min dist: exact body-obstacle distance sampled every {SAMPLE_DT} s")
+    print(f"medians over {args.repeats} repeats; min dist: exact body-obstacle distance sampled every "
+          f"{SAMPLE_DT} s")
 
     # the authors' 0.5 m shrink, once: which vehicles' strategies it makes infeasible
     authors_failures = {}

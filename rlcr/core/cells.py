@@ -1,4 +1,4 @@
-"""Grid cells and placements: the discrete world's geometry and move rules, and the metric pose of a placement.
+"""Grid cells and placements: the discrete world's geometry and move rules, and a placement's metric pose.
 
 A vehicle in the grid occupies two cells, front and back, 4- or 8-adjacent; its heading is a multiple of pi/4.
 Seven actions move it (stop, forward turning right, straight or left, backward likewise); `apply_action` is
@@ -54,7 +54,8 @@ class Placement:
 
 @dataclass(frozen=True)
 class GridLayout:
-    """The discrete grid laid over the lot: cell (i, j) is [x0 + L i, x0 + L (i+1)] x [y0 + L j, y0 + L (j+1)]."""
+    """The discrete grid laid over the lot: cell (i, j) is [x0 + L i, x0 + L (i+1)] x [y0 + L j, y0 + L (j+1)]
+    (L the cell size, (x0, y0) the origin)."""
 
     cell_size: float = 2.5
     shape: tuple[int, int] = (14, 14)
@@ -124,8 +125,8 @@ class PlacementAnchor(Enum):
     from its own cell's centre, on a diagonal placement (cell centres a cell's diagonal apart) too."""
 
 
-def placement_pose(placement: Placement, grid: GridLayout, anchor: PlacementAnchor, wheelbase: float | None = None,
-                   heading: float | None = None) -> np.ndarray:
+def placement_pose(placement: Placement, grid: GridLayout, anchor: PlacementAnchor,
+                   wheelbase: float | None = None, heading: float | None = None) -> np.ndarray:
     """Rear-axle pose (x, y, psi) of a vehicle in `placement` with its axles where `anchor` says. `wheelbase`
     (m) is needed by `CENTRED` only; `heading` is the placement's own by default, or an equivalent of it (2 pi
     k away) that keeps a sequence of headings continuous."""

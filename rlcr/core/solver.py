@@ -35,11 +35,13 @@ class SolverOptions:
     acceptable_iter: int = 15
     """Consecutive acceptable iterations after which IPOPT stops there (IPOPT's default 15)."""
     acceptable_constraint_violation: float = 1e-2
-    """Largest constraint violation of an acceptable stop (`acceptable_constr_viol_tol`, IPOPT's default 1 cm)."""
+    """Largest constraint violation of an acceptable stop (`acceptable_constr_viol_tol`, IPOPT's default
+    1 cm)."""
     mu_strategy: str = "adaptive"
     """Barrier update: `adaptive` (fewer iterations on hard problems) or `monotone` (IPOPT's default)."""
     mu_init: float = 0.1
-    """Initial barrier parameter of a warm-started solve (`mu_init`, IPOPT's default 0.1); used by `monotone`."""
+    """Initial barrier parameter of a warm-started solve (`mu_init`, IPOPT's default 0.1); used by
+    `monotone`."""
     warm_start_push: float = 1e-3
     """How far a warm start's primal values and multipliers are pushed off their bounds (IPOPT's default)."""
     linear_solver: str = "mumps"
@@ -57,8 +59,8 @@ class SolverOptions:
 
     def __post_init__(self) -> None:
         problems = []
-        for name in ("tol", "constraint_violation", "acceptable_tol_factor", "acceptable_constraint_violation",
-                     "mu_init", "warm_start_push"):
+        for name in ("tol", "constraint_violation", "acceptable_tol_factor",
+                     "acceptable_constraint_violation", "mu_init", "warm_start_push"):
             value = getattr(self, name)
             if not (value > 0 and math.isfinite(value)):
                 problems.append(f"{name} must be a positive number, got {value}")
@@ -67,10 +69,13 @@ class SolverOptions:
         if not 1 <= self.acceptable_iter <= MAX_IPOPT_ITERATIONS:
             problems.append(f"acceptable_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.acceptable_iter}")
         if self.mu_strategy not in MU_STRATEGIES:
-            problems.append(f"mu_strategy must be one of {', '.join(MU_STRATEGIES)}, got {self.mu_strategy!r}")
+            problems.append(f"mu_strategy must be one of {', '.join(MU_STRATEGIES)}, "
+                            f"got {self.mu_strategy!r}")
         if self.linear_solver not in LINEAR_SOLVERS:
-            problems.append(f"linear_solver must be one of {', '.join(LINEAR_SOLVERS)}, got {self.linear_solver!r}")
-        if self.max_wall_time is not None and not (self.max_wall_time > 0 and math.isfinite(self.max_wall_time)):
+            problems.append(f"linear_solver must be one of {', '.join(LINEAR_SOLVERS)}, "
+                            f"got {self.linear_solver!r}")
+        wall = self.max_wall_time
+        if wall is not None and not (wall > 0 and math.isfinite(wall)):
             problems.append(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
         if not 0 <= self.print_level <= 12:
             problems.append(f"print_level must be 0..12, got {self.print_level}")

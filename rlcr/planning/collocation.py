@@ -1,5 +1,5 @@
-"""Radau collocation on the unit element: the nodes, state basis, derivative matrix and quadrature weights that
-discretise problem (9) on finite elements."""
+"""Radau collocation on the unit element: the nodes, state basis, derivative matrix and quadrature weights
+that discretise problem (9) on finite elements."""
 
 from __future__ import annotations
 

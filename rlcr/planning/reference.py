@@ -50,7 +50,8 @@ from rlcr.scenario import Scenario
 from rlcr.strategy.core import Strategy, VehicleStrategy
 
 __all__ = ["SUCCESS_STATUSES", "Clearance", "ReferenceConfig", "ReferenceSolution", "ReferenceSolveError",
-           "ReferenceSolveRecord", "obstacle_clearance", "solve_reference", "solve_references", "vehicle_clearance"]
+           "ReferenceSolveRecord", "obstacle_clearance", "solve_reference", "solve_references",
+           "vehicle_clearance"]
 
 
 @dataclass(frozen=True)
@@ -85,13 +86,14 @@ class ReferenceSolution:
 # ---------------------------------------------------------------- entry points
 
 
-def solve_reference(scenario: Scenario, strategy: VehicleStrategy, config: ReferenceConfig = ReferenceConfig(),
+def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
+                    config: ReferenceConfig = ReferenceConfig(),
                     earlier: dict[str, Reference] | None = None,
                     alone_if_infeasible: bool = True) -> ReferenceSolution:
-    """Problem (9) for one vehicle's strategy; raises ReferenceSolveError unless IPOPT solved it and it is safe
-    between nodes. With `earlier` references (and `config.yield_to_earlier`), it also keeps away from them;
-    if that is infeasible, it is solved alone and the record says why (or, without `alone_if_infeasible`,
-    the error is raised)."""
+    """Problem (9) for one vehicle's strategy; raises ReferenceSolveError unless IPOPT solved it and it is
+    safe between nodes. With `earlier` references (and `config.yield_to_earlier`), it also keeps away from
+    them; if that is infeasible, it is solved alone and the record says why (or, without
+    `alone_if_infeasible`, the error is raised)."""
     started = time.perf_counter()
     layout = problem_layout(scenario, strategy, config)
     if earlier and config.yield_to_earlier and not config.free_step_durations:
@@ -125,8 +127,9 @@ def _solve(scenario: Scenario, layout: Layout, config: ReferenceConfig, started:
         x, g = np.asarray(result["x"]).ravel(), np.asarray(result["g"]).ravel()
         worst = float(violations(nlp, g).max(initial=0.0))
         if status not in SUCCESS_STATUSES or worst > config.constraint_tolerance:
-            raise ReferenceSolveError(layout.vehicle_id, status, f"largest violation {worst:.3g}; "
-                                 + diagnosis(nlp, g, np.asarray(result["lam_g"]).ravel(), config.constraint_tolerance))
+            worst_steps = diagnosis(nlp, g, np.asarray(result["lam_g"]).ravel(), config.constraint_tolerance)
+            raise ReferenceSolveError(layout.vehicle_id, status,
+                                      f"largest violation {worst:.3g}; {worst_steps}")
         reference = solved_reference(layout, config, nlp, x)
         dips = clearance_dips(layout, reference, config.check_dt, layout.d_min - config.check_tolerance / 2)
         close = vehicle_dips(layout, reference, config)
@@ -139,13 +142,14 @@ def _solve(scenario: Scenario, layout: Layout, config: ReferenceConfig, started:
                 break
             clearance = obstacle_clearance(reference, scenario, config.check_dt) if dips else gap
             raise ReferenceSolveError(layout.vehicle_id, "between-node clearance",
-                                 f"after {round_ + 1} solves the body still comes {clearance.distance:.4f} m from "
-                                 f"{clearance.obstacle!r} at t = {clearance.time:.2f} s "
-                                 f"(step {int(np.searchsorted(reference.step_times, clearance.time))})")
+                                      f"after {round_ + 1} solves the body still comes "
+                                      f"{clearance.distance:.4f} m from {clearance.obstacle!r} at "
+                                      f"t = {clearance.time:.2f} s "
+                                      f"(step {int(np.searchsorted(reference.step_times, clearance.time))})")
         refine_check_points(check_points, dips, reference, config.check_dt)
         element_length = config.step_duration / config.elements_per_step
-        layout = replace(layout, others=tuple(o.with_checks(close.get(o.vehicle_id, []), element_length, layout.spec)
-                                              for o in layout.others))
+        layout = replace(layout, others=tuple(
+            o.with_checks(close.get(o.vehicle_id, []), element_length, layout.spec) for o in layout.others))
         duals = {key: (x[lam], x[mu]) for key, (lam, mu) in nlp.dual_index.items()}
         guess = Guess(x[nlp.state_index], x[nlp.input_index], x[nlp.duration_index], duals)
     clearance = obstacle_clearance(reference, scenario, config.check_dt)
@@ -162,7 +166,8 @@ def _solve(scenario: Scenario, layout: Layout, config: ReferenceConfig, started:
 def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceConfig = ReferenceConfig(),
                      progress: Callable[[int, int], None] | None = None,
                      keep_away_from: dict[str, Reference] | None = None) -> dict[str, ReferenceSolution]:
-    """References for every vehicle of a strategy, in the scenario's vehicle order, all with one step duration.
+    """References for every vehicle of a strategy, in the scenario's vehicle order, all with one step
+    duration.
 
     Solved shortest strategy first (ties in scenario order), each keeping away from those before it when
     `config.yield_to_earlier`. The first of `step_duration`, then `slower_step_durations`, at which every
@@ -184,7 +189,8 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
         solutions: dict[str, ReferenceSolution] = {}
         try:
             for vid in order:
-                earlier = {**(keep_away_from or {}), **{v: solution.reference for v, solution in solutions.items()}}
+                earlier = {**(keep_away_from or {}),
+                           **{v: solution.reference for v, solution in solutions.items()}}
                 solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier)
                 if progress is not None:
                     progress(len(solutions), len(ids))
@@ -197,5 +203,5 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
     if len(durations) == 1:
         raise error
     tried = ", ".join(f"{d:g}" for d in durations[:-1])
-    raise ReferenceSolveError(error.vehicle_id, error.status, f"{error.detail} (at step duration {durations[-1]:g} s; "
-                              f"it also failed at {tried} s)")
+    raise ReferenceSolveError(error.vehicle_id, error.status, f"{error.detail} (at step duration "
+                              f"{durations[-1]:g} s; it also failed at {tried} s)")

@@ -35,19 +35,21 @@ class Clearance:
 
 
 def obstacle_clearance(reference: Reference, scenario: Scenario, dt: float) -> Clearance:
-    """The smallest exact distance between the body along the reference (sampled every dt) and any obstacle."""
+    """The smallest exact distance between the body along the reference (sampled every dt) and any
+    obstacle."""
     times = check_times(reference, dt)
     corners = body_corners(reference.sample(times), scenario.vehicle)
     return _closest(times, corners, ((o.name, o.polytope.vertices) for o in scenario.lot.obstacles))
 
 
-def vehicle_clearance(reference: Reference, others: tuple[Earlier, ...], spec: VehicleSpec, dt: float) -> Clearance:
-    """The smallest exact distance between the body along the reference and the earlier references' bodies at
-    the same times (sampled every dt)."""
+def vehicle_clearance(reference: Reference, others: tuple[Earlier, ...], spec: VehicleSpec,
+                      dt: float) -> Clearance:
+    """The smallest exact distance between the body along the reference and the earlier references' bodies
+    at the same times (sampled every dt)."""
     times = check_times(reference, dt)
     corners = body_corners(reference.sample(times), spec)
-    return _closest(times, corners, ((f"vehicle {o.vehicle_id}", body_corners(o.reference.sample(times), spec))
-                                     for o in others))
+    bodies = ((f"vehicle {o.vehicle_id}", body_corners(o.reference.sample(times), spec)) for o in others)
+    return _closest(times, corners, bodies)
 
 
 def _closest(times: np.ndarray, corners: np.ndarray, hazards: Iterable[tuple[str, np.ndarray]]) -> Clearance:
@@ -62,10 +64,11 @@ def _closest(times: np.ndarray, corners: np.ndarray, hazards: Iterable[tuple[str
     return best
 
 
-def vehicle_dips(layout: Layout, reference: Reference, config: ReferenceConfig) -> dict[str, list[tuple[int, float]]]:
-    """Where the body comes closer than the nodes' d_min + vehicle_margin to an earlier reference between nodes:
-    vehicle id -> (element, local time) check points. The first time an element dips, all its check times
-    (one point only moves the dip), its dip times after that."""
+def vehicle_dips(layout: Layout, reference: Reference,
+                 config: ReferenceConfig) -> dict[str, list[tuple[int, float]]]:
+    """Where the body comes closer than the nodes' d_min + vehicle_margin to an earlier reference between
+    nodes: vehicle id -> (element, local time) check points. The first time an element dips, all its check
+    times (one point only moves the dip), its dip times after that."""
     breaks = reference.states.breaks
     times = check_times(reference, config.check_dt)
     start = config.vehicle_margin if config.start_vehicle_margin is None else config.start_vehicle_margin
@@ -78,8 +81,8 @@ def vehicle_dips(layout: Layout, reference: Reference, config: ReferenceConfig) 
         checked = {e for e, _ in other.checks}
         points: set[tuple[int, float]] = set()
         for e, s in _dips(times, distances, breaks, below):
-            points.update((e, t) for t in (_element_check_times(e, times, breaks) if e not in checked else [s])
-                          if 1e-9 < t < 1 - 1e-9)
+            candidates = _element_check_times(e, times, breaks) if e not in checked else [s]
+            points.update((e, t) for t in candidates if 1e-9 < t < 1 - 1e-9)
             checked.add(e)
         if points:
             out[other.vehicle_id] = sorted(points)
@@ -107,8 +110,10 @@ def _element_check_times(e: int, times: np.ndarray, breaks: np.ndarray) -> list[
     return [float(s) for s in (inside - breaks[e]) / (breaks[e + 1] - breaks[e])]
 
 
-def clearance_dips(layout: Layout, reference: Reference, dt: float, below: float) -> dict[tuple[int, int], list[float]]:
-    """Local minima below `below` of the sampled body-obstacle distance: (element, obstacle) -> local times."""
+def clearance_dips(layout: Layout, reference: Reference, dt: float,
+                   below: float) -> dict[tuple[int, int], list[float]]:
+    """Local minima below `below` of the sampled body-obstacle distance: (element, obstacle) -> local
+    times."""
     breaks = reference.states.breaks
     times = check_times(reference, dt)
     corners = body_corners(reference.sample(times), layout.spec)
@@ -119,8 +124,8 @@ def clearance_dips(layout: Layout, reference: Reference, dt: float, below: float
     return dips
 
 
-def refine_check_points(check_points: dict[int, list[tuple[float, int]]], dips: dict[tuple[int, int], list[float]],
-            reference: Reference, dt: float) -> None:
+def refine_check_points(check_points: dict[int, list[tuple[float, int]]],
+                        dips: dict[tuple[int, int], list[float]], reference: Reference, dt: float) -> None:
     """Add OBCA points for the dips: every check time inside the element the first time an (element,
     obstacle) pair dips (a single point only moves the dip), the dip times themselves after that."""
     breaks = reference.states.breaks

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 from rlcr.core.config import ConfigError
 from rlcr.core.errors import RlcrFailure
@@ -13,7 +14,8 @@ SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 class ReferenceSolveError(RlcrFailure):
-    """A reference that could not be computed: names the vehicle, the IPOPT status and the worst strategy steps."""
+    """A reference that could not be computed: names the vehicle, the IPOPT status and the worst strategy
+    steps."""
 
     def __init__(self, vehicle_id: str, status: str, detail: str):
         self.vehicle_id = vehicle_id
@@ -120,17 +122,19 @@ class ReferenceConfig:
         problems = []
         lo, hi = self.step_duration_bounds
         if not (0 < lo <= hi and math.isfinite(hi)):
-            problems.append(f"step_duration_bounds must satisfy 0 < lo <= hi < inf, got {self.step_duration_bounds}")
+            problems.append(f"step_duration_bounds must satisfy 0 < lo <= hi < inf, "
+                            f"got {self.step_duration_bounds}")
         if not (self.step_duration > 0 and math.isfinite(self.step_duration)):
             problems.append(f"step_duration must be a positive number, got {self.step_duration}")
         durations = (self.step_duration, *self.slower_step_durations)
-        if not all(math.isfinite(d) for d in durations) or any(b <= a for a, b in zip(durations, durations[1:])):
+        if not all(math.isfinite(d) for d in durations) or any(b <= a for a, b in pairwise(durations)):
             problems.append(f"slower_step_durations must be finite and increase from step_duration, got "
                             f"{self.slower_step_durations} after {self.step_duration}")
         elif self.free_step_durations and not lo <= self.step_duration <= hi:
             problems.append(f"step_duration {self.step_duration} (the guess) is outside step_duration_bounds")
         if not 1 <= self.elements_per_step <= MAX_ELEMENTS_PER_STEP:
-            problems.append(f"elements_per_step must be 1..{MAX_ELEMENTS_PER_STEP}, got {self.elements_per_step}")
+            problems.append(f"elements_per_step must be 1..{MAX_ELEMENTS_PER_STEP}, "
+                            f"got {self.elements_per_step}")
         if not 1 <= self.degree <= 9:
             problems.append(f"degree must be in 1..9, got {self.degree}")
         for name in ("steer_weight", "steer_rate_weight", "accel_weight", "time_weight", "corridor_margin",
@@ -140,7 +144,8 @@ class ReferenceConfig:
         for name in ("vehicle_margin", "obca_margin"):
             start = getattr(self, f"start_{name}")
             if start is not None and not 0 <= start <= getattr(self, name):
-                problems.append(f"start_{name} must be in [0, {name} = {getattr(self, name)}] or None, got {start}")
+                problems.append(f"start_{name} must be in [0, {name} = {getattr(self, name)}] or None, "
+                                f"got {start}")
         if not self.check_dt > 0:
             problems.append(f"check_dt must be > 0, got {self.check_dt}")
         if not 0 <= self.max_refinements <= 20:

@@ -44,7 +44,8 @@ class Earlier:
     check_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
     check_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
-    def with_checks(self, checks: list[tuple[int, float]], element_length: float, spec: VehicleSpec) -> Earlier:
+    def with_checks(self, checks: list[tuple[int, float]], element_length: float,
+                    spec: VehicleSpec) -> Earlier:
         """This constraint set with more check points; the other body is taken at their times."""
         new = [c for c in checks if c not in self.checks]
         if not new:
@@ -93,13 +94,14 @@ def problem_layout(scenario: Scenario, strategy: VehicleStrategy, config: Refere
     sets = strategy_sets(strategy, grid, config.shrink)
     L, K = strategy.n_steps, config.elements_per_step
     start = task.start.as_state()
-    path = strategy_path(strategy.placements, start, task.target, config.step_duration * np.arange(L + 1), grid, spec)
+    path = strategy_path(strategy.placements, start, task.target, config.step_duration * np.arange(L + 1),
+                         grid, spec)
     target_box = np.array([task.target.x_range, task.target.y_range], dtype=float)
     end_box = np.stack([np.maximum(target_box[:, 0], sets.back[-1][:, 0]),
                         np.minimum(target_box[:, 1], sets.back[-1][:, 1])], axis=1)
     if np.any(end_box[:, 0] > end_box[:, 1]):
-        raise ReferenceSolveError(vid, "not solved", f"the target box {target_box.tolist()} does not meet the last "
-                             f"strategy set {sets.back[-1].tolist()} of step {L}")
+        raise ReferenceSolveError(vid, "not solved", f"the target box {target_box.tolist()} does not meet "
+                                  f"the last strategy set {sets.back[-1].tolist()} of step {L}")
 
     corridors = np.empty((L, 2, 2))
     for l in range(L):
@@ -117,9 +119,9 @@ def problem_layout(scenario: Scenario, strategy: VehicleStrategy, config: Refere
         tuple(m for m, obstacle in enumerate(obstacles)
               if polytope_distance(Polytope.box(tuple(c[0]), tuple(c[1])), obstacle) <= horizon)
         for c in corridors)
-    return Layout(vid, spec, scenario.safety_distance, sets, start, end_box, float(path.poses[-1, 2]), corridors,
-                   relevant, obstacles, tuple(o.name for o in scenario.lot.obstacles), radau, path,
-                   scenario.lot.geofence.normalized())
+    return Layout(vid, spec, scenario.safety_distance, sets, start, end_box, float(path.poses[-1, 2]),
+                  corridors, relevant, obstacles, tuple(o.name for o in scenario.lot.obstacles), radau, path,
+                  scenario.lot.geofence.normalized())
 
 
 DualKey = tuple  # ("node", node, obstacle), ("check", element, s, obstacle) or ("vehicle", node, vehicle id)
@@ -143,7 +145,7 @@ class Nlp:
     ubw: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
-    row_step: np.ndarray  # per constraint row: the strategy step (1-based: step l ends at time l Ts) it concerns
+    row_step: np.ndarray  # per constraint row: the strategy step it concerns (1-based: step l ends at l Ts)
     row_kind: tuple[str, ...]
     state_index: np.ndarray  # (1 + E d, 5): positions of the node states in w
     input_index: np.ndarray  # (E, d, 2)
@@ -166,7 +168,8 @@ class _Builder:
         self.row_kind: list[str] = []
         self.size = 0
 
-    def variable(self, name: str, lb: np.ndarray, ub: np.ndarray, guess: np.ndarray) -> tuple[ca.SX, np.ndarray]:
+    def variable(self, name: str, lb: np.ndarray, ub: np.ndarray,
+                 guess: np.ndarray) -> tuple[ca.SX, np.ndarray]:
         lb, ub = np.asarray(lb, dtype=float), np.asarray(ub, dtype=float)
         n = len(lb)
         self.w.append(ca.SX.sym(name, n))
@@ -177,7 +180,8 @@ class _Builder:
         self.size += n
         return self.w[-1], index
 
-    def constraint(self, expr: ca.SX, lb: np.ndarray | float, ub: np.ndarray | float, step: int, kind: str) -> None:
+    def constraint(self, expr: ca.SX, lb: np.ndarray | float, ub: np.ndarray | float, step: int,
+                   kind: str) -> None:
         n = expr.shape[0]
         self.g.append(expr)
         self.lbg.append(np.broadcast_to(np.asarray(lb, dtype=float), (n,)))
@@ -205,7 +209,8 @@ def _node_bounds(layout: Layout, config: ReferenceConfig) -> tuple[np.ndarray, n
 
 
 def _element_function(spec: VehicleSpec, radau: Radau, config: ReferenceConfig) -> ca.Function:
-    """Collocation defects (5 d) and cost of one element from its node states (5, d+1), inputs (2, d), length h."""
+    """Collocation defects (5 d) and cost of one element from its node states (5, d+1), inputs (2, d) and
+    length h."""
     d = len(radau.tau) - 1
     Z, U, h = ca.SX.sym("z", NX, d + 1), ca.SX.sym("u", NU, d), ca.SX.sym("h")
     slopes = ca.mtimes(Z, ca.DM(radau.derivative))  # column j: the state polynomial's slope at tau_j
@@ -219,7 +224,8 @@ def _element_function(spec: VehicleSpec, radau: Radau, config: ReferenceConfig) 
     return ca.Function("element", [Z, U, h], [ca.vertcat(*defects), cost])
 
 
-def _obca_function(spec: VehicleSpec, obstacle: Polytope, d_safe: float) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+def _obca_function(spec: VehicleSpec, obstacle: Polytope,
+                   d_safe: float) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """OBCA rows of the body at state z against one obstacle, with their bounds."""
     z, lam, mu = ca.SX.sym("z", NX), ca.SX.sym("lam", 4), ca.SX.sym("mu", len(obstacle.b))
     G, g = body_G_g(z, spec)
@@ -228,7 +234,8 @@ def _obca_function(spec: VehicleSpec, obstacle: Polytope, d_safe: float) -> tupl
 
 
 def _vehicle_obca_function(spec: VehicleSpec, d_safe: float) -> tuple[ca.Function, np.ndarray, np.ndarray]:
-    """OBCA rows of the body at state z against another body given by its half-spaces (A flattened row-major)."""
+    """OBCA rows of the body at state z against another body given by its half-spaces (A flattened
+    row-major)."""
     z, lam, mu = ca.SX.sym("z", NX), ca.SX.sym("lam", 4), ca.SX.sym("mu", 4)
     A_flat, b_other = ca.SX.sym("A", 8), ca.SX.sym("b", 4)
     A = ca.reshape(A_flat, 2, 4).T  # row-major (4, 2) from the flattened rows
@@ -239,7 +246,8 @@ def _vehicle_obca_function(spec: VehicleSpec, d_safe: float) -> tuple[ca.Functio
 
 def build_nlp(layout: Layout, config: ReferenceConfig, check_points: dict[int, list[tuple[float, int]]],
            guess: Guess) -> Nlp:
-    """The NLP with OBCA at every collocation node and at the added check points (element -> (s, obstacle))."""
+    """The NLP with OBCA at every collocation node and at the added check points, given per element as
+    (s, obstacle) pairs."""
     spec, radau, L, K, d = layout.spec, layout.radau, layout.n_steps, config.elements_per_step, config.degree
     E = L * K
     element_step = np.arange(E) // K + 1  # step l is the move from placement l-1 to placement l
@@ -262,12 +270,12 @@ def build_nlp(layout: Layout, config: ReferenceConfig, check_points: dict[int, l
         z, box = Z[:, l * K * d], layout.sets.front[l]
         axle = ca.vertcat(z[0] + spec.wheelbase * ca.cos(z[2]), z[1] + spec.wheelbase * ca.sin(z[2]))
         b.constraint(axle, box[:, 0], box[:, 1], l, "front-axle set")
-    # the body inside the lot at every node: yielding to an earlier reference, or in a corridor that reaches past
-    # the lot's edge, a reference could leave it where the MPC's geofence cannot follow
+    # the body inside the lot at every node: yielding to an earlier reference, or in a corridor that reaches
+    # past the lot's edge, a reference could leave it where the MPC's geofence cannot follow
     fence_bound = np.tile(layout.fence.b - config.obca_margin, 4)  # the MPC's geofence keeps a margin too
     for n in range(1, 1 + E * d):
-        b.constraint(geofence_rows(Z[:, n], spec, layout.fence), -np.inf, fence_bound, min((n - 1) // d // K + 1, L),
-                     "geofence")
+        b.constraint(geofence_rows(Z[:, n], spec, layout.fence), -np.inf, fence_bound,
+                     min((n - 1) // d // K + 1, L), "geofence")
 
     dual_index: dict[DualKey, tuple[np.ndarray, np.ndarray]] = {}
     d_safe = layout.d_min + config.obca_margin
@@ -342,9 +350,10 @@ def build_nlp(layout: Layout, config: ReferenceConfig, check_points: dict[int, l
                 state_index.reshape(1 + E * d, NX), input_index.reshape(E, d, NU), duration_index, dual_index)
 
 
-def _first_element_relief(lb: np.ndarray, elements: list[int], margin: float, start: float | None) -> np.ndarray:
-    """Lower bounds of OBCA rows (lb per pair, pairs in the given elements), the separation row asking only for
-    `start` instead of `margin` in the first element."""
+def _first_element_relief(lb: np.ndarray, elements: list[int], margin: float,
+                          start: float | None) -> np.ndarray:
+    """Lower bounds of OBCA rows (lb per pair, pairs in the given elements), the separation row asking only
+    for `start` instead of `margin` in the first element."""
     lower = np.tile(lb, (len(elements), 1))
     if start is not None:
         lower[np.array(elements) == 0, 0] -= margin - start
@@ -358,7 +367,8 @@ def node_times(n_steps: int, radau: Radau, config: ReferenceConfig) -> np.ndarra
     return np.append(0.0, element_starts + np.tile(radau.tau[1:], n_steps * K) * config.step_duration / K)
 
 
-def nearby_references(layout: Layout, config: ReferenceConfig, earlier: dict[str, Reference]) -> tuple[Earlier, ...]:
+def nearby_references(layout: Layout, config: ReferenceConfig,
+                      earlier: dict[str, Reference]) -> tuple[Earlier, ...]:
     """The earlier references at this problem's nodes where the two bodies may meet: body centres (guessed for
     this vehicle) closer than two body radii, the required distance and how far the solution may stray from
     the guess (`ReferenceConfig.stray_from_guess`)."""
@@ -419,4 +429,5 @@ def diagnosis(nlp: Nlp, g: np.ndarray, lam_g: np.ndarray, tolerance: float) -> s
         if len(worst) == 3 or (not feasible and score[row] <= tolerance):
             break
         worst.setdefault(int(nlp.row_step[row]), int(row))
-    return "; ".join(f"step {step}: {nlp.row_kind[row]} {what} {score[row]:.3g}" for step, row in worst.items())
+    return "; ".join(f"step {step}: {nlp.row_kind[row]} {what} {score[row]:.3g}"
+                     for step, row in worst.items())

@@ -1,11 +1,11 @@
-"""A new reference for a vehicle that got stuck: problem (9) again, from where it stands, along what is left of
-its strategy.
+"""A new reference for a vehicle that got stuck: problem (9) again, from where it stands, along what is left
+of its strategy.
 
 Not in the paper. A vehicle held up by the others falls behind its time-indexed reference; where the way back
-onto it is round an obstacle corner (it reached a spot entrance at the wrong angle, say), the MPC's 3 s horizon
-cannot see that backing up first pays off, and its tracking cost keeps it still for good. Re-solving the
-reference from the measured state gives a manoeuvre that does back up. The vehicle is at rest meanwhile, so
-the solve is not part of a control period's budget; it is counted and timed on its own.
+onto it is round an obstacle corner (it reached a spot entrance at the wrong angle, say), the MPC's 3 s
+horizon cannot see that backing up first pays off, and its tracking cost keeps it still for good. Re-solving
+the reference from the measured state gives a manoeuvre that does back up. The vehicle is at rest meanwhile,
+so the solve is not part of a control period's budget; it is counted and timed on its own.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ class ReplanConfig:
     """Of the room (m) a stuck vehicle has beyond d_min to a neighbour or an obstacle, how much its first
     element leaves unasked, so that the start it is given is strictly feasible for the solver."""
     extra_margin: float = 0.01
-    """Distance (m) a replanned reference keeps from obstacles on top of the MPC's node margin, so that the MPC
-    can follow it round the corner where the vehicle got stuck."""
+    """Distance (m) a replanned reference keeps from obstacles on top of the MPC's node margin, so that the
+    MPC can follow it round the corner where the vehicle got stuck."""
     max_iter: int = 300
     """IPOPT iterations per replan solve at most (the run's `ReferenceConfig.solver.max_iter` if lower): a
     wedged start that takes more rarely converges, and the vehicle waits at rest meanwhile."""
@@ -72,8 +72,9 @@ def replan_settings(config: ReferenceConfig, replan: ReplanConfig, step_duration
 
 @dataclass(frozen=True)
 class Replanner:
-    """What one vehicle needs to re-solve its own reference: the scenario, its strategy, the reference settings,
-    and the other vehicles' references (every vehicle can compute them: the strategy is known to all)."""
+    """What one vehicle needs to re-solve its own reference: the scenario, its strategy, the reference
+    settings, and the other vehicles' references (every vehicle can compute them: the strategy is known to
+    all)."""
 
     scenario: Scenario
     strategy: VehicleStrategy
@@ -83,7 +84,7 @@ class Replanner:
     time of the replan on, as from earlier references (`ReferenceConfig.yield_to_earlier`); without them a
     replan can lead through a neighbour parked at its goal, into the same corner again and again."""
     replan_config: ReplanConfig = field(default_factory=ReplanConfig)
-    """The replan settings; this class uses `start_slack` (the rest is in the `config` from `replan_settings`)."""
+    """The replan settings; the replanner uses `start_slack`, the rest is in `config` (`replan_settings`)."""
 
     def replan(self, state: np.ndarray, reference: Reference, reference_time: float,
                clock_time: float = 0.0) -> Reference | None:
@@ -98,7 +99,8 @@ class Replanner:
         step_times = reference.step_times
         if len(placements) < 2:
             return None
-        step = int(np.clip(np.searchsorted(step_times, reference_time, side="right") - 1, 0, len(placements) - 2))
+        step = int(np.clip(np.searchsorted(step_times, reference_time, side="right") - 1,
+                           0, len(placements) - 2))
         offset = len(self.strategy.placements) - len(step_times)  # a replanned reference covers the tail only
         others = {v: r.from_time(clock_time) for v, r in self.others.items() if v != self.strategy.vehicle_id}
         # stuck against a neighbour or an obstacle, it may stand inside the margin it would be asked to keep:

@@ -18,7 +18,8 @@ from rlcr.scenario import TargetSet
 
 
 def unwrapped_headings(placements: tuple[Placement, ...], start_psi: float) -> np.ndarray:
-    """Cell headings per strategy step, continuous from the start heading (a grid step turns by at most pi/4)."""
+    """Cell headings per strategy step, continuous from the start heading (a grid step turns by at most
+    pi/4)."""
     headings = np.empty(len(placements))
     headings[0] = start_psi + wrap_angle(placements[0].heading - start_psi)
     for l in range(1, len(placements)):

@@ -35,9 +35,10 @@ def _placement_clear(lot: Lot, spec: VehicleSpec, placement: Placement, d_min: f
 
 
 @lru_cache(maxsize=16)
-def axis_aligned_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(), d_min: float = 0.05) -> tuple[Placement, ...]:
-    """Every axis-aligned placement on free cells whose body (`ANCHOR`: rear axle at the back cell's centre) is
-    clear."""
+def axis_aligned_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(),
+                            d_min: float = 0.05) -> tuple[Placement, ...]:
+    """Every axis-aligned placement on free cells whose body (`ANCHOR`: rear axle at the back cell's centre)
+    is clear."""
     free = set(lot.free_cells)
     out = []
     for back in lot.free_cells:
@@ -49,7 +50,8 @@ def axis_aligned_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(), d_min: 
 
 
 @lru_cache(maxsize=16)
-def drivable_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(), d_min: float = 0.05) -> tuple[Placement, ...]:
+def drivable_placements(lot: Lot, spec: VehicleSpec = VehicleSpec(),
+                        d_min: float = 0.05) -> tuple[Placement, ...]:
     """The axis-aligned clear placements from which a lone vehicle can reach every other one and come back.
 
     A car standing crosswise in a two-cell aisle can neither turn nor leave; random scenarios only use
@@ -97,7 +99,8 @@ def _connected(cells: set[Cell]) -> bool:
         if c in seen:
             continue
         seen.add(c)
-        todo += [n for n in ((c[0] + 1, c[1]), (c[0] - 1, c[1]), (c[0], c[1] + 1), (c[0], c[1] - 1)) if n in cells]
+        neighbours = ((c[0] + 1, c[1]), (c[0] - 1, c[1]), (c[0], c[1] + 1), (c[0], c[1] - 1))
+        todo += [n for n in neighbours if n in cells]
     return len(seen) == len(cells)
 
 
@@ -119,8 +122,9 @@ def random_scenario(n_vehicles: int, seed: int, lot: Lot | None = None, vehicle:
                     safety_distance: float = 0.05, max_tries: int = 2000) -> Scenario:
     """A seeded random scenario: distinct axis-aligned start and goal placements in spots, aisle and exits.
 
-    Placements come from `drivable_placements`, so every vehicle could reach its goal if it were alone. Goals never cut the lot in two: the free cells that remain once every goal is occupied stay connected, so
-    a vehicle parked on its goal never walls the others off. Same arguments, same scenario.
+    Placements come from `drivable_placements`, so every vehicle could reach its goal if it were alone. Goals
+    never cut the lot in two: the free cells that remain once every goal is occupied stay connected, so a
+    vehicle parked on its goal never walls the others off. Same arguments, same scenario.
     """
     if not is_whole(n_vehicles) or not 1 <= n_vehicles <= MAX_VEHICLES:
         raise ScenarioError(f"n_vehicles must be a positive integer of at most {MAX_VEHICLES}, got "
@@ -154,8 +158,8 @@ def random_scenario(n_vehicles: int, seed: int, lot: Lot | None = None, vehicle:
     raise ScenarioError(f"could not place {n_vehicles} vehicles in this lot after {max_tries} tries")
 
 
-def _pick_disjoint(rng: np.random.Generator, candidates: Sequence[Placement], n: int, lot: Lot, spec: VehicleSpec,
-                   d_min: float) -> list[Placement] | None:
+def _pick_disjoint(rng: np.random.Generator, candidates: Sequence[Placement], n: int, lot: Lot,
+                   spec: VehicleSpec, d_min: float) -> list[Placement] | None:
     chosen: list[Placement] = []
     clearance = _body_clearance(lot, spec, d_min)
     for index in rng.permutation(len(candidates)):

@@ -74,7 +74,8 @@ class Strategy:
         """Raise StrategyError unless every vehicle starts on its grid start and ends on its grid goal."""
         problems = []
         if set(self.vehicle_ids) != set(scenario.vehicle_ids):
-            problems.append(f"vehicles {sorted(self.vehicle_ids)} differ from the scenario's {sorted(scenario.vehicle_ids)}")
+            problems.append(f"vehicles {sorted(self.vehicle_ids)} differ from the scenario's "
+                            f"{sorted(scenario.vehicle_ids)}")
         else:
             for task in scenario.vehicles:
                 v = self.of(task.id)
@@ -144,7 +145,8 @@ class Strategy:
 
     @classmethod
     def load(cls, path: str | Path) -> Strategy:
-        """A strategy JSON file, read within `rlcr.core.userfiles`' limits; StrategyFileError if it is not one."""
+        """A strategy JSON file, read within `rlcr.core.userfiles`' limits; StrategyFileError if it is not
+        one."""
         try:
             text = read_user_text(path, "strategy")
         except InputFileError as exc:

@@ -22,7 +22,8 @@ from rlcr.strategy.core import Strategy, StrategyError
 
 
 def action_between(before: Placement, after: Placement) -> int | None:
-    """The grid action that takes a vehicle from `before` to `after` in a free grid, or None if there is none."""
+    """The grid action that takes a vehicle from `before` to `after` in a free grid, or None if there is
+    none."""
     for action in range(N_ACTIONS):
         if apply_action(before, action) == after:
             return action
@@ -42,7 +43,8 @@ def joint_actions(scenario: Scenario, strategy: Strategy) -> tuple[tuple[int, ..
                 continue
             action = action_between(cells[t], cells[t + 1])
             if action is None:
-                raise StrategyError(f"vehicle {vid!r} step {t}: {cells[t]} -> {cells[t + 1]} is not one grid action")
+                raise StrategyError(f"vehicle {vid!r} step {t}: {cells[t]} -> {cells[t + 1]} is not one grid "
+                                    "action")
             row.append(action)
         steps.append(tuple(row))
     return tuple(steps)
@@ -61,7 +63,8 @@ def replay_strategy(scenario: Scenario, strategy: Strategy) -> None:
     for i, vid in enumerate(ids):
         early = [t for t, p in enumerate(cells[i][:-1]) if p == task.goals[i]]
         if early:
-            raise StrategyError(f"vehicle {vid!r} is on its goal at step {early[0]}, before its strategy ends")
+            raise StrategyError(f"vehicle {vid!r} is on its goal at step {early[0]}, before its strategy "
+                                "ends")
     placements = list(task.starts)
     for t, step_actions in enumerate(actions):
         moving = [t < len(c) - 1 for c in cells]
@@ -71,7 +74,8 @@ def replay_strategy(scenario: Scenario, strategy: Strategy) -> None:
             if transition.wall_hit[i]:
                 raise StrategyError(f"vehicle {vid!r} step {t}: action {step_actions[i]} runs into a wall")
             if transition.collided[i]:
-                raise StrategyError(f"vehicle {vid!r} step {t}: action {step_actions[i]} is bounced back by a conflict")
+                raise StrategyError(f"vehicle {vid!r} step {t}: action {step_actions[i]} is bounced back by "
+                                    "a conflict")
             if transition.placements[i] != expected:
                 raise StrategyError(f"vehicle {vid!r} step {t}: grid world gives {transition.placements[i]}, "
                                     f"strategy says {expected}")
@@ -90,9 +94,10 @@ class BodyConflict:
 
 
 def body_conflicts(scenario: Scenario, strategy: Strategy, gap: float) -> tuple[BodyConflict, ...]:
-    """Every pair of vehicles whose nominal bodies come closer than `gap` metres, at a joint step or across one
-    (a vehicle that has ended its strategy stays on its goal). A nominal body has its axles centred between its
-    cells' centres (`PlacementAnchor.CENTRED`), as the search's body gap and the references' guess have them."""
+    """Every pair of vehicles whose nominal bodies come closer than `gap` metres, at a joint step or across
+    one (a vehicle that has ended its strategy stays on its goal). A nominal body has its axles centred
+    between its cells' centres (`PlacementAnchor.CENTRED`), as the search's body gap and the references'
+    guess have them."""
     strategy.check_against(scenario)
     ids, spec, grid = scenario.vehicle_ids, scenario.vehicle, scenario.lot.grid
     horizon = strategy.makespan + 1

@@ -69,7 +69,8 @@ def shielded_actions(walls: np.ndarray, placements: tuple[Placement, ...], drivi
         for n, level in zip(priority, levels):
             joint[driving[n]] = int(ranks[n, level])
         step = resolve(walls, placements, joint, moving)
-        if not any(step.collided[i] or step.wall_hit[i] for i in driving) and tuple(step.placements) not in seen:
+        bounced = any(step.collided[i] or step.wall_hit[i] for i in driving)
+        if not bounced and tuple(step.placements) not in seen:
             return joint
     greedy = [0] * len(placements)
     for n, i in enumerate(driving):
@@ -77,12 +78,15 @@ def shielded_actions(walls: np.ndarray, placements: tuple[Placement, ...], drivi
     return greedy
 
 
-def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int, shielded: bool) -> list[list[Placement]]:
-    """Every vehicle's placements from start to its first arrival on its goal; StrategyError if any is stuck."""
+def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int,
+              shielded: bool) -> list[list[Placement]]:
+    """Every vehicle's placements from start to its first arrival on its goal; StrategyError if any is
+    stuck."""
     if policy.obs_mode not in OBS_MODES:
         raise StrategyError(f"policy observes {policy.obs_mode!r}; the grid world offers {OBS_MODES}")
     if shielded and not callable(getattr(policy, "q_values", None)):
-        raise StrategyError("the shielded roll-out ranks actions by the policy's q_values, which this policy lacks")
+        raise StrategyError("the shielded roll-out ranks actions by the policy's q_values, which this policy "
+                            "lacks")
     task = GridTask.from_scenario(scenario)
     ids = task.vehicle_ids
     episode = GridEpisode(task, max_steps=max_steps)
@@ -100,14 +104,15 @@ def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int, shielded: 
         if shielded:
             q = np.asarray(policy.q_values(obs[driving]))
             if q.shape != (len(driving), N_ACTIONS) or not np.all(np.isfinite(q)):
-                raise StrategyError(f"policy returned scores of shape {q.shape} for {len(driving)} observations; "
-                                    f"it must give {N_ACTIONS} finite scores per observation")
+                raise StrategyError(f"policy returned scores of shape {q.shape} for {len(driving)} "
+                                    f"observations; it must give {N_ACTIONS} finite scores per observation")
             joint = shielded_actions(task.walls, tuple(episode.placements), driving, q, seen)
         else:
             actions = np.asarray(policy.act(obs[driving]))
             if actions.shape != driving.shape or not np.all((0 <= actions) & (actions < N_ACTIONS)):
-                raise StrategyError(f"policy returned actions {actions.tolist()} for {len(driving)} observations; "
-                                    f"it must give one action in 0..{N_ACTIONS - 1} per observation")
+                raise StrategyError(f"policy returned actions {actions.tolist()} for {len(driving)} "
+                                    f"observations; it must give one action in 0..{N_ACTIONS - 1} per "
+                                    "observation")
             joint = [0] * episode.n_vehicles
             for i, a in zip(driving, actions):
                 joint[i] = int(a)
@@ -118,13 +123,14 @@ def _roll_out(scenario: Scenario, policy: GridPolicy, max_steps: int, shielded: 
         state = tuple(episode.placements)
         if stuck and state in seen:
             raise StrategyError(
-                f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at their goals after "
-                f"{_steps(episode.t)}; the joint state of step {episode.t} repeats that of step {seen[state]}, "
+                f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at their goals "
+                f"after {_steps(episode.t)}; the joint state of step {episode.t} repeats that of step "
+                f"{seen[state]}, "
                 + ("and the shield found no step that does not" if shielded else
                    "so the greedy policy would loop forever"))
         if stuck and episode.truncated:
-            raise StrategyError(f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not at "
-                                f"their goals after {_steps(episode.t)} (the step cap)")
+            raise StrategyError(f"policy roll-out in scenario {scenario.name!r}: vehicles {stuck} still not "
+                                f"at their goals after {_steps(episode.t)} (the step cap)")
         seen[state] = episode.t
     return history
 
