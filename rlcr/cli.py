@@ -394,23 +394,21 @@ def _add_strategy(sub: argparse._SubParsersAction) -> None:
 
 # Each entry adds one subcommand; stages of the pipeline add theirs here.
 def _cmd_run(args: argparse.Namespace) -> int:
-    from dataclasses import replace
     from pathlib import Path
 
+    from rlcr.core.config import read_config_file
     from rlcr.sim.render import check_gl_setting
 
-    if args.shielded and args.strategy == "search":
-        raise UserError("--shielded goes with --strategy policy only")
-    check_gl_setting(video=not args.no_video)  # before `import mujoco` reads MUJOCO_GL, and before the long work
+    document = read_config_file(args.config, "run config") if args.config else {}
+    video = not args.no_video and document.get("video", True) is not False
+    check_gl_setting(video=video)  # before `import mujoco` reads MUJOCO_GL, and before the long work
     from rlcr.run import RunConfig, run, summary_table, write_run_files
+    from rlcr.run.pipeline import run_config_from_document
 
-    config = RunConfig(scenario=args.scenario, strategy=args.strategy, model=args.model or "", plant=args.plant,
-                       shielded=args.shielded, video=not args.no_video, figures=not args.no_figures)
-    if args.max_time is not None:
-        config = replace(config, closed_loop=replace(config.closed_loop, max_time=args.max_time))
-    config = replace(config, faults=_faults_from_args(args))
+    config, scenario = run_config_from_document(document, args.config) if args.config else (RunConfig(), None)
+    config, scenario = _run_overrides(config, scenario, args)
     with _writable_folder(args.out, args.overwrite) as writer, _StageBars(enabled=not args.no_progress) as bars:
-        outcome = run(config, progress=bars)
+        outcome = run(config, progress=bars, scenario=scenario)
         write_run_files(outcome, writer, progress=bars)
     out = Path(args.out)
     print(summary_table(outcome))
@@ -419,20 +417,52 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if outcome.success else 1
 
 
-def _faults_from_args(args: argparse.Namespace):
-    from rlcr.control.faults import FaultConfig
+def _run_overrides(config, scenario, args: argparse.Namespace):
+    """The run's settings and scenario with the options given on the command line in place of --config's (or
+    the defaults'); a SCENARIO argument replaces the file's scenario_definition too."""
+    from dataclasses import replace
 
-    silent, silent_from = "", 0.0
+    values: dict = {name: value for name, value in (("scenario", args.scenario), ("strategy", args.strategy),
+                                                    ("model", args.model), ("plant", args.plant))
+                    if value is not None}
+    if args.scenario is not None:
+        scenario = None
+    if args.shielded:
+        values["shielded"] = True
+    if args.no_video:
+        values["video"] = False
+    if args.no_figures:
+        values["figures"] = False
+    if args.max_time is not None:
+        values["closed_loop"] = replace(config.closed_loop, max_time=args.max_time)
+    faults = _fault_overrides(args)
+    if faults:
+        values["faults"] = replace(config.faults, **faults)
+    config = replace(config, **values)
+    if config.shielded and config.strategy == "search":
+        if args.config and not (args.shielded and args.strategy == "search"):
+            raise UserError(f"{args.config}: shielded = true goes with strategy = \"policy\" only (with "
+                            "--strategy or --shielded given, theirs)")
+        raise UserError("--shielded goes with --strategy policy only")
+    return config, scenario
+
+
+def _fault_overrides(args: argparse.Namespace) -> dict:
+    """The FaultConfig fields the fault options give (those the user gave)."""
+    values = {name: value for name, value in (
+        ("drop_probability", args.drop_probability), ("delay_periods", args.delay_periods),
+        ("actuation_noise", args.actuation_noise), ("state_noise", args.state_noise), ("seed", args.fault_seed))
+        if value is not None}
+    for name in ("actuation_noise", "state_noise"):
+        if name in values:
+            values[name] = tuple(values[name])
     if args.silent:
         silent, _, when = args.silent.partition("@")
         try:
-            silent_from = float(when) if when else 0.0
+            values.update(silent_vehicle=silent, silent_from=float(when) if when else 0.0)
         except ValueError:
             raise UserError(f"--silent takes VEHICLE or VEHICLE@SECONDS, got {args.silent!r}") from None
-    return FaultConfig(drop_probability=args.drop_probability, delay_periods=args.delay_periods,
-                       silent_vehicle=silent, silent_from=silent_from,
-                       actuation_noise=tuple(args.actuation_noise), state_noise=tuple(args.state_noise),
-                       seed=args.fault_seed)
+    return values
 
 
 def _writable_folder(path: str, overwrite: bool = False, suite: bool = False):
@@ -479,16 +509,24 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("run", help="Algorithm 1 end to end: strategy, references, distributed MPC, audit, video",
                        description="Run a scenario end to end and write a run folder (config, metrics, audit, "
-                                   "trajectories, references, strategy, video, figures).")
-    p.add_argument("scenario", nargs="?", default="paper-4v", help="built-in name or TOML file (default paper-4v)")
+                                   "trajectories, references, strategy, video, figures). Settings: defaults < "
+                                   "--config FILE < the options given here (a SCENARIO argument replaces the "
+                                   "file's scenario and its scenario_definition).")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="built-in name or TOML file (default: --config's, else paper-4v)")
     p.add_argument("--out", required=True,
                    help="run folder to write: a new or empty folder, or (with --overwrite) a run folder of rlcr's, "
                         "replaced as a whole; any other folder is refused. Written beside it and renamed into place "
                         "once complete")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML file of run settings: a run folder's config.toml (its scenario_definition is run, "
+                        "so the run is reproduced even if the named scenario file changed) or any subset of its "
+                        "keys written by hand, e.g. scenario = \"paper-2v\" and [mpc] horizon = 20; file paths "
+                        "in it are relative to the current folder")
     p.add_argument("--overwrite", action="store_true",
                    help="replace OUT when it holds a run already (everything in it is deleted)")
-    p.add_argument("--plant", choices=PLANTS, default="mujoco", help="simulator driven by the MPC (default mujoco)")
-    p.add_argument("--strategy", choices=STRATEGY_SOURCES, default="policy",
+    p.add_argument("--plant", choices=PLANTS, help="simulator driven by the MPC (default mujoco)")
+    p.add_argument("--strategy", choices=STRATEGY_SOURCES,
                    help="strategy source: the shipped DQN policy (default) or the exact search")
     p.add_argument("--model", help="policy model file (default: the shipped paper-scenario model)")
     p.add_argument("--shielded", action="store_true", help=SHIELDED_HELP)
@@ -497,15 +535,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip figures/")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     f = p.add_argument_group("faults", "injected faults (rlcr.control.faults); none by default")
-    f.add_argument("--drop-probability", type=float, default=0.0, metavar="P",
-                   help="each prediction is lost for each receiver with probability P")
-    f.add_argument("--delay-periods", type=int, default=0, metavar="K", help="predictions arrive K periods late")
+    f.add_argument("--drop-probability", type=float, metavar="P",
+                   help="each prediction is lost for each receiver with probability P (default 0)")
+    f.add_argument("--delay-periods", type=int, metavar="K", help="predictions arrive K periods late (default 0)")
     f.add_argument("--silent", metavar="VEHICLE[@SECONDS]", help="this vehicle stops broadcasting (from SECONDS)")
-    f.add_argument("--actuation-noise", type=float, nargs=2, default=(0.0, 0.0), metavar=("ACCEL", "STEER_RATE"),
-                   help="standard deviations of the input noise (m/s^2, rad/s)")
-    f.add_argument("--state-noise", type=float, nargs=5, default=(0.0,) * 5, metavar=("X", "Y", "PSI", "V", "DELTA"),
-                   help="standard deviations of the state-estimation noise (m, m, rad, m/s, rad)")
-    f.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws (default 0)")
+    f.add_argument("--actuation-noise", type=float, nargs=2, metavar=("ACCEL", "STEER_RATE"),
+                   help="standard deviations of the input noise (m/s^2, rad/s; default 0 0)")
+    f.add_argument("--state-noise", type=float, nargs=5, metavar=("X", "Y", "PSI", "V", "DELTA"),
+                   help="standard deviations of the state-estimation noise (m, m, rad, m/s, rad; default 0)")
+    f.add_argument("--fault-seed", type=int, help="seed of the fault draws (default 0)")
     p.set_defaults(func=_cmd_run)
 
 

@@ -4,7 +4,8 @@
 progress bars and prints a summary table. A run folder is written whole or not at all, and only into a new or
 empty folder or over a run folder of rlcr's with `overwrite` (`rlcr.run.files.RunFolderWriter`). It holds:
 
-- `config.toml`: everything the run used (the scenario in full, every stage's settings);
+- `config.toml`: everything the run used (the scenario in full, every stage's settings), the file
+  `rlcr run --config` reads to run it again (`read_run_config`);
 - `scenario.toml`, `strategy.json`, `references.npz`, `trajectories.npz`, `solves.csv`;
 - `audit.json` (FCL distances cross-checked with MuJoCo), `metrics.json` (the headline numbers);
 - `video.mp4` (unless disabled) and `figures/`;
@@ -20,9 +21,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import tomli_w
@@ -32,19 +32,33 @@ from rlcr.audit import Audit, AuditConfig, audit
 from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
 from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
-from rlcr.core.errors import RlcrError
+from rlcr.core.config import (
+    ConfigError,
+    check_keys,
+    config_from_table,
+    config_to_table,
+    read_config_file,
+    show,
+)
 from rlcr.core.userfiles import write_json
 from rlcr.planning.reference import ReferenceConfig, ReferenceSolution, solve_references
-from rlcr.planning.replan import Replanner, ReplanConfig, replan_settings
+from rlcr.planning.replan import ReplanConfig, Replanner, replan_settings
 from rlcr.run.files import RunFolderWriter
-from rlcr.scenario import Scenario, load_scenario, scenario_to_dict
+from rlcr.scenario import (
+    BUILTIN_SCENARIOS,
+    RANDOM_SCENARIO_NAME,
+    Scenario,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 from rlcr.sim import PLANTS
 from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
 from rlcr.strategy.search import SearchConfig, search_strategy
 
 
-class RunError(ValueError, RlcrError):
-    """A run that cannot start or go on, worded for the user."""
+class RunError(ConfigError):
+    """Run settings that cannot be used, worded for the user."""
 
 
 @dataclass(frozen=True)
@@ -73,11 +87,15 @@ class RunConfig:
     """The exact search, when it is the strategy source: by default it keeps the vehicles' bodies apart, not
     just their cells (`SearchConfig.body_gap`), so the references it leads to do not overlap."""
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    """The references of problem 9 (`rlcr.planning.reference`): collocation, weights, margins, solver."""
     replan: ReplanConfig = field(default_factory=ReplanConfig)
     """How a vehicle stuck in the closed loop has its reference solved again (`rlcr.planning.replan`)."""
     mpc: MpcConfig = field(default_factory=MpcConfig)
+    """Every vehicle's MPC of problem 10/3 (`rlcr.control.mpc_problem`): horizon, period, weights, solver."""
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    """When the closed loop stops: time limit, goal tolerances, deadlock detection (`rlcr.control.closed_loop`)."""
     audit: AuditConfig = field(default_factory=AuditConfig)
+    """The collision-margin audit of the driven trajectories (`rlcr.audit`): sampling, engine tolerance."""
     faults: FaultConfig = field(default_factory=FaultConfig)
     """Injected communication, actuation and state-estimation faults (none by default)."""
 
@@ -139,10 +157,12 @@ def make_plant(scenario: Scenario, config: RunConfig):
     return MujocoPlant(scenario, physics=config.audit.physics, samples_per_period=config.audit.min_samples_per_period)
 
 
-def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
-    """Run Algorithm 1 on the configured scenario; raises on failures of the strategy or the references."""
+def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario | None = None) -> RunOutcome:
+    """Run Algorithm 1 on the configured scenario, or on `scenario` when given (a config.toml's
+    `scenario_definition`); raises on failures of the strategy or the references."""
     timings: dict[str, float] = {}
-    scenario = load_scenario(config.scenario)
+    config_to_table(config)  # config.toml must be writable: refused now, not after the run (a non-finite number)
+    scenario = load_scenario(config.scenario if scenario is None else scenario)
     config.faults.check_against(scenario)  # before the strategy and references are paid for
     n = len(scenario.vehicles)
 
@@ -183,24 +203,44 @@ def run(config: RunConfig, progress: Progress = _no_progress) -> RunOutcome:
 # ---------------------------------------------------------------- files
 
 
-def _plain(value: Any) -> Any:
-    """A value TOML can hold: dataclasses as tables, tuples as arrays, numpy as numbers; None is left out."""
-    if is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in fields(value) if getattr(value, f.name) is not None}
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items() if v is not None}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    return value
+VERSION_KEY, SCENARIO_KEY = "rlcr_version", "scenario_definition"
+"""The keys of `config.toml` besides RunConfig's: the rlcr that wrote it, and the scenario in full."""
 
 
-def config_document(outcome_or_config: RunConfig, scenario: Scenario) -> dict:
-    """The `config.toml` document: every setting and the scenario itself."""
-    return {"rlcr_version": __version__, **_plain(outcome_or_config), "scenario_definition": scenario_to_dict(scenario)}
+def config_document(config: RunConfig, scenario: Scenario) -> dict:
+    """The `config.toml` document: the rlcr version, every setting (`rlcr.core.config.config_to_table`) and
+    the scenario itself."""
+    return {VERSION_KEY: __version__, **config_to_table(config), SCENARIO_KEY: scenario_to_dict(scenario)}
+
+
+def run_config_from_document(document: dict, source: str) -> tuple[RunConfig, Scenario | None]:
+    """The settings and the scenario of a `config.toml` document, or of a hand-written part of one (any subset
+    of its keys; the others keep RunConfig's defaults). The scenario is None when the document has no
+    `scenario_definition`: the run then loads the `scenario` it names. ConfigError naming `source` and the key
+    for unknown keys, wrong values and a `scenario` naming a built-in or random scenario other than the
+    definition's."""
+    check_keys(document, (VERSION_KEY, *(f.name for f in fields(RunConfig)), SCENARIO_KEY), source)
+    version = document.get(VERSION_KEY, __version__)
+    if not isinstance(version, str):
+        raise ConfigError(f"{source}: {VERSION_KEY} must be a string, got {show(version)}")
+    table = {k: v for k, v in document.items() if k not in (VERSION_KEY, SCENARIO_KEY)}
+    config = config_from_table(RunConfig(), table, source)
+    if SCENARIO_KEY not in document:
+        return config, None
+    scenario = scenario_from_dict(document[SCENARIO_KEY], f"{source}: {SCENARIO_KEY}")
+    if "scenario" not in table:
+        return replace(config, scenario=scenario.name), scenario
+    named = config.scenario in BUILTIN_SCENARIOS or RANDOM_SCENARIO_NAME.fullmatch(config.scenario)
+    if named and scenario.name != config.scenario:
+        raise ConfigError(f"{source}: scenario = {show(config.scenario)} but {SCENARIO_KEY} is scenario "
+                          f"{show(scenario.name)}; remove one of them")
+    return config, scenario
+
+
+def read_run_config(path: str | Path) -> tuple[RunConfig, Scenario | None]:
+    """`run_config_from_document` of a TOML file (a run folder's `config.toml`, or one written by hand), read
+    within `rlcr.core.userfiles`' limits."""
+    return run_config_from_document(read_config_file(path, "run config"), str(path))
 
 
 def metrics(outcome: RunOutcome) -> dict:
