@@ -42,7 +42,8 @@ def run_cli_plain(argv) -> tuple[int, str, str]:
 @pytest.mark.slow
 def test_a_run_folders_config_reproduces_the_run(first_run, tmp_path, capsys):
     again = tmp_path / "B"
-    code, _, err = run_cli(["run", "--config", first_run / "config.toml", "--no-progress", "--out", again], capsys)
+    code, _, err = run_cli(["run", "--config", first_run / "config.toml", "--no-progress", "--out", again],
+                           capsys)
     assert code == 0, err
     a, b = load_trajectories(first_run), load_trajectories(again)
     assert a.vehicles == b.vehicles and a.t.shape == b.t.shape
@@ -78,7 +79,8 @@ def test_a_hand_written_partial_config_runs_and_the_command_line_overrides_it(tm
     config.write_text('scenario = "paper-3v"\nstrategy = "search"\nplant = "mujoco"\nvideo = true\n'
                       '[mpc]\nhorizon = 12\n[faults]\nseed = 7\n')
     out = tmp_path / "run"
-    code, _, err = run_cli(["run", "paper-2v", "--config", config, *RUN, "--fault-seed", "3", "--out", out], capsys)
+    code, _, err = run_cli(["run", "paper-2v", "--config", config, *RUN, "--fault-seed", "3", "--out", out],
+                           capsys)
     assert code == 0, err
     document = tomllib.loads((out / "config.toml").read_text())
     assert document["scenario"] == "paper-2v" and document["scenario_definition"]["name"] == "paper-2v"
@@ -115,7 +117,8 @@ def test_a_definition_without_a_scenario_key_names_the_run(tmp_path, capsys):
     ("rlcr_version = 1\n", "c.toml: rlcr_version must be a string, got 1"),
     ("mpc = 3\n", "c.toml: [mpc] must be a table, got 3"),
     ("scenario_definition = 3\n", "c.toml: scenario_definition: scenario must be a table"),
-    ("strategy = 'search'\nshielded = true\n", "c.toml: shielded = true goes with strategy = \"policy\" only"),
+    ("strategy = 'search'\nshielded = true\n",
+     "c.toml: shielded = true goes with strategy = \"policy\" only"),
     ("[scenarios]\nnames = ['paper-2v']\n", "c.toml: unknown key 'scenarios'"),
     ("scenario = 'paper-3v'\n[scenario_definition]\nname = 'paper-2v'\n", "scenario_definition: "),
     ("x = [", "c.toml: invalid TOML"),
