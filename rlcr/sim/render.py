@@ -20,6 +20,7 @@ prediction at the frame's time (dots in its colour).
 from __future__ import annotations
 
 import functools
+import math
 import os
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from typing import TYPE_CHECKING, Self
 import imageio.v2 as imageio
 import numpy as np
 
+from rlcr.core.config import ConfigError
 from rlcr.core.errors import RlcrFailure
 from rlcr.core.trajectory import interpolate_states
 from rlcr.scenario import Scenario
@@ -142,19 +144,49 @@ def _gl_context_class(backend: str) -> type:
     return GLContext
 
 
+MAX_PIXELS_A_SIDE = 8192
+"""Largest video width or height: 8K, far beyond what an off-screen llvmpipe renders in reasonable time."""
+
+
 @dataclass(frozen=True)
 class RenderConfig:
-    width: int = 640  # pixels
+    """How `render_video` draws a run: picture size, frame rate, speed, quality and the overlays' sizes."""
+
+    width: int = 640
+    """Picture width (pixels); 640 x 480 keeps a video of a run to seconds of software rendering."""
     height: int = 480
-    fps: float = 20.0  # video frames per second
-    playback_speed: float = 1.0  # simulated seconds per video second
-    shadows: bool = False  # costs about 2x on llvmpipe
-    multisamples: int = 0  # anti-aliasing samples; 4 costs about 2x
-    time_label: bool = True  # "t = 12.3 s" in the corner
-    line_width: float = 0.06  # m, width of reference lines
-    path_spacing: float = 0.3  # m, reference lines are drawn as straight pieces about this long
-    prediction_dot: float = 0.09  # m, radius of prediction dots
-    max_overlay_geoms: int = 20000  # scene capacity beyond the model's geoms
+    """Picture height (pixels)."""
+    fps: float = 20.0
+    """Video frames per second: two frames per 0.1-s control period at playback_speed 1."""
+    playback_speed: float = 1.0
+    """Simulated seconds per video second (1: real time)."""
+    shadows: bool = False
+    """Draw shadows; off because they cost about twice the time on llvmpipe."""
+    multisamples: int = 0
+    """Anti-aliasing samples (0: none); 4 costs about twice the time."""
+    time_label: bool = True
+    """Print "t = 12.3 s" in the top left corner."""
+    line_width: float = 0.06
+    """Width of the reference lines (m): visible at the default size without hiding the cars."""
+    path_spacing: float = 0.3
+    """Reference lines are drawn as straight pieces about this long (m), few enough geoms for long runs."""
+    prediction_dot: float = 0.09
+    """Radius of the dots of the broadcast predictions (m)."""
+    max_overlay_geoms: int = 20000
+    """Scene capacity for the overlays (geoms beyond the model's): reference pieces and prediction dots."""
+
+    def __post_init__(self) -> None:
+        problems = [f"{name} must be 1..{MAX_PIXELS_A_SIDE} pixels, got {getattr(self, name)}"
+                    for name in ("width", "height") if not 1 <= getattr(self, name) <= MAX_PIXELS_A_SIDE]
+        problems += [f"{name} must be a positive finite number, got {getattr(self, name)}"
+                     for name in ("fps", "playback_speed", "line_width", "path_spacing", "prediction_dot")
+                     if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name)))]
+        if not 0 <= self.multisamples <= 16:
+            problems.append(f"multisamples must be 0..16, got {self.multisamples}")
+        if not 0 <= self.max_overlay_geoms <= 1_000_000:
+            problems.append(f"max_overlay_geoms must be 0..1000000, got {self.max_overlay_geoms}")
+        if problems:
+            raise ConfigError("RenderConfig: " + "; ".join(problems))
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rlcr.core.cells import PlacementAnchor, placement_pose
+from rlcr.core.config import ConfigError
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.grid.world import N_ACTIONS, apply_action, in_conflict
 from rlcr.scenario import GridLayout, Placement, Scenario, VehicleSpec
@@ -49,10 +50,14 @@ UNREACHABLE = 1 << 30
 
 @dataclass(frozen=True)
 class SearchConfig:
+    """The exact joint search's bounds and collision rule (see the module docstring)."""
+
     max_steps: int = 60
-    """Bound on the makespan (joint grid steps); states that cannot finish within it are pruned."""
+    """Bound on the makespan (joint grid steps); states that cannot finish within it are pruned. The paper's
+    scenarios take 5-7 steps; 60 is also the grid world's episode cap in training."""
     max_expansions: int = 3_000_000
-    """Node budget: A* nodes (full or partly built joint steps) expanded before giving up."""
+    """Node budget: A* nodes (full or partly built joint steps) expanded before giving up, a bound on the
+    search's time and memory; the paper's scenarios need a few hundred."""
     body_gap: float | None = None
     """None: the grid's own collision rule (what the policy is trained on; the optimality baseline). A
     distance in metres: also keep the vehicles' nominal bodies this far apart before, after and across every
@@ -60,10 +65,11 @@ class SearchConfig:
 
     def __post_init__(self) -> None:
         if self.max_steps < 1 or self.max_expansions < 1:
-            raise ValueError(f"SearchConfig: max_steps and max_expansions must be >= 1, got {self.max_steps} "
-                             f"and {self.max_expansions}")
+            raise ConfigError("SearchConfig: max_steps and max_expansions must be >= 1, got "
+                              f"{self.max_steps} and {self.max_expansions}")
         if self.body_gap is not None and not (0 <= self.body_gap < float("inf")):
-            raise ValueError(f"SearchConfig: body_gap must be None or a finite distance >= 0, got {self.body_gap}")
+            raise ConfigError("SearchConfig: body_gap must be None or a finite distance >= 0, got "
+                              f"{self.body_gap}")
 
 
 @dataclass(frozen=True)
