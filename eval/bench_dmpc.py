@@ -24,7 +24,7 @@ import numpy as np
 from rlcr.control.centralized import run_centralized
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
-from rlcr.control.mpc_problem import MpcConfig
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.planning.reference import solve_references
 from rlcr.run import RunConfig, compute_strategy
 from rlcr.scenario import Scenario, load_scenario
@@ -79,7 +79,7 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
     clear = sampled_clearances(scenario, result.sub_states)
     print(f"closed loop: {result.status} after {result.times[-1]:.1f} s simulated ({run_s:.0f} s wall, "
           f"{'parallel' if args.parallel else 'sequential'}); N={mpc.horizon}, tau={mpc.tau}, "
-          f"K={mpc.obstacle_slots} obstacle slots, linear solver {mpc.linear_solver}")
+          f"K={mpc.obstacle_slots} obstacle slots, linear solver {mpc.solver.linear_solver}")
     print("distributed MPC, solve time as the loop sees it:")
     for v in result.vehicle_ids:
         recs = [r for r in result.records if r.vehicle_id == v]
@@ -103,12 +103,12 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
     if args.central_steps > 0:
         t0 = time.perf_counter()
         # the same problem settings, but room to finish: the distributed caps would fail every central solve
-        central_mpc = replace(mpc, max_wall_time=60.0, max_iter=1000)
+        central_mpc = replace(mpc, solver=replace(mpc.solver, max_wall_time=60.0, max_iter=1000))
         cres = run_centralized(scenario, references, args.central_steps, central_mpc, plant=KinematicPlant(scenario))
         cms = 1000 * cres.solve_times()
         dist_first = 1000 * np.array([r.wall_time for r in result.records if r.step < args.central_steps])
         print(f"centralized MPC (problem 3), first {args.central_steps} periods ({time.perf_counter() - t0:.0f} s wall, "
-              f"IPOPT caps {central_mpc.max_iter} iterations / {central_mpc.max_wall_time:.0f} s):")
+              f"IPOPT caps {central_mpc.solver.max_iter} iterations / {central_mpc.solver.max_wall_time:.0f} s):")
         print(_line("central", cms, np.array([r.iterations for r in cres.records]), sum(not r.success for r in cres.records)))
         print(_line("dmpc", dist_first, np.array([r.iterations for r in result.records if r.step < args.central_steps]),
                     sum(r.fallback for r in result.records if r.step < args.central_steps))

@@ -9,7 +9,7 @@ from dmpc_fixtures import straight_reference, swap_scenario
 
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
-from rlcr.control.mpc_problem import MpcConfig
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.sim.kinematic import KinematicPlant
 
 pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses

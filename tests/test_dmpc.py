@@ -14,14 +14,17 @@ from rlcr.control.centralized import CentralizedController
 from rlcr.control.clearance import intersample_deviation, pass_margin
 from rlcr.control.dmpc import HELD, RECOVERY_SLACK, VehicleController
 from rlcr.control.fallback import braking_plan
-from rlcr.control.mpc_problem import MpcConfig, ObstacleSlots
+from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
+from rlcr.control.mpc_problem import ObstacleSlots
+from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances
 
 pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
 SHORT = MpcConfig(horizon=10)
-CLOCKED = MpcConfig(horizon=10, clock_slow_lag=0.3, clock_stop_lag=0.8, resync_lag=0.6)  # the shared clock on
+CLOCKED = MpcConfig(horizon=10, clock=ClockConfig(slow_lag=0.3, stop_lag=0.8),  # the shared clock on
+                    recovery=RecoveryConfig(resync_lag=0.6))
 TOL = 1e-4  # IPOPT's constraint tolerance
 
 
@@ -115,7 +118,8 @@ def test_one_mpc_step_meets_limits_dynamics_and_obca_distances_at_the_nodes():
 def test_a_failed_solve_applies_a_feasible_braking_plan_and_says_so():
     scenario, refs = swap_scenario()
     spec = scenario.vehicle
-    controller = VehicleController(scenario, "a", refs["a"], MpcConfig(horizon=20, max_iter=0))
+    controller = VehicleController(scenario, "a", refs["a"],
+                                   MpcConfig(horizon=20, solver=replace(MPC_SOLVER, max_iter=1)))
     state = np.array([10.0, 16.55, 0.0, 2.0, 0.3])
     b = refs["b"].sample(np.arange(21) * 0.1)
     out = controller.step(state, {"b": _message("b", 49, b)}, 50)
@@ -281,7 +285,8 @@ def test_after_a_failed_solve_nodes_on_a_margin_get_a_little_room_but_never_more
 
 def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_each_try():
     scenario, refs = swap_scenario()
-    controller = VehicleController(scenario, "a", refs["a"], replace(SHORT, retry_max_periods=4))
+    controller = VehicleController(scenario, "a", refs["a"],
+                                   replace(SHORT, recovery=RecoveryConfig(retry_max_periods=4)))
     real, periods = controller._solve, []
 
     def failing_six_periods(solver, guess, params, ubx):
@@ -304,24 +309,26 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
     assert tried[7:] == list(range(20, 30)) and all(r.success for r in records[19:])
     held = [r for r in records if r.status == HELD]
     assert all(r.fallback and not r.success and r.iterations == 0 for r in held)
-    moving = VehicleController(scenario, "a", refs["a"], replace(SHORT, retry_max_periods=4))
+    moving = VehicleController(scenario, "a", refs["a"],
+                               replace(SHORT, recovery=RecoveryConfig(retry_max_periods=4)))
     moving._failures, moving._retry_at = 3, 100  # as after three failures: yet it is moving, so it tries
     b = refs["b"].sample((19 + np.arange(SHORT.horizon + 1)) * 0.1)
     assert moving.step(refs["a"].sample([2.0])[0], {"b": _message("b", 19, b)}, 20).record.status != HELD
     with pytest.raises(ValueError, match="retry_max_periods"):
-        MpcConfig(retry_max_periods=0)
+        RecoveryConfig(retry_max_periods=0)
 
 
 def test_a_costly_plan_is_solved_again_from_the_reference_at_most_every_restart_every_periods():
     """The restart itself, out of a warm start's trap, is random-3v-seed20000001's in tests/test_run.py."""
     scenario, refs = swap_scenario()
     parked_b = refs["b"].sample([30.0])[0]
-    for mpc, expected in [(replace(SHORT, restart_every=4), [80, 84, 88]), (replace(SHORT, restart_cost=None), [])]:
+    for mpc, expected in [(replace(SHORT, recovery=RecoveryConfig(restart_every=4)), [80, 84, 88]),
+                          (replace(SHORT, recovery=RecoveryConfig(restart_cost=None)), [])]:
         controller = VehicleController(scenario, "a", refs["a"], mpc)
         restarts, real = [], controller._restart_from_reference
 
-        def spy(sol, *args):
-            restarts.append(controller._restart_at - mpc.restart_every)  # the period it was due
+        def spy(sol, *args, controller=controller, mpc=mpc, restarts=restarts, real=real):
+            restarts.append(controller._restart_at - mpc.recovery.restart_every)  # the period it was due
             return real(sol, *args)
 
         controller._restart_from_reference = spy
@@ -331,7 +338,7 @@ def test_a_costly_plan_is_solved_again_from_the_reference_at_most_every_restart_
         outs = _hold_still(controller, held, parked_b, range(80, 90))
         assert restarts == expected and all(o.record.success for o in outs)
     with pytest.raises(ValueError, match="restart_every"):
-        MpcConfig(restart_every=0)
+        RecoveryConfig(restart_every=0)
 
 
 def test_obstacle_slots_cover_a_path_only_if_every_obstacle_within_its_reach_has_a_slot():
@@ -370,7 +377,7 @@ def _hold_still(controller, state, other, steps):
 
 def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0)
+    mpc = MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0))
     controller = VehicleController(scenario, "a", refs["a"], mpc)
     held = refs["a"].sample([4.0])[0]  # where the reference was at 4 s
     held[3] = 0.0
@@ -385,7 +392,7 @@ def test_a_stuck_vehicle_sets_its_clock_back_to_the_nearest_reference_point():
 
 def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0)
+    mpc = MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0))
     lane = refs["a"].sample([0.0])[0, 1]
     fresh = straight_reference("a", (10.0, lane), (20.0, lane), 0.0)
     replanner = _FakeReplanner(fresh)
@@ -398,13 +405,15 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
     assert "new reference from here" in record.unstuck and record.replan_s >= 0
     assert controller.reference is fresh and controller._reference_time(held, 95)[0] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="resync_after"):
-        MpcConfig(resync_after=0.0)
+        RecoveryConfig(resync_after=0.0)
 
 
 def test_a_vehicle_rocking_to_and_fro_in_place_counts_as_stuck():
     scenario, refs = swap_scenario()
     replanner = _FakeReplanner(refs["a"])
-    controller = VehicleController(scenario, "a", refs["a"], MpcConfig(horizon=10, resync_after=1.0), replanner)
+    controller = VehicleController(scenario, "a", refs["a"],
+                                   MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0)),
+                                   replanner)
     held = refs["a"].sample([4.0])[0]
     held[3] = 0.0
     parked_b = np.tile(refs["b"].sample([30.0])[0], (11, 1))
@@ -418,7 +427,7 @@ def test_a_vehicle_rocking_to_and_fro_in_place_counts_as_stuck():
 
 def test_a_vehicle_stuck_again_where_it_was_waits_longer_each_time_until_it_gets_away():
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, resync_after=1.0, resync_max_after=3.0)
+    mpc = MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0, resync_max_after=3.0))
     y = refs["a"].sample([0.0])[0, 1]
     far = straight_reference("a", (20.0, y), (24.0, y), 0.0)  # a reference it never gets near: it stays stuck
     replanner = _FakeReplanner(far)
@@ -434,13 +443,15 @@ def test_a_vehicle_stuck_again_where_it_was_waits_longer_each_time_until_it_gets
     moved[0] -= 1.5  # it got resync_lag away: the next wait is resync_after again
     outs = _hold_still(controller, moved, parked_b, range(180, 200))
     assert [o.record.step for o in outs if o.record.unstuck] == [190]
-    steady = VehicleController(scenario, "a", refs["a"], replace(mpc, resync_backoff=1.0), _FakeReplanner(far))
+    steady = VehicleController(scenario, "a", refs["a"],
+                               replace(mpc, recovery=replace(mpc.recovery, resync_backoff=1.0)),
+                               _FakeReplanner(far))
     outs = _hold_still(steady, held, parked_b, range(80, 125))
     assert np.diff([o.record.step for o in outs if o.record.unstuck]).tolist() == [11, 11, 11]
     with pytest.raises(ValueError, match="resync_backoff"):
-        MpcConfig(resync_backoff=0.5)
+        RecoveryConfig(resync_backoff=0.5)
     with pytest.raises(ValueError, match="resync_max_after"):
-        MpcConfig(resync_after=3.0, resync_max_after=2.0)
+        RecoveryConfig(resync_after=3.0, resync_max_after=2.0)
 
 
 # ---------------------------------------------------------------- the shared clock
@@ -449,7 +460,8 @@ def test_a_vehicle_stuck_again_where_it_was_waits_longer_each_time_until_it_gets
 @pytest.mark.parametrize("lag, age, rate", [(0.0, 1, 1.0), (0.55, 1, 0.5), (0.8, 1, 0.0), (2.0, 1, 0.0),
                                             (2.0, 11, 1.0)])
 def test_the_shared_clock_slows_and_stops_with_the_largest_lag_broadcast(lag, age, rate):
-    """Linear between clock_slow_lag (0.3 m) and clock_stop_lag (0.8 m); a message older than 1 s holds nothing."""
+    """Linear between the clock's slow_lag (0.3 m) and stop_lag (0.8 m); a message older than 1 s holds
+    nothing."""
     scenario, refs = swap_scenario()
     controller = VehicleController(scenario, "a", refs["a"], CLOCKED)
     step = 0
@@ -481,9 +493,10 @@ def test_the_lag_broadcast_is_the_larger_axle_offset_from_the_reference_point():
 
 
 def test_shared_clock_settings_are_checked():
-    with pytest.raises(ValueError, match="clock_slow_lag must be >= 0 m and below clock_stop_lag"):
-        MpcConfig(clock_slow_lag=0.9, clock_stop_lag=0.8)
-    with pytest.raises(ValueError, match="resync_lag must be below clock_stop_lag"):
-        MpcConfig(clock_slow_lag=0.3, resync_lag=0.9)
-    assert MpcConfig(clock_slow_lag=None, resync_lag=2.0).resync_lag == 2.0  # the paper's clock: no constraint
-    assert MpcConfig().clock_slow_lag is None and SHORT.clock_slow_lag is None  # off by default
+    with pytest.raises(ConfigError, match="slow_lag must be >= 0 m and below stop_lag"):
+        ClockConfig(slow_lag=0.9, stop_lag=0.8)
+    with pytest.raises(ConfigError, match="resync_lag must be below the clock's stop_lag"):
+        MpcConfig(clock=ClockConfig(slow_lag=0.3), recovery=RecoveryConfig(resync_lag=0.9))
+    # the paper's clock: no constraint
+    assert MpcConfig(recovery=RecoveryConfig(resync_lag=2.0)).recovery.resync_lag == 2.0
+    assert MpcConfig().clock.slow_lag is None and SHORT.clock.slow_lag is None  # off by default

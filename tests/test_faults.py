@@ -17,7 +17,7 @@ from rlcr.control.faults import (
     StateEstimator,
     stale_inflation,
 )
-from rlcr.control.mpc_problem import MpcConfig
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.scenario import VehicleSpec
 from rlcr.sim.kinematic import KinematicPlant
 

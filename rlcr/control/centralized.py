@@ -16,10 +16,10 @@ import numpy as np
 
 from rlcr.control.dmpc import SUCCESS_STATUSES
 from rlcr.control.fallback import braking_plan
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import (
     BODY_ROWS,
     Layout,
-    MpcConfig,
     NodeProgram,
     ObstacleSlots,
     add_obca,
@@ -85,8 +85,8 @@ class CentralizedController:
                 add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_min, m_veh, rho)
         nlp, self._layout = prog.assemble()
         nlp["p"] = ca.vertcat(*z0, *[ca.vec(r.T) for r in z_ref], *[slot_param_vector(*s) for s in slots])
-        self._solver = build_solver("central", nlp, cfg, warm=True)
-        self._cold_solver = build_solver("central_cold", nlp, cfg, warm=False)  # no multipliers to start from
+        self._solver = build_solver("central", nlp, cfg.solver, warm=True)
+        self._cold_solver = build_solver("central_cold", nlp, cfg.solver, warm=False)  # no multipliers to start from
         self._car_width = NU + NX
         self._slot_width = BODY_ROWS + rows + 1  # lam, mu, sigma
         self._pair_width = 2 * BODY_ROWS + 1

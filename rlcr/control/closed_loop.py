@@ -18,7 +18,7 @@ import numpy as np
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord, VehicleController
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
-from rlcr.control.mpc_problem import MpcConfig
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.core.errors import RlcrError
 from rlcr.core.plant import Plant
 from rlcr.core.trajectory import Reference
@@ -116,7 +116,7 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
 
     `progress(k)` is called after each control period k (for progress bars). `faults` injects communication,
     actuation and state-estimation faults (rlcr.control.faults); the returned states are the plant's truth.
-    `replanners` (per vehicle, optional) re-solve a stuck vehicle's reference (MpcConfig.resync_after)."""
+    `replanners` (per vehicle, optional) re-solve a stuck vehicle's reference (RecoveryConfig.resync_after)."""
     ids = scenario.vehicle_ids
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")

@@ -6,11 +6,10 @@ each period with the obstacles nearest to the predicted path (unused slots parke
 other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period. A warm
 solver starts from the shifted solution, duals included; a cold one (IPOPT's own barrier start) serves the
 first period, the period after a braking plan, as one retry when the warm solve fails, and for a second start
-from the reference when a plan costs too much (MpcConfig.restart_cost: a warm start can trap a plan behind a
-separating line it once chose). Every solve is
-timed as the control loop sees it and its status is checked; a failed solve is replaced by a braking plan, or
-by the rest of the plan broadcast the period before where that keeps more clearance (rlcr.control.fallback),
-counted in the record.
+from the reference when a plan costs too much (RecoveryConfig.restart_cost: a warm start can trap a plan
+behind a separating line it once chose). Every solve is timed as the control loop sees it and its status is
+checked; a failed solve is replaced by a braking plan, or by the rest of the plan broadcast the period before
+where that keeps more clearance (rlcr.control.fallback), counted in the record.
 
 Safety between samples: OBCA requires d_min plus a margin at every node (rlcr.control.clearance); the margin
 is hard wherever the guess keeps it and relaxed, per node and solve, only by what the guess lacks.
@@ -28,12 +27,12 @@ from rlcr.control.bus import PredictionMessage
 from rlcr.control.clearance import pass_margin
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import stale_inflation
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import (
     BODY_ROWS,
     OBCA_ROWS,
     SWEPT_ROWS,
     Layout,
-    MpcConfig,
     NodeProgram,
     ObstacleSlots,
     add_obca,
@@ -60,7 +59,8 @@ RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before th
 # little room lets it solve. Not relative to the guess, so the distance cannot creep down by that much every
 # period.
 RECOVERY_SLACK = 2e-3
-HELD = "Held_After_Failures"  # the status of a period in which no solve was tried (MpcConfig.retry_max_periods)
+HELD = "Held_After_Failures"
+"""The status of a period in which no solve was tried (RecoveryConfig.retry_max_periods)."""
 HOLD_SPEED = 0.05  # m/s: a vehicle slower than this may hold its braking plan without a solve
 
 
@@ -80,7 +80,7 @@ class SolveRecord:
     unstuck: str = ""  # what was done this period because the vehicle was stuck (replan, clock set back)
     replan_s: float = 0.0  # s spent re-solving the reference (at rest; not part of wall_time)
     lag: float = 0.0  # m off the reference point (rear or front axle), broadcast for the shared clock
-    clock_rate: float = 1.0  # how fast the shared clock ran this period (MpcConfig.clock_slow_lag)
+    clock_rate: float = 1.0  # how fast the shared clock ran this period (ClockConfig.slow_lag)
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,7 +121,7 @@ class VehicleController:
         self._build(scenario)
         self._guess: _Solution | None = None
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
-        self._failures = 0  # failed periods in a row (RECOVERY_SLACK, MpcConfig.retry_max_periods)
+        self._failures = 0  # failed periods in a row (RECOVERY_SLACK, RecoveryConfig.retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
         self._restart_at = 0  # the first period a costly plan may be solved again from the reference
         # the inputs of the plan broadcast last period; a failed solve may go on with them (rlcr.control.fallback)
@@ -130,7 +130,8 @@ class VehicleController:
         self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
         self._lag = 0.0  # m off the reference point at the last period, broadcast for the shared clock
         self._recent: list[np.ndarray] = []  # positions of the last periods, for the stuck test
-        self._patience = config.resync_after  # s standing still before the stuck test fires (resync_backoff)
+        # s standing still before the stuck test fires (RecoveryConfig.resync_backoff)
+        self._patience = config.recovery.resync_after
         self._unstuck_at: np.ndarray | None = None  # where it stood when the stuck test last fired
 
     # ------------------------------------------------------------ problem
@@ -162,8 +163,8 @@ class VehicleController:
         nlp["p"] = p
         # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
         # guesses without multipliers: the first period and the period after a braking plan
-        self._solver = build_solver("dmpc", nlp, cfg, warm=True)
-        self._cold_solver = build_solver("dmpc_cold", nlp, cfg, warm=False)
+        self._solver = build_solver("dmpc", nlp, cfg.solver, warm=True)
+        self._cold_solver = build_solver("dmpc_cold", nlp, cfg.solver, warm=False)
         # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu, lam_prev, sigma) per slot
         self._dual_offset = NU + NX
         self._slot_width = 2 * BODY_ROWS + rows + 1
@@ -232,7 +233,7 @@ class VehicleController:
                 iterations += more
             self._failures = 0 if success else self._failures + 1
             if self._failures:
-                self._retry_at = step + min(2 ** (self._failures - 1), cfg.retry_max_periods)
+                self._retry_at = step + min(2 ** (self._failures - 1), cfg.recovery.retry_max_periods)
         if success:
             x = lay.blocks(sol["x"].full().ravel(), "x")
             plan_states = np.vstack([state, x[:, NU:NU + NX]])
@@ -254,14 +255,14 @@ class VehicleController:
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:
-        """How fast the shared clock runs this period, 0..1 (MpcConfig.clock_slow_lag), from the largest lag
+        """How fast the shared clock runs this period, 0..1 (ClockConfig.slow_lag), from the largest lag
         broadcast in the period before. A message older than CLOCK_MESSAGE_AGE holds no clock: its sender may
         have fallen silent."""
         cfg = self.config
-        if cfg.clock_slow_lag is None:
+        if cfg.clock.slow_lag is None:
             return 1.0
         lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= CLOCK_MESSAGE_AGE)]
-        return float(np.clip((cfg.clock_stop_lag - max(lags)) / (cfg.clock_stop_lag - cfg.clock_slow_lag), 0.0, 1.0))
+        return float(np.clip((cfg.clock.stop_lag - max(lags)) / (cfg.clock.stop_lag - cfg.clock.slow_lag), 0.0, 1.0))
 
     def _off_reference(self, state: np.ndarray, reference_time: float) -> float:
         """How far (m) the rear or the front axle is from the reference point at `reference_time`."""
@@ -276,13 +277,13 @@ class VehicleController:
         vehicle gets a new reference from its replanner, starting now; without one, or if that fails, its
         reference goes back to the point nearest its state. Returns the time, a note of what was done, and
         the seconds spent replanning."""
-        cfg = self.config
+        cfg, rec = self.config, self.config.recovery
         clock = step * cfg.tau - self._held
         now = clock - self._offset
-        if cfg.resync_after is None:
+        if rec.resync_after is None:
             return now, "", 0.0
-        if self._unstuck_at is not None and np.hypot(*(state[:2] - self._unstuck_at)) >= cfg.resync_lag:
-            self._patience, self._unstuck_at = cfg.resync_after, None  # it got away: patience as at first
+        if self._unstuck_at is not None and np.hypot(*(state[:2] - self._unstuck_at)) >= rec.resync_lag:
+            self._patience, self._unstuck_at = rec.resync_after, None  # it got away: patience as at first
         window = round(self._patience / cfg.tau)
         self._recent = [*self._recent, state[:2].copy()][-(window + 1):]
         if len(self._recent) <= window:
@@ -290,11 +291,11 @@ class VehicleController:
         # net, like the closed loop's deadlock test: a vehicle rocking to and fro in place is stuck too
         moved = float(np.hypot(*(self._recent[0] - state[:2])))
         lag = self._off_reference(state, now)
-        if moved >= cfg.resync_motion or lag <= cfg.resync_lag:
+        if moved >= rec.resync_motion or lag <= rec.resync_lag:
             return now, "", 0.0
         self._recent = []
         # until it gets resync_lag away from here, it waits longer before the next try
-        self._patience = min(self._patience * cfg.resync_backoff, cfg.resync_max_after)
+        self._patience = min(self._patience * rec.resync_backoff, rec.resync_max_after)
         self._unstuck_at = state[:2].copy()
         # the warm start is the stuck plan itself (wedged against a corner, say): start from the reference
         self._guess, self._guess_is_solution = None, False
@@ -323,12 +324,12 @@ class VehicleController:
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
     def _restart_due(self, step: int, sol: dict) -> bool:
-        """Whether the solved plan costs so much (MpcConfig.restart_cost) that a start from the reference is
+        """Whether the solved plan costs so much (RecoveryConfig.restart_cost) that a start from the reference is
         tried, at most every restart_every periods."""
-        cfg = self.config
-        if cfg.restart_cost is None or float(sol["f"]) <= cfg.restart_cost or step < self._restart_at:
+        rec = self.config.recovery
+        if rec.restart_cost is None or float(sol["f"]) <= rec.restart_cost or step < self._restart_at:
             return False
-        self._restart_at = step + cfg.restart_every
+        self._restart_at = step + rec.restart_every
         return True
 
     def _restart_from_reference(self, sol: dict, state: np.ndarray, times: np.ndarray, others: list[np.ndarray],

@@ -20,130 +20,16 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from rlcr.control.clearance import intersample_deviation
+from rlcr.control.mpc_config import MpcConfig
 from rlcr.core.dynamics import rk4_casadi
 from rlcr.core.geometry import Polytope, body_halfspaces
 from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
+from rlcr.core.solver import SolverOptions
 from rlcr.scenario import VehicleSpec
 
 BODY_ROWS = 4  # the body polytope: front, left, rear, right
 OBCA_ROWS = 4  # constraint rows of one OBCA pair: separation, balance (2), dual norm
 SWEPT_ROWS = 3  # rows for the previous node's body against the same obstacle dual: separation, balance (2)
-
-
-MAX_HORIZON = 300
-"""Most MPC nodes: ten times the paper's N = 30; the NLP grows with N and must solve within a period."""
-MAX_OBSTACLE_SLOTS = 64
-"""Most obstacle slots: a scenario has at most 64 obstacles (rlcr.scenario.MAX_OBSTACLES)."""
-
-
-@dataclass(frozen=True)
-class MpcConfig:
-    """Settings of the distributed (and centralized) MPC; defaults from the paper unless stated."""
-
-    horizon: int = 30  # N, nodes after the measured state
-    tau: float = 0.1  # sampling time (s) of the RK4 model and the control period
-    position_weight: float = 100.0  # Q_xx = Q_yy
-    heading_weight: float = 100.0  # Q_psipsi, on 2 - 2 cos(psi - psi_ref)
-    steer_weight: float = 1.0  # on delta^2, in place of the paper's psi^2 (see module docstring)
-    steer_rate_weight: float = 1.0  # on (v omega)^2
-    accel_weight: float = 1.0  # on a^2
-    obstacle_slots: int = 4  # K: OBCA against the K obstacles nearest to the predicted path (not paper: speed;
-    # fewer slots leave obstacles within reach unslotted, counted in SolveRecord.obstacle_overflow)
-    obstacle_allowance: float = 0.01  # extra node margin (m) against obstacles on top of the inter-sample
-    # deviation, for corners passing corners between nodes (rlcr.control.clearance)
-    vehicle_allowance: float = 0.04  # extra node margin (m) for another vehicle straying from its broadcast
-    # (its first step differs from the broadcast one by its new u_0)
-    margin_penalty: float = 1.0e4  # cost per metre of required distance given up (see add_obca)
-    pass_margin: bool = True  # (not paper) widen each node's margin against another vehicle by how far the two
-    # bodies move relative to each other (rlcr.control.clearance.pass_margin): OBCA between two vehicles holds
-    # at the nodes only, and two vehicles passing at speed dip far below their node distance between nodes
-    clock_slow_lag: float | None = None  # m (not paper; off): all references run on one clock, which slows
-    # while any vehicle is more than this off its reference point (rear or front axle) and stops at
-    # clock_stop_lag; None gives the paper's clock, t. Each vehicle advances its copy of the clock from the
-    # lags in the messages (its own included) of the period before, so all copies agree. The references are
-    # solved to keep apart at equal times (ReferenceConfig.yield_to_earlier), and with the paper's clock a
-    # vehicle held up falls behind while the others run on. Off all the same: on one clock a vehicle wedged at
-    # a corner holds everyone until its replan, and the others' moving on is what frees many a jam.
-    clock_stop_lag: float = 0.8  # m
-    resync_after: float | None = 3.0  # s (not paper): a vehicle less than resync_motion from where it was this
-    # long ago, and more than resync_lag off its reference point, gets a new reference from where it stands
-    # (rlcr.planning.replan) or, without one, its reference set back to the point nearest its state. Where
-    # the way back onto its reference is round an obstacle corner (into a spot it should have entered), the
-    # tracking cost would hold it still for good. With the shared clock it must be below clock_stop_lag: a
-    # vehicle that stopped the clock and cannot move must not hold everyone for good.
-    resync_lag: float = 1.0  # m
-    resync_motion: float = 0.05  # m
-    resync_backoff: float = 2.0  # (not paper) after each stuck test that fires, a vehicle waits this many
-    # times longer for the next (3, 6, 12 s, up to resync_max_after) until it gets resync_lag away from where
-    # it was; 1 waits resync_after every time. A replan from the same spot rarely frees it, and replanning
-    # again and again in a jam costs most of a run's wall time.
-    resync_max_after: float = 12.0  # s
-    retry_max_periods: int = 8  # (not paper) after n failed periods in a row a vehicle at rest holds its
-    # braking plan min(2^(n-1), this) periods before it tries to solve again (a moving one tries every period);
-    # 1 tries every period. A vehicle at rest in a jam can fail period after period, each solve up to
-    # max_iter iterations; at rest, holding a while more loses little.
-    restart_cost: float | None = 30.0  # (not paper) a solved plan costing more than this (about 0.1 m off the
-    # reference at every node) is solved once more from the reference as a cold guess, and the cheaper plan is
-    # kept; None never does. Warm started from its own shifted plan, IPOPT keeps a separating line it once
-    # chose: a vehicle swinging round a corner can keep planning to stop at the corner's margin, where a start
-    # from the reference finds a plan round it.
-    restart_every: int = 5  # periods between such restarts while the cost stays high (waiting behind another
-    # vehicle is costly too, and a restart there rarely helps)
-    geofence: bool = True  # keep the body corners inside the lot's drivable region (part of Z)
-    tol: float = 1e-4  # IPOPT tol (not paper: speed; constraint violation tolerance stays 1e-4 m)
-    max_iter: int = 150  # IPOPT iteration cap; reaching it is a failure and triggers the braking plan
-    max_wall_time: float | None = None  # IPOPT wall-time cap (s), exceeding it is a failure; off by default:
-    # a wall-clock limit makes results depend on the machine's load (runs and suites must be reproducible), and
-    # max_iter already bounds every solve. Set it for a deployment that must answer within a deadline.
-    mu_init: float = 1e-5  # IPOPT barrier start when warm started, used by mu_strategy "monotone" only (not
-    # paper: a small start lets a warm solve from the shifted plan finish in about one iteration)
-    linear_solver: str = "mumps"  # no HSL on this platform
-    warm_start_push: float = 1e-3  # how far IPOPT pushes a warm start's values off their bounds (not paper:
-    # iterates hugging their bounds make ill-conditioned KKT systems: pushed less, the worst solves take more
-    # iterations, each of them longer)
-    mu_strategy: str = "adaptive"  # IPOPT barrier update (not paper: "adaptive" needs fewer iterations than
-    # IPOPT's default "monotone" on hard periods, which make the tail of the solve times, at a slightly higher
-    # median)
-    mumps_scaling: bool = False  # MUMPS's scaling and column permutation before each factorisation (IPOPT's
-    # default on); off costs less CPU time per warm solve, with the same iterations
-
-    def __post_init__(self) -> None:
-        if not (1 <= self.horizon <= MAX_HORIZON and 0.01 <= self.tau <= 1.0):
-            raise ValueError(f"horizon must be 1..{MAX_HORIZON} and tau in [0.01, 1] s; got N={self.horizon}, "
-                             f"tau={self.tau}")
-        if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
-            raise ValueError(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
-        if self.resync_after is not None and not (self.resync_after > 0 and self.resync_lag >= 0
-                                                  and self.resync_motion >= 0):
-            raise ValueError(f"resync_after must be > 0 s or None, resync_lag and resync_motion >= 0; got "
-                             f"{self.resync_after}, {self.resync_lag}, {self.resync_motion}")
-        if self.resync_after is not None and not (self.resync_backoff >= 1
-                                                  and self.resync_max_after >= self.resync_after):
-            raise ValueError(f"resync_backoff must be >= 1 and resync_max_after >= resync_after; got "
-                             f"{self.resync_backoff} and {self.resync_max_after} (resync_after {self.resync_after})")
-        if self.clock_slow_lag is not None and not 0 <= self.clock_slow_lag < self.clock_stop_lag:
-            raise ValueError(f"clock_slow_lag must be >= 0 m and below clock_stop_lag, or None (the paper's "
-                             f"clock); got {self.clock_slow_lag} and {self.clock_stop_lag}")
-        if (self.clock_slow_lag is not None and self.resync_after is not None
-                and not self.resync_lag < self.clock_stop_lag):
-            raise ValueError(f"resync_lag must be below clock_stop_lag, or a vehicle that stopped the clock and "
-                             f"cannot move holds everyone for good; got {self.resync_lag} and {self.clock_stop_lag}")
-        if self.retry_max_periods < 1:
-            raise ValueError(f"retry_max_periods must be >= 1, got {self.retry_max_periods}")
-        if self.restart_cost is not None and not (self.restart_cost >= 0 and self.restart_every >= 1):
-            raise ValueError(f"restart_cost must be >= 0 or None and restart_every >= 1; got {self.restart_cost} "
-                             f"and {self.restart_every}")
-        if self.max_wall_time is not None and not self.max_wall_time > 0:
-            raise ValueError(f"max_wall_time must be > 0 s or None (no cap), got {self.max_wall_time}")
-
-    def obstacle_margin(self, spec: VehicleSpec) -> float:
-        """Node margin (m) on top of d_min against static sets: one body moves between nodes."""
-        return intersample_deviation(spec, self.tau) + self.obstacle_allowance
-
-    def vehicle_margin(self, spec: VehicleSpec) -> float:
-        """Node margin (m) on top of d_min between two vehicles: both move, and the other may stray."""
-        return 2 * intersample_deviation(spec, self.tau) + self.vehicle_allowance
 
 
 @dataclass
@@ -288,33 +174,11 @@ def pose_polytope_sym(pose: ca.SX, spec: VehicleSpec) -> tuple[ca.SX, ca.SX]:
     return ca.vertcat(*[ca.horzcat(*row) for row in G]), ca.vertcat(*g)
 
 
-def ipopt_options(cfg: MpcConfig, warm: bool) -> dict:
-    opts = {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-        "ipopt.linear_solver": cfg.linear_solver, "ipopt.tol": cfg.tol, "ipopt.max_iter": cfg.max_iter,
-        "ipopt.acceptable_tol": 10 * cfg.tol, "ipopt.acceptable_iter": 5,
-        # an "acceptable" solution may still miss constraints by IPOPT's default 1 cm: not in a parking lot
-        "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4,
-        "ipopt.mu_strategy": cfg.mu_strategy,
-        "expand": True,
-    }
-    if cfg.max_wall_time is not None:
-        opts["ipopt.max_wall_time"] = cfg.max_wall_time
-    if not cfg.mumps_scaling:
-        opts.update({"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
-    if warm:
-        opts.update({
-            "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": cfg.mu_init,
-            "ipopt.warm_start_bound_push": cfg.warm_start_push, "ipopt.warm_start_mult_bound_push": cfg.warm_start_push,
-            "ipopt.warm_start_slack_bound_push": cfg.warm_start_push,
-        })
-    return opts
-
-
-def build_solver(name: str, nlp: dict, cfg: MpcConfig, warm: bool) -> ca.Function:
-    """The IPOPT nlpsol of an assembled program. Its functions are not compiled: their evaluations are a small
-    part of a solve's CPU time, so a compile (most of a minute with gcc) would save little."""
-    return ca.nlpsol(name, "ipopt", nlp, ipopt_options(cfg, warm))
+def build_solver(name: str, nlp: dict, options: SolverOptions, warm: bool) -> ca.Function:
+    """The IPOPT nlpsol of an assembled program; `warm` starts from the given primal and dual values. Its
+    functions are not compiled: their evaluations are a small part of a solve's CPU time, so a compile (most
+    of a minute with gcc) would save little."""
+    return ca.nlpsol(name, "ipopt", nlp, options.ipopt_options(warm))
 
 
 def padded_obstacle(poly: Polytope, rows: int) -> tuple[np.ndarray, np.ndarray]:

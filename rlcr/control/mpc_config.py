@@ -1,0 +1,186 @@
+"""Settings of the distributed (and centralized) MPC: horizon, costs and margins on `MpcConfig`, with the
+solver's (`SolverOptions`), the recovery from failures and stuck vehicles (`RecoveryConfig`) and the shared
+clock (`ClockConfig`) in sections of their own (TOML `[mpc.solver]`, `[mpc.recovery]`, `[mpc.clock]`).
+
+Defaults are the paper's unless a docstring says "not paper".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from rlcr.control.clearance import intersample_deviation
+from rlcr.core.config import ConfigError
+from rlcr.core.solver import SolverOptions
+from rlcr.scenario import VehicleSpec
+
+MAX_HORIZON = 300
+"""Most MPC nodes: ten times the paper's N = 30; the NLP grows with N and must solve within a period."""
+MAX_OBSTACLE_SLOTS = 64
+"""Most obstacle slots: a scenario has at most 64 obstacles (rlcr.scenario.MAX_OBSTACLES)."""
+
+MPC_SOLVER = SolverOptions(
+    tol=1e-4, max_iter=150, constraint_violation=1e-4, acceptable_tol_factor=10.0, acceptable_iter=5,
+    acceptable_constraint_violation=1e-4, mu_strategy="adaptive", mu_init=1e-5, warm_start_push=1e-3,
+    mumps_scaling=False, expand=True, max_wall_time=None,
+)
+"""The MPC's IPOPT settings (not paper). tol 1e-4 for speed, while a solution still keeps the constraints to
+1e-4 m, an acceptable one too (IPOPT's 1 cm is too much in a parking lot); 150 iterations at most, a solve that
+needs more fails and the braking plan takes over. `adaptive` barrier updates need fewer iterations than
+`monotone` on the hard periods that make the tail of the solve times; mu_init 1e-5 lets a warm solve from the
+shifted plan finish in about one iteration, and a push of 1e-3 off the bounds keeps its KKT systems
+well-conditioned. MUMPS without scaling costs less CPU time per warm solve, with the same iterations. No wall
+time cap: max_iter bounds every solve, and a cap would make runs depend on the machine's load."""
+
+
+def _positive(value: float | None) -> bool:
+    return value is not None and value > 0 and math.isfinite(value)
+
+
+def _non_negative(value: float | None) -> bool:
+    return value is not None and value >= 0 and math.isfinite(value)
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """How a vehicle gets out of failed solves, costly plans and standing stuck (not paper)."""
+
+    resync_after: float | None = 3.0
+    """Seconds a vehicle may stand still (net motion below resync_motion) more than resync_lag off its
+    reference point before it gets a new reference from where it stands (rlcr.planning.replan), or without one
+    its reference set back to the point nearest its state; None: never. Where the way back onto its reference
+    is round an obstacle corner, the tracking cost would hold it still for good."""
+    resync_lag: float = 1.0
+    """Distance (m) of the rear or front axle from the reference point beyond which a vehicle standing still
+    is stuck."""
+    resync_motion: float = 0.05
+    """Net motion (m) over resync_after below which a vehicle counts as standing still."""
+    resync_backoff: float = 2.0
+    """Factor by which the wait before the next stuck test grows each time the test fires (3, 6, 12 s, up to
+    resync_max_after), until the vehicle gets resync_lag away; 1 waits resync_after every time. A replan from
+    the same spot rarely frees a vehicle, and replanning again and again in a jam costs most of a run's wall
+    time."""
+    resync_max_after: float = 12.0
+    """Longest wait (s) before a stuck test, however often it fired."""
+    retry_max_periods: int = 8
+    """After n failed periods in a row a vehicle at rest holds its braking plan min(2^(n-1), this) periods
+    before it solves again (a moving one tries every period); 1 tries every period. Each failing solve may
+    take max_iter iterations, and at rest holding a while more loses little."""
+    restart_cost: float | None = 30.0
+    """Cost above which a solved plan (about 0.1 m off the reference at every node) is solved once more cold
+    from the reference, the cheaper plan kept; None: never. Warm started, IPOPT keeps a separating line it once
+    chose, and a vehicle swinging round a corner can keep planning to stop at the corner's margin."""
+    restart_every: int = 5
+    """Periods between such restarts while the cost stays high: waiting behind another vehicle is costly too,
+    and a restart there rarely helps."""
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.resync_after is not None:
+            if not (_positive(self.resync_after) and _non_negative(self.resync_lag)
+                    and _non_negative(self.resync_motion)):
+                problems.append(f"resync_after must be > 0 s or None, resync_lag and resync_motion >= 0; got "
+                                f"{self.resync_after}, {self.resync_lag}, {self.resync_motion}")
+            elif not (self.resync_backoff >= 1 and math.isfinite(self.resync_backoff)
+                      and self.resync_after <= self.resync_max_after < math.inf):
+                problems.append(f"resync_backoff must be >= 1 and resync_max_after >= resync_after; got "
+                                f"{self.resync_backoff} and {self.resync_max_after} (resync_after "
+                                f"{self.resync_after})")
+        if self.retry_max_periods < 1:
+            problems.append(f"retry_max_periods must be >= 1, got {self.retry_max_periods}")
+        if self.restart_cost is not None and not (self.restart_cost >= 0 and self.restart_every >= 1):
+            problems.append(f"restart_cost must be >= 0 or None and restart_every >= 1; got {self.restart_cost} "
+                            f"and {self.restart_every}")
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """One clock for all references (not paper; off by default).
+
+    Each vehicle advances its copy of the clock from the lags in the messages (its own included) of the period
+    before, so all copies agree. The references are solved to keep apart at equal times
+    (ReferenceConfig.yield_to_earlier), and with the paper's clock a vehicle held up falls behind while the
+    others run on; on one clock, though, a vehicle wedged at a corner holds everyone until its replan, and the
+    others' moving on is what frees many a jam.
+    """
+
+    slow_lag: float | None = None
+    """Lag (m, rear or front axle off its reference point) of any vehicle above which the shared clock slows,
+    down to a stop at stop_lag; None: the paper's clock, t."""
+    stop_lag: float = 0.8
+    """Lag (m) at which the shared clock stops."""
+
+    def __post_init__(self) -> None:
+        if self.slow_lag is not None and not (0 <= self.slow_lag < self.stop_lag < math.inf):
+            raise ConfigError(f"slow_lag must be >= 0 m and below stop_lag, or None (the paper's clock); got "
+                              f"{self.slow_lag} and {self.stop_lag}")
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    """Settings of the distributed (and centralized) MPC."""
+
+    horizon: int = 30
+    """N, the nodes after the measured state."""
+    tau: float = 0.1
+    """Sampling time (s) of the RK4 model, and the control period."""
+    position_weight: float = 100.0
+    """Q_xx = Q_yy, on the rear axle's distance from the reference (m^-2)."""
+    heading_weight: float = 100.0
+    """Q_psipsi, on 2 - 2 cos(psi - psi_ref) (about the squared heading error, but periodic)."""
+    steer_weight: float = 1.0
+    """On delta^2, in place of the paper's psi^2 (rlcr.control.mpc_problem's docstring says why)."""
+    steer_rate_weight: float = 1.0
+    """On (v omega)^2, the lateral jerk of the steering."""
+    accel_weight: float = 1.0
+    """On a^2."""
+    obstacle_slots: int = 4
+    """K (not paper: speed): OBCA against the K obstacles nearest to the predicted path. Obstacles within reach
+    left without a slot are counted in SolveRecord.obstacle_overflow."""
+    obstacle_allowance: float = 0.01
+    """Extra node margin (m) against obstacles on top of the inter-sample deviation, for corners passing corners
+    between nodes (rlcr.control.clearance)."""
+    vehicle_allowance: float = 0.04
+    """Extra node margin (m) against another vehicle, for its straying from its broadcast (its first step
+    differs from the broadcast one by its new u_0)."""
+    margin_penalty: float = 1.0e4
+    """Cost per metre of a margin given up (rlcr.control.mpc_problem.add_obca)."""
+    pass_margin: bool = True
+    """(not paper) Widen each node's margin against another vehicle by how far the two bodies move relative to
+    each other (rlcr.control.clearance.pass_margin): OBCA between two vehicles holds at the nodes only, and two
+    vehicles passing at speed dip far below their node distance between nodes."""
+    geofence: bool = True
+    """Keep the body corners inside the lot's drivable region (part of Z)."""
+    solver: SolverOptions = MPC_SOLVER
+    """IPOPT's settings (MPC_SOLVER says why these); the warm-started solver adds IPOPT's warm start."""
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    """Failed solves, costly plans and stuck vehicles."""
+    clock: ClockConfig = field(default_factory=ClockConfig)
+    """The shared clock of the references (off by default)."""
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (1 <= self.horizon <= MAX_HORIZON and 0.01 <= self.tau <= 1.0):
+            problems.append(f"horizon must be 1..{MAX_HORIZON} and tau in [0.01, 1] s; got N={self.horizon}, "
+                            f"tau={self.tau}")
+        if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
+            problems.append(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
+        clock, recovery = self.clock, self.recovery
+        if (clock.slow_lag is not None and recovery.resync_after is not None
+                and not recovery.resync_lag < clock.stop_lag):
+            problems.append(f"resync_lag must be below the clock's stop_lag, or a vehicle that stopped the clock "
+                            f"and cannot move holds everyone for good; got {recovery.resync_lag} and "
+                            f"{clock.stop_lag}")
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+    def obstacle_margin(self, spec: VehicleSpec) -> float:
+        """Node margin (m) on top of d_min against static sets: one body moves between nodes."""
+        return intersample_deviation(spec, self.tau) + self.obstacle_allowance
+
+    def vehicle_margin(self, spec: VehicleSpec) -> float:
+        """Node margin (m) on top of d_min between two vehicles: both move, and the other may stray."""
+        return 2 * intersample_deviation(spec, self.tau) + self.vehicle_allowance

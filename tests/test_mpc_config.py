@@ -1,0 +1,67 @@
+"""The MPC's settings: sections, checks, the IPOPT options they give, and a suite's [mpc.*] tables."""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+
+import pytest
+
+from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
+from rlcr.core.config import ConfigError, config_from_table, config_to_table, field_docs
+from rlcr.core.solver import SolverOptions
+
+# The options the MPC's solvers were built with before the solver settings had a section of their own.
+COLD = {
+    "print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
+    "ipopt.tol": 1e-4, "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 5,
+    "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4, "ipopt.mu_strategy": "adaptive",
+    "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
+}
+WARM = COLD | {
+    "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5, "ipopt.warm_start_bound_push": 1e-3,
+    "ipopt.warm_start_mult_bound_push": 1e-3, "ipopt.warm_start_slack_bound_push": 1e-3,
+}
+
+
+def test_the_mpc_solver_defaults_give_the_ipopt_options_the_mpc_always_had():
+    solver = MpcConfig().solver
+    assert solver == MPC_SOLVER and isinstance(solver, SolverOptions)
+    assert solver.ipopt_options(warm=False) == COLD
+    assert solver.ipopt_options(warm=True) == WARM
+
+
+@pytest.mark.parametrize("make, problem", [
+    (lambda: MpcConfig(horizon=0), "horizon must be 1..300"),
+    (lambda: MpcConfig(tau=1e-300), r"tau in \[0.01, 1\] s"),
+    (lambda: MpcConfig(obstacle_slots=65), "obstacle_slots must be 0..64"),
+    (lambda: RecoveryConfig(resync_after=0.0), "resync_after must be > 0 s or None"),
+    (lambda: RecoveryConfig(resync_backoff=0.5), "resync_backoff must be >= 1"),
+    (lambda: RecoveryConfig(resync_after=3.0, resync_max_after=2.0), "resync_max_after >= resync_after"),
+    (lambda: RecoveryConfig(retry_max_periods=0), "retry_max_periods must be >= 1"),
+    (lambda: RecoveryConfig(restart_every=0), "restart_every >= 1"),
+    (lambda: ClockConfig(slow_lag=0.9, stop_lag=0.8), "slow_lag must be >= 0 m and below stop_lag"),
+    (lambda: MpcConfig(clock=ClockConfig(slow_lag=0.3), recovery=RecoveryConfig(resync_lag=0.9)),
+     "resync_lag must be below the clock's stop_lag"),
+    (lambda: replace(MPC_SOLVER, max_wall_time=0.0), "max_wall_time must be > 0 s or None"),
+])
+def test_settings_that_cannot_be_used_are_config_errors(make, problem):
+    with pytest.raises(ConfigError, match=problem):
+        make()
+
+
+def test_every_setting_has_a_docstring():
+    for cls in (MpcConfig, RecoveryConfig, ClockConfig):
+        assert set(field_docs(cls)) == {f.name for f in fields(cls)}, cls.__name__
+
+
+def test_a_suite_sets_the_sections_of_the_mpc_in_tables_of_their_own():
+    table = {"horizon": 12, "solver": {"max_iter": 40}, "recovery": {"resync_after": 2.0, "resync_lag": 0.6},
+             "clock": {"slow_lag": 0.3}}
+    mpc = config_from_table(MpcConfig(), table, "suite.toml: [mpc]")
+    assert mpc.horizon == 12 and mpc.solver == replace(MPC_SOLVER, max_iter=40)
+    assert mpc.recovery == RecoveryConfig(resync_after=2.0, resync_lag=0.6) and mpc.clock == ClockConfig(slow_lag=0.3)
+    assert config_from_table(MpcConfig(), config_to_table(mpc), "config.toml: [mpc]") == mpc
+    with pytest.raises(ConfigError, match="unknown key 'max_iters'"):
+        config_from_table(MpcConfig(), {"solver": {"max_iters": 40}}, "suite.toml: [mpc]")
+    with pytest.raises(ConfigError, match="retry_max_periods must be >= 1"):
+        config_from_table(MpcConfig(), {"recovery": {"retry_max_periods": 0}}, "suite.toml: [mpc]")
