@@ -12,7 +12,7 @@ from dmpc_fixtures import straight_reference, swap_scenario
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.centralized import CentralizedController
 from rlcr.control.clearance import intersample_deviation, pass_margin
-from rlcr.control.dmpc import HELD, RECOVERY_SLACK, VehicleController
+from rlcr.control.dmpc import HELD, VehicleController
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
 from rlcr.control.mpc_problem import ObstacleSlots
@@ -259,7 +259,8 @@ def test_a_neighbour_already_inside_the_margin_relaxes_it_only_to_the_current_ga
 
 
 def test_after_a_failed_solve_nodes_on_a_margin_get_a_little_room_but_never_more_in_all():
-    """RECOVERY_SLACK: a vehicle at rest exactly on a margin is a degenerate start for IPOPT."""
+    """RecoveryConfig.margin_slack: a vehicle at rest exactly on a margin is a degenerate start for IPOPT."""
+    give = SHORT.recovery.margin_slack
     scenario, refs = swap_scenario()
     spec, d_min = scenario.vehicle, scenario.safety_distance
     controller = VehicleController(scenario, "a", refs["a"], SHORT)
@@ -274,11 +275,11 @@ def test_after_a_failed_solve_nodes_on_a_margin_get_a_little_room_but_never_more
         return controller._layout.blocks(ubx, "x")[:, column]
 
     assert not slack(margin, recovering=False).any()  # normally hard where the guess keeps the margin
-    np.testing.assert_allclose(slack(margin, recovering=True), RECOVERY_SLACK, atol=1e-9)
-    # already further in: that much, not RECOVERY_SLACK more
+    np.testing.assert_allclose(slack(margin, recovering=True), give, atol=1e-9)
+    # already further in: that much, not margin_slack more
     np.testing.assert_allclose(slack(margin - 0.005, recovering=True), 0.005, atol=1e-9)
     np.testing.assert_allclose(slack(margin - 0.005, recovering=False), 0.005, atol=1e-9)
-    assert not slack(margin + 2 * RECOVERY_SLACK, recovering=True).any()  # clear of the margin
+    assert not slack(margin + 2 * give, recovering=True).any()  # clear of the margin
     # never below d_min
     assert slack(d_min + 0.001, recovering=True).max() <= SHORT.vehicle_margin(spec) + 1e-9
 
@@ -343,12 +344,13 @@ def test_a_costly_plan_is_solved_again_from_the_reference_at_most_every_restart_
 
 def test_obstacle_slots_cover_a_path_only_if_every_obstacle_within_its_reach_has_a_slot():
     scenario, _ = swap_scenario()
-    slots = ObstacleSlots(scenario.lot.obstacle_polytopes, 1, scenario.vehicle)
+    slots = ObstacleSlots(scenario.lot.obstacle_polytopes, 1, scenario.vehicle, SHORT.slot_reach)
     bottom_left = np.array([[8.0, 15.0], [9.0, 15.2]])  # 1.25 m above the bottom row of spots 1-5
     slots.assign(bottom_left)
     assert slots.active_vertices()[0][:, 1].max() == 13.75 and slots.covers(bottom_left)
     assert not slots.covers(np.array([[8.0, 20.0]]))  # 1.25 m below the top row, which has no slot
-    every = ObstacleSlots(scenario.lot.obstacle_polytopes, len(scenario.lot.obstacles), scenario.vehicle)
+    every = ObstacleSlots(scenario.lot.obstacle_polytopes, len(scenario.lot.obstacles), scenario.vehicle,
+                          SHORT.slot_reach)
     every.assign(bottom_left)
     assert every.covers(np.array([[8.0, 20.0]]))
 

@@ -43,6 +43,11 @@ def test_the_mpc_solver_defaults_give_the_ipopt_options_the_mpc_always_had():
     (lambda: MpcConfig(clock=ClockConfig(slow_lag=0.3), recovery=RecoveryConfig(resync_lag=0.9)),
      "resync_lag must be below the clock's stop_lag"),
     (lambda: replace(MPC_SOLVER, max_wall_time=0.0), "max_wall_time must be > 0 s or None"),
+    (lambda: MpcConfig(slot_reach=-1.0), "slot_reach and relax_threshold must be finite and >= 0 m"),
+    (lambda: MpcConfig(relax_threshold=float("nan")), "slot_reach and relax_threshold must be finite"),
+    (lambda: RecoveryConfig(hold_speed=-0.1), "hold_speed and margin_slack must be finite and >= 0"),
+    (lambda: RecoveryConfig(margin_slack=float("inf")), "hold_speed and margin_slack must be finite"),
+    (lambda: ClockConfig(message_age=0.0), "message_age must be a positive number of seconds"),
 ])
 def test_settings_that_cannot_be_used_are_config_errors(make, problem):
     with pytest.raises(ConfigError, match=problem):

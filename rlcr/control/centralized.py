@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from rlcr.control.dmpc import SUCCESS_STATUSES
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import (
@@ -31,6 +30,7 @@ from rlcr.control.mpc_problem import (
 )
 from rlcr.core.dynamics import NU, NX
 from rlcr.core.plant import Plant
+from rlcr.core.solver import SUCCESS_STATUSES
 from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
 
@@ -63,8 +63,8 @@ class CentralizedController:
         self.references = [references[v] for v in self.ids]
         self.config, self.spec = config, scenario.vehicle
         self.pairs = [(i, j) for i in range(len(self.ids)) for j in range(i + 1, len(self.ids))]
-        self._obstacles = [ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec)
-                           for _ in self.ids]
+        self._obstacles = [ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec,
+                                         config.slot_reach) for _ in self.ids]
         cfg, spec, N, V = config, self.spec, config.horizon, len(self.ids)
         n_slots, rows = self._obstacles[0].n_slots, self._obstacles[0].rows
         z0 = [ca.SX.sym(f"z0_{i}", NX) for i in range(V)]

@@ -46,22 +46,13 @@ from rlcr.control.mpc_problem import (
 from rlcr.core.dynamics import NU, NX
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.core.obca import body_G_g
+from rlcr.core.solver import SUCCESS_STATUSES
 from rlcr.core.trajectory import Reference
 from rlcr.planning.replan import Replanner
 from rlcr.scenario import Scenario
 
-SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-CLOCK_MESSAGE_AGE = 1.0  # s: older lags do not hold the shared clock
-RELAX_THRESHOLD = 1e-3  # m: how far inside a margin the guess must be before the margin is relaxed
-# m: in the solves that follow a failed one, a vehicle's nodes may come this far inside a margin (never below
-# d_min), or as far as the guess is already. A vehicle at rest exactly on a margin (steered hard against an
-# obstacle, say) is a degenerate start: every solve from its braking plan can hit the iteration cap, while a
-# little room lets it solve. Not relative to the guess, so the distance cannot creep down by that much every
-# period.
-RECOVERY_SLACK = 2e-3
 HELD = "Held_After_Failures"
 """The status of a period in which no solve was tried (RecoveryConfig.retry_max_periods)."""
-HOLD_SPEED = 0.05  # m/s: a vehicle slower than this may hold its braking plan without a solve
 
 
 @dataclass(frozen=True)
@@ -117,11 +108,12 @@ class VehicleController:
         self.spec = scenario.vehicle
         self.d_min = scenario.safety_distance
         self.others = tuple(v for v in scenario.vehicle_ids if v != vehicle_id)
-        self._obstacles = ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec)
+        self._obstacles = ObstacleSlots(scenario.lot.obstacle_polytopes, config.obstacle_slots, self.spec,
+                                       config.slot_reach)
         self._build(scenario)
         self._guess: _Solution | None = None
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
-        self._failures = 0  # failed periods in a row (RECOVERY_SLACK, RecoveryConfig.retry_max_periods)
+        self._failures = 0  # failed periods in a row (RecoveryConfig.margin_slack, retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
         self._restart_at = 0  # the first period a costly plan may be solved again from the reference
         # the inputs of the plan broadcast last period; a failed solve may go on with them (rlcr.control.fallback)
@@ -217,7 +209,7 @@ class VehicleController:
         lay = self._layout
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
         # a held braking plan follows its steering, which may lead towards an obstacle
-        if step < self._retry_at and abs(state[3]) <= HOLD_SPEED:
+        if step < self._retry_at and abs(state[3]) <= cfg.recovery.hold_speed:
             sol, status, success, iterations = None, HELD, False, 0
         else:
             ubx = self._margin_slack(path, others, extra, recovering=self._failures > 0)
@@ -256,12 +248,12 @@ class VehicleController:
 
     def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:
         """How fast the shared clock runs this period, 0..1 (ClockConfig.slow_lag), from the largest lag
-        broadcast in the period before. A message older than CLOCK_MESSAGE_AGE holds no clock: its sender may
-        have fallen silent."""
+        broadcast in the period before. A message older than ClockConfig.message_age holds no clock: its sender
+        may have fallen silent."""
         cfg = self.config
         if cfg.clock.slow_lag is None:
             return 1.0
-        lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= CLOCK_MESSAGE_AGE)]
+        lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= cfg.clock.message_age)]
         return float(np.clip((cfg.clock.stop_lag - max(lags)) / (cfg.clock.stop_lag - cfg.clock.slow_lag), 0.0, 1.0))
 
     def _off_reference(self, state: np.ndarray, reference_time: float) -> float:
@@ -361,9 +353,9 @@ class VehicleController:
         was planned against, or a braking plan left the vehicle inside a margin), the margin is relaxed to
         what the guess achieves, never below d_min: the problem stays feasible, yet the vehicle never gives
         up margin to track its reference better. `recovering` from a failed solve, the nodes within
-        RECOVERY_SLACK of a margin may come that far inside it.
+        RecoveryConfig.margin_slack of a margin may come that far inside it.
         """
-        give = RECOVERY_SLACK if recovering else 0.0
+        give = self.config.recovery.margin_slack if recovering else 0.0
         ubx = self._layout.blocks(self._layout.ubx, "x").copy()
         bodies = body_corners(path, self.spec)  # (N, 4, 2)
         centres = bodies.mean(axis=1)
@@ -394,7 +386,7 @@ class VehicleController:
             else:
                 # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
                 # that much every period would let the distance creep down
-                relax = np.where(lack > RELAX_THRESHOLD, np.minimum(lack, margin[near]), 0.0)
+                relax = np.where(lack > self.config.relax_threshold, np.minimum(lack, margin[near]), 0.0)
             if hazard.ndim == 2:
                 # a static obstacle: only the leading nodes the vehicle needs to get out of a margin it is
                 # already in. A guess whose tail alone runs short (the extrapolated last node) is for the

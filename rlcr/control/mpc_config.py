@@ -67,6 +67,14 @@ class RecoveryConfig:
     """After n failed periods in a row a vehicle at rest holds its braking plan min(2^(n-1), this) periods
     before it solves again (a moving one tries every period); 1 tries every period. Each failing solve may
     take max_iter iterations, and at rest holding a while more loses little."""
+    hold_speed: float = 0.05
+    """Speed (m/s) below which a vehicle counts as at rest for retry_max_periods: a faster one's held braking
+    plan follows its steering, which may lead towards an obstacle."""
+    margin_slack: float = 2e-3
+    """Depth (m) a vehicle's nodes may come inside a margin (never below d_min) in the solves that follow a
+    failed one, or as deep as the guess is already. A vehicle at rest exactly on a margin is a degenerate
+    start that can fail every solve; a fixed depth, not relative to the guess, cannot creep down period by
+    period."""
     restart_cost: float | None = 30.0
     """Cost above which a solved plan (about 0.1 m off the reference at every node) is solved once more cold
     from the reference, the cheaper plan kept; None: never. Warm started, IPOPT keeps a separating line it once
@@ -89,6 +97,9 @@ class RecoveryConfig:
                                 f"{self.resync_after})")
         if self.retry_max_periods < 1:
             problems.append(f"retry_max_periods must be >= 1, got {self.retry_max_periods}")
+        if not (_non_negative(self.hold_speed) and _non_negative(self.margin_slack)):
+            problems.append(f"hold_speed and margin_slack must be finite and >= 0; got {self.hold_speed} and "
+                            f"{self.margin_slack}")
         if self.restart_cost is not None and not (self.restart_cost >= 0 and self.restart_every >= 1):
             problems.append(f"restart_cost must be >= 0 or None and restart_every >= 1; got {self.restart_cost} "
                             f"and {self.restart_every}")
@@ -112,11 +123,15 @@ class ClockConfig:
     down to a stop at stop_lag; None: the paper's clock, t."""
     stop_lag: float = 0.8
     """Lag (m) at which the shared clock stops."""
+    message_age: float = 1.0
+    """Age (s) beyond which a broadcast lag holds no clock: its sender may have fallen silent."""
 
     def __post_init__(self) -> None:
         if self.slow_lag is not None and not (0 <= self.slow_lag < self.stop_lag < math.inf):
             raise ConfigError(f"slow_lag must be >= 0 m and below stop_lag, or None (the paper's clock); got "
                               f"{self.slow_lag} and {self.stop_lag}")
+        if not _positive(self.message_age):
+            raise ConfigError(f"message_age must be a positive number of seconds, got {self.message_age}")
 
 
 @dataclass(frozen=True)
@@ -140,6 +155,10 @@ class MpcConfig:
     obstacle_slots: int = 4
     """K (not paper: speed): OBCA against the K obstacles nearest to the predicted path. Obstacles within reach
     left without a slot are counted in SolveRecord.obstacle_overflow."""
+    slot_reach: float = 1.0
+    """Distance (m) beyond the body's reach from the rear axle within which an obstacle is near the predicted
+    path (overflow, and a restart's check that its path needs no other slots): the plan moves within a
+    period."""
     obstacle_allowance: float = 0.01
     """Extra node margin (m) against obstacles on top of the inter-sample deviation, for corners passing corners
     between nodes (rlcr.control.clearance)."""
@@ -148,6 +167,9 @@ class MpcConfig:
     differs from the broadcast one by its new u_0)."""
     margin_penalty: float = 1.0e4
     """Cost per metre of a margin given up (rlcr.control.mpc_problem.add_obca)."""
+    relax_threshold: float = 1e-3
+    """Depth (m) inside a margin the guess must reach before the margin is relaxed for a solve: a guess short by
+    no more than the solver's tolerances keeps it hard, or the distance would creep down period by period."""
     pass_margin: bool = True
     """(not paper) Widen each node's margin against another vehicle by how far the two bodies move relative to
     each other (rlcr.control.clearance.pass_margin): OBCA between two vehicles holds at the nodes only, and two
@@ -168,6 +190,9 @@ class MpcConfig:
                             f"tau={self.tau}")
         if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
             problems.append(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
+        if not all(_non_negative(v) for v in (self.slot_reach, self.relax_threshold)):
+            problems.append(f"slot_reach and relax_threshold must be finite and >= 0 m; got {self.slot_reach} and "
+                            f"{self.relax_threshold}")
         clock, recovery = self.clock, self.recovery
         if (clock.slow_lag is not None and recovery.resync_after is not None
                 and not recovery.resync_lag < clock.stop_lag):

@@ -205,7 +205,7 @@ class ObstacleSlots:
     obstacle changed at the last assignment: their duals need a new guess.
     """
 
-    def __init__(self, obstacles: tuple[Polytope, ...], n_slots: int, spec: VehicleSpec):
+    def __init__(self, obstacles: tuple[Polytope, ...], n_slots: int, spec: VehicleSpec, reach_margin: float):
         self.rows = max([4] + [len(p.b) for p in obstacles])
         self.polytopes = [padded_obstacle(p, self.rows) for p in obstacles]
         self.vertices = [p.vertices for p in obstacles]
@@ -213,8 +213,9 @@ class ObstacleSlots:
         self.n_slots = min(n_slots, len(obstacles))
         self.slots: list[int | None] = [None] * self.n_slots
         self.fresh: set[int] = set(range(self.n_slots))
-        # the body reaches this far from the rear axle; 1 m more covers the plan moving within a period
-        self.reach = math.hypot(max(spec.front_length, spec.rear_overhang), spec.width / 2) + 1.0
+        # the body reaches this far from the rear axle; reach_margin more (MpcConfig.slot_reach) covers the plan
+        # moving within a period
+        self.reach = math.hypot(max(spec.front_length, spec.rear_overhang), spec.width / 2) + reach_margin
 
     def reset(self) -> None:
         self.slots = [None] * self.n_slots
