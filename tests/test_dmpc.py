@@ -266,13 +266,13 @@ def test_after_a_failed_solve_nodes_on_a_margin_get_a_little_room_but_never_more
     controller = VehicleController(scenario, "a", refs["a"], SHORT)
     path = refs["a"].sample(6.0 + 0.1 * np.arange(1, SHORT.horizon + 1))
     margin = d_min + SHORT.vehicle_margin(spec)
-    column = controller._vehicle_offset + controller._vehicle_width - 1  # the margin slack against b
+    column = controller._layout.vehicles[0].sigma  # the margin slack against b
 
     def slack(gap, recovering):
         beside = np.vstack([path[:1], path])
         beside[:, 1] += spec.width + gap  # b drives alongside, `gap` away
         ubx = controller._margin_slack(path, [beside], np.zeros((1, SHORT.horizon)), recovering)
-        return controller._layout.blocks(ubx, "x")[:, column]
+        return controller._nodes.blocks(ubx, "x")[:, column]
 
     assert not slack(margin, recovering=False).any()  # normally hard where the guess keeps the margin
     np.testing.assert_allclose(slack(margin, recovering=True), give, atol=1e-9)

@@ -17,10 +17,11 @@ import numpy as np
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import (
-    BODY_ROWS,
-    Layout,
+    NodeBlocks,
     NodeProgram,
+    ObcaIndex,
     ObstacleSlots,
+    VehicleIndex,
     add_obca,
     add_vehicle,
     build_solver,
@@ -28,7 +29,7 @@ from rlcr.control.mpc_problem import (
     slot_param_vector,
     slot_symbols,
 )
-from rlcr.core.dynamics import NU, NX
+from rlcr.core.dynamics import NX
 from rlcr.core.plant import Plant
 from rlcr.core.solver import SUCCESS_STATUSES
 from rlcr.core.trajectory import Reference
@@ -54,9 +55,33 @@ class CentralizedResult:
         return np.array([r.wall_time for r in self.records])
 
 
+@dataclass(frozen=True, eq=False)
+class CentralLayout:
+    """Where problem (3)'s variables (columns) and constraints (rows) sit in every node block, as recorded while
+    they were declared."""
+
+    cars: tuple[VehicleIndex, ...]
+    """Each vehicle's input, state, dynamics and geofence."""
+    obstacles: tuple[tuple[ObcaIndex, ...], ...]
+    """Per vehicle, OBCA against each of its obstacle slots."""
+    pairs: tuple[ObcaIndex, ...]
+    """OBCA between each pair of vehicles, in `CentralizedController.pairs` order."""
+
+    @property
+    def columns(self) -> np.ndarray:
+        """Every column named here, part by part (each column once: tests/test_mpc_layout.py)."""
+        obca = [p for per_car in self.obstacles for p in per_car] + list(self.pairs)
+        return np.concatenate([*[c.columns for c in self.cars], *[p.columns for p in obca]])
+
+    @property
+    def constraint_rows(self) -> np.ndarray:
+        """Every constraint row named here, part by part."""
+        obca = [p for per_car in self.obstacles for p in per_car] + list(self.pairs)
+        return np.concatenate([*[c.constraint_rows for c in self.cars], *[p.constraint_rows for p in obca]])
+
+
 class CentralizedController:
-    """Problem (3) for all vehicles of `scenario`; node block: (u, z) per vehicle, obstacle duals per vehicle,
-    then pair duals."""
+    """Problem (3) for all vehicles of `scenario` (CentralLayout: where each variable sits)."""
 
     def __init__(self, scenario: Scenario, references: Mapping[str, Reference], config: MpcConfig = MpcConfig()):
         self.ids = scenario.vehicle_ids
@@ -75,39 +100,39 @@ class CentralizedController:
         cars = [add_vehicle(prog, spec, cfg, z0[i], z_ref[i], f"car{i}", fence) for i in range(V)]
         d_min, rho = scenario.safety_distance, cfg.margin_penalty
         m_obs, m_veh = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec)
+        obstacles: dict[tuple[int, int], ObcaIndex] = {}  # the same at every node (NodeProgram.assemble checks)
+        pairs: dict[tuple[int, int], ObcaIndex] = {}
         for k in range(1, N + 1):
             for i, car in enumerate(cars):
                 G, g = car.body[k]
                 for s in range(n_slots):
-                    add_obca(prog, k - 1, f"o{i}_{s}", G, g, slots[i][0][s], slots[i][1][s], d_min, m_obs, rho)
+                    obstacles[i, s] = add_obca(prog, k - 1, f"o{i}_{s}", G, g, slots[i][0][s], slots[i][1][s], d_min,
+                                               m_obs, rho)
             for i, j in self.pairs:
                 (G, g), (A, b) = cars[i].body[k], cars[j].body[k]
-                add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_min, m_veh, rho)
-        nlp, self._layout = prog.assemble()
+                pairs[i, j] = add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_min, m_veh, rho)
+        nlp, self._nodes = prog.assemble()
+        self._layout = CentralLayout(tuple(car.index for car in cars),
+                                     tuple(tuple(obstacles[i, s] for s in range(n_slots)) for i in range(V)),
+                                     tuple(pairs[p] for p in self.pairs))
         nlp["p"] = ca.vertcat(*z0, *[ca.vec(r.T) for r in z_ref], *[slot_param_vector(*s) for s in slots])
         self._solver = build_solver("central", nlp, cfg.solver, warm=True)
-        self._cold_solver = build_solver("central_cold", nlp, cfg.solver, warm=False)  # no multipliers to start from
-        self._car_width = NU + NX
-        self._slot_width = BODY_ROWS + rows + 1  # lam, mu, sigma
-        self._pair_width = 2 * BODY_ROWS + 1
-        self._obstacle_offset = V * self._car_width
-        self._pair_offset = self._obstacle_offset + V * n_slots * self._slot_width
+        # no multipliers to start from
+        self._cold_solver = build_solver("central_cold", nlp, cfg.solver, warm=False)
         self._guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _car(self, x: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Inputs (N, 2) and states (N, 5) of vehicle i in node blocks x."""
-        off = i * self._car_width
-        return x[:, off:off + NU], x[:, off + NU:off + NU + NX]
+        car = self._layout.cars[i]
+        return x[:, car.u], x[:, car.z]
 
     def _initial_guess(self, times: np.ndarray) -> np.ndarray:
-        x = np.zeros((self._layout.n_nodes, self._layout.x_block))
-        for i, ref in enumerate(self.references):
-            off = i * self._car_width
-            x[:, off:off + NU] = ref.sample_inputs(times - self.config.tau)
-            x[:, off + NU:off + NU + NX] = ref.sample(times)
-        for p, (i, j) in enumerate(self.pairs):
-            off = self._pair_offset + p * self._pair_width
-            x[:, off:off + 2 * BODY_ROWS] = dual_guesses(self._car(x, i)[1], self.spec, self._car(x, j)[1])
+        x = np.zeros((self._nodes.n_nodes, self._nodes.x_block))
+        for car, ref in zip(self._layout.cars, self.references):
+            x[:, car.u] = ref.sample_inputs(times - self.config.tau)
+            x[:, car.z] = ref.sample(times)
+        for pair, (i, j) in zip(self._layout.pairs, self.pairs):
+            x[:, pair.lam], x[:, pair.mu] = dual_guesses(self._car(x, i)[1], self.spec, self._car(x, j)[1])
         return x
 
     def step(self, states: np.ndarray, step: int) -> tuple[np.ndarray, CentralSolveRecord]:
@@ -117,29 +142,29 @@ class CentralizedController:
         times = (step + np.arange(1, N + 1)) * cfg.tau
         if self._guess is None:
             x = self._initial_guess(times)
-            lam_x, lam_g = np.zeros_like(x), np.zeros((self._layout.n_nodes, self._layout.g_block))
+            lam_x, lam_g = np.zeros_like(x), np.zeros((self._nodes.n_nodes, self._nodes.g_block))
         else:
             x, lam_x, lam_g = (a.copy() for a in self._guess)
         for i, slots in enumerate(self._obstacles):
             path = self._car(x, i)[1]
             slots.assign(np.vstack([states[i], path]))
             for s in (range(slots.n_slots) if self._guess is None else slots.fresh):
-                off = self._obstacle_offset + (i * slots.n_slots + s) * self._slot_width
-                x[:, off:off + self._slot_width - 1] = dual_guesses(path, self.spec, slots.polytope(s))
-                lam_x[:, off:off + self._slot_width] = 0.0
+                slot = self._layout.obstacles[i][s]
+                x[:, slot.lam], x[:, slot.mu] = dual_guesses(path, self.spec, slots.polytope(s))
+                lam_x[:, slot.columns] = 0.0
         params = np.concatenate([*states, *[r.sample(times).ravel() for r in self.references],
                                  *[np.concatenate(s.params()) for s in self._obstacles]])
-        lay = self._layout
+        nodes = self._nodes
         solver = self._cold_solver if self._guess is None else self._solver
         sol = solver(x0=x.ravel(), lam_x0=lam_x.ravel(), lam_g0=lam_g.ravel(), p=params,
-                     lbx=lay.lbx, ubx=lay.ubx, lbg=lay.lbg, ubg=lay.ubg)
+                     lbx=nodes.lbx, ubx=nodes.ubx, lbg=nodes.lbg, ubg=nodes.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
         success = bool(stats["success"]) and status in SUCCESS_STATUSES
         if success:
-            x = lay.blocks(sol["x"].full().ravel(), "x")
-            blocks = (x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
-            self._guess = tuple(Layout.shift(b) for b in blocks)
+            x = nodes.blocks(sol["x"].full().ravel(), "x")
+            blocks = (x, nodes.blocks(sol["lam_x"].full().ravel(), "x"), nodes.blocks(sol["lam_g"].full().ravel(), "g"))
+            self._guess = tuple(NodeBlocks.shift(b) for b in blocks)
             u = np.stack([self._car(x, i)[0][0] for i in range(len(self.ids))])
         else:
             others = [np.repeat(s[None], N + 1, axis=0) for s in states]

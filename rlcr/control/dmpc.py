@@ -29,16 +29,16 @@ from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import stale_inflation
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import (
-    BODY_ROWS,
-    OBCA_ROWS,
-    SWEPT_ROWS,
-    Layout,
+    NodeBlocks,
     NodeProgram,
+    ObcaIndex,
     ObstacleSlots,
+    VehicleIndex,
     add_obca,
     add_vehicle,
     build_solver,
     dual_guesses,
+    index_array,
     pose_polytope_sym,
     slot_param_vector,
     slot_symbols,
@@ -81,6 +81,36 @@ class ControlOutput:
     plan_inputs: np.ndarray  # (N, 2): the whole planned (or braking) input sequence
     message: PredictionMessage  # the prediction to broadcast
     record: SolveRecord
+
+
+@dataclass(frozen=True, eq=False)
+class DmpcLayout:
+    """Where problem (11)'s variables (columns) and constraints (rows) sit in every node block, as recorded while
+    they were declared."""
+
+    vehicle: VehicleIndex
+    """The vehicle's own input, state, dynamics and geofence."""
+    obstacles: tuple[ObcaIndex, ...]
+    """OBCA against each obstacle slot, with the swept line."""
+    vehicles: tuple[ObcaIndex, ...]
+    """OBCA against each other vehicle, in `VehicleController.others` order."""
+
+    @property
+    def duals(self) -> np.ndarray:
+        """Every OBCA column: duals and margin slacks."""
+        return index_array(*(i for pair in (*self.obstacles, *self.vehicles) for i in (pair.lam, pair.mu,
+                                                                                     pair.lam_prev, pair.sigma)))
+
+    @property
+    def columns(self) -> np.ndarray:
+        """Every column named here, part by part (each column once: tests/test_mpc_layout.py)."""
+        return np.concatenate([self.vehicle.columns, *[p.columns for p in (*self.obstacles, *self.vehicles)]])
+
+    @property
+    def constraint_rows(self) -> np.ndarray:
+        """Every constraint row named here, part by part."""
+        return np.concatenate([self.vehicle.constraint_rows,
+                               *[p.constraint_rows for p in (*self.obstacles, *self.vehicles)]])
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,30 +172,27 @@ class VehicleController:
         fence = scenario.lot.geofence if cfg.geofence else None
         me = add_vehicle(prog, spec, cfg, z0, z_ref, "ego", fence)
         m_obs, m_veh, rho = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec), cfg.margin_penalty
+        slots: dict[int, ObcaIndex] = {}  # the same at every node (NodeProgram.assemble checks)
+        vehicles: dict[int, ObcaIndex] = {}
         for k in range(1, N + 1):
             G, g = me.body[k]
             previous = body_G_g(z0, spec) if k == 1 else me.body[k - 1]
             for s in range(n_slots):
-                add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho, previous)
+                slots[s] = add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho,
+                                    previous)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
-                add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + extra[j * N + k - 1], m_veh, rho)
-        nlp, self._layout = prog.assemble()
+                vehicles[j] = add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + extra[j * N + k - 1], m_veh,
+                                       rho)
+        nlp, self._nodes = prog.assemble()
+        self._layout = DmpcLayout(me.index, tuple(slots[s] for s in range(n_slots)),
+                                  tuple(vehicles[j] for j in range(len(poses))))
         p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses], extra)
         nlp["p"] = p
         # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
         # guesses without multipliers: the first period and the period after a braking plan
         self._solver = build_solver("dmpc", nlp, cfg.solver, warm=True)
         self._cold_solver = build_solver("dmpc_cold", nlp, cfg.solver, warm=False)
-        # offsets of the slots' duals inside a node block: u (2), z (5), then (lam, mu, lam_prev, sigma) per slot
-        self._dual_offset = NU + NX
-        self._slot_width = 2 * BODY_ROWS + rows + 1
-        self._vehicle_width = 2 * BODY_ROWS + 1
-        self._vehicle_offset = self._dual_offset + n_slots * self._slot_width
-        # constraint rows of a node block: dynamics, geofence, then OBCA_ROWS + SWEPT_ROWS per slot, OBCA_ROWS
-        # per other vehicle
-        self._slot_rows = OBCA_ROWS + SWEPT_ROWS
-        self._obca_rows = self._layout.g_block - n_slots * self._slot_rows - len(self.others) * OBCA_ROWS
 
     # ------------------------------------------------------------ messages
 
@@ -197,7 +224,7 @@ class VehicleController:
         z_ref = self.reference.sample(times)
         warm = self._guess is not None and self._guess_is_solution
         guess = self._guess or self._reference_guess(times)
-        path = guess.x[:, NU:NU + NX]
+        path = guess.x[:, self._layout.vehicle.z]
         nodes = np.vstack([state, path])
         overflow = self._obstacles.assign(nodes)
         guess = self._fill_slot_duals(guess, state, path, others)
@@ -206,7 +233,6 @@ class VehicleController:
             extra += np.array([pass_margin(nodes, o, self.spec) for o in others]).reshape(extra.shape)
         params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
                                  extra.ravel()])
-        lay = self._layout
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
         # a held braking plan follows its steering, which may lead towards an obstacle
         if step < self._retry_at and abs(state[3]) <= cfg.recovery.hold_speed:
@@ -227,10 +253,12 @@ class VehicleController:
             if self._failures:
                 self._retry_at = step + min(2 ** (self._failures - 1), cfg.recovery.retry_max_periods)
         if success:
-            x = lay.blocks(sol["x"].full().ravel(), "x")
-            plan_states = np.vstack([state, x[:, NU:NU + NX]])
-            plan_inputs = x[:, :NU].copy()
-            solution = _Solution(x, lay.blocks(sol["lam_x"].full().ravel(), "x"), lay.blocks(sol["lam_g"].full().ravel(), "g"))
+            nodes_of = self._nodes.blocks
+            x = nodes_of(sol["x"].full().ravel(), "x")
+            plan_states = np.vstack([state, x[:, self._layout.vehicle.z]])
+            plan_inputs = x[:, self._layout.vehicle.u].copy()
+            solution = _Solution(x, nodes_of(sol["lam_x"].full().ravel(), "x"),
+                                 nodes_of(sol["lam_g"].full().ravel(), "g"))
             self._guess = self._shifted(solution)
             self._guess_is_solution = True
         else:
@@ -308,9 +336,9 @@ class VehicleController:
 
     def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray,
                ubx: np.ndarray) -> tuple[dict, str, bool, int]:
-        lay = self._layout
+        nodes = self._nodes
         sol = solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
-                     lbx=lay.lbx, ubx=ubx, lbg=lay.lbg, ubg=lay.ubg)
+                     lbx=nodes.lbx, ubx=ubx, lbg=nodes.lbg, ubg=nodes.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
@@ -331,13 +359,13 @@ class VehicleController:
         its path (the slots were filled for the warm plan's path; the swept lines hold for slotted ones only)."""
         path = self.reference.sample(times)
         guess = _Solution(self._primal(path, self.reference.sample_inputs(times - self.config.tau)),
-                          np.zeros((self._layout.n_nodes, self._layout.x_block)),
-                          np.zeros((self._layout.n_nodes, self._layout.g_block)))
+                          np.zeros((self._nodes.n_nodes, self._nodes.x_block)),
+                          np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
         guess = self._fill_slot_duals(guess, state, path, others)  # no duals yet: every slot and vehicle guessed
         alt, _, success, iterations = self._solve(self._cold_solver, guess, params, ubx)
         if not success or float(alt["f"]) >= float(sol["f"]):
             return sol, iterations
-        plan = self._layout.blocks(alt["x"].full().ravel(), "x")[:, NU:NU + NX]
+        plan = self._nodes.blocks(alt["x"].full().ravel(), "x")[:, self._layout.vehicle.z]
         return (alt if self._obstacles.covers(np.vstack([state, plan])) else sol), iterations
 
     def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray,
@@ -356,7 +384,7 @@ class VehicleController:
         RecoveryConfig.margin_slack of a margin may come that far inside it.
         """
         give = self.config.recovery.margin_slack if recovering else 0.0
-        ubx = self._layout.blocks(self._layout.ubx, "x").copy()
+        ubx = self._nodes.blocks(self._nodes.ubx, "x").copy()
         bodies = body_corners(path, self.spec)  # (N, 4, 2)
         centres = bodies.mean(axis=1)
         radius = 0.5 * np.hypot(self.spec.length, self.spec.width)
@@ -366,9 +394,9 @@ class VehicleController:
             i = self._obstacles.slots[s]
             hazard = None if i is None else self._obstacles.vertices[i]
             reach = 0.0 if i is None else float(np.linalg.norm(hazard - hazard.mean(0), axis=1).max())
-            columns.append((self._dual_offset + (s + 1) * self._slot_width - 1, m_obs, hazard, reach))
+            columns.append((self._layout.obstacles[s].sigma, m_obs, hazard, reach))
         for j, other in enumerate(others):
-            columns.append((self._vehicle_offset + (j + 1) * self._vehicle_width - 1, m_veh + extra[j],
+            columns.append((self._layout.vehicles[j].sigma, m_veh + extra[j],
                             body_corners(other[1:], self.spec), radius))
         for column, margin, hazard, reach in columns:
             ubx[:, column] = 0.0
@@ -408,20 +436,19 @@ class VehicleController:
         there, and period by period the relaxation creeps forward to the first node.
         """
         last = sol.x[-1].copy()
-        last[:NU] = 0.0
-        return _Solution(Layout.shift(sol.x, last), Layout.shift(sol.lam_x), Layout.shift(sol.lam_g))
+        last[self._layout.vehicle.u] = 0.0
+        return _Solution(NodeBlocks.shift(sol.x, last), NodeBlocks.shift(sol.lam_x), NodeBlocks.shift(sol.lam_g))
 
     def _primal(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """Node blocks holding a plan's inputs and states (nodes 1..N), every dual zero."""
-        x = np.zeros((self._layout.n_nodes, self._layout.x_block))
-        x[:, :NU], x[:, NU:NU + NX] = inputs, states
+        x = np.zeros((self._nodes.n_nodes, self._nodes.x_block))
+        x[:, self._layout.vehicle.u], x[:, self._layout.vehicle.z] = inputs, states
         return x
 
     def _plan_guess(self, states: np.ndarray, inputs: np.ndarray, shift: bool) -> _Solution:
         """A primal guess from a plan (nodes 1..N); duals to be filled in by _fill_slot_duals."""
-        lay = self._layout
         x = self._primal(states, inputs)
-        guess = _Solution(x, np.zeros_like(x), np.zeros((lay.n_nodes, lay.g_block)))
+        guess = _Solution(x, np.zeros_like(x), np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
         self._obstacles.reset()  # all duals must be guessed again
         return self._shifted(guess) if shift else guess
 
@@ -433,24 +460,19 @@ class VehicleController:
     def _fill_slot_duals(self, guess: _Solution, state: np.ndarray, path: np.ndarray,
                          others: list[np.ndarray]) -> _Solution:
         """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start, vehicles."""
-        cold = not np.any(guess.x[:, self._dual_offset:])
+        cold = not np.any(guess.x[:, self._layout.duals])
         if not cold and not self._obstacles.fresh:
             return guess
         x, lam_x, lam_g = guess.x.copy(), guess.lam_x.copy(), guess.lam_g.copy()
         previous = np.vstack([state, path[:-1]])  # the body before each node: the swept-line duals
-        rows = self._obstacles.rows
         for s in (range(self._obstacles.n_slots) if cold else self._obstacles.fresh):
-            off = self._dual_offset + s * self._slot_width
-            polytope = self._obstacles.polytope(s)
-            x[:, off:off + BODY_ROWS + rows] = dual_guesses(path, self.spec, polytope)
-            x[:, off + BODY_ROWS + rows:off + self._slot_width - 1] = \
-                dual_guesses(previous, self.spec, polytope)[:, :BODY_ROWS]
-            lam_x[:, off:off + self._slot_width] = 0.0  # multipliers of the previous obstacle mean nothing here
-            first = self._obca_rows + s * self._slot_rows
-            lam_g[:, first:first + self._slot_rows] = 0.0
+            slot, polytope = self._layout.obstacles[s], self._obstacles.polytope(s)
+            x[:, slot.lam], x[:, slot.mu] = dual_guesses(path, self.spec, polytope)
+            x[:, slot.lam_prev] = dual_guesses(previous, self.spec, polytope)[0]
+            lam_x[:, slot.columns] = 0.0  # multipliers of the previous obstacle mean nothing here
+            lam_g[:, slot.constraint_rows] = 0.0
         if cold:
-            for j, other in enumerate(others):
-                off = self._vehicle_offset + j * self._vehicle_width
-                x[:, off:off + 2 * BODY_ROWS] = dual_guesses(path, self.spec, other[1:])
+            for pair, other in zip(self._layout.vehicles, others):
+                x[:, pair.lam], x[:, pair.mu] = dual_guesses(path, self.spec, other[1:])
         return _Solution(x, lam_x, lam_g)
 

@@ -5,7 +5,9 @@ state, a parameter). Every node block has the same layout, so shifting a solutio
 and dual, is a roll of the blocks; that is the warm start of Algorithm 1, line 16.
 
 Node block of one vehicle: u_{k-1} (a, omega), z_k (x, y, psi, v, delta), then per collision slot the OBCA
-duals lam (4, the body) and mu (rows of the other polytope). Stage cost (paper, Sec. V-B) on z_k - z_ref,k with
+duals lam (4, the body) and mu (rows of the other polytope) and the margin slack. `NodeProgram` records where
+each named variable and constraint lands in the block as it is declared; `add_vehicle` and `add_obca` return
+those places (`VehicleIndex`, `ObcaIndex`), from which the controllers' layouts are made. Stage cost (paper, Sec. V-B) on z_k - z_ref,k with
 Q = diag(100, 100, 100, 0, 0), the heading error measured as 2 - 2 cos(psi - psi_ref) (periodic, ~ dpsi^2),
 plus (v_{k-1} omega_{k-1})^2 + a_{k-1}^2 and a comfort term on delta_k^2. The paper writes psi^2 there: that
 penalises the absolute heading, which depends on the world frame and pulls a car facing west (psi = pi)
@@ -27,14 +29,32 @@ from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual
 from rlcr.core.solver import SolverOptions
 from rlcr.scenario import VehicleSpec
 
-BODY_ROWS = 4  # the body polytope: front, left, rear, right
-OBCA_ROWS = 4  # constraint rows of one OBCA pair: separation, balance (2), dual norm
-SWEPT_ROWS = 3  # rows for the previous node's body against the same obstacle dual: separation, balance (2)
+SWEPT_ROWS = 3
+"""Rows of obca_pair kept for the previous node's body against the same obstacle dual: separation, balance (2)."""
+
+
+def _span(used: dict[str, slice], name: str, size: int) -> slice:
+    """The next `size` entries of a node block whose named parts so far are `used`; records it as `name`."""
+    if name in used:
+        raise AssertionError(f"{name!r} declared twice in one node block")
+    start = max((part.stop for part in used.values()), default=0)
+    used[name] = slice(start, start + size)
+    return used[name]
+
+
+def index_array(*parts: slice | int | None) -> np.ndarray:
+    """The indices of slices and single indices (None skipped), in order."""
+    return np.concatenate([np.arange(p.start, p.stop) if isinstance(p, slice) else np.array([p])
+                           for p in parts if p is not None] or [np.zeros(0, dtype=int)]).astype(int)
 
 
 @dataclass
 class NodeProgram:
-    """Variables and constraints grouped per node; assembles to one NLP with equal-sized node blocks."""
+    """Variables and constraints grouped per node; assembles to one NLP with node blocks of one layout.
+
+    Every variable and constraint is declared with a name, and its place in the node block is recorded as it is
+    declared (`columns`, `rows`): the builders read their layouts from there instead of counting offsets.
+    """
 
     n_nodes: int
     x: list[list] = field(default_factory=list)
@@ -43,44 +63,53 @@ class NodeProgram:
     g: list[list] = field(default_factory=list)
     lbg: list[list] = field(default_factory=list)
     ubg: list[list] = field(default_factory=list)
+    columns: list[dict[str, slice]] = field(default_factory=list)
+    rows: list[dict[str, slice]] = field(default_factory=list)
     cost: ca.SX = field(default_factory=lambda: ca.SX(0))
 
     def __post_init__(self) -> None:
         for name in ("x", "lbx", "ubx", "g", "lbg", "ubg"):
             setattr(self, name, [[] for _ in range(self.n_nodes)])
+        self.columns = [{} for _ in range(self.n_nodes)]
+        self.rows = [{} for _ in range(self.n_nodes)]
 
     def var(self, k: int, name: str, lb: np.ndarray, ub: np.ndarray) -> ca.SX:
+        """A variable of node block k, its columns recorded as `columns[k][name]`."""
         lb, ub = np.asarray(lb, dtype=float), np.asarray(ub, dtype=float)
         sym = ca.SX.sym(f"{name}_{k}", len(lb))
+        _span(self.columns[k], name, len(lb))
         self.x[k].append(sym)
         self.lbx[k].append(lb)
         self.ubx[k].append(ub)
         return sym
 
-    def con(self, k: int, expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> None:
+    def con(self, k: int, name: str, expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> None:
+        """Constraints lb <= expr <= ub of node block k, their rows recorded as `rows[k][name]`."""
+        _span(self.rows[k], name, expr.shape[0])
         self.g[k].append(expr)
         self.lbg[k].append(np.broadcast_to(np.asarray(lb, dtype=float), (expr.shape[0],)))
         self.ubg[k].append(np.broadcast_to(np.asarray(ub, dtype=float), (expr.shape[0],)))
 
-    def assemble(self) -> tuple[dict, Layout]:
+    def assemble(self) -> tuple[dict, NodeBlocks]:
+        for k in range(1, self.n_nodes):
+            if self.columns[k] != self.columns[0] or self.rows[k] != self.rows[0]:
+                raise AssertionError(f"node block {k} is laid out unlike node block 0")
         x = ca.vertcat(*[ca.vertcat(*blk) for blk in self.x])
         g = ca.vertcat(*[ca.vertcat(*blk) for blk in self.g])
-        x_sizes = {sum(s.shape[0] for s in blk) for blk in self.x}
-        g_sizes = {sum(e.shape[0] for e in blk) for blk in self.g}
-        if len(x_sizes) != 1 or len(g_sizes) != 1:
-            raise AssertionError(f"node blocks differ in size: x {x_sizes}, g {g_sizes}")
-        layout = Layout(
-            n_nodes=self.n_nodes, x_block=x_sizes.pop(), g_block=g_sizes.pop(),
+        blocks = NodeBlocks(
+            n_nodes=self.n_nodes,
+            x_block=max((part.stop for part in self.columns[0].values()), default=0),
+            g_block=max((part.stop for part in self.rows[0].values()), default=0),
             lbx=np.concatenate([np.concatenate(b) for b in self.lbx]),
             ubx=np.concatenate([np.concatenate(b) for b in self.ubx]),
             lbg=np.concatenate([np.concatenate(b) for b in self.lbg]),
             ubg=np.concatenate([np.concatenate(b) for b in self.ubg]),
         )
-        return {"x": x, "g": g, "f": self.cost}, layout
+        return {"x": x, "g": g, "f": self.cost}, blocks
 
 
 @dataclass(frozen=True, eq=False)
-class Layout:
+class NodeBlocks:
     """Sizes and bounds of an assembled NodeProgram."""
 
     n_nodes: int
@@ -103,12 +132,62 @@ class Layout:
 
 
 @dataclass(frozen=True)
+class VehicleIndex:
+    """Where add_vehicle put one vehicle's variables (columns) and constraints (rows) in every node block."""
+
+    u: slice
+    """u_{k-1}: a, omega."""
+    z: slice
+    """z_k: x, y, psi, v, delta."""
+    dynamics: slice
+    """Rows of z_k = f(z_{k-1}, u_{k-1})."""
+    geofence: slice | None
+    """Rows keeping the body corners inside the geofence; None without one."""
+
+    @property
+    def columns(self) -> np.ndarray:
+        return index_array(self.u, self.z)
+
+    @property
+    def constraint_rows(self) -> np.ndarray:
+        return index_array(self.dynamics, self.geofence)
+
+
+@dataclass(frozen=True)
+class ObcaIndex:
+    """Where add_obca put one OBCA pair's variables (columns) and constraints (rows) in every node block."""
+
+    lam: slice
+    """The body's duals."""
+    mu: slice
+    """The other polytope's duals."""
+    lam_prev: slice | None
+    """The previous node's body's duals (the swept line); None without."""
+    sigma: int
+    """The margin slack's column."""
+    pair: slice
+    """Rows of the OBCA pair: separation, balance, dual norm."""
+    swept: slice | None
+    """Rows of the previous body against the same dual mu: separation, balance; None without."""
+
+    @property
+    def columns(self) -> np.ndarray:
+        return index_array(self.lam, self.mu, self.lam_prev, self.sigma)
+
+    @property
+    def constraint_rows(self) -> np.ndarray:
+        return index_array(self.pair, self.swept)
+
+
+@dataclass(frozen=True)
 class VehicleSymbols:
-    """One vehicle's symbols per node k = 0..N (index 0 is the measured state)."""
+    """One vehicle's symbols per node k = 0..N (index 0 is the measured state), and their place in a node
+    block."""
 
     z: list  # z_k, 5-vectors; z[0] is a parameter
     u: list  # u_k for k = 0..N-1
     body: list  # (G, g) of the body at z_k; body[0] is unused
+    index: VehicleIndex
 
 
 def add_vehicle(prog: NodeProgram, spec: VehicleSpec, cfg: MpcConfig, z0: ca.SX, z_ref: ca.SX, name: str,
@@ -122,7 +201,7 @@ def add_vehicle(prog: NodeProgram, spec: VehicleSpec, cfg: MpcConfig, z0: ca.SX,
         node = k - 1
         u_prev = prog.var(node, f"{name}_u", spec.input_lower, spec.input_upper)
         z_k = prog.var(node, f"{name}_z", spec.state_lower, spec.state_upper)
-        prog.con(node, z_k - f_dt(z[-1], u_prev), 0.0, 0.0)
+        prog.con(node, f"{name}_dynamics", z_k - f_dt(z[-1], u_prev), 0.0, 0.0)
         ref = z_ref[node, :].T
         dpsi = z_k[2] - ref[2]
         prog.cost += (cfg.position_weight * ((z_k[0] - ref[0]) ** 2 + (z_k[1] - ref[1]) ** 2)
@@ -131,15 +210,19 @@ def add_vehicle(prog: NodeProgram, spec: VehicleSpec, cfg: MpcConfig, z0: ca.SX,
                       + cfg.steer_rate_weight * (z[-1][3] * u_prev[1]) ** 2
                       + cfg.accel_weight * u_prev[0] ** 2)
         if fence is not None:
-            prog.con(node, geofence_rows(z_k, spec, fence), -np.inf, np.tile(fence.b - fence_margin, 4))
+            prog.con(node, f"{name}_geofence", geofence_rows(z_k, spec, fence), -np.inf,
+                     np.tile(fence.b - fence_margin, 4))
         z.append(z_k)
         u.append(u_prev)
         body.append(body_G_g(z_k, spec))
-    return VehicleSymbols(z, u, body)
+    columns, rows = prog.columns[0], prog.rows[0]
+    index = VehicleIndex(columns[f"{name}_u"], columns[f"{name}_z"], rows[f"{name}_dynamics"],
+                         rows.get(f"{name}_geofence"))
+    return VehicleSymbols(z, u, body, index)
 
 
 def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.SX, b: ca.SX, d_min: float,
-             margin: float, penalty: float, previous: tuple[ca.SX, ca.SX] | None = None) -> None:
+             margin: float, penalty: float, previous: tuple[ca.SX, ca.SX] | None = None) -> ObcaIndex:
     """OBCA dist >= d_min + margin between a body (G, g) and a polytope (A, b) at one node.
 
     d_min is hard; the margin is soft (slack sigma in [0, margin], cost penalty * sigma): a state already
@@ -153,6 +236,8 @@ def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.
     balance rows follow the pair's (SWEPT_ROWS). Both bodies then lie beyond the same line, hence their convex
     hull and every body in between on the chord: with the inter-sample deviation in the margin, the distance
     holds between the nodes too, also where a corner passes a corner (rlcr.control.clearance).
+
+    Returns where the pair's variables and rows sit in the node block (the same at every node).
     """
     lam = prog.var(node, f"{name}_lam", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
     mu = prog.var(node, f"{name}_mu", np.zeros(A.shape[0]), np.full(A.shape[0], np.inf))
@@ -160,12 +245,16 @@ def add_obca(prog: NodeProgram, node: int, name: str, G: ca.SX, g: ca.SX, A: ca.
         lam_prev = prog.var(node, f"{name}_lam_prev", np.zeros(G.shape[0]), np.full(G.shape[0], np.inf))
     sigma = prog.var(node, f"{name}_sigma", np.zeros(1), np.full(1, margin))
     pair = obca_pair(G, g, A, b, lam, mu, d_min + margin - sigma)
-    prog.con(node, pair.expr, pair.lb, pair.ub)
+    prog.con(node, f"{name}_pair", pair.expr, pair.lb, pair.ub)
     if previous is not None:
         G_prev, g_prev = previous
         swept = obca_pair(G_prev, g_prev, A, b, lam_prev, mu, d_min + margin - sigma)
-        prog.con(node, swept.expr[:SWEPT_ROWS], swept.lb[:SWEPT_ROWS], swept.ub[:SWEPT_ROWS])  # norm: shared mu
+        # the dual norm row is the pair's: mu is shared
+        prog.con(node, f"{name}_swept", swept.expr[:SWEPT_ROWS], swept.lb[:SWEPT_ROWS], swept.ub[:SWEPT_ROWS])
     prog.cost += penalty * sigma
+    columns, rows = prog.columns[node], prog.rows[node]
+    return ObcaIndex(columns[f"{name}_lam"], columns[f"{name}_mu"], columns.get(f"{name}_lam_prev"),
+                     columns[f"{name}_sigma"].start, rows[f"{name}_pair"], rows.get(f"{name}_swept"))
 
 
 def pose_polytope_sym(pose: ca.SX, spec: VehicleSpec) -> tuple[ca.SX, ca.SX]:
@@ -271,14 +360,17 @@ def slot_param_vector(A: list, b: list) -> ca.SX:
     return ca.vertcat(*[ca.vec(a.T) for a in A], *b)
 
 
-def dual_guesses(poses: np.ndarray, spec: VehicleSpec, others: np.ndarray | tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """OBCA duals (lam, mu) per node for bodies at poses (M, >=3) against a fixed polytope (A, b) or against
-    another body at poses (M, >=3): shape (M, 4 + rows)."""
+def dual_guesses(poses: np.ndarray, spec: VehicleSpec,
+                 others: np.ndarray | tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """OBCA duals per node for bodies at poses (M, >=3) against a fixed polytope (A, b) or against another
+    body at poses (M, >=3): lam (M, 4) and mu (M, rows)."""
     if isinstance(others, tuple):
-        return np.concatenate(body_dual_guesses(np.asarray(poses, dtype=float), spec, *others), axis=1)
-    out = []
+        return body_dual_guesses(np.asarray(poses, dtype=float), spec, *others)
+    lam, mu = [], []
     for k, pose in enumerate(poses):
         G, g = (np.array(a, dtype=float) for a in body_halfspaces(*pose[:3], spec))
         A, b = (np.array(a, dtype=float) for a in body_halfspaces(*others[k, :3], spec))
-        out.append(np.concatenate(obca_dual_guess(G, g, A, b)))
-    return np.array(out)
+        lam_k, mu_k = obca_dual_guess(G, g, A, b)
+        lam.append(lam_k)
+        mu.append(mu_k)
+    return np.array(lam), np.array(mu)
