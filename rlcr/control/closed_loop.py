@@ -19,14 +19,14 @@ from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord, VehicleController
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.mpc_config import MpcConfig
-from rlcr.core.errors import RlcrError
+from rlcr.core.config import ConfigError
 from rlcr.core.plant import Plant
 from rlcr.core.trajectory import Reference
 from rlcr.planning.replan import Replanner
 from rlcr.scenario import Scenario
 
 
-class ClosedLoopConfigError(ValueError, RlcrError):
+class ClosedLoopConfigError(ConfigError):
     """Closed-loop settings that cannot be used."""
 
 
@@ -36,20 +36,39 @@ MAX_SIMULATED_TIME = 3600.0
 
 @dataclass(frozen=True)
 class ClosedLoopConfig:
-    max_time: float | None = None  # s of simulated time before the run ends as "timeout"; None: see settle_time
-    settle_time: float = 30.0  # s after the latest reference ends, the time limit when max_time is None
-    goal_speed: float = 0.1  # m/s: a vehicle counts as arrived only this slow ...
-    goal_heading: float = 0.15  # rad: ... and this well aligned with its target heading (modulo 2 pi)
-    deadlock_time: float = 8.0  # s: if nobody moved more than deadlock_motion for this long, the run ends
-    deadlock_motion: float = 0.05  # m
-    parallel: bool = False  # step the vehicles in one process each
+    """When a closed-loop run ends, and how its vehicles are stepped."""
+
+    max_time: float | None = None
+    """Simulated seconds before the run ends as "timeout"; None: the latest reference's end plus settle_time."""
+    settle_time: float = 30.0
+    """Simulated seconds after the latest reference ends before a run without max_time times out: time for
+    vehicles held up on the way to catch up."""
+    goal_speed: float = 0.1
+    """Speed (m/s) a vehicle in its target set must be below to count as arrived."""
+    goal_heading: float = 0.15
+    """Heading error (rad, modulo 2 pi) from its target heading a vehicle in its target set must be within to
+    count as arrived."""
+    deadlock_time: float = 8.0
+    """Seconds without any vehicle moving more than deadlock_motion after which the run ends as "deadlock";
+    longer than RecoveryConfig.resync_after, so a stuck vehicle replans at least once first."""
+    deadlock_motion: float = 0.05
+    """Net motion (m) over deadlock_time below which a vehicle has not moved."""
+    parallel: bool = False
+    """Step each vehicle's controller in a process of its own (the results are the same)."""
 
     def __post_init__(self) -> None:
+        problems = []
         limits = (self.settle_time, self.deadlock_time) + (() if self.max_time is None else (self.max_time,))
         if not all(0 < t <= MAX_SIMULATED_TIME for t in limits):
-            raise ClosedLoopConfigError(f"max_time, settle_time and deadlock_time must be positive and at most "
-                                        f"{MAX_SIMULATED_TIME:g} s, got {self.max_time}, {self.settle_time} and "
-                                        f"{self.deadlock_time}")
+            problems.append(f"max_time, settle_time and deadlock_time must be positive and at most "
+                            f"{MAX_SIMULATED_TIME:g} s, got {self.max_time}, {self.settle_time} and "
+                            f"{self.deadlock_time}")
+        tolerances = (self.goal_speed, self.goal_heading, self.deadlock_motion)
+        if not all(t >= 0 and math.isfinite(t) for t in tolerances):
+            problems.append(f"goal_speed, goal_heading and deadlock_motion must be finite and >= 0, got "
+                            f"{', '.join(str(t) for t in tolerances)}")
+        if problems:
+            raise ClosedLoopConfigError("; ".join(problems))
 
     def time_limit(self, references: Mapping[str, Reference]) -> float:
         """Simulated seconds before the run ends as "timeout": max_time, or the latest reference end plus

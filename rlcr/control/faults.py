@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
-from rlcr.core.errors import RlcrError
+from rlcr.core.config import ConfigError
 from rlcr.core.plant import Plant, PlantStep
 from rlcr.scenario import Scenario, VehicleSpec
 
@@ -30,7 +30,7 @@ from rlcr.scenario import Scenario, VehicleSpec
 _DROP_STREAM, _ACTUATION_STREAM, _MEASUREMENT_STREAM = 1, 2, 3
 
 
-class FaultError(ValueError, RlcrError):
+class FaultError(ConfigError):
     """Fault settings that cannot be used; the message names the setting."""
 
 
@@ -51,7 +51,7 @@ class FaultConfig:
     state_noise: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     """Standard deviations of the state-estimation noise on x, y (m), psi (rad), v (m/s), delta (rad)."""
     seed: int = 0
-    """Seed of every fault's random draws."""
+    """Seed of every fault's random draws (each fault draws from its own stream of it)."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -61,6 +61,8 @@ class FaultConfig:
             problems.append(f"delay_periods must be a whole number >= 0, got {self.delay_periods!r}")
         if not (isinstance(self.silent_from, int | float) and math.isfinite(self.silent_from) and self.silent_from >= 0):
             problems.append(f"silent_from must be a finite time >= 0, got {self.silent_from!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            problems.append(f"seed must be a whole number >= 0, got {self.seed!r}")
         for name, size in (("actuation_noise", 2), ("state_noise", 5)):
             values = getattr(self, name)
             if len(values) != size or not all(isinstance(s, int | float) and math.isfinite(s) and s >= 0 for s in values):

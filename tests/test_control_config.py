@@ -1,4 +1,5 @@
-"""The MPC's settings: sections, checks, the IPOPT options they give, and a suite's [mpc.*] tables."""
+"""The control layer's settings: the MPC's sections and the IPOPT options they give, a suite's [mpc.*] tables,
+the closed loop's and the faults' checks; every field documented."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ from dataclasses import fields, replace
 
 import pytest
 
+from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopConfigError
+from rlcr.control.faults import FaultConfig, FaultError
 from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
 from rlcr.core.config import ConfigError, config_from_table, config_to_table, field_docs
 from rlcr.core.solver import SolverOptions
@@ -48,14 +51,23 @@ def test_the_mpc_solver_defaults_give_the_ipopt_options_the_mpc_always_had():
     (lambda: RecoveryConfig(hold_speed=-0.1), "hold_speed and margin_slack must be finite and >= 0"),
     (lambda: RecoveryConfig(margin_slack=float("inf")), "hold_speed and margin_slack must be finite"),
     (lambda: ClockConfig(message_age=0.0), "message_age must be a positive number of seconds"),
+    (lambda: ClosedLoopConfig(deadlock_time=0.0), "deadlock_time must be positive"),
+    (lambda: ClosedLoopConfig(goal_speed=-0.1), "goal_speed, goal_heading and deadlock_motion must be finite"),
+    (lambda: ClosedLoopConfig(goal_heading=float("nan")), "goal_speed, goal_heading and deadlock_motion"),
+    (lambda: FaultConfig(seed=-1), "seed must be a whole number >= 0"),
+    (lambda: FaultConfig(drop_probability=1.5), r"drop_probability must be in \[0, 1\]"),
 ])
 def test_settings_that_cannot_be_used_are_config_errors(make, problem):
     with pytest.raises(ConfigError, match=problem):
         make()
 
 
+def test_the_closed_loop_and_fault_errors_are_config_errors():
+    assert issubclass(ClosedLoopConfigError, ConfigError) and issubclass(FaultError, ConfigError)
+
+
 def test_every_setting_has_a_docstring():
-    for cls in (MpcConfig, RecoveryConfig, ClockConfig):
+    for cls in (MpcConfig, RecoveryConfig, ClockConfig, ClosedLoopConfig, FaultConfig):
         assert set(field_docs(cls)) == {f.name for f in fields(cls)}, cls.__name__
 
 
