@@ -18,7 +18,8 @@ MU_STRATEGIES = ("adaptive", "monotone")
 LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso", "spral")
 """IPOPT's linear solvers; the casadi wheel ships MUMPS only (HSL and Pardiso need their own libraries)."""
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-"""IPOPT's return statuses of a solve whose solution may be used: converged, or stopped at an acceptable point."""
+"""IPOPT's return statuses of a solve whose solution may be used: converged, or stopped at an acceptable
+point."""
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,9 @@ from itertools import pairwise
 
 from rlcr.core.config import ConfigError
 from rlcr.core.errors import RlcrFailure
-from rlcr.core.solver import SolverOptions
+from rlcr.core.solver import SUCCESS_STATUSES, SolverOptions
 
-SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+__all__ = ["MAX_ELEMENTS_PER_STEP", "SUCCESS_STATUSES", "ReferenceConfig", "ReferenceSolveError"]
 
 
 class ReferenceSolveError(RlcrFailure):
