@@ -34,6 +34,7 @@ import fcl
 import mujoco
 import numpy as np
 
+from rlcr.core.config import ConfigError
 from rlcr.core.errors import RlcrError, RlcrFailure
 from rlcr.core.trajectory import Trajectories, interpolate_states
 from rlcr.core.userfiles import RunFileError, read_json, write_json
@@ -60,21 +61,32 @@ MAX_SAMPLES_PER_PERIOD = 1000
 """Most audit samples per control period (every 0.1 ms at the paper's tau): finer is no more exact."""
 
 
+class AuditConfigError(ConfigError, AuditInputError):
+    """Audit settings that cannot be used."""
+
+
 @dataclass(frozen=True)
 class AuditConfig:
-    engine_tolerance: float = 1e-6  # m, largest allowed |FCL - MuJoCo| distance
-    min_samples_per_period: int = 10  # samples per control period; coarser trajectories are interpolated
-    distance_cap: float = 100.0  # m, MuJoCo reports distances up to this (larger than any lot)
-    physics: VehiclePhysics = field(default_factory=VehiclePhysics)  # collision box heights shared with the MJCF
+    """How densely the audit samples and how closely its two engines must agree. The boxes' height is the
+    plant's (`PlantConfig.collision_height`, passed to `audit` as `physics`)."""
+
+    engine_tolerance: float = 1e-6
+    """Largest allowed |FCL - MuJoCo| distance (m) where either engine sees the boxes apart: the engines agree
+    to about 1e-11 m on separated boxes, so a larger gap means one of them is wrong."""
+    min_samples_per_period: int = 10
+    """Samples per control period the audit checks at least (every 10 ms at tau 0.1 s, as the plants report);
+    coarser trajectories are interpolated."""
+    distance_cap: float = 100.0
+    """MuJoCo reports distances up to this (m), larger than any lot."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.min_samples_per_period, int)
                 and 1 <= self.min_samples_per_period <= MAX_SAMPLES_PER_PERIOD):
-            raise AuditInputError(f"min_samples_per_period must be 1..{MAX_SAMPLES_PER_PERIOD}, got "
-                                  f"{self.min_samples_per_period}")
-        if not (self.engine_tolerance >= 0 and 0 < self.distance_cap < math.inf):
-            raise AuditInputError("engine_tolerance must be >= 0 and distance_cap positive and finite, got "
-                                  f"{self.engine_tolerance} and {self.distance_cap}")
+            raise AuditConfigError(f"min_samples_per_period must be 1..{MAX_SAMPLES_PER_PERIOD}, got "
+                                   f"{self.min_samples_per_period}")
+        if not (0 <= self.engine_tolerance < math.inf and 0 < self.distance_cap < math.inf):
+            raise AuditConfigError("engine_tolerance must be >= 0 and finite and distance_cap positive and "
+                                   f"finite, got {self.engine_tolerance} and {self.distance_cap}")
 
 
 @dataclass(frozen=True)
@@ -253,9 +265,11 @@ def _rotation(psi: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scenario: Scenario, control_period: float,
-          plant_contacts: dict[tuple[str, str], int] | None = None, config: AuditConfig = AuditConfig()) -> Audit:
-    """The audit of trajectories (t (T,), states (V, T, 5) for `vehicle_ids`) in the scenario's lot.
+def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scenario: Scenario,
+          control_period: float, plant_contacts: dict[tuple[str, str], int] | None = None,
+          config: AuditConfig = AuditConfig(), physics: VehiclePhysics = VehiclePhysics()) -> Audit:
+    """The audit of trajectories (t (T,), states (V, T, 5) for `vehicle_ids`) in the scenario's lot, with the
+    collision boxes `physics.collision_height` tall (the plant's: `RunConfig.physics`).
 
     Trajectories that do not fit the scenario (unknown vehicles, shapes, contacts of unknown bodies, a
     sampling finer than MAX_AUDIT_SAMPLES allows) raise AuditInputError before any distance is computed."""
@@ -270,8 +284,8 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
     if not (control_period > 0 and math.isfinite(control_period)):
         raise AuditInputError(f"control_period must be > 0, got {control_period}")
     t, states = densify(t, states, control_period / config.min_samples_per_period)
-    world = MujocoWorld(scenario.subset(vehicle_ids), config.physics)
-    spec, H = scenario.vehicle, config.physics.collision_height
+    world = MujocoWorld(scenario.subset(vehicle_ids), physics)
+    spec, H = scenario.vehicle, physics.collision_height
     names = (*vehicle_ids, *world.obstacle_names)
     V = len(vehicle_ids)
     pairs = [(a, b) for a in range(V) for b in range(a + 1, len(names))]
@@ -345,6 +359,8 @@ def _intervals_below(t: np.ndarray, distance: np.ndarray, d_min: float) -> tuple
     return tuple(Interval(float(t[s]), float(t[e - 1]), float(distance[s:e].min())) for s, e in zip(starts, ends))
 
 
-def audit_trajectories(trajectories: Trajectories, scenario: Scenario, config: AuditConfig = AuditConfig()) -> Audit:
+def audit_trajectories(trajectories: Trajectories, scenario: Scenario, config: AuditConfig = AuditConfig(),
+                       physics: VehiclePhysics = VehiclePhysics()) -> Audit:
+    """`audit` of saved trajectories (`rlcr.core.trajectory.Trajectories`)."""
     return audit(trajectories.t, trajectories.states, trajectories.vehicles, scenario, trajectories.control_period,
-                 trajectories.contacts, config)
+                 trajectories.contacts, config, physics)

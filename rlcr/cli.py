@@ -407,7 +407,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     config, scenario = run_config_from_document(document, args.config) if args.config else (RunConfig(), None)
     config, scenario = _run_overrides(config, scenario, args)
-    with _writable_folder(args.out, args.overwrite) as writer, _StageBars(enabled=not args.no_progress) as bars:
+    from rlcr.run.progress import StageBars
+
+    with _writable_folder(args.out, args.overwrite) as writer, StageBars(enabled=not args.no_progress) as bars:
         outcome = run(config, progress=bars, scenario=scenario)
         write_run_files(outcome, writer, progress=bars)
     out = Path(args.out)
@@ -422,47 +424,30 @@ def _run_overrides(config, scenario, args: argparse.Namespace):
     the defaults'); a SCENARIO argument replaces the file's scenario_definition too."""
     from dataclasses import replace
 
-    values: dict = {name: value for name, value in (("scenario", args.scenario), ("strategy", args.strategy),
-                                                    ("model", args.model), ("plant", args.plant))
-                    if value is not None}
-    if args.scenario is not None:
-        scenario = None
-    if args.shielded:
-        values["shielded"] = True
-    if args.no_video:
-        values["video"] = False
-    if args.no_figures:
-        values["figures"] = False
+    def given(*pairs) -> dict:
+        return {name: tuple(v) if isinstance(v, list) else v for name, v in pairs if v is not None}
+
+    values = given(("scenario", args.scenario), ("strategy", args.strategy), ("model", args.model),
+                   ("plant", args.plant), ("shielded", args.shielded or None),
+                   ("video", False if args.no_video else None), ("figures", False if args.no_figures else None))
+    faults = given(("drop_probability", args.drop_probability), ("delay_periods", args.delay_periods),
+                   ("actuation_noise", args.actuation_noise), ("state_noise", args.state_noise),
+                   ("seed", args.fault_seed))
+    if args.silent:
+        silent, _, when = args.silent.partition("@")
+        try:
+            faults.update(silent_vehicle=silent, silent_from=float(when) if when else 0.0)
+        except ValueError:
+            raise UserError(f"--silent takes VEHICLE or VEHICLE@SECONDS, got {args.silent!r}") from None
     if args.max_time is not None:
         values["closed_loop"] = replace(config.closed_loop, max_time=args.max_time)
-    faults = _fault_overrides(args)
-    if faults:
-        values["faults"] = replace(config.faults, **faults)
-    config = replace(config, **values)
+    config = replace(config, **values, **({"faults": replace(config.faults, **faults)} if faults else {}))
     if config.shielded and config.strategy == "search":
         if args.config and not (args.shielded and args.strategy == "search"):
             raise UserError(f"{args.config}: shielded = true goes with strategy = \"policy\" only (with "
                             "--strategy or --shielded given, theirs)")
         raise UserError("--shielded goes with --strategy policy only")
-    return config, scenario
-
-
-def _fault_overrides(args: argparse.Namespace) -> dict:
-    """The FaultConfig fields the fault options give (those the user gave)."""
-    values = {name: value for name, value in (
-        ("drop_probability", args.drop_probability), ("delay_periods", args.delay_periods),
-        ("actuation_noise", args.actuation_noise), ("state_noise", args.state_noise), ("seed", args.fault_seed))
-        if value is not None}
-    for name in ("actuation_noise", "state_noise"):
-        if name in values:
-            values[name] = tuple(values[name])
-    if args.silent:
-        silent, _, when = args.silent.partition("@")
-        try:
-            values.update(silent_vehicle=silent, silent_from=float(when) if when else 0.0)
-        except ValueError:
-            raise UserError(f"--silent takes VEHICLE or VEHICLE@SECONDS, got {args.silent!r}") from None
-    return values
+    return config, None if args.scenario is not None else scenario
 
 
 def _writable_folder(path: str, overwrite: bool = False, suite: bool = False):
@@ -471,36 +456,6 @@ def _writable_folder(path: str, overwrite: bool = False, suite: bool = False):
     from rlcr.run.files import RunFolderWriter, SuiteFolder
 
     return SuiteFolder(path) if suite else RunFolderWriter(path, overwrite)
-
-
-class _StageBars:
-    """One tqdm bar per pipeline stage, fed by `progress(stage, done, total)` calls."""
-
-    def __init__(self, enabled: bool = True):
-        self.enabled, self.stage, self.bar = enabled, None, None
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        from tqdm import tqdm
-
-        if stage != self.stage:
-            self.close()
-            # off a terminal (CI logs, pipes) a bar line every few seconds is enough
-            self.stage, self.bar = stage, tqdm(total=total, desc=f"{stage:<12}", unit="", leave=True,
-                                               dynamic_ncols=True, mininterval=0.1 if sys.stderr.isatty() else 10)
-        self.bar.update(min(done + (1 if stage == "closed loop" else 0), total) - self.bar.n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:

@@ -12,6 +12,7 @@ from rlcr.core.trajectory import Trajectories
 from rlcr.core.userfiles import RunFileError
 from rlcr.run.files import audit_run_dir, load_trajectories, save_run_scenario, save_trajectories
 from rlcr.scenario import load_scenario
+from rlcr.sim.mjcf import VehiclePhysics
 from rlcr.sim.mujoco_plant import MujocoPlant, MujocoWorld
 
 
@@ -86,9 +87,13 @@ def test_fcl_and_mujoco_agree_on_random_poses(scenario):
              for k in range(n)]
     pair = next(p for p in result.pairs if p.kind == "vehicle-vehicle")
     # deeper overlaps than the box height are measured vertically
-    height = AuditConfig().physics.collision_height
+    height = VehiclePhysics().collision_height
     assert pair.min_distance == pytest.approx(max(min(exact), -height), abs=1e-9)
     assert sum(d < 0 for d in exact) > 20 and sum(d > 0 for d in exact) > 20  # both regimes exercised
+    # the boxes are as tall as the plant's physics says (RunConfig.physics), not a setting of the audit's
+    low = audit(t, states, scenario.vehicle_ids, scenario, 0.1, physics=VehiclePhysics(collision_height=0.5))
+    low_pair = next(p for p in low.pairs if p.kind == "vehicle-vehicle")
+    assert low_pair.min_distance == pytest.approx(max(min(exact), -0.5), abs=1e-9)
 
 
 def test_mj_geom_distance_matches_exact_distance_for_aligned_cars(scenario):

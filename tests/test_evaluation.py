@@ -78,7 +78,7 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     ("\n[faults]\ndrop_probability = 1.5\n", "drop_probability must be in [0, 1]"),
     ("\n[faults]\ndelay_periods = \"two\"\n", "delay_periods must be a whole number"),
     ("\n[faults]\nactuation_noise = [0.1]\n", "actuation_noise must have 2 entries"),
-    ("\n[audit.physics]\nmass = inf\n", "mass must be a finite number"),
+    ("\n[physics]\nmass = inf\n", "mass must be a finite number"),
     ("\n[faults]\nsilent_vehicle = 3\n", "silent_vehicle must be a string"),
     # settings that would make unbounded work are refused before any
     ("\n[mpc]\nhorizon = 4611686018427387904\n", "horizon must be 1..300"),

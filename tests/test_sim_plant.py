@@ -126,3 +126,26 @@ def test_steering_stops_at_its_limit_like_the_kinematic_plant():
     assert kin[-1, 0, 4] == pytest.approx(scenario.vehicle.delta_max)
     assert np.abs(mj[:, 0, 4]).max() <= scenario.vehicle.delta_max + 1e-4
     np.testing.assert_allclose(mj[..., :3], kin[..., :3], atol=0.01)
+
+
+def test_the_plant_config_is_the_physics_and_the_sampling_of_a_run():
+    from rlcr.core.config import ConfigError
+    from rlcr.run import RunConfig
+    from rlcr.run.pipeline import make_plant
+    from rlcr.sim.config import PlantConfig
+    from rlcr.sim.mjcf import VehiclePhysics
+
+    assert RunConfig().physics == PlantConfig() and isinstance(PlantConfig(), VehiclePhysics)
+    scenario = open_field((0, 0, 0))
+    config = RunConfig(physics=PlantConfig(mass=1000.0, samples_per_period=5))
+    plant = make_plant(scenario, config)
+    assert plant.samples_per_period == 5 and plant.world.physics.mass == 1000.0
+    assert plant.step(np.array([[1.0, 0.0]]), 0.1).states.shape == (5, 1, 5)
+    kinematic = make_plant(scenario, RunConfig(plant="kinematic", physics=PlantConfig(samples_per_period=4)))
+    assert kinematic.samples_per_period == 4
+    for bad in ({"mass": 0.0}, {"timestep": float("nan")}, {"samples_per_period": 0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            PlantConfig(**bad)
+    with pytest.raises(ConfigError, match="whole multiple of samples_per_period"):
+        make_plant(scenario, RunConfig(physics=PlantConfig(samples_per_period=3)))
+    make_plant(scenario, RunConfig(plant="kinematic", physics=PlantConfig(samples_per_period=3)))  # no steps

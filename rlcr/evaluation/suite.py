@@ -16,9 +16,11 @@ A suite file:
     [run]                               # RunConfig settings: plant, strategy, model, shielded,
     plant = "kinematic"                 # search_if_policy_fails, video, figures (video and figures are off in
                                         # suites by default)
-    [mpc]                               # MpcConfig fields
+    [mpc]                               # MpcConfig fields; its nested settings as [mpc.solver], ...
     [closed_loop]                       # ClosedLoopConfig fields (parallel is refused: workers run scenarios)
-    [reference]  [search]  [audit]  [faults]   # ReferenceConfig, SearchConfig, AuditConfig, FaultConfig fields
+    [physics]                           # PlantConfig fields: MuJoCo's vehicle physics, samples per period
+    [reference]  [replan]  [search]     # ReferenceConfig, ReplanConfig, SearchConfig fields
+    [audit]  [faults]                   # AuditConfig, FaultConfig fields
 
 Every key is checked by `rlcr.core.config.config_from_table`: unknown keys, wrong types, NaN and infinite
 numbers are errors that name the file and the key; a setting that is None is written "none".
@@ -49,7 +51,7 @@ from rlcr.scenario import (
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
 RUN_KEYS = ("strategy", "model", "shielded", "search_if_policy_fails", "plant", "video", "figures")
 # Tables of nested settings, each named after the RunConfig field it fills (MpcConfig, ClosedLoopConfig, ...).
-SECTIONS = ("mpc", "closed_loop", "reference", "replan", "search", "audit", "faults")
+SECTIONS = ("search", "reference", "replan", "mpc", "closed_loop", "physics", "audit", "faults")
 SCENARIO_KEYS = ("names", "random_first_seed", "random_count", "random_vehicles")
 TOP_KEYS = ("name", "description", "keep_runs", "scenarios", "run", *SECTIONS)
 MAX_RANDOM_VEHICLES = 4  # the grid strategies are built for at most four vehicles in the paper's lot

@@ -53,6 +53,7 @@ from rlcr.scenario import (
     scenario_to_dict,
 )
 from rlcr.sim import PLANTS
+from rlcr.sim.config import PlantConfig
 from rlcr.strategy.core import STRATEGY_SOURCES, Strategy, StrategyError
 from rlcr.strategy.search import SearchConfig, search_strategy
 
@@ -94,6 +95,9 @@ class RunConfig:
     """Every vehicle's MPC of problem 10/3 (`rlcr.control.mpc_problem`): horizon, period, weights, solver."""
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
     """When the closed loop stops: time limit, goal tolerances, deadlock detection (`rlcr.control.closed_loop`)."""
+    physics: PlantConfig = field(default_factory=PlantConfig)
+    """The simulated plant (`rlcr.sim.config`): the MuJoCo vehicles' physics and collision boxes (the audit's
+    too) and the states a plant reports per control period; `plant` names which plant."""
     audit: AuditConfig = field(default_factory=AuditConfig)
     """The collision-margin audit of the driven trajectories (`rlcr.audit`): sampling, engine tolerance."""
     faults: FaultConfig = field(default_factory=FaultConfig)
@@ -148,13 +152,15 @@ def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, s
 
 
 def make_plant(scenario: Scenario, config: RunConfig):
+    """The plant `config.plant` names, with the settings of `config.physics`."""
+    config.physics.check_period(config.mpc.tau, config.plant)
     if config.plant == "kinematic":
         from rlcr.sim.kinematic import KinematicPlant
 
-        return KinematicPlant(scenario, samples_per_period=config.audit.min_samples_per_period)
+        return KinematicPlant(scenario, samples_per_period=config.physics.samples_per_period)
     from rlcr.sim.mujoco_plant import MujocoPlant
 
-    return MujocoPlant(scenario, physics=config.audit.physics, samples_per_period=config.audit.min_samples_per_period)
+    return MujocoPlant(scenario, physics=config.physics, samples_per_period=config.physics.samples_per_period)
 
 
 def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario | None = None) -> RunOutcome:
@@ -162,6 +168,7 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
     `scenario_definition`); raises on failures of the strategy or the references."""
     timings: dict[str, float] = {}
     config_to_table(config)  # config.toml must be writable: refused now, not after the run (a non-finite number)
+    config.physics.check_period(config.mpc.tau, config.plant)
     scenario = load_scenario(config.scenario if scenario is None else scenario)
     config.faults.check_against(scenario)  # before the strategy and references are paid for
     n = len(scenario.vehicles)
@@ -194,7 +201,7 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
     t0 = time.perf_counter()
     progress("audit", 0, 1)
     result = audit(closed.sub_times, closed.sub_states, closed.vehicle_ids, scenario, config.mpc.tau,
-                   closed.contacts, config.audit)
+                   closed.contacts, config.audit, config.physics)
     progress("audit", 1, 1)
     timings["audit_s"] = time.perf_counter() - t0
     return RunOutcome(config, scenario, strategy, note, references, closed, result, timings)

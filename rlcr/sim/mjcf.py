@@ -23,11 +23,12 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from rlcr.core.config import ConfigError
 from rlcr.core.errors import RlcrError
 from rlcr.core.geometry import Polytope
 from rlcr.scenario import Scenario, VehicleSpec
@@ -61,16 +62,34 @@ class MjcfError(ValueError, RlcrError):
 
 @dataclass(frozen=True)
 class VehiclePhysics:
-    """Mass and actuator stiffness of the MuJoCo vehicles (see `rlcr.sim.mujoco_plant` for their roles)."""
+    """Mass, actuator stiffness and collision-box height of the MuJoCo vehicles (see `rlcr.sim.mujoco_plant`
+    for their roles); the plant's settings (`rlcr.sim.config.PlantConfig`) hold them."""
 
-    mass: float = 1500.0  # kg, a compact car
-    collision_height: float = 1.5  # m, height of every collision box (vehicles and obstacles alike)
-    drive_time_constant: float = 0.005  # s, speed servo: kv = mass / this
-    grip_time_constant: float = 1e-4  # s, lateral no-slip dampers at both axles: kv = mass / this
-    steer_time_constant: float = 1e-3  # s, steering-rate servo: kv = steer_inertia / this
-    steer_inertia: float = 1.0  # kg m^2 about the steering axis (joint armature)
-    friction_coefficient: float = 1.0  # tyre-road; caps drive and per-axle lateral forces at mu * m * g
-    timestep: float = 0.005  # s, physics step (implicitfast integrator)
+    mass: float = 1500.0
+    """Mass of every vehicle (kg), a compact car's."""
+    collision_height: float = 1.5
+    """Height of every collision box, vehicles and obstacles alike (m): a car's, and the same for all boxes so
+    that the 3-D distance of two boxes is the planar distance of their footprints (also in the audit)."""
+    drive_time_constant: float = 0.005
+    """Time constant of the speed servo (s; kv = mass / this): one physics step, so v' = a up to a lag far
+    below the 0.1-s control period."""
+    grip_time_constant: float = 1e-4
+    """Time constant of the lateral no-slip dampers at both axles (s; kv = mass / this): tyres of a huge
+    cornering stiffness; the implicitfast integrator keeps them stable."""
+    steer_time_constant: float = 1e-3
+    """Time constant of the steering-rate servo (s; kv = steer_inertia / this), a fifth of a physics step."""
+    steer_inertia: float = 1.0
+    """Inertia about the steering axis (kg m^2, the joint's armature)."""
+    friction_coefficient: float = 1.0
+    """Tyre-road friction mu (dry asphalt): the drive and each axle's lateral force are capped at mu m g."""
+    timestep: float = 0.005
+    """Physics step (s) of the implicitfast integrator: 20 steps per 0.1-s control period."""
+
+    def __post_init__(self) -> None:
+        bad = [f"{f.name} must be a positive finite number, got {getattr(self, f.name)}" for f in fields(self)
+               if f.type == "float" and not (getattr(self, f.name) > 0 and math.isfinite(getattr(self, f.name)))]
+        if bad:
+            raise ConfigError("; ".join(bad))
 
     @property
     def traction_limit(self) -> float:
