@@ -33,7 +33,7 @@ from rlcr.sim.kinematic import KinematicPlant
 
 def _stats(ms: np.ndarray) -> dict[str, float]:
     if len(ms) == 0:
-        return {"median_ms": float("nan"), "p95_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
+        return {key: float("nan") for key in ("median_ms", "p95_ms", "p99_ms", "max_ms")}
     p50, p95, p99, top = np.percentile(ms, [50, 95, 99, 100])
     return {"median_ms": float(p50), "p95_ms": float(p95), "p99_ms": float(p99), "max_ms": float(top)}
 
@@ -52,7 +52,8 @@ def main() -> None:
                         help="where the strategy comes from, as in `rlcr run` (both: policy, then search)")
     parser.add_argument("--parallel", action="store_true", help="one process per vehicle")
     parser.add_argument("--max-time", type=float, default=90.0, help="simulated seconds before timeout")
-    parser.add_argument("--central-steps", type=int, default=40, help="periods of the centralized baseline (0: skip)")
+    parser.add_argument("--central-steps", type=int, default=40,
+                        help="periods of the centralized baseline (0: skip)")
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -74,7 +75,8 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
 
     mpc = MpcConfig()
     t0 = time.perf_counter()
-    result = run_closed_loop(scenario, references, mpc, ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel), plant=KinematicPlant(scenario))
+    loop = ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel)
+    result = run_closed_loop(scenario, references, mpc, loop, plant=KinematicPlant(scenario))
     run_s = time.perf_counter() - t0
     clear = sampled_clearances(scenario, result.sub_states)
     print(f"closed loop: {result.status} after {result.times[-1]:.1f} s simulated ({run_s:.0f} s wall, "
@@ -84,7 +86,8 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
     for v in result.vehicle_ids:
         recs = [r for r in result.records if r.vehicle_id == v]
         ttg = result.time_to_goal[v]
-        print(_line(v, 1000 * result.solve_times(v), np.array([r.iterations for r in recs]), result.fallbacks[v])
+        iterations = np.array([r.iterations for r in recs])
+        print(_line(v, 1000 * result.solve_times(v), iterations, result.fallbacks[v])
               + f"  reached {result.reached[v]} at {'-' if ttg is None else f'{ttg:.1f} s'}")
     all_ms = 1000 * result.solve_times()
     failures = sum(result.fallbacks.values())
@@ -94,24 +97,30 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
         statuses[r.status] = statuses.get(r.status, 0) + 1
     print(f"  statuses {statuses}; periods with more obstacles in reach than slots: "
           f"{sum(r.obstacle_overflow > 0 for r in result.records)}")
-    print(f"clearances sampled {len(result.sub_times) - 1} times ({mpc.tau / (result.sub_times[1] - result.sub_times[0]):.0f}"
-          f" per tau), exact polygon distance: vehicle-vehicle {clear.vehicle_vehicle:.4f} m at {clear.vehicle_vehicle_at}, "
-          f"vehicle-obstacle {clear.vehicle_obstacle:.4f} m at {clear.vehicle_obstacle_at}, geofence {clear.geofence:.4f} m "
-          f"(d_min {scenario.safety_distance} m)")
+    per_tau = mpc.tau / (result.sub_times[1] - result.sub_times[0])
+    print(f"clearances sampled {len(result.sub_times) - 1} times ({per_tau:.0f} per tau), exact polygon "
+          f"distance: vehicle-vehicle {clear.vehicle_vehicle:.4f} m at {clear.vehicle_vehicle_at}, "
+          f"vehicle-obstacle {clear.vehicle_obstacle:.4f} m at {clear.vehicle_obstacle_at}, "
+          f"geofence {clear.geofence:.4f} m (d_min {scenario.safety_distance} m)")
 
     central = {}
     if args.central_steps > 0:
         t0 = time.perf_counter()
         # the same problem settings, but room to finish: the distributed caps would fail every central solve
         central_mpc = replace(mpc, solver=replace(mpc.solver, max_wall_time=60.0, max_iter=1000))
-        cres = run_centralized(scenario, references, args.central_steps, central_mpc, plant=KinematicPlant(scenario))
+        cres = run_centralized(scenario, references, args.central_steps, central_mpc,
+                               plant=KinematicPlant(scenario))
         cms = 1000 * cres.solve_times()
-        dist_first = 1000 * np.array([r.wall_time for r in result.records if r.step < args.central_steps])
-        print(f"centralized MPC (problem 3), first {args.central_steps} periods ({time.perf_counter() - t0:.0f} s wall, "
-              f"IPOPT caps {central_mpc.solver.max_iter} iterations / {central_mpc.solver.max_wall_time:.0f} s):")
-        print(_line("central", cms, np.array([r.iterations for r in cres.records]), sum(not r.success for r in cres.records)))
-        print(_line("dmpc", dist_first, np.array([r.iterations for r in result.records if r.step < args.central_steps]),
-                    sum(r.fallback for r in result.records if r.step < args.central_steps))
+        first = [r for r in result.records if r.step < args.central_steps]
+        dist_first = 1000 * np.array([r.wall_time for r in first])
+        caps = central_mpc.solver
+        print(f"centralized MPC (problem 3), first {args.central_steps} periods "
+              f"({time.perf_counter() - t0:.0f} s wall, IPOPT caps {caps.max_iter} iterations / "
+              f"{caps.max_wall_time:.0f} s):")
+        print(_line("central", cms, np.array([r.iterations for r in cres.records]),
+                    sum(not r.success for r in cres.records)))
+        first_iterations = np.array([r.iterations for r in first])
+        print(_line("dmpc", dist_first, first_iterations, sum(r.fallback for r in first))
               + "  (same periods, per vehicle)")
         central = {f"central_{k}": v for k, v in _stats(cms).items()}
 

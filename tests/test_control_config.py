@@ -15,8 +15,9 @@ from rlcr.core.solver import SolverOptions
 
 # The options the MPC's solvers were built with before the solver settings had a section of their own.
 COLD = {
-    "print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
-    "ipopt.tol": 1e-4, "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 5,
+    "print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes",
+    "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-4, "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-3,
+    "ipopt.acceptable_iter": 5,
     "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4, "ipopt.mu_strategy": "adaptive",
     "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
 }
@@ -52,7 +53,7 @@ def test_the_mpc_solver_defaults_give_the_ipopt_options_the_mpc_always_had():
     (lambda: RecoveryConfig(margin_slack=float("inf")), "hold_speed and margin_slack must be finite"),
     (lambda: ClockConfig(message_age=0.0), "message_age must be a positive number of seconds"),
     (lambda: ClosedLoopConfig(deadlock_time=0.0), "deadlock_time must be positive"),
-    (lambda: ClosedLoopConfig(goal_speed=-0.1), "goal_speed, goal_heading and deadlock_motion must be finite"),
+    (lambda: ClosedLoopConfig(goal_speed=-0.1), "goal_speed, goal_heading and deadlock_motion must be"),
     (lambda: ClosedLoopConfig(goal_heading=float("nan")), "goal_speed, goal_heading and deadlock_motion"),
     (lambda: FaultConfig(seed=-1), "seed must be a whole number >= 0"),
     (lambda: FaultConfig(drop_probability=1.5), r"drop_probability must be in \[0, 1\]"),
@@ -76,7 +77,8 @@ def test_a_suite_sets_the_sections_of_the_mpc_in_tables_of_their_own():
              "clock": {"slow_lag": 0.3}}
     mpc = config_from_table(MpcConfig(), table, "suite.toml: [mpc]")
     assert mpc.horizon == 12 and mpc.solver == replace(MPC_SOLVER, max_iter=40)
-    assert mpc.recovery == RecoveryConfig(resync_after=2.0, resync_lag=0.6) and mpc.clock == ClockConfig(slow_lag=0.3)
+    assert mpc.recovery == RecoveryConfig(resync_after=2.0, resync_lag=0.6)
+    assert mpc.clock == ClockConfig(slow_lag=0.3)
     assert config_from_table(MpcConfig(), config_to_table(mpc), "config.toml: [mpc]") == mpc
     with pytest.raises(ConfigError, match="unknown key 'max_iters'"):
         config_from_table(MpcConfig(), {"solver": {"max_iters": 40}}, "suite.toml: [mpc]")

@@ -34,7 +34,8 @@ def test_the_distributed_layout_names_every_column_and_row_once(name, config):
     vid = scenario.vehicle_ids[0]
     controller = VehicleController(scenario, vid, references[vid], config)
     layout, nodes = controller._layout, controller._nodes
-    assert len(layout.obstacles) == controller._obstacles.n_slots and len(layout.vehicles) == len(controller.others)
+    assert len(layout.obstacles) == controller._obstacles.n_slots
+    assert len(layout.vehicles) == len(controller.others)
     assert _covers_once(layout.columns, nodes.x_block) and _covers_once(layout.constraint_rows, nodes.g_block)
     assert (layout.vehicle.geofence is None) == (not config.geofence)
     assert all(o.lam_prev is not None and o.swept is not None for o in layout.obstacles)  # swept lines

@@ -15,7 +15,7 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class PredictionMessage:
-    """Vehicle `sender`'s predicted states z_{0|step}, ..., z_{N|step}, made at period `step` (time `time`)."""
+    """Vehicle `sender`'s predicted states z_{0|step}, ..., z_{N|step}, made at period `step` (at `time`)."""
 
     sender: str
     step: int
@@ -26,14 +26,16 @@ class PredictionMessage:
     def __post_init__(self) -> None:
         states = np.array(self.states, dtype=float)
         if states.ndim != 2 or states.shape[0] < 2 or states.shape[1] < 3:
-            raise ValueError(f"a prediction needs states of shape (N + 1, 5), N >= 1; got {states.shape} from {self.sender!r}")
+            raise ValueError(f"a prediction needs states of shape (N + 1, 5), N >= 1; got {states.shape} "
+                             f"from {self.sender!r}")
         states.setflags(write=False)
         object.__setattr__(self, "states", states)
 
     def age(self, step: int) -> int:
         """How many periods old the message is at period `step`."""
         if step < self.step:
-            raise ValueError(f"message of {self.sender!r} from period {self.step} read at earlier period {step}")
+            raise ValueError(f"message of {self.sender!r} from period {self.step} read at earlier period "
+                             f"{step}")
         return step - self.step
 
     def shifted(self, step: int) -> np.ndarray:

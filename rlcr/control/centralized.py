@@ -57,8 +57,8 @@ class CentralizedResult:
 
 @dataclass(frozen=True, eq=False)
 class CentralLayout:
-    """Where problem (3)'s variables (columns) and constraints (rows) sit in every node block, as recorded while
-    they were declared."""
+    """Where problem (3)'s variables (columns) and constraints (rows) sit in every node block, as recorded
+    while they were declared."""
 
     cars: tuple[VehicleIndex, ...]
     """Each vehicle's input, state, dynamics and geofence."""
@@ -83,7 +83,8 @@ class CentralLayout:
 class CentralizedController:
     """Problem (3) for all vehicles of `scenario` (CentralLayout: where each variable sits)."""
 
-    def __init__(self, scenario: Scenario, references: Mapping[str, Reference], config: MpcConfig = MpcConfig()):
+    def __init__(self, scenario: Scenario, references: Mapping[str, Reference],
+                 config: MpcConfig = MpcConfig()):
         self.ids = scenario.vehicle_ids
         self.references = [references[v] for v in self.ids]
         self.config, self.spec = config, scenario.vehicle
@@ -100,14 +101,15 @@ class CentralizedController:
         cars = [add_vehicle(prog, spec, cfg, z0[i], z_ref[i], f"car{i}", fence) for i in range(V)]
         d_min, rho = scenario.safety_distance, cfg.margin_penalty
         m_obs, m_veh = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec)
-        obstacles: dict[tuple[int, int], ObcaIndex] = {}  # the same at every node (NodeProgram.assemble checks)
+        # the same at every node (NodeProgram.assemble checks)
+        obstacles: dict[tuple[int, int], ObcaIndex] = {}
         pairs: dict[tuple[int, int], ObcaIndex] = {}
         for k in range(1, N + 1):
             for i, car in enumerate(cars):
                 G, g = car.body[k]
                 for s in range(n_slots):
-                    obstacles[i, s] = add_obca(prog, k - 1, f"o{i}_{s}", G, g, slots[i][0][s], slots[i][1][s], d_min,
-                                               m_obs, rho)
+                    A, b = slots[i][0][s], slots[i][1][s]
+                    obstacles[i, s] = add_obca(prog, k - 1, f"o{i}_{s}", G, g, A, b, d_min, m_obs, rho)
             for i, j in self.pairs:
                 (G, g), (A, b) = cars[i].body[k], cars[j].body[k]
                 pairs[i, j] = add_obca(prog, k - 1, f"p{i}_{j}", G, g, A, b, d_min, m_veh, rho)
@@ -163,7 +165,8 @@ class CentralizedController:
         success = bool(stats["success"]) and status in SUCCESS_STATUSES
         if success:
             x = nodes.blocks(sol["x"].full().ravel(), "x")
-            blocks = (x, nodes.blocks(sol["lam_x"].full().ravel(), "x"), nodes.blocks(sol["lam_g"].full().ravel(), "g"))
+            blocks = (x, nodes.blocks(sol["lam_x"].full().ravel(), "x"),
+                      nodes.blocks(sol["lam_g"].full().ravel(), "g"))
             self._guess = tuple(NodeBlocks.shift(b) for b in blocks)
             u = np.stack([self._car(x, i)[0][0] for i in range(len(self.ids))])
         else:
@@ -171,7 +174,8 @@ class CentralizedController:
             u = np.stack([braking_plan(states[i], self.spec, cfg.tau, N, self._obstacles[i].active_vertices(),
                                        others[:i] + others[i + 1:]).inputs[0] for i in range(len(self.ids))])
             self._guess = None
-        return u, CentralSolveRecord(step, time.perf_counter() - start, int(stats["iter_count"]), status, success)
+        wall_time = time.perf_counter() - start
+        return u, CentralSolveRecord(step, wall_time, int(stats["iter_count"]), status, success)
 
 
 def run_centralized(scenario: Scenario, references: Mapping[str, Reference], steps: int,

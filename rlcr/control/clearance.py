@@ -48,7 +48,8 @@ def pass_margin(mine: np.ndarray, other: np.ndarray, spec: VehicleSpec) -> np.nd
 
 @dataclass(frozen=True)
 class Clearances:
-    """Smallest distances (m) over all samples; `where` names the pair and the sample index of each minimum."""
+    """Smallest distances (m) over all samples; the `_at` fields name the pair and the sample index of each
+    minimum."""
 
     vehicle_vehicle: float
     vehicle_obstacle: float

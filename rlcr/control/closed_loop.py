@@ -31,7 +31,8 @@ class ClosedLoopConfigError(ConfigError):
 
 
 MAX_SIMULATED_TIME = 3600.0
-"""Longest closed loop, in simulated seconds (36 000 control periods): the paper's runs take under a minute."""
+"""Longest closed loop, in simulated seconds (36 000 control periods): the paper's runs take under a
+minute."""
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,8 @@ class ClosedLoopConfig:
     """When a closed-loop run ends, and how its vehicles are stepped."""
 
     max_time: float | None = None
-    """Simulated seconds before the run ends as "timeout"; None: the latest reference's end plus settle_time."""
+    """Simulated seconds before the run ends as "timeout"; None: the latest reference's end plus
+    settle_time."""
     settle_time: float = 30.0
     """Simulated seconds after the latest reference ends before a run without max_time times out: time for
     vehicles held up on the way to catch up."""
@@ -92,18 +94,21 @@ class ClosedLoopResult:
     time_to_goal: dict[str, float | None]  # first time the vehicle was at rest in its target set
     predictions: np.ndarray  # (V, T, N + 1, 2): the rear-axle path each vehicle broadcast in each period
     contacts: dict[tuple[str, str], int]  # contacts the plant reported, per pair of bodies, over the run
-    bus_counts: dict[str, int] = field(default_factory=dict)  # with communication faults: delivered, dropped, silenced
+    # with communication faults: messages delivered, dropped, silenced
+    bus_counts: dict[str, int] = field(default_factory=dict)
 
     @property
     def prediction_errors(self) -> np.ndarray:
-        """(V, T): distance from each vehicle's own one-period-ahead predicted rear axle (its MPC's model) to where
-        the plant put it: the plant-model mismatch as the controller experiences it."""
+        """(V, T): distance from each vehicle's own one-period-ahead predicted rear axle (its MPC's model) to
+        where the plant put it: the plant-model mismatch as the controller experiences it."""
         return np.linalg.norm(self.predictions[:, :, 1, :] - self.states[:, 1:, :2], axis=-1)
 
     @property
     def sub_inputs(self) -> np.ndarray:
-        """(V, 1 + T S, 2): the input held at each sub-sample (the period's input; the start takes the first)."""
-        period = np.clip(np.searchsorted(self.times, self.sub_times, side="left") - 1, 0, self.inputs.shape[1] - 1)
+        """(V, 1 + T S, 2): the input held at each sub-sample (the period's input; the start takes the
+        first)."""
+        period = np.searchsorted(self.times, self.sub_times, side="left") - 1
+        period = np.clip(period, 0, self.inputs.shape[1] - 1)
         return self.inputs[:, period]
 
     @property
@@ -116,13 +121,14 @@ class ClosedLoopResult:
 
     def solve_times(self, vehicle_id: str | None = None) -> np.ndarray:
         """Wall times of the periods that tried a solve (not those held after failures)."""
-        return np.array([r.wall_time for r in self.records if vehicle_id in (None, r.vehicle_id) and r.status != HELD])
+        return np.array([r.wall_time for r in self.records
+                         if vehicle_id in (None, r.vehicle_id) and r.status != HELD])
 
 
 def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) -> np.ndarray:
     """Per vehicle: inside its target set, slow and heading-aligned."""
-    return np.array([task.target.contains(z, heading_tol=config.goal_heading) and abs(z[3]) <= config.goal_speed
-                     for task, z in zip(scenario.vehicles, states)])
+    return np.array([task.target.contains(z, heading_tol=config.goal_heading)
+                     and abs(z[3]) <= config.goal_speed for task, z in zip(scenario.vehicles, states)])
 
 
 def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
@@ -135,7 +141,8 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
 
     `progress(k)` is called after each control period k (for progress bars). `faults` injects communication,
     actuation and state-estimation faults (rlcr.control.faults); the returned states are the plant's truth.
-    `replanners` (per vehicle, optional) re-solve a stuck vehicle's reference (RecoveryConfig.resync_after)."""
+    `replanners` (per vehicle, optional) re-solve a stuck vehicle's reference
+    (RecoveryConfig.resync_after)."""
     ids = scenario.vehicle_ids
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
@@ -143,7 +150,8 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
     if any(faults.actuation_noise):
         plant = NoisyPlant(plant, faults)
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
-    stepper = (ProcessStepper if config.parallel else SequentialStepper)(scenario, references, mpc, replanners or {})
+    stepper_class = ProcessStepper if config.parallel else SequentialStepper
+    stepper = stepper_class(scenario, references, mpc, replanners or {})
     try:
         return _loop(scenario, mpc, config.time_limit(references), config, plant, stepper,
                      progress or (lambda k: None), faults)
@@ -199,7 +207,8 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
         times=np.arange(len(states)) * tau,
         states=np.stack(states, axis=1), inputs=np.stack(inputs, axis=1),
         sub_times=np.concatenate(sub_times), sub_states=np.concatenate(sub_states, axis=0).transpose(1, 0, 2),
-        records=tuple(records), reached={v: bool(ok) for v, ok in zip(ids, final)}, time_to_goal=first_arrival,
+        records=tuple(records), reached={v: bool(ok) for v, ok in zip(ids, final)},
+        time_to_goal=first_arrival,
         predictions=np.stack(predictions, axis=1), contacts=dict(contacts),
         bus_counts=bus.counts.as_dict() if isinstance(bus, FaultyBus) else {},
     )
@@ -216,7 +225,8 @@ class SequentialStepper:
     def initial_messages(self) -> list[PredictionMessage]:
         return [c.initial_message() for c in self.controllers]
 
-    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]], step: int) -> list[ControlOutput]:
+    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]],
+             step: int) -> list[ControlOutput]:
         return [c.step(z, inboxes[c.vehicle_id], step) for c, z in zip(self.controllers, states)]
 
     def close(self) -> None:
@@ -233,7 +243,7 @@ def _serve(conn, scenario: Scenario, vehicle_id: str, reference: Reference, mpc:
             break
         try:
             reply = controller.initial_message() if request[0] == "initial" else controller.step(*request[1:])
-        except Exception as exc:  # reported to the parent, which raises it
+        except Exception as exc:  # noqa: BLE001 - any failure is reported to the parent, which raises it
             reply = exc
         conn.send(reply)
     conn.close()
@@ -249,17 +259,18 @@ class ProcessStepper:
         self.conns, self.procs = [], []
         for v in self.ids:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, scenario, v, references[v], mpc, replanners.get(v)),
-                               daemon=True)
+            args = (child, scenario, v, references[v], mpc, replanners.get(v))
+            proc = ctx.Process(target=_serve, args=args, daemon=True)
             proc.start()
             self.conns.append(parent)
             self.procs.append(proc)
 
     def _gather(self) -> list:
         replies = [c.recv() for c in self.conns]
-        for v, r in zip(self.ids, replies):
-            if isinstance(r, Exception):
-                raise RuntimeError(f"controller of {v!r} failed in its process: {r!r}") from r
+        failed = [(v, r) for v, r in zip(self.ids, replies) if isinstance(r, Exception)]
+        if failed:
+            v, exc = failed[0]
+            raise RuntimeError(f"controller of {v!r} failed in its process: {exc!r}") from exc
         return replies
 
     def initial_messages(self) -> list[PredictionMessage]:
@@ -267,7 +278,8 @@ class ProcessStepper:
             c.send(("initial",))
         return self._gather()
 
-    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]], step: int) -> list[ControlOutput]:
+    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]],
+             step: int) -> list[ControlOutput]:
         for v, c, z in zip(self.ids, self.conns, states):
             c.send(("step", z, inboxes[v], step))
         return self._gather()

@@ -85,8 +85,8 @@ class ControlOutput:
 
 @dataclass(frozen=True, eq=False)
 class DmpcLayout:
-    """Where problem (11)'s variables (columns) and constraints (rows) sit in every node block, as recorded while
-    they were declared."""
+    """Where problem (11)'s variables (columns) and constraints (rows) sit in every node block, as recorded
+    while they were declared."""
 
     vehicle: VehicleIndex
     """The vehicle's own input, state, dynamics and geofence."""
@@ -98,8 +98,8 @@ class DmpcLayout:
     @property
     def duals(self) -> np.ndarray:
         """Every OBCA column: duals and margin slacks."""
-        return index_array(*(i for pair in (*self.obstacles, *self.vehicles) for i in (pair.lam, pair.mu,
-                                                                                     pair.lam_prev, pair.sigma)))
+        pairs = (*self.obstacles, *self.vehicles)
+        return index_array(*(i for p in pairs for i in (p.lam, p.mu, p.lam_prev, p.sigma)))
 
     @property
     def columns(self) -> np.ndarray:
@@ -125,12 +125,14 @@ class _Solution:
 class VehicleController:
     """Problem (11) for vehicle `vehicle_id` of `scenario`, tracking `reference`."""
 
-    def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference, config: MpcConfig = MpcConfig(),
-                 replanner: Replanner | None = None):
+    def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference,
+                 config: MpcConfig = MpcConfig(), replanner: Replanner | None = None):
         if vehicle_id not in scenario.vehicle_ids:
-            raise ValueError(f"vehicle {vehicle_id!r} is not in scenario {scenario.name!r} ({list(scenario.vehicle_ids)})")
+            raise ValueError(f"vehicle {vehicle_id!r} is not in scenario {scenario.name!r} "
+                             f"({list(scenario.vehicle_ids)})")
         if reference.vehicle_id != vehicle_id:
-            raise ValueError(f"reference of {reference.vehicle_id!r} given to the controller of {vehicle_id!r}")
+            raise ValueError(f"reference of {reference.vehicle_id!r} given to the controller of "
+                             f"{vehicle_id!r}")
         self.vehicle_id = vehicle_id
         self.reference = reference
         self.config = config
@@ -146,7 +148,8 @@ class VehicleController:
         self._failures = 0  # failed periods in a row (RecoveryConfig.margin_slack, retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
         self._restart_at = 0  # the first period a costly plan may be solved again from the reference
-        # the inputs of the plan broadcast last period; a failed solve may go on with them (rlcr.control.fallback)
+        # the inputs of the plan broadcast last period; a failed solve may go on with them
+        # (rlcr.control.fallback)
         self._broadcast_inputs = np.zeros((0, NU))
         self._held = 0.0  # s the shared clock has been held back from step * tau (clock_slow_lag)
         self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
@@ -165,8 +168,8 @@ class VehicleController:
         n_slots, rows = self._obstacles.n_slots, self._obstacles.rows
         obs_A, obs_b = slot_symbols(n_slots, rows)
         poses = [ca.SX.sym(f"pose_{j}", N, 3) for j in self.others]
-        # extra margin (m) against another vehicle, per vehicle and node: an old prediction's inflation, the pass
-        # margin
+        # extra margin (m) against another vehicle, per vehicle and node: an old prediction's inflation, the
+        # pass margin
         extra = ca.SX.sym("extra", len(self.others) * N)
         prog = NodeProgram(N)
         fence = scenario.lot.geofence if cfg.geofence else None
@@ -182,13 +185,13 @@ class VehicleController:
                                     previous)
             for j, pose in enumerate(poses):
                 A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
-                vehicles[j] = add_obca(prog, k - 1, f"v{j}", G, g, A, b, self.d_min + extra[j * N + k - 1], m_veh,
-                                       rho)
+                d_pair = self.d_min + extra[j * N + k - 1]
+                vehicles[j] = add_obca(prog, k - 1, f"v{j}", G, g, A, b, d_pair, m_veh, rho)
         nlp, self._nodes = prog.assemble()
         self._layout = DmpcLayout(me.index, tuple(slots[s] for s in range(n_slots)),
                                   tuple(vehicles[j] for j in range(len(poses))))
-        p = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b), *[ca.vec(P.T) for P in poses], extra)
-        nlp["p"] = p
+        nlp["p"] = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b),
+                              *[ca.vec(P.T) for P in poses], extra)
         # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
         # guesses without multipliers: the first period and the period after a braking plan
         self._solver = build_solver("dmpc", nlp, cfg.solver, warm=True)
@@ -231,8 +234,8 @@ class VehicleController:
         extra = np.repeat(inflation[:, None], N, axis=1)  # (others, N)
         if cfg.pass_margin:
             extra += np.array([pass_margin(nodes, o, self.spec) for o in others]).reshape(extra.shape)
-        params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(), *[o[1:, :3].ravel() for o in others],
-                                 extra.ravel()])
+        params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(),
+                                 *[o[1:, :3].ravel() for o in others], extra.ravel()])
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
         # a held braking plan follows its steering, which may lead towards an obstacle
         if step < self._retry_at and abs(state[3]) <= cfg.recovery.hold_speed:
@@ -269,31 +272,35 @@ class VehicleController:
             self._guess_is_solution = False
         self._broadcast_inputs = plan_inputs
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states, self._lag)
-        stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m" for j, a, e in zip(self.others, ages, inflation) if e > 0)
-        record = SolveRecord(self.vehicle_id, step, time.perf_counter() - start - replan_s, iterations, status,
-                             success, not success, overflow, stale_note, unstuck, replan_s, self._lag, rate)
+        stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m"
+                               for j, a, e in zip(self.others, ages, inflation) if e > 0)
+        wall_time = time.perf_counter() - start - replan_s
+        record = SolveRecord(self.vehicle_id, step, wall_time, iterations, status, success, not success,
+                             overflow, stale_note, unstuck, replan_s, self._lag, rate)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:
         """How fast the shared clock runs this period, 0..1 (ClockConfig.slow_lag), from the largest lag
-        broadcast in the period before. A message older than ClockConfig.message_age holds no clock: its sender
-        may have fallen silent."""
+        broadcast in the period before. A message older than ClockConfig.message_age holds no clock: its
+        sender may have fallen silent."""
         cfg = self.config
         if cfg.clock.slow_lag is None:
             return 1.0
-        lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= cfg.clock.message_age)]
-        return float(np.clip((cfg.clock.stop_lag - max(lags)) / (cfg.clock.stop_lag - cfg.clock.slow_lag), 0.0, 1.0))
+        clock = cfg.clock
+        lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= clock.message_age)]
+        return float(np.clip((clock.stop_lag - max(lags)) / (clock.stop_lag - clock.slow_lag), 0.0, 1.0))
 
     def _off_reference(self, state: np.ndarray, reference_time: float) -> float:
         """How far (m) the rear or the front axle is from the reference point at `reference_time`."""
         point = self.reference.sample([reference_time])[0]
-        axle = self.spec.wheelbase * np.array([np.cos(point[2]) - np.cos(state[2]), np.sin(point[2]) - np.sin(state[2])])
+        axle = self.spec.wheelbase * np.array([np.cos(point[2]) - np.cos(state[2]),
+                                               np.sin(point[2]) - np.sin(state[2])])
         rear = point[:2] - state[:2]
         return float(max(np.hypot(*rear), np.hypot(*(rear + axle))))
 
     def _reference_time(self, state: np.ndarray, step: int) -> tuple[float, str, float]:
-        """The reference time of period `step`: the shared clock (step * tau in the paper, less the time it was
-        held) less the shared time at which this vehicle's reference starts. Stuck (`resync_after`), the
+        """The reference time of period `step`: the shared clock (step * tau in the paper, less the time it
+        was held) less the shared time at which this vehicle's reference starts. Stuck (`resync_after`), the
         vehicle gets a new reference from its replanner, starting now; without one, or if that fails, its
         reference goes back to the point nearest its state. Returns the time, a note of what was done, and
         the seconds spent replanning."""
@@ -325,7 +332,8 @@ class VehicleController:
         heading_gap = self.spec.wheelbase * np.abs(np.sin((samples[:, 2] - state[2]) / 2)) * 2
         nearest = float(times[np.argmin(np.hypot(*(samples[:, :2] - state[:2]).T) + heading_gap)])
         started = time.perf_counter()
-        fresh = self.replanner.replan(state, self.reference, nearest, clock) if self.replanner is not None else None
+        replanner = self.replanner
+        fresh = None if replanner is None else replanner.replan(state, self.reference, nearest, clock)
         replan_s = time.perf_counter() - started
         if fresh is not None:
             self.reference, self._offset = fresh, clock
@@ -344,24 +352,27 @@ class VehicleController:
         return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
 
     def _restart_due(self, step: int, sol: dict) -> bool:
-        """Whether the solved plan costs so much (RecoveryConfig.restart_cost) that a start from the reference is
-        tried, at most every restart_every periods."""
+        """Whether the solved plan costs so much (RecoveryConfig.restart_cost) that a start from the reference
+        is tried, at most every restart_every periods."""
         rec = self.config.recovery
         if rec.restart_cost is None or float(sol["f"]) <= rec.restart_cost or step < self._restart_at:
             return False
         self._restart_at = step + rec.restart_every
         return True
 
-    def _restart_from_reference(self, sol: dict, state: np.ndarray, times: np.ndarray, others: list[np.ndarray],
-                                params: np.ndarray, ubx: np.ndarray) -> tuple[dict, int]:
+    def _restart_from_reference(self, sol: dict, state: np.ndarray, times: np.ndarray,
+                                others: list[np.ndarray], params: np.ndarray,
+                                ubx: np.ndarray) -> tuple[dict, int]:
         """The same problem solved cold from the reference (nodes at `times`); returns the plan kept, the
-        cheaper one, and the iterations spent. Kept only if no obstacle outside the slots comes within reach of
-        its path (the slots were filled for the warm plan's path; the swept lines hold for slotted ones only)."""
+        cheaper one, and the iterations spent. Kept only if no obstacle outside the slots comes within reach
+        of its path (the slots were filled for the warm plan's path; the swept lines hold for slotted ones
+        only)."""
         path = self.reference.sample(times)
         guess = _Solution(self._primal(path, self.reference.sample_inputs(times - self.config.tau)),
                           np.zeros((self._nodes.n_nodes, self._nodes.x_block)),
                           np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
-        guess = self._fill_slot_duals(guess, state, path, others)  # no duals yet: every slot and vehicle guessed
+        # no duals yet: every slot and vehicle is guessed
+        guess = self._fill_slot_duals(guess, state, path, others)
         alt, _, success, iterations = self._solve(self._cold_solver, guess, params, ubx)
         if not success or float(alt["f"]) >= float(sol["f"]):
             return sol, iterations
@@ -376,11 +387,11 @@ class VehicleController:
         pass margin, relaxed like the rest.
 
         The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
-        keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where it
-        does not (another vehicle's new prediction came closer than the one the guess
-        was planned against, or a braking plan left the vehicle inside a margin), the margin is relaxed to
-        what the guess achieves, never below d_min: the problem stays feasible, yet the vehicle never gives
-        up margin to track its reference better. `recovering` from a failed solve, the nodes within
+        keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where
+        it does not (another vehicle's new prediction came closer than the one the guess was planned against,
+        or a braking plan left the vehicle inside a margin), the margin is relaxed to what the guess achieves,
+        never below d_min: the problem stays feasible, yet the vehicle never gives up margin to track its
+        reference better. `recovering` from a failed solve, the nodes within
         RecoveryConfig.margin_slack of a margin may come that far inside it.
         """
         give = self.config.recovery.margin_slack if recovering else 0.0
@@ -389,7 +400,8 @@ class VehicleController:
         centres = bodies.mean(axis=1)
         radius = 0.5 * np.hypot(self.spec.length, self.spec.width)
         m_obs, m_veh = self.config.obstacle_margin(self.spec), self.config.vehicle_margin(self.spec)
-        columns: list[tuple[int, float, np.ndarray | None, float]] = []  # hazard: one polygon, or one per node
+        # (column, margin, hazard, reach); a hazard is one polygon, or one per node
+        columns: list[tuple[int, float, np.ndarray | None, float]] = []
         for s in range(self._obstacles.n_slots):
             i = self._obstacles.slots[s]
             hazard = None if i is None else self._obstacles.vertices[i]
@@ -408,7 +420,8 @@ class VehicleController:
             near = np.flatnonzero(gap <= self.d_min + margin + give)
             if len(near) == 0:
                 continue
-            lack = self.d_min + margin[near] - polygon_distances(bodies[near], hazard if hazard.ndim == 2 else hazard[near])
+            hazards = hazard if hazard.ndim == 2 else hazard[near]
+            lack = self.d_min + margin[near] - polygon_distances(bodies[near], hazards)
             if recovering:
                 relax = np.where(lack > -give, np.minimum(np.maximum(lack, give), margin[near]), 0.0)
             else:
@@ -437,7 +450,8 @@ class VehicleController:
         """
         last = sol.x[-1].copy()
         last[self._layout.vehicle.u] = 0.0
-        return _Solution(NodeBlocks.shift(sol.x, last), NodeBlocks.shift(sol.lam_x), NodeBlocks.shift(sol.lam_g))
+        shift = NodeBlocks.shift
+        return _Solution(shift(sol.x, last), shift(sol.lam_x), shift(sol.lam_g))
 
     def _primal(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """Node blocks holding a plan's inputs and states (nodes 1..N), every dual zero."""
@@ -459,7 +473,8 @@ class VehicleController:
 
     def _fill_slot_duals(self, guess: _Solution, state: np.ndarray, path: np.ndarray,
                          others: list[np.ndarray]) -> _Solution:
-        """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start, vehicles."""
+        """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start,
+        vehicles."""
         cold = not np.any(guess.x[:, self._layout.duals])
         if not cold and not self._obstacles.fresh:
             return guess

@@ -1,6 +1,6 @@
-"""The plan used when an MPC solve fails: stop as fast as the limits allow, steering chosen to keep the largest
-clearance to obstacles and to the other vehicles' predictions, or go on with the plan the vehicle broadcast in
-the period before, if that keeps a larger clearance.
+"""The plan used when an MPC solve fails: stop as fast as the limits allow, steering chosen to keep the
+largest clearance to obstacles and to the other vehicles' predictions, or go on with the plan the vehicle
+broadcast in the period before, if that keeps a larger clearance.
 
 The others planned against that broadcast: a vehicle that promised to move out of another's way and brakes in
 place instead, because its solve failed, can be run into by a vehicle that counted on its leaving and is too
@@ -38,9 +38,9 @@ BROADCAST = "broadcast"  # the profile of the candidate that goes on with the pl
 def braking_plan(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int,
                  obstacles: Sequence[np.ndarray], others: Sequence[np.ndarray],
                  broadcast: np.ndarray | None = None) -> BrakingPlan:
-    """Braking plans for each steering profile and, given the inputs `broadcast` (M, 2) still ahead in the plan
-    broadcast before, that plan followed by braking with the steering held; the candidate with the largest
-    clearance wins (ties: the first, braking before the broadcast plan).
+    """Braking plans for each steering profile and, given the inputs `broadcast` (M, 2) still ahead in the
+    plan broadcast before, that plan followed by braking with the steering held; the candidate with the
+    largest clearance wins (ties: the first, braking before the broadcast plan).
 
     obstacles: polygon vertices (m, 2) each; others: other vehicles' predicted states (N + 1, >=3) at the
     plan's nodes.
@@ -53,7 +53,8 @@ def braking_plan(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int,
         candidates.append((BROADCAST, np.asarray(broadcast, dtype=float)[:horizon]))
     best = None
     for profile, first in candidates:
-        states, inputs = _simulate(state, spec, tau, horizon, "hold" if profile == BROADCAST else profile, first)
+        steering = "hold" if profile == BROADCAST else profile
+        states, inputs = _simulate(state, spec, tau, horizon, steering, first)
         clearance = _clearance(states, spec, obstacles, others)
         if best is None or clearance > best.clearance + 1e-9:
             best = BrakingPlan(states, inputs, profile, clearance)

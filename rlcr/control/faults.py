@@ -34,6 +34,14 @@ class FaultError(ConfigError):
     """Fault settings that cannot be used; the message names the setting."""
 
 
+def _whole(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _finite_non_negative(value: object) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value) and value >= 0
+
+
 @dataclass(frozen=True)
 class FaultConfig:
     """Faults injected into a run; the defaults are a fault-free run (the paper's setting)."""
@@ -47,7 +55,8 @@ class FaultConfig:
     silent_from: float = 0.0
     """Time (s) from which `silent_vehicle` broadcasts nothing."""
     actuation_noise: tuple[float, float] = (0.0, 0.0)
-    """Standard deviations of the noise added to each period's input: acceleration (m/s^2), steering rate (rad/s)."""
+    """Standard deviations of the noise added to each period's input: acceleration (m/s^2), steering rate
+    (rad/s)."""
     state_noise: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     """Standard deviations of the state-estimation noise on x, y (m), psi (rad), v (m/s), delta (rad)."""
     seed: int = 0
@@ -57,15 +66,15 @@ class FaultConfig:
         problems = []
         if not 0.0 <= self.drop_probability <= 1.0:
             problems.append(f"drop_probability must be in [0, 1], got {self.drop_probability}")
-        if isinstance(self.delay_periods, bool) or not isinstance(self.delay_periods, int) or self.delay_periods < 0:
+        if not _whole(self.delay_periods):
             problems.append(f"delay_periods must be a whole number >= 0, got {self.delay_periods!r}")
-        if not (isinstance(self.silent_from, int | float) and math.isfinite(self.silent_from) and self.silent_from >= 0):
+        if not _finite_non_negative(self.silent_from):
             problems.append(f"silent_from must be a finite time >= 0, got {self.silent_from!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+        if not _whole(self.seed):
             problems.append(f"seed must be a whole number >= 0, got {self.seed!r}")
         for name, size in (("actuation_noise", 2), ("state_noise", 5)):
             values = getattr(self, name)
-            if len(values) != size or not all(isinstance(s, int | float) and math.isfinite(s) and s >= 0 for s in values):
+            if len(values) != size or not all(_finite_non_negative(s) for s in values):
                 problems.append(f"{name} must be {size} finite standard deviations >= 0, got {values!r}")
         if problems:
             raise FaultError("; ".join(problems))
@@ -93,8 +102,8 @@ def stale_inflation(age: int, spec: VehicleSpec, tau: float) -> float:
     """Extra margin (m) against another vehicle's prediction that is `age` periods old at the reading period.
 
     A fresh prediction is one period old (made in the previous period). An older one is held (shifted to the
-    current period, its last state repeated) and inflated by the distance the other vehicle could have travelled
-    since the prediction it should have sent, v_max (age - 1) tau.
+    current period, its last state repeated) and inflated by the distance the other vehicle could have
+    travelled since the prediction it should have sent, v_max (age - 1) tau.
     """
     return spec.v_max * tau * max(0, age - 1)
 
@@ -123,7 +132,8 @@ class FaultyBus:
         self._rng = self.faults.rng(_DROP_STREAM)
         self._period = -1  # the period whose messages are being published
         self._published: set[str] = set()
-        self._in_flight: list[tuple[int, str, PredictionMessage]] = []  # (deliver at close of period, receiver, msg)
+        # (deliver at the close of this period, receiver, message)
+        self._in_flight: list[tuple[int, str, PredictionMessage]] = []
         self._delivered: dict[str, dict[str, PredictionMessage]] = {v: {} for v in self.vehicle_ids}
 
     def publish(self, message: PredictionMessage) -> None:
@@ -136,9 +146,10 @@ class FaultyBus:
         for receiver in self.vehicle_ids:
             if receiver == message.sender:
                 continue
-            if not initial and message.sender == self.faults.silent_vehicle and message.time >= self.faults.silent_from:
+            faults = self.faults
+            if not initial and message.sender == faults.silent_vehicle and message.time >= faults.silent_from:
                 self.counts.silenced += 1
-            elif not initial and self.faults.drop_probability > 0 and self._rng.random() < self.faults.drop_probability:
+            elif not initial and faults.drop_probability > 0 and self._rng.random() < faults.drop_probability:
                 self.counts.dropped += 1
             else:
                 delay = 0 if initial else self.faults.delay_periods

@@ -26,8 +26,8 @@ MPC_SOLVER = SolverOptions(
     mumps_scaling=False, expand=True, max_wall_time=None,
 )
 """The MPC's IPOPT settings (not paper). tol 1e-4 for speed, while a solution still keeps the constraints to
-1e-4 m, an acceptable one too (IPOPT's 1 cm is too much in a parking lot); 150 iterations at most, a solve that
-needs more fails and the braking plan takes over. `adaptive` barrier updates need fewer iterations than
+1e-4 m, an acceptable one too (IPOPT's 1 cm is too much in a parking lot); 150 iterations at most, a solve
+that needs more fails and the braking plan takes over. `adaptive` barrier updates need fewer iterations than
 `monotone` on the hard periods that make the tail of the solve times; mu_init 1e-5 lets a warm solve from the
 shifted plan finish in about one iteration, and a push of 1e-3 off the bounds keeps its KKT systems
 well-conditioned. MUMPS without scaling costs less CPU time per warm solve, with the same iterations. No wall
@@ -77,8 +77,8 @@ class RecoveryConfig:
     period."""
     restart_cost: float | None = 30.0
     """Cost above which a solved plan (about 0.1 m off the reference at every node) is solved once more cold
-    from the reference, the cheaper plan kept; None: never. Warm started, IPOPT keeps a separating line it once
-    chose, and a vehicle swinging round a corner can keep planning to stop at the corner's margin."""
+    from the reference, the cheaper plan kept; None: never. Warm started, IPOPT keeps a separating line it
+    once chose, and a vehicle swinging round a corner can keep planning to stop at the corner's margin."""
     restart_every: int = 5
     """Periods between such restarts while the cost stays high: waiting behind another vehicle is costly too,
     and a restart there rarely helps."""
@@ -101,8 +101,8 @@ class RecoveryConfig:
             problems.append(f"hold_speed and margin_slack must be finite and >= 0; got {self.hold_speed} and "
                             f"{self.margin_slack}")
         if self.restart_cost is not None and not (self.restart_cost >= 0 and self.restart_every >= 1):
-            problems.append(f"restart_cost must be >= 0 or None and restart_every >= 1; got {self.restart_cost} "
-                            f"and {self.restart_every}")
+            problems.append(f"restart_cost must be >= 0 or None and restart_every >= 1; got "
+                            f"{self.restart_cost} and {self.restart_every}")
         if problems:
             raise ConfigError("; ".join(problems))
 
@@ -153,27 +153,28 @@ class MpcConfig:
     accel_weight: float = 1.0
     """On a^2."""
     obstacle_slots: int = 4
-    """K (not paper: speed): OBCA against the K obstacles nearest to the predicted path. Obstacles within reach
-    left without a slot are counted in SolveRecord.obstacle_overflow."""
+    """K (not paper: speed): OBCA against the K obstacles nearest to the predicted path. Obstacles within
+    reach left without a slot are counted in SolveRecord.obstacle_overflow."""
     slot_reach: float = 1.0
     """Distance (m) beyond the body's reach from the rear axle within which an obstacle is near the predicted
     path (overflow, and a restart's check that its path needs no other slots): the plan moves within a
     period."""
     obstacle_allowance: float = 0.01
-    """Extra node margin (m) against obstacles on top of the inter-sample deviation, for corners passing corners
-    between nodes (rlcr.control.clearance)."""
+    """Extra node margin (m) against obstacles on top of the inter-sample deviation, for corners passing
+    corners between nodes (rlcr.control.clearance)."""
     vehicle_allowance: float = 0.04
     """Extra node margin (m) against another vehicle, for its straying from its broadcast (its first step
     differs from the broadcast one by its new u_0)."""
     margin_penalty: float = 1.0e4
     """Cost per metre of a margin given up (rlcr.control.mpc_problem.add_obca)."""
     relax_threshold: float = 1e-3
-    """Depth (m) inside a margin the guess must reach before the margin is relaxed for a solve: a guess short by
-    no more than the solver's tolerances keeps it hard, or the distance would creep down period by period."""
+    """Depth (m) inside a margin the guess must reach before the margin is relaxed for a solve: a guess short
+    by no more than the solver's tolerances keeps it hard, or the distance would creep down period by
+    period."""
     pass_margin: bool = True
-    """(not paper) Widen each node's margin against another vehicle by how far the two bodies move relative to
-    each other (rlcr.control.clearance.pass_margin): OBCA between two vehicles holds at the nodes only, and two
-    vehicles passing at speed dip far below their node distance between nodes."""
+    """(not paper) Widen each node's margin against another vehicle by how far the two bodies move relative
+    to each other (rlcr.control.clearance.pass_margin): OBCA between two vehicles holds at the nodes only, and
+    two vehicles passing at speed dip far below their node distance between nodes."""
     geofence: bool = True
     """Keep the body corners inside the lot's drivable region (part of Z)."""
     solver: SolverOptions = MPC_SOLVER
@@ -191,13 +192,13 @@ class MpcConfig:
         if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
             problems.append(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
         if not all(_non_negative(v) for v in (self.slot_reach, self.relax_threshold)):
-            problems.append(f"slot_reach and relax_threshold must be finite and >= 0 m; got {self.slot_reach} and "
-                            f"{self.relax_threshold}")
+            problems.append(f"slot_reach and relax_threshold must be finite and >= 0 m; got "
+                            f"{self.slot_reach} and {self.relax_threshold}")
         clock, recovery = self.clock, self.recovery
         if (clock.slow_lag is not None and recovery.resync_after is not None
                 and not recovery.resync_lag < clock.stop_lag):
-            problems.append(f"resync_lag must be below the clock's stop_lag, or a vehicle that stopped the clock "
-                            f"and cannot move holds everyone for good; got {recovery.resync_lag} and "
+            problems.append(f"resync_lag must be below the clock's stop_lag, or a vehicle that stopped the "
+                            f"clock and cannot move holds everyone for good; got {recovery.resync_lag} and "
                             f"{clock.stop_lag}")
         if problems:
             raise ConfigError("; ".join(problems))

@@ -7,11 +7,13 @@ and dual, is a roll of the blocks; that is the warm start of Algorithm 1, line 1
 Node block of one vehicle: u_{k-1} (a, omega), z_k (x, y, psi, v, delta), then per collision slot the OBCA
 duals lam (4, the body) and mu (rows of the other polytope) and the margin slack. `NodeProgram` records where
 each named variable and constraint lands in the block as it is declared; `add_vehicle` and `add_obca` return
-those places (`VehicleIndex`, `ObcaIndex`), from which the controllers' layouts are made. Stage cost (paper, Sec. V-B) on z_k - z_ref,k with
-Q = diag(100, 100, 100, 0, 0), the heading error measured as 2 - 2 cos(psi - psi_ref) (periodic, ~ dpsi^2),
-plus (v_{k-1} omega_{k-1})^2 + a_{k-1}^2 and a comfort term on delta_k^2. The paper writes psi^2 there: that
-penalises the absolute heading, which depends on the world frame and pulls a car facing west (psi = pi)
-towards east; the authors' reference code uses delta^2, and so do we (weight `steer_weight`).
+those places (`VehicleIndex`, `ObcaIndex`), from which the controllers' layouts are made.
+
+Stage cost (paper, Sec. V-B) on z_k - z_ref,k with Q = diag(100, 100, 100, 0, 0), the heading error measured
+as 2 - 2 cos(psi - psi_ref) (periodic, ~ dpsi^2), plus (v_{k-1} omega_{k-1})^2 + a_{k-1}^2 and a comfort term
+on delta_k^2. The paper writes psi^2 there: that penalises the absolute heading, which depends on the world
+frame and pulls a car facing west (psi = pi) towards east; the authors' reference code uses delta^2, and so do
+we (weight `steer_weight`).
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ from rlcr.core.solver import SolverOptions
 from rlcr.scenario import VehicleSpec
 
 SWEPT_ROWS = 3
-"""Rows of obca_pair kept for the previous node's body against the same obstacle dual: separation, balance (2)."""
+"""Rows of an OBCA pair kept for the previous node's body against the same obstacle dual: separation and
+balance (2)."""
 
 
 def _span(used: dict[str, slice], name: str, size: int) -> slice:
@@ -52,8 +55,8 @@ def index_array(*parts: slice | int | None) -> np.ndarray:
 class NodeProgram:
     """Variables and constraints grouped per node; assembles to one NLP with node blocks of one layout.
 
-    Every variable and constraint is declared with a name, and its place in the node block is recorded as it is
-    declared (`columns`, `rows`): the builders read their layouts from there instead of counting offsets.
+    Every variable and constraint is declared with a name, and its place in the node block is recorded as it
+    is declared (`columns`, `rows`): the builders read their layouts from there instead of counting offsets.
     """
 
     n_nodes: int
@@ -122,7 +125,8 @@ class NodeBlocks:
 
     def blocks(self, flat: np.ndarray, kind: str) -> np.ndarray:
         """A flat x- or g-vector as (n_nodes, block) rows."""
-        return np.asarray(flat, dtype=float).reshape(self.n_nodes, self.x_block if kind == "x" else self.g_block)
+        block = self.x_block if kind == "x" else self.g_block
+        return np.asarray(flat, dtype=float).reshape(self.n_nodes, block)
 
     @staticmethod
     def shift(blocks: np.ndarray, last: np.ndarray | None = None) -> np.ndarray:
@@ -271,7 +275,8 @@ def build_solver(name: str, nlp: dict, options: SolverOptions, warm: bool) -> ca
 
 
 def padded_obstacle(poly: Polytope, rows: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-normal (A, b) of an obstacle with `rows` rows; extra rows repeat the last one (harmless for OBCA)."""
+    """Unit-normal (A, b) of an obstacle with `rows` rows; extra rows repeat the last one (harmless for
+    OBCA)."""
     unit = poly.normalized()
     m = len(unit.b)
     if m > rows:
@@ -280,11 +285,13 @@ def padded_obstacle(poly: Polytope, rows: int) -> tuple[np.ndarray, np.ndarray]:
     return unit.A[idx], unit.b[idx]
 
 
-PARKED_OFFSET = 1.0e4  # where an unused slot's polytope is put: far from everything, so its OBCA is slack
+PARKED_OFFSET = 1.0e4
+"""Where an unused slot's polytope is put (m): far from everything, so its OBCA is slack."""
 
 
 def parked_obstacle(rows: int) -> tuple[np.ndarray, np.ndarray]:
-    return padded_obstacle(Polytope.box((PARKED_OFFSET, PARKED_OFFSET + 1), (PARKED_OFFSET, PARKED_OFFSET + 1)), rows)
+    far = (PARKED_OFFSET, PARKED_OFFSET + 1)
+    return padded_obstacle(Polytope.box(far, far), rows)
 
 
 class ObstacleSlots:
@@ -302,8 +309,8 @@ class ObstacleSlots:
         self.n_slots = min(n_slots, len(obstacles))
         self.slots: list[int | None] = [None] * self.n_slots
         self.fresh: set[int] = set(range(self.n_slots))
-        # the body reaches this far from the rear axle; reach_margin more (MpcConfig.slot_reach) covers the plan
-        # moving within a period
+        # the body reaches this far from the rear axle; reach_margin more (MpcConfig.slot_reach) covers the
+        # plan moving within a period
         self.reach = math.hypot(max(spec.front_length, spec.rear_overhang), spec.width / 2) + reach_margin
 
     def reset(self) -> None:
@@ -348,12 +355,14 @@ class ObstacleSlots:
 
 
 def _path_gap(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> float:
-    """A lower bound on the distance from the path's points (M, 2) to the polytope (unit rows): max row gap."""
+    """A lower bound on the distance from the path's points (M, 2) to the polytope (unit rows): the largest
+    row gap."""
     return float((points @ A.T - b).max(axis=1).min())
 
 
 def slot_symbols(n_slots: int, rows: int) -> tuple[list, list]:
-    return ([ca.SX.sym(f"A{s}", rows, 2) for s in range(n_slots)], [ca.SX.sym(f"b{s}", rows) for s in range(n_slots)])
+    return ([ca.SX.sym(f"A{s}", rows, 2) for s in range(n_slots)],
+            [ca.SX.sym(f"b{s}", rows) for s in range(n_slots)])
 
 
 def slot_param_vector(A: list, b: list) -> ca.SX:
