@@ -151,7 +151,7 @@ class VehicleController:
         # the inputs of the plan broadcast last period; a failed solve may go on with them
         # (rlcr.control.fallback)
         self._broadcast_inputs = np.zeros((0, NU))
-        self._held = 0.0  # s the shared clock has been held back from step * tau (clock_slow_lag)
+        self._held = 0.0  # s the shared clock has been held back from step * tau (ClockConfig.slow_lag)
         self._offset = 0.0  # s of the shared clock at which this vehicle's reference starts (resync_after)
         self._lag = 0.0  # m off the reference point at the last period, broadcast for the shared clock
         self._recent: list[np.ndarray] = []  # positions of the last periods, for the stuck test
