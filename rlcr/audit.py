@@ -7,16 +7,17 @@ separated boxes is wrong when faces are parallel (fcl issue #508; e.g. two cars 
 instead of 3.6 m), the common case in a lot with axis-aligned rows. So FCL is used in three exact steps:
 `fcl.collide` on the boxes (a dedicated box-box SAT test) decides overlap; separated pairs get the distance
 between the boxes as triangle meshes (BVH, exact triangle-triangle distances); overlapping pairs get
-`fcl.distance` with `enable_signed_distance` (EPA; without that flag FCL returns -1 for any overlap). Per pair the audit keeps the minimum, its time,
-every interval spent below d_min, and the samples at which MuJoCo's collision detection finds a contact at
-the same poses (plus the contacts the plant reported during the run, when given).
+`fcl.distance` with `enable_signed_distance` (EPA; without that flag FCL returns -1 for any overlap). Per
+pair the audit keeps the minimum, its time, every interval spent below d_min, and the samples at which
+MuJoCo's collision detection finds a contact at the same poses (plus the contacts the plant reported during
+the run, when given).
 
 Cross-check: MuJoCo's `mj_geomDistance` on the same poses must agree with FCL to `engine_tolerance` (1e-6 m)
 wherever either engine sees the boxes apart. Both engines see the boxes of `rlcr.sim.mjcf` (footprint x
 collision height). For separated boxes the two agree to about 1e-11 m. Where both report an overlap they
-agree that it is a collision, and only that is required: penetration depths come from two EPA implementations
-whose depths differ (by about 1e-5 m on sub-millimetre overlaps, by centimetres as the depth approaches the box
-height). A disagreement raises `EngineDisagreement`.
+agree that it is a collision, and only that is required: penetration depths come from two EPA
+implementations whose depths differ (by about 1e-5 m on sub-millimetre overlaps, by centimetres as the depth
+approaches the box height). A disagreement raises `EngineDisagreement`.
 
 `audit.json` (`Audit.write`) is strict JSON: `min_vehicle_vehicle` and `min_vehicle_obstacle` are null when
 the scenario has no pair of that kind (one vehicle; no obstacles). `Audit.read` reads it back, checking every
@@ -149,16 +150,19 @@ class Audit:
         def metres(d: float) -> str:
             return f"{d:.4f} m" if math.isfinite(d) else "- (no such pair)"
 
-        lines = [(f"audit of {self.scenario}: {self.n_samples} samples (max interval {self.max_sample_interval:.4f} s), "
-                  f"d_min {self.d_min} m, FCL vs MuJoCo max disagreement {self.engine_max_disagreement:.2e} m"),
+        lines = [(f"audit of {self.scenario}: {self.n_samples} samples (max interval "
+                  f"{self.max_sample_interval:.4f} s), d_min {self.d_min} m, FCL vs MuJoCo max disagreement "
+                  f"{self.engine_max_disagreement:.2e} m"),
                  (f"  min distance vehicle-vehicle {metres(self.min_vehicle_vehicle)}, vehicle-obstacle "
                   f"{metres(self.min_vehicle_obstacle)}, {self.violations} interval(s) below d_min, "
                   f"{self.contacts} contact(s)")]
         for p in self.pairs:
             if p.below_d_min or p.contact_samples or p.plant_contacts:
-                spans = ", ".join(f"[{i.start:.2f}, {i.end:.2f}] s min {i.min_distance:.4f} m" for i in p.below_d_min)
-                lines.append(f"  {p.first} / {p.second}: min {p.min_distance:.4f} m at {p.time_of_min:.2f} s; "
-                             f"below d_min {spans or 'never'}; contacts {p.contact_samples} sampled, {p.plant_contacts} in plant")
+                spans = ", ".join(f"[{i.start:.2f}, {i.end:.2f}] s min {i.min_distance:.4f} m"
+                                  for i in p.below_d_min)
+                lines.append(f"  {p.first} / {p.second}: min {p.min_distance:.4f} m at {p.time_of_min:.2f} "
+                             f"s; below d_min {spans or 'never'}; contacts {p.contact_samples} sampled, "
+                             f"{p.plant_contacts} in plant")
         lines.append("  ok" if self.ok else "  NOT ok")
         return "\n".join(lines)
 
@@ -187,7 +191,8 @@ class Audit:
             if not isinstance(spans, list):
                 problems.append(f"pairs[{k}]: below_d_min must be a list")
                 spans = []
-            intervals = [_fields_of(Interval, i, f"pairs[{k}].below_d_min[{j}]", problems) for j, i in enumerate(spans)]
+            intervals = [_fields_of(Interval, i, f"pairs[{k}].below_d_min[{j}]", problems)
+                         for j, i in enumerate(spans)]
             if pair is not None and None not in intervals:
                 pairs.append(PairAudit(**pair, below_d_min=tuple(Interval(**i) for i in intervals)))
         if problems or table is None:
@@ -209,10 +214,12 @@ def _finite_or_none(x: float) -> float | None:
 
 
 # JSON value types accepted for a field of each annotation, and how an error names them
-_FIELD_TYPES = {"str": ((str,), "a string"), "float": ((int, float), "a finite number"), "int": ((int,), "an integer")}
+_FIELD_TYPES = {"str": ((str,), "a string"), "float": ((int, float), "a finite number"),
+                "int": ((int,), "an integer")}
 
 
-def _fields_of(cls: type, data: Any, where: str, problems: list[str], skip: tuple[str, ...] = ()) -> dict | None:
+def _fields_of(cls: type, data: Any, where: str, problems: list[str],
+               skip: tuple[str, ...] = ()) -> dict | None:
     """The fields of dataclass `cls` (str, float, int) taken from the JSON object `data`, or None with the
     problems appended; floats must be finite."""
     if not isinstance(data, dict):
@@ -224,7 +231,8 @@ def _fields_of(cls: type, data: Any, where: str, problems: list[str], skip: tupl
             continue
         value = data.get(f.name)
         kinds, described = _FIELD_TYPES[f.type]
-        if isinstance(value, bool) or not isinstance(value, kinds) or (f.type == "float" and not math.isfinite(value)):
+        if (isinstance(value, bool) or not isinstance(value, kinds)
+                or (f.type == "float" and not math.isfinite(value))):
             problems.append(f"{where}: {f.name} must be {described}, got {value!r:.40}")
             continue
         values[f.name] = float(value) if f.type == "float" else value
@@ -243,7 +251,8 @@ def densify(t: np.ndarray, states: np.ndarray, max_interval: float) -> tuple[np.
     pieces = pieces.astype(int)
     if np.all(pieces == 1):
         return t, states
-    fine = np.concatenate([t[k] + (t[k + 1] - t[k]) * np.arange(n) / n for k, n in enumerate(pieces)] + [t[-1:]])
+    fine = np.concatenate([t[k] + (t[k + 1] - t[k]) * np.arange(n) / n for k, n in enumerate(pieces)]
+                          + [t[-1:]])
     return fine, interpolate_states(t, states, fine)
 
 
@@ -275,12 +284,14 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
     sampling finer than MAX_AUDIT_SAMPLES allows) raise AuditInputError before any distance is computed."""
     t, states = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
     vehicle_ids = tuple(vehicle_ids)
-    if t.ndim != 1 or states.ndim != 3 or states.shape[:2] != (len(vehicle_ids), t.shape[0]) or states.shape[2] < 3:
-        raise AuditInputError(f"states must have shape ({len(vehicle_ids)}, {t.shape[0]}, 5), got {states.shape}")
+    if (t.ndim != 1 or states.ndim != 3 or states.shape[:2] != (len(vehicle_ids), t.shape[0])
+            or states.shape[2] < 3):
+        raise AuditInputError(f"states must have shape ({len(vehicle_ids)}, {t.shape[0]}, 5), got "
+                              f"{states.shape}")
     unknown = [v for v in vehicle_ids if v not in scenario.vehicle_ids]
     if unknown or len(set(vehicle_ids)) != len(vehicle_ids) or not vehicle_ids:
-        raise AuditInputError(f"the trajectories' vehicles {list(vehicle_ids)} are not distinct vehicles of scenario "
-                              f"{scenario.name!r}, which has {', '.join(scenario.vehicle_ids)}")
+        raise AuditInputError(f"the trajectories' vehicles {list(vehicle_ids)} are not distinct vehicles of "
+                              f"scenario {scenario.name!r}, which has {', '.join(scenario.vehicle_ids)}")
     if not (control_period > 0 and math.isfinite(control_period)):
         raise AuditInputError(f"control_period must be > 0, got {control_period}")
     t, states = densify(t, states, control_period / config.min_samples_per_period)
@@ -293,13 +304,15 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
     pair_index = {(names[a], names[b]): k for k, (a, b) in enumerate(pairs)}
     unknown_pairs = [p for p in reported if p not in pair_index and p[::-1] not in pair_index]
     if unknown_pairs:
-        raise AuditInputError(f"plant contacts name unknown pairs {unknown_pairs[:3]}; bodies are {list(names)}")
+        raise AuditInputError(f"plant contacts name unknown pairs {unknown_pairs[:3]}; bodies are "
+                              f"{list(names)}")
 
     centre_offset = (spec.front_length - spec.rear_overhang) / 2
     shapes = [(spec.length, spec.width, None)] * V
     for o in scenario.lot.obstacles:
         r = polytope_rectangle(o.polytope, f"obstacle {o.name!r}")
-        shapes.append((2 * r.half_size[0], 2 * r.half_size[1], fcl.Transform(_rotation(r.angle), np.array([*r.center, H / 2]))))
+        placed = fcl.Transform(_rotation(r.angle), np.array([*r.center, H / 2]))
+        shapes.append((2 * r.half_size[0], 2 * r.half_size[1], placed))
     boxes = [fcl.CollisionObject(fcl.Box(lx, ly, H)) for lx, ly, _ in shapes]
     meshes = [fcl.CollisionObject(_box_mesh(lx, ly, H)) for lx, ly, _ in shapes]
     for k, (_, _, pose) in enumerate(shapes[V:], start=V):
@@ -335,8 +348,9 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
             else:
                 agree = True  # both see a collision; depths are not compared (see the module docstring)
             if not agree:
-                raise EngineDisagreement(f"{names[a]} / {names[b]} at t = {t[s]:.4f} s: FCL says {d_fcl:.9f} m, "
-                                         f"MuJoCo {d_mj:.9f} m (tolerance {config.engine_tolerance} m)")
+                raise EngineDisagreement(f"{names[a]} / {names[b]} at t = {t[s]:.4f} s: FCL says "
+                                         f"{d_fcl:.9f} m, MuJoCo {d_mj:.9f} m (tolerance "
+                                         f"{config.engine_tolerance} m)")
         for pair in world.contact_pairs():
             contact_samples[pair_index[pair]] += 1
 
@@ -345,8 +359,9 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
         row = distances[k]
         i = int(np.argmin(row))
         plant = reported.get((names[a], names[b]), 0) + reported.get((names[b], names[a]), 0)
+        kind = "vehicle-vehicle" if b < V else "vehicle-obstacle"
         results.append(PairAudit(
-            names[a], names[b], "vehicle-vehicle" if b < V else "vehicle-obstacle", float(row[i]), float(t[i]),
+            names[a], names[b], kind, float(row[i]), float(t[i]),
             _intervals_below(t, row, scenario.safety_distance), int(contact_samples[k]), int(plant)))
     return Audit(scenario.name, scenario.safety_distance, int(t.shape[0]), float(np.diff(t).max()), worst,
                  config.engine_tolerance, tuple(results))
@@ -356,11 +371,12 @@ def _intervals_below(t: np.ndarray, distance: np.ndarray, d_min: float) -> tuple
     below = distance < d_min
     edges = np.diff(np.concatenate([[0], below.astype(int), [0]]))
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return tuple(Interval(float(t[s]), float(t[e - 1]), float(distance[s:e].min())) for s, e in zip(starts, ends))
+    return tuple(Interval(float(t[s]), float(t[e - 1]), float(distance[s:e].min()))
+                 for s, e in zip(starts, ends))
 
 
 def audit_trajectories(trajectories: Trajectories, scenario: Scenario, config: AuditConfig = AuditConfig(),
                        physics: VehiclePhysics = VehiclePhysics()) -> Audit:
     """`audit` of saved trajectories (`rlcr.core.trajectory.Trajectories`)."""
-    return audit(trajectories.t, trajectories.states, trajectories.vehicles, scenario, trajectories.control_period,
-                 trajectories.contacts, config, physics)
+    return audit(trajectories.t, trajectories.states, trajectories.vehicles, scenario,
+                 trajectories.control_period, trajectories.contacts, config, physics)

@@ -98,7 +98,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from rlcr.rl.policy import ModelError
 
     out = Path(args.out)
-    # before its config is read; a checkpoint.pt that is a folder, a pipe or not a checkpoint is train's to report
+    # before its config is read; a checkpoint.pt that is a folder, a pipe or no checkpoint is train's to tell
     if args.resume and not (out / "checkpoint.pt").exists():
         raise UserError(f"cannot resume: {out / 'checkpoint.pt'} does not exist")
     try:
@@ -114,8 +114,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
           f"gradient steps) in {result.wall_time:.0f} s")
     for e in result.final_evals:
         print(f"  {e.summary()}")
-    print(f"wrote {result.model_path}, {out / 'train.csv'}, {out / 'eval.csv'}, {out / 'learning_curve.png'}, "
-          f"{out / 'checkpoint.pt'}, {out / 'config.toml'}")
+    print(f"wrote {result.model_path}, {out / 'train.csv'}, {out / 'eval.csv'}, "
+          f"{out / 'learning_curve.png'}, {out / 'checkpoint.pt'}, {out / 'config.toml'}")
     return 0
 
 
@@ -129,13 +129,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="folder for the logs, curve, checkpoint, config and model")
     p.add_argument("--config", help="TOML file of DQNConfig fields")
     p.add_argument("--resume", action="store_true",
-                   help="continue from OUT/checkpoint.pt (config from OUT/config.toml unless --config is given)")
+                   help="continue from OUT/checkpoint.pt (config from OUT/config.toml unless --config is "
+                        "given)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     for f in dc_fields(DQNConfig):
         flag = "--" + f.name.replace("_", "-")
         if f.type in ("int", "float", "str"):
-            p.add_argument(flag, dest=f.name, type={"int": int, "float": float, "str": str}[f.type], default=None,
-                           help=field_help(f.name))
+            kind = {"int": int, "float": float, "str": str}[f.type]
+            p.add_argument(flag, dest=f.name, type=kind, default=None, help=field_help(f.name))
         elif f.type == "bool":
             p.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
                            help=field_help(f.name))
@@ -215,8 +216,8 @@ def _audit_out(run_dir, out: str | None):
 def _add_audit(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("audit", help="recompute the collision-margin audit of a saved run (FCL and MuJoCo)")
     p.add_argument("run_dir", help="a run folder with trajectories.npz and scenario.toml")
-    p.add_argument("--out", help="the audit JSON to write, and nothing else (default RUN_DIR/audit.json); a .json "
-                                 "file that is new or an earlier audit, never any other file")
+    p.add_argument("--out", help="the audit JSON to write, and nothing else (default RUN_DIR/audit.json); a "
+                                 ".json file that is new or an earlier audit, never any other file")
     p.set_defaults(func=_cmd_audit)
 
 
@@ -285,7 +286,8 @@ def _cmd_grid_play(args: argparse.Namespace) -> int:
     for t, picture in enumerate(pictures):
         _write_picture(picture, out / f"step_{t:04d}.png")
     gap = np.full((pictures[0].shape[0], max(1, args.pixels_per_cell // 4), 3), 255, dtype=np.uint8)
-    strip = np.concatenate([part for picture in pictures[:args.strip] for part in (picture, gap)][:-1], axis=1)
+    parts = [part for picture in pictures[:args.strip] for part in (picture, gap)][:-1]
+    strip = np.concatenate(parts, axis=1)
     _write_picture(strip, out / "strip.png")
     print(f"{env.scenario.name}: {len(pictures) - 1} steps of random actions (seed {args.seed}); "
           f"reached: {', '.join(reached) or 'none'}")
@@ -304,7 +306,8 @@ def _add_grid(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", required=True, help="the .png file to write")
     r.add_argument("--pixels-per-cell", type=int, default=40, help="picture scale (default 40)")
     r.set_defaults(func=_cmd_grid_render)
-    g = gsub.add_parser("play", help="roll the scenario with seeded random actions; a picture per step and a strip")
+    g = gsub.add_parser("play", help="roll the scenario with seeded random actions; a picture per step and a "
+                                     "strip")
     g.add_argument("scenario", help=SCENARIO_HELP)
     g.add_argument("--out", required=True, help="folder for step_NNNN.png and strip.png")
     g.add_argument("--steps", type=int, default=20, help="at most this many steps (default 20)")
@@ -325,7 +328,8 @@ def _strategy_from_policy(scenario, model: str | None, shielded: bool):
         policy = load_policy(path)
     except ModelError as exc:
         raise UserError(f"{exc} (--source search needs no model)") from None
-    return rollout_strategy(scenario, policy, shielded=shielded), f"the policy {path}{', shielded' if shielded else ''}"
+    how = f"the policy {path}{', shielded' if shielded else ''}"
+    return rollout_strategy(scenario, policy, shielded=shielded), how
 
 
 def _cmd_strategy(args: argparse.Namespace) -> int:
@@ -379,16 +383,19 @@ def _cmd_strategy(args: argparse.Namespace) -> int:
 
 
 def _add_strategy(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("strategy", help="a scenario's strategy (per vehicle its grid cells per step) as JSON and PNG")
+    p = sub.add_parser("strategy",
+                       help="a scenario's strategy (per vehicle its grid cells per step) as JSON and PNG")
     p.add_argument("scenario", help=SCENARIO_HELP)
-    p.add_argument("--out", required=True, help="the .json file to write; the picture of the steps goes next to it (.png)")
+    p.add_argument("--out", required=True,
+                   help="the .json file to write; the picture of the steps goes next to it (.png)")
     p.add_argument("--source", choices=("policy", "search"), default="policy",
                    help="roll out the trained policy (default) or run the exact joint search")
     p.add_argument("--model", help="model file for --source policy (default models/paper-4v.pt)")
     p.add_argument("--shielded", action="store_true", help=SHIELDED_HELP)
     p.add_argument("--grid-rule", action="store_true",
-                   help="search under the grid world's collision rule only (the optimum the policy is measured "
-                        "against); by default the search also keeps the bodies apart, as `rlcr run` does")
+                   help="search under the grid world's collision rule only (the optimum the policy is "
+                        "measured against); by default the search also keeps the bodies apart, as `rlcr run` "
+                        "does")
     p.set_defaults(func=_cmd_strategy)
 
 
@@ -409,13 +416,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     config, scenario = _run_overrides(config, scenario, args)
     from rlcr.run.progress import StageBars
 
-    with _writable_folder(args.out, args.overwrite) as writer, StageBars(enabled=not args.no_progress) as bars:
+    bars = StageBars(enabled=not args.no_progress)
+    with _writable_folder(args.out, args.overwrite) as writer, bars:
         outcome = run(config, progress=bars, scenario=scenario)
         write_run_files(outcome, writer, progress=bars)
     out = Path(args.out)
     print(summary_table(outcome))
-    print(f"wrote {out}/ (config.toml, metrics.json, audit.json, trajectories.npz, references.npz, strategy.json"
-          f"{', video.mp4' if config.video else ''}{', figures/' if config.figures else ''})")
+    print(f"wrote {out}/ (config.toml, metrics.json, audit.json, trajectories.npz, references.npz, "
+          f"strategy.json{', video.mp4' if config.video else ''}{', figures/' if config.figures else ''})")
     return 0 if outcome.success else 1
 
 
@@ -429,7 +437,8 @@ def _run_overrides(config, scenario, args: argparse.Namespace):
 
     values = given(("scenario", args.scenario), ("strategy", args.strategy), ("model", args.model),
                    ("plant", args.plant), ("shielded", args.shielded or None),
-                   ("video", False if args.no_video else None), ("figures", False if args.no_figures else None))
+                   ("video", False if args.no_video else None),
+                   ("figures", False if args.no_figures else None))
     faults = given(("drop_probability", args.drop_probability), ("delay_periods", args.delay_periods),
                    ("actuation_noise", args.actuation_noise), ("state_noise", args.state_noise),
                    ("seed", args.fault_seed))
@@ -451,8 +460,8 @@ def _run_overrides(config, scenario, args: argparse.Namespace):
 
 
 def _writable_folder(path: str, overwrite: bool = False, suite: bool = False):
-    """The output folder of `rlcr run` (a RunFolderWriter) or `rlcr eval` (`suite`: a SuiteFolder), to use in a
-    `with` block: entering it locks the folder and refuses one rlcr may not write (see rlcr.run.files)."""
+    """The output folder of `rlcr run` (a RunFolderWriter) or `rlcr eval` (`suite`: a SuiteFolder), to use in
+    a `with` block: entering it locks the folder and refuses one rlcr may not write (see rlcr.run.files)."""
     from rlcr.run.files import RunFolderWriter, SuiteFolder
 
     return SuiteFolder(path) if suite else RunFolderWriter(path, overwrite)
@@ -462,22 +471,23 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     from rlcr.sim import PLANTS
     from rlcr.strategy.core import STRATEGY_SOURCES
 
-    p = sub.add_parser("run", help="Algorithm 1 end to end: strategy, references, distributed MPC, audit, video",
-                       description="Run a scenario end to end and write a run folder (config, metrics, audit, "
-                                   "trajectories, references, strategy, video, figures). Settings: defaults < "
-                                   "--config FILE < the options given here (a SCENARIO argument replaces the "
-                                   "file's scenario and its scenario_definition).")
+    p = sub.add_parser("run", help="Algorithm 1 end to end: strategy, references, distributed MPC, audit, "
+                                   "video",
+                       description="Run a scenario end to end and write a run folder (config, metrics, "
+                                   "audit, trajectories, references, strategy, video, figures). Settings: "
+                                   "defaults < --config FILE < the options given here (a SCENARIO argument "
+                                   "replaces the file's scenario and its scenario_definition).")
     p.add_argument("scenario", nargs="?", default=None,
                    help="built-in name or TOML file (default: --config's, else paper-4v)")
     p.add_argument("--out", required=True,
-                   help="run folder to write: a new or empty folder, or (with --overwrite) a run folder of rlcr's, "
-                        "replaced as a whole; any other folder is refused. Written beside it and renamed into place "
-                        "once complete")
+                   help="run folder to write: a new or empty folder, or (with --overwrite) a run folder of "
+                        "rlcr's, replaced as a whole; any other folder is refused. Written beside it and "
+                        "renamed into place once complete")
     p.add_argument("--config", metavar="FILE",
-                   help="TOML file of run settings: a run folder's config.toml (its scenario_definition is run, "
-                        "so the run is reproduced even if the named scenario file changed) or any subset of its "
-                        "keys written by hand, e.g. scenario = \"paper-2v\" and [mpc] horizon = 20; file paths "
-                        "in it are relative to the current folder")
+                   help="TOML file of run settings: a run folder's config.toml (its scenario_definition is "
+                        "run, so the run is reproduced even if the named scenario file changed) or any "
+                        "subset of its keys written by hand, e.g. scenario = \"paper-2v\" and [mpc] horizon "
+                        "= 20; file paths in it are relative to the current folder")
     p.add_argument("--overwrite", action="store_true",
                    help="replace OUT when it holds a run already (everything in it is deleted)")
     p.add_argument("--plant", choices=PLANTS, help="simulator driven by the MPC (default mujoco)")
@@ -492,8 +502,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     f = p.add_argument_group("faults", "injected faults (rlcr.control.faults); none by default")
     f.add_argument("--drop-probability", type=float, metavar="P",
                    help="each prediction is lost for each receiver with probability P (default 0)")
-    f.add_argument("--delay-periods", type=int, metavar="K", help="predictions arrive K periods late (default 0)")
-    f.add_argument("--silent", metavar="VEHICLE[@SECONDS]", help="this vehicle stops broadcasting (from SECONDS)")
+    f.add_argument("--delay-periods", type=int, metavar="K",
+                   help="predictions arrive K periods late (default 0)")
+    f.add_argument("--silent", metavar="VEHICLE[@SECONDS]",
+                   help="this vehicle stops broadcasting (from SECONDS)")
     f.add_argument("--actuation-noise", type=float, nargs=2, metavar=("ACCEL", "STEER_RATE"),
                    help="standard deviations of the input noise (m/s^2, rad/s; default 0 0)")
     f.add_argument("--state-noise", type=float, nargs=5, metavar=("X", "Y", "PSI", "V", "DELTA"),
@@ -512,10 +524,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     suite = load_suite(args.suite)
     overrides = {k: v for k, v in (("plant", args.plant), ("strategy", args.strategy)) if v is not None}
     if overrides:
-        suite = replace(suite, jobs=tuple(replace(j, config=replace(j.config, **overrides)) for j in suite.jobs))
+        suite = replace(suite, jobs=tuple(replace(j, config=replace(j.config, **overrides))
+                                          for j in suite.jobs))
     with _writable_folder(args.out, suite=True) as out:
-        results = run_suite(suite, out, workers=args.workers, backend=args.backend, ray_address=args.ray_address,
-                            progress=not args.no_progress)
+        results = run_suite(suite, out, workers=args.workers, backend=args.backend,
+                            ray_address=args.ray_address, progress=not args.no_progress)
         s = write_report(suite, results, out)
     st = s["solve_time_s"]
     rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f} %"
@@ -534,9 +547,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     from rlcr.strategy.core import STRATEGY_SOURCES
 
     p = sub.add_parser("eval", help="run an evaluation suite (many scenarios, faults) and write its report",
-                       description="Run every scenario of a suite (crash-isolated, resumable: a rerun skips finished "
-                                   "scenarios) and write metrics.csv, summary.md, summary.json and plots/. "
-                                   "Exit 1 when a scenario crashed.")
+                       description="Run every scenario of a suite (crash-isolated, resumable: a rerun skips "
+                                   "finished scenarios) and write metrics.csv, summary.md, summary.json and "
+                                   "plots/. Exit 1 when a scenario crashed.")
     p.add_argument("suite", help=f"built-in suite ({', '.join(BUILTIN_SUITES)}) or suite TOML file")
     p.add_argument("--out", required=True,
                    help="report folder: new, empty or a suite's own (results/ inside it make reruns resume); "
@@ -550,12 +563,13 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_eval)
 
 
-SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenario, _add_train, _add_sim, _add_audit,
-                                                                   _add_grid, _add_strategy, _add_run, _add_eval]
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_scenario, _add_train, _add_sim, _add_audit, _add_grid, _add_strategy, _add_run, _add_eval]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rlcr", description="Multi-vehicle conflict resolution in tight spaces.")
+    parser = argparse.ArgumentParser(prog="rlcr",
+                                     description="Multi-vehicle conflict resolution in tight spaces.")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in SUBCOMMANDS:
         add(sub)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import rlcr.audit as audit_module
-from rlcr.audit import Audit, AuditConfig, EngineDisagreement, audit, densify
+from rlcr.audit import Audit, EngineDisagreement, audit, densify
 from rlcr.cli import main
 from rlcr.core.geometry import body_corners, polygon_distance
 from rlcr.core.trajectory import Trajectories

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ast
 import inspect
+import itertools
 import math
 import textwrap
 import types
@@ -66,9 +67,10 @@ def listed(items: list[str], limit: int = 10) -> str:
 
 
 def config_from_table(base: Any, table: Any, where: str) -> Any:
-    """The dataclass instance `base` with the table's values in place of its own, after checking that every key
-    is a field and every value has the field's type (see the module docstring). `base` carries the defaults: a
-    run's, which may differ from the section class's own (RunConfig's search keeps bodies apart, say).
+    """The dataclass instance `base` with the table's values in place of its own, after checking that every
+    key is a field and every value has the field's type (see the module docstring). `base` carries the
+    defaults: a run's, which may differ from the section class's own (RunConfig's search keeps bodies apart,
+    say).
 
     `where` names the table in errors: a file (`config.toml`), or a file and a table (`suite.toml: [mpc]`);
     sub-tables are named `[mpc.solver]`."""
@@ -102,8 +104,8 @@ def check_keys(table: dict, known: list[str] | tuple[str, ...], where: str) -> N
     if extra:
         source, path = _split(where)
         inside = f" in [{'.'.join(path)}]" if path else ""
-        raise ConfigError(f"{source}: unknown key{'s' if len(extra) > 1 else ''} {listed([show(k) for k in extra])}"
-                          f"{inside} (known: {', '.join(known)})")
+        keys = f"key{'s' if len(extra) > 1 else ''} {listed([show(k) for k in extra])}"
+        raise ConfigError(f"{source}: unknown {keys}{inside} (known: {', '.join(known)})")
 
 
 def typed_value(value: Any, kind: Any, name: str) -> Any:
@@ -149,11 +151,12 @@ def number_problem(value: Any) -> str | None:
     return None
 
 
-_KIND_NAMES = {bool: "true or false", int: "a whole number", float: "a number", str: "a string", list: "an array"}
+_KIND_NAMES = {bool: "true or false", int: "a whole number", float: "a number", str: "a string",
+               list: "an array"}
 
 
 def _has_form(value: Any, kind: Any) -> bool:
-    """Whether `value` is of the TOML type a setting of type `kind` is written as (not whether it is finite)."""
+    """Whether `value` has the TOML type a setting of type `kind` is written as (not whether it is finite)."""
     if kind is float:
         return isinstance(value, int | float) and not isinstance(value, bool)
     if kind is int:
@@ -241,8 +244,8 @@ def _plain(value: Any, kind: Any, name: str) -> Any:
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The attribute docstring (a string right after the field) of every field of dataclass `cls` that has one,
-    whitespace collapsed; inherited fields are read from the class that declares them."""
+    """The attribute docstring (a string right after the field) of every field of dataclass `cls` that has
+    one, whitespace collapsed; inherited fields are read from the class that declares them."""
     docs: dict[str, str] = {}
     for klass in reversed(cls.__mro__):
         if not is_dataclass(klass) or klass is object:
@@ -252,9 +255,10 @@ def field_docs(cls: type) -> dict[str, str]:
         except (OSError, TypeError):  # defined where no source is kept
             continue
         body = ast.parse(source).body[0].body
-        for node, nxt in zip(body, body[1:]):
-            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
-                    and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+        for node, nxt in itertools.pairwise(body):
+            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                    and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                    and isinstance(nxt.value.value, str)):
                 docs[node.target.id] = " ".join(nxt.value.value.split())
     names = [f.name for f in fields(cls)]
     return {name: docs[name] for name in names if name in docs}

@@ -89,7 +89,8 @@ def load_suite(name_or_path: str | Path) -> Suite:
     """A built-in suite (`paper`, `random-100`) or a suite TOML file."""
     text = str(name_or_path)
     if text in BUILTIN_SUITES:
-        content = resources.files("rlcr.evaluation").joinpath("suites", f"{text}.toml").read_text(encoding="utf-8")
+        content = (resources.files("rlcr.evaluation").joinpath("suites", f"{text}.toml")
+                   .read_text(encoding="utf-8"))
         return suite_from_toml(content, text, base=None)
     path = Path(text)
     try:
@@ -138,8 +139,8 @@ def _suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
     template = replace(template, **{key: config_from_table(getattr(template, key), _table(data, key, source),
                                                            f"{source}: [{key}]") for key in SECTIONS})
     if template.closed_loop.parallel:
-        raise SuiteError(f"{source}: [closed_loop] parallel = true is not for suites (the workers run scenarios "
-                         "in parallel already)")
+        raise SuiteError(f"{source}: [closed_loop] parallel = true is not for suites (the workers run "
+                         "scenarios in parallel already)")
     if template.model and base is not None and not Path(template.model).is_absolute():
         template = replace(template, model=str(base / template.model))
     if template.strategy == "policy" and template.model:  # a bad model file is reported now, not per scenario
@@ -206,10 +207,10 @@ def _scenarios(table: dict, source: str, base: Path | None) -> list[tuple[str, s
             loaded.add(path)
         out.append((path.stem, str(path)))
     if count:
-        if not vehicles or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_RANDOM_VEHICLES
-                                   for n in vehicles):
-            raise SuiteError(f"{source}: [scenarios] random_vehicles must be a non-empty list of vehicle counts "
-                             f"1-{MAX_RANDOM_VEHICLES}, got {vehicles!r}")
+        if not vehicles or not all(isinstance(n, int) and not isinstance(n, bool)
+                                   and 1 <= n <= MAX_RANDOM_VEHICLES for n in vehicles):
+            raise SuiteError(f"{source}: [scenarios] random_vehicles must be a non-empty list of vehicle "
+                             f"counts 1-{MAX_RANDOM_VEHICLES}, got {vehicles!r}")
         for k in range(count):
             name = f"random-{vehicles[k % len(vehicles)]}v-seed{first + k}"
             out.append((name, name))

@@ -1,4 +1,5 @@
-"""The configuration of a DQN training run: a dataclass whose every field carries a docstring, and its TOML form.
+"""The configuration of a DQN training run: a dataclass whose every field carries a docstring, and its TOML
+form.
 
 Kept apart from `rlcr.rl.dqn` so that the command line can build its flags from these fields without
 importing torch.
@@ -21,12 +22,12 @@ from rlcr.grid.observe import OBS_MODES
 NETWORKS = ("grid-cnn", "nature-cnn")
 SCENARIO_SOURCES = ("paper-4v", "paper-mix", "random")
 PAPER_EVAL_SCENARIOS = ("paper-4v", "paper-3v", "paper-2v")
-# Random training scenarios use seeds below this bound; held-out evaluation (eval/eval_policy.py) uses seeds
-# from HELD_OUT_SEED_START on, so no evaluation scenario is ever seen in training. Model selection and tuning use
-# the validation range from VALIDATION_SEED_START on (the random-100 suite has 20_000_000 on).
 TRAIN_SEED_BOUND = 1_000_000
+"""Random training scenarios use seeds below this bound, so no evaluation scenario is seen in training."""
 HELD_OUT_SEED_START = 10_000_000
+"""The policy's held-out evaluation (eval/eval_policy.py) uses seeds from here on."""
 VALIDATION_SEED_START = 30_000_000
+"""Model selection and tuning use seeds from here on (the random-100 suite has 20_000_000 on)."""
 
 
 @dataclass(frozen=True)
@@ -55,10 +56,12 @@ class DQNConfig:
     """random: the vehicle count allowed grows linearly from 1 to random_max_vehicles over this fraction of
     total_steps (0 disables the curriculum)."""
     random_paper_fraction: float = 0.1
-    """random: fraction of episodes drawn from paper-mix instead, so the generalist also sees the paper scenario."""
+    """random: fraction of episodes drawn from paper-mix instead, so the generalist also sees the paper
+    scenario."""
     obs_mode: str = "grid"
-    """Observation: `grid` (compact ego-relative channels), `grid-paired` (each other vehicle's cells and goal in
-    channels of their own, so the ego sees whose goal is whose; at most 4 vehicles) or `rgb` (the paper's image)."""
+    """Observation: `grid` (compact ego-relative channels), `grid-paired` (each other vehicle's cells and goal
+    in channels of their own, so the ego sees whose goal is whose; at most 4 vehicles) or `rgb` (the paper's
+    image)."""
     network: str = "grid-cnn"
     """Q-network: `grid-cnn` (small CNN for the grid observation) or `nature-cnn` (the paper's, for rgb)."""
     max_episode_steps: int = 60
@@ -111,13 +114,15 @@ class DQNConfig:
     eval_scenarios: tuple[str, ...] = PAPER_EVAL_SCENARIOS
     """Scenarios of the periodic greedy evaluation."""
     demo_scenarios: int = 0
-    """Demonstrations (DQfD, Hester et al. 2018): random training scenarios (seeds below TRAIN_SEED_BOUND, 1 to
-    random_max_vehicles vehicles) solved by the exact search `rlcr.strategy.search`; every vehicle's step of the
-    optimal joint plan (waits included) is one expert transition. 0 disables demonstrations (plain DQN)."""
+    """Demonstrations (DQfD, Hester et al. 2018): random training scenarios (seeds below TRAIN_SEED_BOUND, 1
+    to random_max_vehicles vehicles) solved by the exact search `rlcr.strategy.search`; every vehicle's step
+    of the optimal joint plan (waits included) is one expert transition. 0 disables demonstrations (plain
+    DQN)."""
     demo_pretrain_steps: int = 0
     """Gradient steps on demonstrations only, before any interaction with the world."""
     demo_batch_fraction: float = 0.25
-    """After pre-training: fraction of every batch drawn from the demonstrations (the rest from the replay)."""
+    """After pre-training: fraction of every batch drawn from the demonstrations (the rest from the
+    replay)."""
     demo_margin: float = 0.8
     """Margin l of the large-margin loss J_E = max_a [Q(s, a) + l [a != a_E]] - Q(s, a_E), in scaled reward
     units; it makes the expert action the greedy one by at least this much."""
@@ -146,12 +151,13 @@ class DQNConfig:
                      "dagger_search_expansions"):
             if not getattr(self, name) >= 1:
                 problems.append(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("learning_starts", "eval_period", "checkpoint_period", "demo_scenarios", "demo_pretrain_steps",
-                     "dagger_rounds", "dagger_steps"):
+        for name in ("learning_starts", "eval_period", "checkpoint_period", "demo_scenarios",
+                     "demo_pretrain_steps", "dagger_rounds", "dagger_steps"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("gamma", "tau", "epsilon_start", "epsilon_end", "epsilon_fraction", "curriculum_fraction",
-                     "random_paper_fraction", "random_start_fraction", "demo_batch_fraction"):
+        for name in ("gamma", "tau", "epsilon_start", "epsilon_end", "epsilon_fraction",
+                     "curriculum_fraction", "random_paper_fraction", "random_start_fraction",
+                     "demo_batch_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 problems.append(f"{name} must be in [0, 1], got {getattr(self, name)}")
         for name in ("learning_rate", "reward_scale", "max_grad_norm", "demo_margin"):
@@ -166,15 +172,16 @@ class DQNConfig:
             problems.append(f"obs_mode must be one of {', '.join(OBS_MODES)}, got {self.obs_mode!r}")
         if self.network not in NETWORKS:
             problems.append(f"network must be one of {', '.join(NETWORKS)}, got {self.network!r}")
-        if len(self.paper_mix_weights) != 4 or min(self.paper_mix_weights) < 0 or sum(self.paper_mix_weights) <= 0:
-            problems.append(f"paper_mix_weights must be 4 weights >= 0 with a positive sum, got {self.paper_mix_weights}")
+        weights = self.paper_mix_weights
+        if len(weights) != 4 or min(weights) < 0 or sum(weights) <= 0:
+            problems.append(f"paper_mix_weights must be 4 weights >= 0 with a positive sum, got {weights}")
         if not 1 <= self.random_max_vehicles <= 4:
             problems.append(f"random_max_vehicles must be 1-4, got {self.random_max_vehicles}")
         if not self.potential_shaping >= 0:
             problems.append(f"potential_shaping must be >= 0, got {self.potential_shaping}")
         if self.potential_shaping and self.obs_mode not in ("grid", "grid-paired"):
-            problems.append("potential_shaping reads the ego and goal cells from the grid observation; set it to 0 "
-                            f"for obs_mode {self.obs_mode!r}")
+            problems.append("potential_shaping reads the ego and goal cells from the grid observation; set "
+                            f"it to 0 for obs_mode {self.obs_mode!r}")
         if not self.demo_loss_weight >= 0:
             problems.append(f"demo_loss_weight must be >= 0, got {self.demo_loss_weight}")
         if self.demo_pretrain_steps and not self.demo_scenarios:

@@ -73,9 +73,10 @@ class RunConfig:
     model: str = ""
     """Model file for `strategy = policy`; empty means the shipped paper-scenario model."""
     shielded: bool = False
-    """Roll the policy out with the shield (`rlcr.strategy.rollout`): where everyone's greedy step would bounce a
-    vehicle or repeat a joint state, vehicles of lower priority take their next-ranked actions by Q first. Not
-    in the paper; how often each roll-out resolves random scenarios is in the model cards (models/*.md)."""
+    """Roll the policy out with the shield (`rlcr.strategy.rollout`): where everyone's greedy step would
+    bounce a vehicle or repeat a joint state, vehicles of lower priority take their next-ranked actions by Q
+    first. Not in the paper; how often each roll-out resolves random scenarios is in the model cards
+    (models/*.md)."""
     search_if_policy_fails: bool = True
     """When the policy does not resolve the scenario, use the exact search instead (reported, not silent)."""
     plant: str = "mujoco"
@@ -94,7 +95,8 @@ class RunConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     """Every vehicle's MPC of problem 10/3 (`rlcr.control.mpc_problem`): horizon, period, weights, solver."""
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
-    """When the closed loop stops: time limit, goal tolerances, deadlock detection (`rlcr.control.closed_loop`)."""
+    """When the closed loop stops: time limit, goal tolerances, deadlock detection
+    (`rlcr.control.closed_loop`)."""
     physics: PlantConfig = field(default_factory=PlantConfig)
     """The simulated plant (`rlcr.sim.config`): the MuJoCo vehicles' physics and collision boxes (the audit's
     too) and the states a plant reports per control period; `plant` names which plant."""
@@ -107,7 +109,8 @@ class RunConfig:
         if self.plant not in PLANTS:
             raise RunError(f"unknown plant {self.plant!r}; choose one of {', '.join(PLANTS)}")
         if self.strategy not in STRATEGY_SOURCES:
-            raise RunError(f"unknown strategy source {self.strategy!r}; choose one of {', '.join(STRATEGY_SOURCES)}")
+            raise RunError(f"unknown strategy source {self.strategy!r}; choose one of "
+                           f"{', '.join(STRATEGY_SOURCES)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,7 +151,8 @@ def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, s
     except StrategyError as exc:
         if not config.search_if_policy_fails:
             raise
-        return search_strategy(scenario, config.search).strategy, f"exact joint search (policy {model.name} failed: {exc})"
+        return (search_strategy(scenario, config.search).strategy,
+                f"exact joint search (policy {model.name} failed: {exc})")
 
 
 def make_plant(scenario: Scenario, config: RunConfig):
@@ -167,7 +171,7 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
     """Run Algorithm 1 on the configured scenario, or on `scenario` when given (a config.toml's
     `scenario_definition`); raises on failures of the strategy or the references."""
     timings: dict[str, float] = {}
-    config_to_table(config)  # config.toml must be writable: refused now, not after the run (a non-finite number)
+    config_to_table(config)  # config.toml must be writable (finite numbers): refused now, not after the run
     config.physics.check_period(config.mpc.tau, config.plant)
     scenario = load_scenario(config.scenario if scenario is None else scenario)
     config.faults.check_against(scenario)  # before the strategy and references are paid for
@@ -193,9 +197,9 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
                              config.mpc.obstacle_margin(scenario.vehicle))
     replanners = {v: Replanner(scenario, strategy.of(v), replan, trajectories, config.replan)
                   for v in scenario.vehicle_ids}
-    closed = run_closed_loop(scenario, trajectories, config.mpc,
-                             config.closed_loop, plant=plant, progress=lambda k: progress("closed loop", k, steps),
-                             faults=config.faults, replanners=replanners)
+    closed = run_closed_loop(scenario, trajectories, config.mpc, config.closed_loop, plant=plant,
+                             progress=lambda k: progress("closed loop", k, steps), faults=config.faults,
+                             replanners=replanners)
     timings["closed_loop_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -302,7 +306,8 @@ def _mismatch(closed: ClosedLoopResult) -> dict:
     if not errors.size:
         return {"max": None, "rms": None, "per_vehicle_max": dict.fromkeys(closed.vehicle_ids)}
     return {"max": float(errors.max()), "rms": float(np.sqrt(np.mean(errors**2))),
-            "per_vehicle_max": {v: float(e.max()) if e.size else None for v, e in zip(closed.vehicle_ids, errors)}}
+            "per_vehicle_max": {v: float(e.max()) if e.size else None
+                                for v, e in zip(closed.vehicle_ids, errors)}}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -326,7 +331,8 @@ def write_run_files(outcome: RunOutcome, writer: RunFolderWriter, progress: Prog
 
     out = writer.folder
     config = outcome.config
-    (out / "config.toml").write_text(tomli_w.dumps(config_document(config, outcome.scenario)), encoding="utf-8")
+    document = config_document(config, outcome.scenario)
+    (out / "config.toml").write_text(tomli_w.dumps(document), encoding="utf-8")
     save_run_scenario(outcome.scenario, out)
     outcome.strategy.save(out / "strategy.json")
     save_references({v: r.reference for v, r in outcome.references.items()}, out / "references.npz")
@@ -371,10 +377,12 @@ def _write_pictures(outcome: RunOutcome, out: Path, progress: Progress) -> None:
 def summary_table(outcome: RunOutcome) -> str:
     """The end-of-run table: one line per vehicle, then the safety and timing figures."""
     m = metrics(outcome)
-    rows = [f"{'vehicle':<8} {'steps':>5} {'reached':>8} {'time to goal':>13} {'ref solve':>10} {'fallbacks':>9}"]
+    rows = [(f"{'vehicle':<8} {'steps':>5} {'reached':>8} {'time to goal':>13} {'ref solve':>10} "
+             f"{'fallbacks':>9}")]
     for vid, v in m["vehicles"].items():
         ttg = f"{v['time_to_goal_s']:.1f} s" if v["time_to_goal_s"] is not None else "-"
-        rows.append(f"{vid:<8} {m['strategy_lengths'][vid]:>5} {'yes' if v['reached'] else 'NO':>8} {ttg:>13} "
+        reached = "yes" if v["reached"] else "NO"
+        rows.append(f"{vid:<8} {m['strategy_lengths'][vid]:>5} {reached:>8} {ttg:>13} "
                     f"{v['reference_solve_s']:>8.2f} s {v['fallbacks']:>9}")
     st, mismatch = m["solve_time_s"], m["plant_model_mismatch_m"]
 
@@ -382,15 +390,16 @@ def summary_table(outcome: RunOutcome) -> str:
         return "-" if x is None else f"{scale * x:.{digits}f} {unit}"
 
     rows += [
-        f"status: {m['status']}   success: {'yes' if m['success'] else 'NO'}   strategy: {m['strategy_source']}",
+        (f"status: {m['status']}   success: {'yes' if m['success'] else 'NO'}   "
+         f"strategy: {m['strategy_source']}"),
         (f"min distance (FCL, d_min {outcome.scenario.safety_distance} m): vehicle-vehicle "
          f"{scaled(m['min_distance_vehicle_vehicle_m'], 'm')}, vehicle-obstacle "
          f"{scaled(m['min_distance_vehicle_obstacle_m'], 'm')}; "
          f"intervals below d_min {m['intervals_below_d_min']}; contacts {m['contacts']}"),
         (f"plant-model mismatch (one period ahead): max {scaled(mismatch['max'], 'mm', 1e3, 1)}, "
          f"RMS {scaled(mismatch['rms'], 'mm', 1e3, 2)}"),
-        (f"MPC solve time: median {scaled(st['median'], 'ms', 1e3, 1)}, p95 {scaled(st['p95'], 'ms', 1e3, 1)}, "
-         f"p99 {scaled(st['p99'], 'ms', 1e3, 1)}, max {scaled(st['max'], 'ms', 1e3, 1)} over {st['count']} solves; "
-         f"fallbacks {m['fallbacks']}"),
+        (f"MPC solve time: median {scaled(st['median'], 'ms', 1e3, 1)}, "
+         f"p95 {scaled(st['p95'], 'ms', 1e3, 1)}, p99 {scaled(st['p99'], 'ms', 1e3, 1)}, "
+         f"max {scaled(st['max'], 'ms', 1e3, 1)} over {st['count']} solves; fallbacks {m['fallbacks']}"),
     ]
     return "\n".join(rows)

@@ -40,5 +40,6 @@ class PlantConfig(VehiclePhysics):
             return
         steps = round(tau / self.timestep)
         if steps < 1 or abs(steps * self.timestep - tau) > 1e-9 or steps % self.samples_per_period:
-            raise ConfigError(f"the control period tau = {tau} s must be a whole multiple of samples_per_period "
-                              f"({self.samples_per_period}) physics steps of timestep {self.timestep} s")
+            raise ConfigError(f"the control period tau = {tau} s must be a whole multiple of "
+                              f"samples_per_period ({self.samples_per_period}) physics steps of timestep "
+                              f"{self.timestep} s")

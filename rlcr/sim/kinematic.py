@@ -1,4 +1,5 @@
-"""The kinematic plant: the bicycle model integrated accurately, the simplest plant the closed loop can drive."""
+"""The kinematic plant: the bicycle model integrated accurately, the simplest plant the closed loop can
+drive."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ from rlcr.scenario import Scenario, VehicleSpec
 
 
 class KinematicPlant:
-    """The kinematic bicycle integrated accurately (RK4 on a fine step), with inputs and steering clipped to the
-    vehicle's limits as an actuator would; speed and steering saturate at their bounds."""
+    """The kinematic bicycle integrated accurately (RK4 on a fine step), with inputs and steering clipped to
+    the vehicle's limits as an actuator would; speed and steering saturate at their bounds."""
 
     def __init__(self, scenario: Scenario, samples_per_period: int = 10, substeps_per_sample: int = 4):
         self.vehicle_ids = scenario.vehicle_ids

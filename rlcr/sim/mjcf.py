@@ -86,8 +86,9 @@ class VehiclePhysics:
     """Physics step (s) of the implicitfast integrator: 20 steps per 0.1-s control period."""
 
     def __post_init__(self) -> None:
-        bad = [f"{f.name} must be a positive finite number, got {getattr(self, f.name)}" for f in fields(self)
-               if f.type == "float" and not (getattr(self, f.name) > 0 and math.isfinite(getattr(self, f.name)))]
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.type == "float"}
+        bad = [f"{name} must be a positive finite number, got {value}" for name, value in values.items()
+               if not (value > 0 and math.isfinite(value))]
         if bad:
             raise ConfigError("; ".join(bad))
 
@@ -109,7 +110,8 @@ def polytope_rectangle(polytope: Polytope, what: str) -> Rectangle:
     """The rectangle a polytope describes; MjcfError when it is not a rectangle (MJCF boxes only)."""
     v = polytope.vertices
     if len(v) != 4:
-        raise MjcfError(f"{what}: only rectangular obstacles can be simulated, this one has {len(v)} vertices")
+        raise MjcfError(f"{what}: only rectangular obstacles can be simulated, this one has {len(v)} "
+                        "vertices")
     edges = np.roll(v, -1, axis=0) - v
     lengths = np.linalg.norm(edges, axis=1)
     cosines = [abs(edges[k] @ edges[(k + 1) % 4]) / (lengths[k] * lengths[(k + 1) % 4]) for k in range(4)]
@@ -120,7 +122,8 @@ def polytope_rectangle(polytope: Polytope, what: str) -> Rectangle:
     return Rectangle((float(center[0]), float(center[1])), (lengths[0] / 2, lengths[1] / 2), angle)
 
 
-def parked_car_slots(rect: Rectangle, spec: VehicleSpec, spot_width: float) -> list[tuple[float, float, float]]:
+def parked_car_slots(rect: Rectangle, spec: VehicleSpec,
+                     spot_width: float) -> list[tuple[float, float, float]]:
     """Body-centre poses (x, y, yaw) of cars drawn in a row of parked cars.
 
     A row is `n` spots of `spot_width` side by side, each car `spec.width` wide in the middle of its spot, so
@@ -133,12 +136,14 @@ def parked_car_slots(rect: Rectangle, spec: VehicleSpec, spot_width: float) -> l
         extent_across, depth = 2 * rect.half_size[across], 2 * rect.half_size[1 - across]
         n = max(1, round((extent_across + gap) / spot_width))
         residual = abs(n * spot_width - gap - extent_across)
-        if depth + 1e-9 >= spec.length and extent_across + 1e-9 >= spec.width and (best is None or residual < best[0]):
+        fits = depth + 1e-9 >= spec.length and extent_across + 1e-9 >= spec.width
+        if fits and (best is None or residual < best[0]):
             best = (residual, across, n)
     if best is None:
         return []
     _, across, n = best
-    axis_across = np.array([math.cos(rect.angle + across * math.pi / 2), math.sin(rect.angle + across * math.pi / 2)])
+    angle_across = rect.angle + across * math.pi / 2
+    axis_across = np.array([math.cos(angle_across), math.sin(angle_across)])
     yaw = rect.angle + (1 - across) * math.pi / 2  # cars point along the other axis
     centre = np.array(rect.center)
     pitch = (2 * rect.half_size[across] - spec.width) / (n - 1) if n > 1 else 0.0
@@ -183,17 +188,20 @@ def _darker(color: RGBA, factor: float) -> RGBA:
     return (color[0] * factor, color[1] * factor, color[2] * factor, color[3])
 
 
-def _car_visual(parent: ET.Element, name: str, center_x: float, color: RGBA, spec: VehicleSpec, alpha: float) -> None:
+def _car_visual(parent: ET.Element, name: str, center_x: float, color: RGBA, spec: VehicleSpec,
+                alpha: float) -> None:
     """A car drawn around a body frame whose x axis points forward; `center_x` is the footprint centre."""
     body_rgba = (*color[:3], alpha)
     _sub(parent, "geom", name=f"{name}/shell", type="box", pos=_fmt(center_x, 0, 0.55),
-         size=_fmt(spec.length / 2, spec.width / 2, 0.3), rgba=_fmt(*body_rgba), contype=0, conaffinity=0, group=1)
+         size=_fmt(spec.length / 2, spec.width / 2, 0.3), rgba=_fmt(*body_rgba), contype=0, conaffinity=0,
+         group=1)
     _sub(parent, "geom", name=f"{name}/cabin", type="box", pos=_fmt(center_x - 0.15 * spec.length, 0, 1.1),
          size=_fmt(0.27 * spec.length, 0.42 * spec.width, 0.25), rgba=_fmt(*_darker(color, 0.6)),
          contype=0, conaffinity=0, group=1)
-    _sub(parent, "geom", name=f"{name}/windshield", type="box", pos=_fmt(center_x + 0.15 * spec.length, 0, 1.0),
-         size=_fmt(0.04 * spec.length, 0.4 * spec.width, 0.15), rgba="0.15 0.2 0.3 1", contype=0, conaffinity=0,
-         group=1)
+    windshield_x = center_x + 0.15 * spec.length
+    _sub(parent, "geom", name=f"{name}/windshield", type="box", pos=_fmt(windshield_x, 0, 1.0),
+         size=_fmt(0.04 * spec.length, 0.4 * spec.width, 0.15), rgba="0.15 0.2 0.3 1", contype=0,
+         conaffinity=0, group=1)
 
 
 def _wheel(parent: ET.Element, name: str, pos: tuple[float, float, float]) -> None:
@@ -202,15 +210,17 @@ def _wheel(parent: ET.Element, name: str, pos: tuple[float, float, float]) -> No
          contype=0, conaffinity=0, group=1)
 
 
-def _add_vehicle(world: ET.Element, actuators: ET.Element, equality: ET.Element, vid: str, start: tuple[float, float, float],
-                 color: RGBA, spec: VehicleSpec, physics: VehiclePhysics) -> None:
+def _add_vehicle(world: ET.Element, actuators: ET.Element, equality: ET.Element, vid: str,
+                 start: tuple[float, float, float], color: RGBA, spec: VehicleSpec,
+                 physics: VehiclePhysics) -> None:
     x0, y0, psi0 = start
     h = physics.collision_height
     body = _sub(world, "body", name=vid, pos=_fmt(x0, y0, 0), quat=_quat_z(psi0))
     center_x = (spec.front_length - spec.rear_overhang) / 2
     length, width, m = spec.length, spec.width, physics.mass
     _sub(body, "inertial", pos=_fmt(center_x, 0, h / 2), mass=_fmt(m),
-         diaginertia=_fmt(m * (width**2 + h**2) / 12, m * (length**2 + h**2) / 12, m * (length**2 + width**2) / 12))
+         diaginertia=_fmt(m * (width**2 + h**2) / 12, m * (length**2 + h**2) / 12,
+                          m * (length**2 + width**2) / 12))
     # World axes expressed in the start-rotated body frame, so qpos is the world pose.
     c, s = math.cos(psi0), math.sin(psi0)
     _sub(body, "joint", name=f"{vid}/x", type="slide", axis=_fmt(c, -s, 0), ref=_fmt(x0))
@@ -241,8 +251,9 @@ def _add_vehicle(world: ET.Element, actuators: ET.Element, equality: ET.Element,
     kv_drive = m / physics.drive_time_constant
     _sub(actuators, "general", name=f"{vid}/drive", site=f"{vid}/rear_axle", gear="1 0 0 0 0 0",
          dyntype="integrator", gaintype="fixed", gainprm=_fmt(kv_drive), biastype="affine",
-         biasprm=_fmt(0, 0, -kv_drive), actlimited="true", actrange=_fmt(spec.v_min, spec.v_max), actearly="true",
-         ctrllimited="true", ctrlrange=_fmt(-spec.a_max, spec.a_max), forcelimited="true", forcerange=limit)
+         biasprm=_fmt(0, 0, -kv_drive), actlimited="true", actrange=_fmt(spec.v_min, spec.v_max),
+         actearly="true", ctrllimited="true", ctrlrange=_fmt(-spec.a_max, spec.a_max), forcelimited="true",
+         forcerange=limit)
     _sub(actuators, "velocity", name=f"{vid}/steer", joint=f"{vid}/steer",
          kv=_fmt(physics.steer_inertia / physics.steer_time_constant),
          ctrllimited="true", ctrlrange=_fmt(-spec.omega_max, spec.omega_max))
@@ -252,12 +263,13 @@ def _add_vehicle(world: ET.Element, actuators: ET.Element, equality: ET.Element,
              kv=_fmt(kv_grip))  # ctrl stays 0: zero lateral speed; no force cap (see mujoco_plant)
 
 
-def _add_obstacle(world: ET.Element, name: str, rect: Rectangle, spec: VehicleSpec, spot_width: float, h: float,
-                  index: int) -> None:
+def _add_obstacle(world: ET.Element, name: str, rect: Rectangle, spec: VehicleSpec, spot_width: float,
+                  h: float, index: int) -> None:
     body = _sub(world, "body", name=name, pos=_fmt(*rect.center, 0), quat=_quat_z(rect.angle))
     hx, hy = rect.half_size
-    _sub(body, "geom", name=collision_geom_name(name), type="box", pos=_fmt(0, 0, h / 2), size=_fmt(hx, hy, h / 2),
-         contype=OBSTACLE_CONTYPE, conaffinity=OBSTACLE_CONAFFINITY, group=COLLISION_GROUP, rgba="0.9 0.2 0.2 0.3")
+    _sub(body, "geom", name=collision_geom_name(name), type="box", pos=_fmt(0, 0, h / 2),
+         size=_fmt(hx, hy, h / 2), contype=OBSTACLE_CONTYPE, conaffinity=OBSTACLE_CONAFFINITY,
+         group=COLLISION_GROUP, rgba="0.9 0.2 0.2 0.3")
     _sub(body, "geom", name=f"{name}/pad", type="box", pos="0 0 0.004", size=_fmt(hx, hy, 0.004),
          rgba="0.24 0.24 0.26 1", contype=0, conaffinity=0, group=1)
     across, offsets = parking_line_offsets(rect, spec, spot_width)
@@ -283,14 +295,16 @@ def scenario_mjcf(scenario: Scenario, physics: VehiclePhysics = VehiclePhysics()
     names = [o.name for o in lot.obstacles]
     clash = set(names) & set(scenario.vehicle_ids)
     if clash or len(set(names)) != len(names):
-        raise MjcfError(f"body names must be unique: obstacle names {names} vs vehicle ids {list(scenario.vehicle_ids)}")
+        raise MjcfError(f"body names must be unique: obstacle names {names} vs vehicle ids "
+                        f"{list(scenario.vehicle_ids)}")
     fence = lot.geofence.vertices
     (x0, y0), (x1, y1) = fence.min(axis=0), fence.max(axis=0)
     cx, cy, half_w, half_h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2, (y1 - y0) / 2
 
     root = ET.Element("mujoco", model=scenario.name)
     _sub(root, "compiler", angle="radian", autolimits="true")
-    _sub(root, "option", timestep=_fmt(physics.timestep), integrator="implicitfast", gravity=_fmt(0, 0, -GRAVITY))
+    _sub(root, "option", timestep=_fmt(physics.timestep), integrator="implicitfast",
+         gravity=_fmt(0, 0, -GRAVITY))
     visual = _sub(root, "visual")
     _sub(visual, "global", offwidth="1280", offheight="960")
     _sub(visual, "headlight", ambient="0.35 0.35 0.35", diffuse="0.45 0.45 0.45", specular="0.1 0.1 0.1")
@@ -303,8 +317,8 @@ def scenario_mjcf(scenario: Scenario, physics: VehiclePhysics = VehiclePhysics()
     # file, and the renderer refits the view to the lot and the image at run time anyway.
     _sub(world, "camera", name="top", pos=_fmt(cx, cy, 60), xyaxes="1 0 0 0 1 0", projection="orthographic",
          fovy=_fmt(min(1.08 * 2 * max(half_h, half_w * 3 / 4), 179.0)))
-    _sub(world, "geom", name="ground", type="plane", pos=_fmt(cx, cy, 0), size=_fmt(2 * half_w, 2 * half_h, 1),
-         rgba="0.25 0.42 0.25 1", contype=0, conaffinity=0, group=1)
+    _sub(world, "geom", name="ground", type="plane", pos=_fmt(cx, cy, 0),
+         size=_fmt(2 * half_w, 2 * half_h, 1), rgba="0.25 0.42 0.25 1", contype=0, conaffinity=0, group=1)
     _sub(world, "geom", name="asphalt", type="box", pos=_fmt(cx, cy, 0.001), size=_fmt(half_w, half_h, 0.001),
          rgba="0.33 0.33 0.35 1", contype=0, conaffinity=0, group=1)
     for k, o in enumerate(lot.obstacles):
@@ -312,7 +326,8 @@ def scenario_mjcf(scenario: Scenario, physics: VehiclePhysics = VehiclePhysics()
         _add_obstacle(world, o.name, rect, spec, lot.grid.cell_size, physics.collision_height, k)
     actuators, equality = ET.Element("actuator"), ET.Element("equality")
     for k, v in enumerate(scenario.vehicles):
-        _add_vehicle(world, actuators, equality, v.id, (v.start.x, v.start.y, v.start.psi), vehicle_color(k), spec, physics)
+        _add_vehicle(world, actuators, equality, v.id, (v.start.x, v.start.y, v.start.psi), vehicle_color(k),
+                     spec, physics)
     root.append(equality)
     root.append(actuators)
     ET.indent(root)

@@ -57,8 +57,9 @@ class MujocoWorld:
 
         self.qpos_pose = np.stack([joints(p, "qposadr") for p in ("x", "y", "yaw")], axis=1)  # (V, 3)
         self.qvel_pose = np.stack([joints(p, "dofadr") for p in ("x", "y", "yaw")], axis=1)
-        self.qpos_steer = np.stack([joints(p, "qposadr") for p in ("steer", "steer_front_left", "steer_front_right")], 1)
-        self.qvel_steer = np.stack([joints(p, "dofadr") for p in ("steer", "steer_front_left", "steer_front_right")], 1)
+        steering = ("steer", "steer_front_left", "steer_front_right")
+        self.qpos_steer = np.stack([joints(p, "qposadr") for p in steering], 1)
+        self.qvel_steer = np.stack([joints(p, "dofadr") for p in steering], 1)
         self.drive = np.array([m.actuator(f"{v}/drive").id for v in self.vehicle_ids])
         self.steer = np.array([m.actuator(f"{v}/steer").id for v in self.vehicle_ids])
         self.drive_act = np.array([m.actuator_actadr[a] for a in self.drive])
@@ -74,7 +75,7 @@ class MujocoWorld:
         if states.shape != (len(self.vehicle_ids), 5):
             raise ValueError(f"states must have shape ({len(self.vehicle_ids)}, 5), got {states.shape}")
         d, L = self.data, self.scenario.vehicle.wheelbase
-        x, y, psi, v, delta = states.T
+        _, _, psi, v, delta = states.T
         d.qpos[self.qpos_pose] = states[:, :3]
         d.qvel[self.qvel_pose] = np.stack([v * np.cos(psi), v * np.sin(psi), v * np.tan(delta) / L], axis=1)
         d.qpos[self.qpos_steer] = delta[:, None]
@@ -119,7 +120,8 @@ class MujocoPlant:
     `PlantStep.contacts` counts, per pair of bodies, the physics steps in which the pair was in contact.
     """
 
-    def __init__(self, scenario: Scenario, physics: VehiclePhysics = VehiclePhysics(), samples_per_period: int = 10):
+    def __init__(self, scenario: Scenario, physics: VehiclePhysics = VehiclePhysics(),
+                 samples_per_period: int = 10):
         if samples_per_period < 1:
             raise ValueError(f"samples_per_period must be >= 1, got {samples_per_period}")
         self.world = MujocoWorld(scenario, physics)
@@ -144,9 +146,10 @@ class MujocoPlant:
             raise ValueError(f"inputs must have shape ({len(self.vehicle_ids)}, 2), got {inputs.shape}")
         timestep = w.model.opt.timestep
         n_steps = round(duration / timestep)
-        if n_steps < self.samples_per_period or n_steps % self.samples_per_period or abs(n_steps * timestep - duration) > 1e-9:
-            raise ValueError(f"duration {duration} s must be a multiple of {self.samples_per_period} physics steps "
-                             f"of {timestep} s")
+        if (n_steps < self.samples_per_period or n_steps % self.samples_per_period
+                or abs(n_steps * timestep - duration) > 1e-9):
+            raise ValueError(f"duration {duration} s must be a multiple of {self.samples_per_period} physics "
+                             f"steps of {timestep} s")
         spec = w.scenario.vehicle
         w.data.ctrl[w.drive] = inputs[:, 0]  # MuJoCo clamps to the actuators' ctrlrange = the input limits
         omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max)
@@ -157,7 +160,8 @@ class MujocoPlant:
         for k in range(1, n_steps + 1):
             # Steering end stop: never command a rate that passes +-delta_max within this physics step.
             delta = w.data.qpos[steer_qpos]
-            w.data.ctrl[w.steer] = np.clip(omega, (-spec.delta_max - delta) / timestep, (spec.delta_max - delta) / timestep)
+            w.data.ctrl[w.steer] = np.clip(omega, (-spec.delta_max - delta) / timestep,
+                                           (spec.delta_max - delta) / timestep)
             mujoco.mj_step(w.model, w.data)
             contacts.update(w.contact_pairs())
             if k % per_sample == 0:
@@ -190,14 +194,16 @@ def prediction_error(states: np.ndarray, inputs: np.ndarray, period: float, spec
     """Compare plant states at control steps (K+1, V, 5) with the kinematic prediction for inputs (K, V, 2).
 
     From every step k, the bicycle model is rolled forward `horizon_steps` periods with the applied inputs
-    and compared with the plant's state at k + horizon_steps. As in `rlcr.sim.kinematic.KinematicPlant`, inputs are clipped to
-    their limits and speed and steering saturate at theirs, checked `samples` times per period (RK4 with
-    `substeps` steps in between): without that, inputs that push against a limit would show up as mismatch.
+    and compared with the plant's state at k + horizon_steps. As in `rlcr.sim.kinematic.KinematicPlant`,
+    inputs are clipped to their limits and speed and steering saturate at theirs, checked `samples` times per
+    period (RK4 with `substeps` steps in between): without that, inputs that push against a limit would show
+    up as mismatch.
     """
     states, inputs = np.asarray(states, dtype=float), np.asarray(inputs, dtype=float)
     K = inputs.shape[0]
     if states.shape[0] != K + 1 or states.shape[1:] != (inputs.shape[1], 5) or inputs.shape[2:] != (2,):
-        raise ValueError(f"need states (K+1, V, 5) and inputs (K, V, 2), got {states.shape} and {inputs.shape}")
+        raise ValueError(f"need states (K+1, V, 5) and inputs (K, V, 2), got {states.shape} and "
+                         f"{inputs.shape}")
     if not 1 <= horizon_steps <= K:
         raise ValueError(f"horizon_steps must be in [1, {K}], got {horizon_steps}")
     starts = K - horizon_steps + 1
@@ -210,5 +216,6 @@ def prediction_error(states: np.ndarray, inputs: np.ndarray, period: float, spec
     err = states[horizon_steps:] - z
     pos = np.linalg.norm(err[..., :2], axis=-1)
     heading = np.abs((err[..., 2] + np.pi) % (2 * np.pi) - np.pi)
-    return PredictionError(horizon_steps, float(pos.max()), float(np.sqrt((pos**2).mean())), float(heading.max()),
-                           float(np.abs(err[..., 3]).max()), float(np.abs(err[..., 4]).max()))
+    return PredictionError(horizon_steps, float(pos.max()), float(np.sqrt((pos**2).mean())),
+                           float(heading.max()), float(np.abs(err[..., 3]).max()),
+                           float(np.abs(err[..., 4]).max()))

@@ -10,9 +10,9 @@ created from the chosen backend's own module (`mujoco.egl` / `mujoco.osmesa`), s
 backend `import mujoco` picked up earlier in the process.
 
 Frames come from the orthographic top-down camera `top` of the MJCF, refitted to the image's aspect ratio.
-Speed: without a GPU both backends rasterise on the CPU (Mesa's llvmpipe), where shadows and multisampling cost
-most (640 x 480: about 60 frames/s without either, 30 with 4x multisampling, 7 with shadows as well), so both
-are off by default; `eval/bench_render.py` measures it.
+Speed: without a GPU both backends rasterise on the CPU (Mesa's llvmpipe), where shadows and multisampling
+cost most (640 x 480: about 60 frames/s without either, 30 with 4x multisampling, 7 with shadows as well), so
+both are off by default; `eval/bench_render.py` measures it.
 Optional overlays: each vehicle's reference path (a thin line in its colour) and the latest broadcast
 prediction at the frame's time (dots in its colour).
 """
@@ -20,6 +20,7 @@ prediction at the frame's time (dots in its colour).
 from __future__ import annotations
 
 import functools
+import importlib
 import math
 import os
 import subprocess
@@ -43,12 +44,15 @@ if TYPE_CHECKING:
 
 BACKENDS = ("egl", "osmesa")
 INSTALL_HINT = ("no working off-screen OpenGL: install EGL (Debian: apt-get install libegl1 libegl-mesa0 "
-                "libgl1-mesa-dri) or OSMesa (Debian: apt-get install libosmesa6), or set MUJOCO_GL=egl|osmesa")
+                "libgl1-mesa-dri) or OSMesa (Debian: apt-get install libosmesa6), or set "
+                "MUJOCO_GL=egl|osmesa")
 _PROBE = ("import sys; from mujoco.{backend} import GLContext; c = GLContext(16, 16); c.make_current(); "
-          "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.MjrContext(m, 100); c.free()")
+          "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); mujoco.MjrContext(m, 100); "
+          "c.free()")
 
 
-PROBE_TIMEOUT = 60  # s a test context may take to open in its subprocess (a hung driver must not hang a run)
+PROBE_TIMEOUT = 60
+"""Seconds a test context may take to open in its subprocess (a hung driver must not hang a run)."""
 
 
 class RenderError(RlcrFailure):
@@ -65,8 +69,8 @@ def probe_backend(backend: str) -> str | None:
     """None when an off-screen context of `backend` opens (tested in a fresh subprocess), else the error."""
     env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
     try:
-        proc = subprocess.run([sys.executable, "-c", _PROBE.format(backend=backend)], env=env, capture_output=True,
-                              text=True, timeout=PROBE_TIMEOUT, check=False)
+        proc = subprocess.run([sys.executable, "-c", _PROBE.format(backend=backend)], env=env,
+                              capture_output=True, text=True, timeout=PROBE_TIMEOUT, check=False)
     except subprocess.TimeoutExpired:
         return "timed out"
     if proc.returncode == 0:
@@ -99,7 +103,8 @@ def gl_backend() -> str:
         error = probe_backend(requested)
         if error is None:
             return requested
-        raise GlSettingError(f"MUJOCO_GL={requested} does not work here ({error}); {_working_values(requested)}")
+        raise GlSettingError(f"MUJOCO_GL={requested} does not work here ({error}); "
+                             f"{_working_values(requested)}")
     errors = {}
     for backend in BACKENDS:
         error = probe_backend(backend)
@@ -114,7 +119,7 @@ def check_gl_setting(video: bool) -> str | None:
     """Check MUJOCO_GL before a run's long work: that `import mujoco` accepts it (the audit and the MuJoCo
     plant need mujoco) and, with `video`, that it names a backend that renders here (returned)."""
     try:
-        import mujoco
+        importlib.import_module("mujoco")
     except RuntimeError as exc:
         if "MUJOCO_GL" not in str(exc):
             raise
@@ -131,8 +136,8 @@ def _check_platform(backend: str) -> None:
     """PyOpenGL must load the chosen backend's library: PYOPENGL_PLATFORM, when set, must name it."""
     platform = os.environ.get("PYOPENGL_PLATFORM")
     if platform and platform.lower() != backend:
-        raise GlSettingError(f"PYOPENGL_PLATFORM is {platform!r} in this process but the {backend} backend was "
-                             f"chosen; unset PYOPENGL_PLATFORM or set MUJOCO_GL={platform}")
+        raise GlSettingError(f"PYOPENGL_PLATFORM is {platform!r} in this process but the {backend} backend "
+                             f"was chosen; unset PYOPENGL_PLATFORM or set MUJOCO_GL={platform}")
 
 
 def _gl_context_class(backend: str) -> type:
@@ -267,7 +272,8 @@ class OffscreenRenderer:
         self.world.set_poses(states, detect_contacts=False)
         m, scene = self.world.model, self.scene
         mujoco.mj_camlight(m, self.world.data)  # camera and light poses (mj_kinematics does not set them)
-        mujoco.mjv_updateScene(m, self.world.data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
+        mujoco.mjv_updateScene(m, self.world.data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL,
+                               scene)
         for v, path in enumerate(references):
             self._add_path(np.asarray(path, dtype=float), self.colors[v % len(self.colors)], 0.03)
         if predictions is not None:
@@ -312,8 +318,8 @@ class OffscreenRenderer:
         rgba = np.array([*color[:3], 1.0], dtype=np.float32)
         r = self.config.prediction_dot
         geom = self._new_geom()  # a flat square: seen from above like a dot, at a fraction of a sphere's cost
-        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, np.array([r, r, 0.005]), np.array([point[0], point[1], z]),
-                            np.eye(3).ravel(), rgba)
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, np.array([r, r, 0.005]),
+                            np.array([point[0], point[1], z]), np.eye(3).ravel(), rgba)
         geom.category = mujoco.mjtCatBit.mjCAT_DECOR
 
 
@@ -339,7 +345,8 @@ def render_video(scenario: Scenario, t: np.ndarray, states: np.ndarray, path: st
     scenario = scenario.subset(vehicle_ids) if vehicle_ids is not None else scenario
     t, states = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
     if states.shape[:2] != (len(scenario.vehicles), t.shape[0]):
-        raise ValueError(f"states must have shape ({len(scenario.vehicles)}, {t.shape[0]}, 5), got {states.shape}")
+        raise ValueError(f"states must have shape ({len(scenario.vehicles)}, {t.shape[0]}, 5), got "
+                         f"{states.shape}")
     times = frame_times(float(t[0]), float(t[-1]), config)
     frames = interpolate_states(t, states, times)  # (V, F, 5)
     path = Path(path)

@@ -155,8 +155,10 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
     ids = scenario.vehicle_ids
     n = len(ids)
     graph = PlacementGraph.from_walls(scenario.lot.walls)
-    starts = tuple(_placement_index(graph, v.grid_start, f"vehicle {v.id!r} grid_start") for v in scenario.vehicles)
-    goals = tuple(_placement_index(graph, v.grid_goal, f"vehicle {v.id!r} grid_goal") for v in scenario.vehicles)
+    starts = tuple(_placement_index(graph, v.grid_start, f"vehicle {v.id!r} grid_start")
+                   for v in scenario.vehicles)
+    goals = tuple(_placement_index(graph, v.grid_goal, f"vehicle {v.id!r} grid_goal")
+                  for v in scenario.vehicles)
     conflicts = graph.conflicts
     if config.body_gap is not None:
         bodies = graph.body_conflicts(scenario.lot.grid, scenario.vehicle, config.body_gap)
@@ -166,7 +168,8 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
         if conflicts[starts[a]][starts[b]]:
             raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} start in conflict{rule}")
         if conflicts[goals[a]][goals[b]]:
-            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} have conflicting goals{rule}: no strategy exists")
+            raise StrategyError(f"vehicles {ids[a]!r} and {ids[b]!r} have conflicting goals{rule}: no "
+                                "strategy exists")
     dist = tuple(graph.distances_to(g) for g in goals)
     cut_off = [ids[i] for i in range(n) if dist[i][starts[i]] == UNREACHABLE]
     if cut_off:
@@ -220,9 +223,10 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
             if q < 0 or dist[mover][q] == UNREACHABLE:
                 continue
             row = conflicts[q]
-            # Compare with the vehicles that already hold their new placement: those before the mover and the
-            # parked ones after it. The others are checked when their own move is chosen. Across the step, also
-            # with every other vehicle's old placement (pos[i] for those not yet moved, before[i] for the rest).
+            # Compare with the vehicles that already hold their new placement: those before the mover and
+            # the parked ones after it. The others are checked when their own move is chosen. Across the
+            # step, also with every other vehicle's old placement (pos[i] for those not yet moved, before[i]
+            # for the rest).
             if any(row[pos[i]] for i in range(n) if i != mover and (i < mover or pos[i] == goals[i])):
                 continue
             start_pos = pos if k == n else before
@@ -249,7 +253,8 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
 
 def _result(scenario: Scenario, graph: PlacementGraph, goal_node: tuple, parent: dict, expanded: int,
             generated: int) -> SearchResult:
-    """Walk back from the goal node through the full joint states and cut each vehicle's part at its arrival."""
+    """Walk back from the goal node through the full joint states and cut each vehicle's part at its
+    arrival."""
     n = len(scenario.vehicles)
     states = []
     node = goal_node
