@@ -176,6 +176,20 @@ def test_rlcr_audit_recomputes_a_saved_run(scenario, tmp_path):
     assert written.min_vehicle_vehicle < 0
 
 
+def test_rlcr_audit_uses_the_runs_own_audit_and_physics_settings(scenario, tmp_path):
+    t, traj = static_run(np.stack([v.start.as_state() for v in scenario.vehicles]))
+    inputs = np.zeros((len(traj), len(t), 2))
+    save_trajectories(Trajectories(t, traj, inputs, scenario.vehicle_ids, 0.1), tmp_path)
+    save_run_scenario(scenario, tmp_path)
+    config = tmp_path / "config.toml"
+    config.write_text("[audit]\nengine_tolerance = 1e-5\n[physics]\ncollision_height = 2.0\n",
+                      encoding="utf-8")
+    assert audit_run_dir(tmp_path).engine_tolerance == 1e-5
+    config.write_text("[physics]\ncollision_height = \"tall\"\n", encoding="utf-8")
+    with pytest.raises(RunFileError, match=r"\[physics\] collision_height must be a number"):
+        audit_run_dir(tmp_path)
+
+
 def test_trajectory_files_reject_bad_shapes(scenario, tmp_path):
     with pytest.raises(RunFileError, match="states must have shape"):
         Trajectories(np.arange(3.0), np.zeros((2, 4, 5)), np.zeros((2, 3, 2)), scenario.vehicle_ids, 0.1)

@@ -48,6 +48,7 @@ import numpy as np
 
 from rlcr import __version__
 from rlcr.audit import Audit, AuditConfig, AuditInputError, audit_trajectories
+from rlcr.core.config import ConfigError, config_from_table, read_config_file
 from rlcr.core.errors import RlcrError
 from rlcr.core.trajectory import (
     PiecewisePolynomial,
@@ -64,6 +65,7 @@ from rlcr.core.userfiles import (
     write_json,
 )
 from rlcr.scenario import Scenario, save_scenario, scenario_from_dict
+from rlcr.sim.config import PlantConfig
 
 if TYPE_CHECKING:  # only for the annotation: reading run files needs no optimiser
     from rlcr.control.dmpc import SolveRecord
@@ -552,11 +554,27 @@ class SuiteFolder:
 
 
 def audit_run_dir(run_dir: str | Path, config: AuditConfig | None = None) -> Audit:
-    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`); files that do not
-    fit each other raise RunFileError."""
+    """Recompute the audit of a saved run folder (`trajectories.npz` and `scenario.toml`) with the run's own
+    `[audit]` and `[physics]` settings from its `config.toml` (defaults where it has none; `config` replaces
+    the `[audit]` ones); files that do not fit each other raise RunFileError."""
     trajectories, scenario = load_trajectories(run_dir), load_run_scenario(run_dir)
+    run_audit, physics = _run_audit_settings(Path(run_dir))
     try:
-        return audit_trajectories(trajectories, scenario, config or AuditConfig())
+        return audit_trajectories(trajectories, scenario, config or run_audit, physics)
     except AuditInputError as exc:
         raise RunFileError(f"{Path(run_dir)}: cannot audit trajectories.npz in scenario.toml: "
                            f"{exc}") from None
+
+
+def _run_audit_settings(run_dir: Path) -> tuple[AuditConfig, PlantConfig]:
+    """The `[audit]` and `[physics]` tables of a run folder's `config.toml`, read by the one settings reader;
+    the defaults for a folder without the file (or a table)."""
+    path = run_dir / "config.toml"
+    if not path.is_file():
+        return AuditConfig(), PlantConfig()
+    try:
+        document = read_config_file(path, "run config")
+        return (config_from_table(AuditConfig(), document.get("audit", {}), f"{path}: [audit]"),
+                config_from_table(PlantConfig(), document.get("physics", {}), f"{path}: [physics]"))
+    except ConfigError as exc:
+        raise RunFileError(str(exc)) from None
