@@ -11,13 +11,22 @@ import math
 import multiprocessing as mp
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from rlcr.control.bus import Bus, PredictionMessage
-from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord, VehicleController
+from rlcr.control.controllers import (
+    DEFAULT_CONTROLLER,
+    ControllerContext,
+    assign_controllers,
+    find_factory,
+    fleet_text,
+    is_joint,
+)
+from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
+from rlcr.control.harness import ControllerUnit, FaultReport
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.core.config import ConfigError
 from rlcr.core.plant import Plant
@@ -96,6 +105,29 @@ class ClosedLoopResult:
     contacts: dict[tuple[str, str], int]  # contacts the plant reported, per pair of bodies, over the run
     # with communication faults: messages delivered, dropped, silenced
     bus_counts: dict[str, int] = field(default_factory=dict)
+    controllers: dict[str, str] = field(default_factory=dict)  # vehicle id -> the controller that drove it
+    first_fault: FaultReport | None = None  # the run's first controller fault (rlcr.control.harness)
+
+    @property
+    def controller_faults(self) -> dict[str, int]:
+        """Per vehicle, the periods its controller faulted in (the braking plan was applied)."""
+        return {v: sum(bool(r.fault) for r in self.records if r.vehicle_id == v) for v in self.vehicle_ids}
+
+    @property
+    def deadline_misses(self) -> dict[str, int]:
+        """Per vehicle, the periods its controller's step took longer than the control period."""
+        return {v: sum(r.deadline_miss for r in self.records if r.vehicle_id == v) for v in self.vehicle_ids}
+
+    @property
+    def real_time_factor(self) -> float | None:
+        """Simulated time over the time the controllers took, each period counted as its slowest step (the
+        vehicles compute at once, each on its own computer): above 1 the fleet keeps up with real time. None
+        for a run without periods or whose steps took no measurable time."""
+        slowest: dict[int, float] = {}
+        for r in self.records:
+            slowest[r.step] = max(slowest.get(r.step, 0.0), r.step_time)
+        busy = sum(slowest.values())
+        return (len(slowest) * float(self.times[1] - self.times[0])) / busy if slowest and busy > 0 else None
 
     @property
     def prediction_errors(self) -> np.ndarray:
@@ -135,8 +167,10 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
                     config: ClosedLoopConfig = ClosedLoopConfig(), *, plant: Plant,
                     progress: Callable[[int], None] | None = None,
                     faults: FaultConfig = FaultConfig(),
-                    replanners: Mapping[str, Replanner] | None = None) -> ClosedLoopResult:
-    """Drive every vehicle of `scenario` along its reference with its own distributed MPC, on `plant` (a
+                    replanners: Mapping[str, Replanner] | None = None,
+                    controller: str | Mapping[str, str] = DEFAULT_CONTROLLER) -> ClosedLoopResult:
+    """Drive every vehicle of `scenario` along its reference with the controller `controller` names (a name
+    or a fleet, rlcr.control.controllers; by default each vehicle's own distributed MPC), on `plant` (a
     `rlcr.core.plant.Plant`: rlcr.sim's kinematic or MuJoCo plant, or the caller's own).
 
     `progress(k)` is called after each control period k (for progress bars). `faults` injects communication,
@@ -147,16 +181,18 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
     if set(references) != set(ids):
         raise ValueError(f"references for {sorted(references)} but the scenario has vehicles {sorted(ids)}")
     faults.check_against(scenario)
+    fleet = assign_controllers(fleet_text(controller), ids)
     if any(faults.actuation_noise):
         plant = NoisyPlant(plant, faults)
     plant.reset(np.stack([v.start.as_state() for v in scenario.vehicles]))
     stepper_class = ProcessStepper if config.parallel else SequentialStepper
-    stepper = stepper_class(scenario, references, mpc, replanners or {})
+    stepper = stepper_class(scenario, references, mpc, replanners or {}, fleet)
     try:
-        return _loop(scenario, mpc, config.time_limit(references), config, plant, stepper,
-                     progress or (lambda k: None), faults)
+        result = _loop(scenario, mpc, config.time_limit(references), config, plant, stepper,
+                       progress or (lambda k: None), faults)
     finally:
         stepper.close()
+    return replace(result, controllers=fleet)
 
 
 def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedLoopConfig, plant: Plant,
@@ -165,6 +201,7 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
     ids, tau = scenario.vehicle_ids, mpc.tau
     bus = FaultyBus(ids, faults) if faults.communication else Bus(ids)
     estimator = StateEstimator(scenario.vehicle, faults)
+    first_fault: FaultReport | None = None
     for message in stepper.initial_messages():
         bus.publish(message)
     bus.close_period()
@@ -175,7 +212,10 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
     window = max(1, round(config.deadlock_time / tau))
     status = "timeout"
     for step in range(math.ceil(time_limit / tau - 1e-9)):
-        outputs = stepper.step(estimator.measure(states[-1]), {v: bus.inbox(v) for v in ids}, step)
+        measured = dict(zip(ids, estimator.measure(states[-1])))
+        by_vehicle, reports = stepper.step(measured, {v: bus.inbox(v) for v in ids}, step)
+        first_fault = first_fault or (reports[0] if reports else None)
+        outputs = [by_vehicle[v] for v in ids]
         for out in outputs:
             bus.publish(out.message)
             records.append(out.record)
@@ -210,42 +250,75 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
         records=tuple(records), reached={v: bool(ok) for v, ok in zip(ids, final)},
         time_to_goal=first_arrival,
         predictions=np.stack(predictions, axis=1), contacts=dict(contacts),
-        bus_counts=bus.counts.as_dict() if isinstance(bus, FaultyBus) else {},
+        bus_counts=bus.counts.as_dict() if isinstance(bus, FaultyBus) else {}, first_fault=first_fault,
     )
+
+
+def controller_units(scenario: Scenario, fleet: Mapping[str, str]) -> list[tuple[str, tuple[str, ...]]]:
+    """(controller name, the vehicles it drives) of every controller the fleet (vehicle id -> name) needs: one
+    per vehicle, or one for all the vehicles of a joint controller's name. The factories are found now, so a
+    name that cannot be is an error before anything runs."""
+    units: list[tuple[str, tuple[str, ...]]] = []
+    joint: dict[str, list[str]] = {}
+    for v in scenario.vehicle_ids:
+        name = fleet[v]
+        if is_joint(find_factory(name)):
+            if name not in joint:
+                joint[name] = []
+                units.append((name, ()))
+            joint[name].append(v)
+        else:
+            units.append((name, (v,)))
+    return [(name, tuple(joint[name]) if name in joint else ids) for name, ids in units]
 
 
 class SequentialStepper:
     """All controllers in this process, stepped one after another."""
 
     def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig,
-                 replanners: Mapping[str, Replanner]):
-        self.controllers = [VehicleController(scenario, v, references[v], mpc, replanners.get(v))
-                            for v in scenario.vehicle_ids]
+                 replanners: Mapping[str, Replanner], fleet: Mapping[str, str]):
+        context = ControllerContext(mpc, dict(replanners))
+        self.units = [ControllerUnit(name, scenario, ids, references, replace(context, name=name))
+                      for name, ids in controller_units(scenario, fleet)]
 
     def initial_messages(self) -> list[PredictionMessage]:
-        return [c.initial_message() for c in self.controllers]
+        return [m for unit in self.units for m in unit.initial_messages()]
 
-    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]],
-             step: int) -> list[ControlOutput]:
-        return [c.step(z, inboxes[c.vehicle_id], step) for c, z in zip(self.controllers, states)]
+    def step(self, states: Mapping[str, np.ndarray], inboxes: dict[str, dict[str, PredictionMessage]],
+             step: int) -> tuple[dict[str, ControlOutput], list[FaultReport]]:
+        outputs, faults = {}, []
+        for unit in self.units:
+            outs, fault = unit.step(states, inboxes, step)
+            outputs.update((o.vehicle_id, o) for o in outs)
+            faults += [fault] if fault is not None else []
+        return outputs, faults
 
     def close(self) -> None:
-        self.controllers = []
+        for unit in self.units:
+            unit.close()
+        self.units = []
 
 
-def _serve(conn, scenario: Scenario, vehicle_id: str, reference: Reference, mpc: MpcConfig,
-           replanner: Replanner | None) -> None:
-    """A worker process owning one controller: answers ("initial",) and ("step", state, inbox, step)."""
-    controller = VehicleController(scenario, vehicle_id, reference, mpc, replanner)
+def _serve(conn, name: str, scenario: Scenario, ids: tuple[str, ...], references: Mapping[str, Reference],
+           context: ControllerContext) -> None:
+    """A worker process owning one controller: answers ("initial",) and ("step", states, inboxes, step)."""
+    try:
+        unit = ControllerUnit(name, scenario, ids, references, context)
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        unit, failure = None, exc
     while True:
         request = conn.recv()
         if request[0] == "close":
             break
         try:
-            reply = controller.initial_message() if request[0] == "initial" else controller.step(*request[1:])
+            if unit is None:
+                raise failure
+            reply = unit.initial_messages() if request[0] == "initial" else unit.step(*request[1:])
         except Exception as exc:  # noqa: BLE001 - any failure is reported to the parent, which raises it
             reply = exc
         conn.send(reply)
+    if unit is not None:
+        unit.close()
     conn.close()
 
 
@@ -253,13 +326,14 @@ class ProcessStepper:
     """One process per controller; a period's requests go out together and the replies are gathered."""
 
     def __init__(self, scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig,
-                 replanners: Mapping[str, Replanner]):
+                 replanners: Mapping[str, Replanner], fleet: Mapping[str, str]):
         ctx = mp.get_context("spawn")
-        self.ids = scenario.vehicle_ids
+        self.units = controller_units(scenario, fleet)
         self.conns, self.procs = [], []
-        for v in self.ids:
+        for name, ids in self.units:
             parent, child = ctx.Pipe()
-            args = (child, scenario, v, references[v], mpc, replanners.get(v))
+            context = ControllerContext(mpc, {v: replanners[v] for v in ids if v in replanners}, name)
+            args = (child, name, scenario, ids, {v: references[v] for v in ids}, context)
             proc = ctx.Process(target=_serve, args=args, daemon=True)
             proc.start()
             self.conns.append(parent)
@@ -267,22 +341,26 @@ class ProcessStepper:
 
     def _gather(self) -> list:
         replies = [c.recv() for c in self.conns]
-        failed = [(v, r) for v, r in zip(self.ids, replies) if isinstance(r, Exception)]
+        failed = [(ids, r) for (_, ids), r in zip(self.units, replies) if isinstance(r, Exception)]
         if failed:
-            v, exc = failed[0]
-            raise RuntimeError(f"controller of {v!r} failed in its process: {exc!r}") from exc
+            ids, exc = failed[0]
+            raise RuntimeError(f"controller of {', '.join(ids)} failed in its process: {exc!r}") from exc
         return replies
 
     def initial_messages(self) -> list[PredictionMessage]:
         for c in self.conns:
             c.send(("initial",))
-        return self._gather()
+        return [m for reply in self._gather() for m in reply]
 
-    def step(self, states: np.ndarray, inboxes: dict[str, dict[str, PredictionMessage]],
-             step: int) -> list[ControlOutput]:
-        for v, c, z in zip(self.ids, self.conns, states):
-            c.send(("step", z, inboxes[v], step))
-        return self._gather()
+    def step(self, states: Mapping[str, np.ndarray], inboxes: dict[str, dict[str, PredictionMessage]],
+             step: int) -> tuple[dict[str, ControlOutput], list[FaultReport]]:
+        for (_, ids), c in zip(self.units, self.conns):
+            c.send(("step", {v: states[v] for v in ids}, {v: inboxes[v] for v in ids}, step))
+        outputs, faults = {}, []
+        for outs, fault in self._gather():
+            outputs.update((o.vehicle_id, o) for o in outs)
+            faults += [fault] if fault is not None else []
+        return outputs, faults
 
     def close(self) -> None:
         for c, p in zip(self.conns, self.procs):

@@ -72,6 +72,11 @@ class SolveRecord:
     replan_s: float = 0.0  # s spent re-solving the reference (at rest; not part of wall_time)
     lag: float = 0.0  # m off the reference point (rear or front axle), broadcast for the shared clock
     clock_rate: float = 1.0  # how fast the shared clock ran this period (ClockConfig.slow_lag)
+    # set by the closed loop (rlcr.control.harness), whatever the controller:
+    controller: str = ""  # the name of the controller that drove the vehicle this period
+    step_time: float = 0.0  # s the controller's step took, as the closed loop measured it around the call
+    deadline_miss: bool = False  # step_time was longer than the control period
+    fault: str = ""  # the controller's fault this period (the braking plan was applied), or ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,8 +84,9 @@ class ControlOutput:
     vehicle_id: str
     input: np.ndarray  # (2,): u_{0|t}, the input to apply
     plan_inputs: np.ndarray  # (N, 2): the whole planned (or braking) input sequence
-    message: PredictionMessage  # the prediction to broadcast
-    record: SolveRecord
+    # the prediction to broadcast; None: the closed loop broadcasts plan_inputs applied with the vehicle model
+    message: PredictionMessage | None = None
+    record: SolveRecord | None = None  # None: the closed loop records the period itself
 
 
 @dataclass(frozen=True, eq=False)
