@@ -3,8 +3,9 @@
 The pipeline of Shen & Borrelli, one package per stage:
 scenario -> grid world and policy -> strategy -> reference -> distributed MPC -> simulation, audit, rendering.
 
-Importing rlcr registers its Gymnasium environments (`gymnasium.make("rlcr/ParkingGrid-v0")`); their entry
-points are strings, so nothing heavy is imported until an environment is made.
+Importing rlcr registers its Gymnasium environments (`gymnasium.make("rlcr/ParkingGrid-v0")`, the grid world;
+`gymnasium.make("rlcr/ParkingMujoco-v0")`, parking in the MuJoCo lot); their entry points are strings, so
+nothing heavy is imported until an environment is made.
 """
 
 import gymnasium
@@ -13,6 +14,7 @@ __version__ = "0.1.0"
 
 GYMNASIUM_ENVS = {
     "rlcr/ParkingGrid-v0": "rlcr.grid.gym:ParkingGridEgoEnv",
+    "rlcr/ParkingMujoco-v0": "rlcr.sim.parking_env:ParkingMujocoEnv",
 }
 """Every Gymnasium id rlcr registers, with its entry point."""
 

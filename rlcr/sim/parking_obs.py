@@ -1,0 +1,177 @@
+"""Observations, goals and rewards of the MuJoCo parking environments (the same for every agent).
+
+Goals (`achieved_goal`, `desired_goal`, 5 numbers, the convention of gymnasium-robotics and highway-env):
+((x - cx) / s, (y - cy) / s, cos psi, sin psi, v / v_max) of the rear axle, with (cx, cy) the centre of the
+lot's geofence and s = `position_scale`; the desired goal is the target set's centre, its heading and speed
+0. The target set's half sizes are not part of the goal: every step's `info` carries them
+(`goal_half_size`), so that `compute_reward` of a relabelled goal (hindsight replay) tests the same box.
+
+Success (`goal_success`): |x - x_goal| and |y - y_goal| within the target's half sizes (the box of
+`TargetSet.contains`), heading error at most `goal_heading`, |v| at most `goal_speed`: the closed loop's
+`at_goal` written on goals.
+
+`observation` (float64, every entry clipped to +-FAR / s, in this order; positions and distances divided by
+s, points in the agent's frame: x ahead, y to the left of its rear axle):
+
+- ego, 6: (x - cx) / s, (y - cy) / s, cos psi, sin psi, v / v_max, delta / delta_max;
+- goal, 4 (only with `goal_in_observation`): the target centre (x, y) in the ego frame, cos and sin of the
+  heading error (target heading minus psi);
+- geofence, 3: the body's signed clearance to the geofence (negative: a corner outside) and the outward
+  normal of the nearest side in the ego frame;
+- `nearest_obstacles` slots, 3 each: exact (FCL) distance of the body to the obstacle and the obstacle's
+  point nearest to the body, nearest obstacle first; slots without an obstacle hold (FAR / s, 0, 0);
+- `vehicle_slots` slots, 10 each, nearest vehicle first: present (1), exact distance, that vehicle's point
+  nearest to the body (2), its rear axle (2), cos and sin of its heading relative to the ego, v / v_max,
+  delta / delta_max; empty slots are zeros with distance FAR / s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from rlcr.core.vehicle import VehicleSpec
+from rlcr.sim.distances import Nearest
+from rlcr.sim.parking_config import ParkingEnvConfig
+
+FAR = 100.0
+"""Distance (m) an empty slot reports, and the most any slot reports: larger than any lot."""
+GOAL_SIZE = 5
+EGO_SIZE, GOAL_OBS_SIZE, FENCE_SIZE, OBSTACLE_SIZE, VEHICLE_SIZE = 6, 4, 3, 3, 10
+
+
+def observation_size(config: ParkingEnvConfig) -> int:
+    return (EGO_SIZE + (GOAL_OBS_SIZE if config.goal_in_observation else 0) + FENCE_SIZE
+            + OBSTACLE_SIZE * config.nearest_obstacles + VEHICLE_SIZE * config.vehicle_slots)
+
+
+def bound(config: ParkingEnvConfig) -> float:
+    """Every entry of an observation and a goal is clipped to [-bound, bound]: FAR / position_scale (100 m
+    from the lot's centre; speeds, steering angles, cosines and sines are within 1)."""
+    return max(FAR / config.position_scale, 1.0)
+
+
+def observation_space(config: ParkingEnvConfig) -> spaces.Dict:
+    """The Dict space of one agent's observation."""
+    def box(n: int) -> spaces.Box:
+        return spaces.Box(-bound(config), bound(config), (n,), dtype=np.float64)
+
+    return spaces.Dict({"observation": box(observation_size(config)), "achieved_goal": box(GOAL_SIZE),
+                        "desired_goal": box(GOAL_SIZE)})
+
+
+def action_space() -> spaces.Box:
+    """(a / a_max, omega / omega_max), each in [-1, 1]."""
+    return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+
+
+def to_ego_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Points (..., 2) in the frame of rear-axle pose (x, y, psi)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    d = np.asarray(points, dtype=float) - pose[:2]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def achieved_goal(state: np.ndarray, center: np.ndarray, config: ParkingEnvConfig,
+                  spec: VehicleSpec) -> np.ndarray:
+    x, y, psi, v = (float(z) for z in state[:4])
+    scale, limit = config.position_scale, bound(config)
+    return np.clip([(x - center[0]) / scale, (y - center[1]) / scale, math.cos(psi), math.sin(psi),
+                    v / spec.v_max], -limit, limit)
+
+
+def desired_goal(target_center: np.ndarray, target_psi: float, center: np.ndarray,
+                 config: ParkingEnvConfig) -> np.ndarray:
+    scale, limit = config.position_scale, bound(config)
+    return np.clip([(target_center[0] - center[0]) / scale, (target_center[1] - center[1]) / scale,
+                    math.cos(target_psi), math.sin(target_psi), 0.0], -limit, limit)
+
+
+def heading_error(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
+    """|angle| (rad) between the goals' headings (columns 2, 3: cos, sin)."""
+    cross = achieved[..., 2] * desired[..., 3] - achieved[..., 3] * desired[..., 2]
+    dot = achieved[..., 2] * desired[..., 2] + achieved[..., 3] * desired[..., 3]
+    return np.abs(np.arctan2(cross, dot))
+
+
+def goal_success(achieved: np.ndarray, desired: np.ndarray, half_size: np.ndarray, config: ParkingEnvConfig,
+                 spec: VehicleSpec) -> np.ndarray:
+    """Whether each achieved goal is at its desired goal (module docstring); half_size (..., 2) in m."""
+    s = config.position_scale
+    offset = np.abs(achieved[..., :2] - desired[..., :2]) * s
+    return (np.all(offset <= half_size, axis=-1) & (heading_error(achieved, desired) <= config.goal_heading)
+            & (np.abs(achieved[..., 4] - desired[..., 4]) * spec.v_max <= config.goal_speed))
+
+
+def _info_columns(info: Any, n: int, default_half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(collision (n,), effort (n,), goal_half_size (n, 2)) from one info dict or a sequence of n."""
+    infos: Sequence[Mapping] = [info] * n if info is None or isinstance(info, Mapping) else list(info)
+    if len(infos) != n:
+        raise ValueError(f"compute_reward: {len(infos)} infos for {n} goals")
+    infos = [i if isinstance(i, Mapping) else {} for i in infos]
+    collision = np.array([bool(i.get("collision", False)) for i in infos])
+    effort = np.array([float(i.get("effort", 0.0)) for i in infos])
+    half = np.array([i.get("goal_half_size", default_half) for i in infos], dtype=float).reshape(n, 2)
+    return collision, effort, half
+
+
+def goal_reward(achieved: np.ndarray, desired: np.ndarray, info: Any, config: ParkingEnvConfig,
+                spec: VehicleSpec, default_half: np.ndarray) -> np.ndarray | float:
+    """The reward of `ParkingReward`, vectorised: goals (5,) with one info dict give a float, goals (B, 5)
+    with B infos (or one) an array (B,)."""
+    a, d = np.asarray(achieved, dtype=float), np.asarray(desired, dtype=float)
+    single = a.ndim == 1
+    a, d = np.atleast_2d(a), np.atleast_2d(d)
+    a, d = np.broadcast_arrays(a, d)
+    collision, effort, half = _info_columns(info, len(a), default_half)
+    w = config.reward
+    distance = (np.hypot(a[:, 0] - d[:, 0], a[:, 1] - d[:, 1])
+                + w.heading_weight * heading_error(a, d) / np.pi + w.speed_weight * np.abs(a[:, 4] - d[:, 4]))
+    reward = (-distance ** w.exponent + w.success_reward * goal_success(a, d, half, config, spec)
+              - w.collision_penalty * collision - w.effort_weight * effort)
+    return float(reward[0]) if single else reward
+
+
+def fence_clearance(corners: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray]:
+    """(signed clearance (m) of a body's corners (4, 2) inside the convex fence {p : A p <= b}, outward unit
+    normal (2,) of the side it is nearest to)."""
+    norms = np.linalg.norm(A, axis=1)
+    slack = (b[:, None] - A @ corners.T) / norms[:, None]  # (sides, corners)
+    per_side = slack.min(axis=1)
+    side = int(np.argmin(per_side))
+    return float(per_side[side]), A[side] / norms[side]
+
+
+def observe(state: np.ndarray, goal: np.ndarray | None, fence: tuple[float, np.ndarray],
+            obstacles: Sequence[Nearest], vehicles: Sequence[tuple[Nearest, np.ndarray]], center: np.ndarray,
+            config: ParkingEnvConfig, spec: VehicleSpec) -> np.ndarray:
+    """One agent's `observation` vector (module docstring). `goal` is (x, y, psi) of its target centre, or
+    None without goal_in_observation; `obstacles` the nearest static boxes; `vehicles` pairs of the nearest
+    vehicles' distances and their states (5,)."""
+    s, pose = config.position_scale, np.asarray(state[:3], dtype=float)
+    psi = pose[2]
+    parts = [np.array([(pose[0] - center[0]) / s, (pose[1] - center[1]) / s, math.cos(psi), math.sin(psi),
+                       state[3] / spec.v_max, state[4] / spec.delta_max])]
+    if config.goal_in_observation:
+        g = to_ego_frame(goal[:2], pose) / s
+        parts.append(np.array([g[0], g[1], math.cos(goal[2] - psi), math.sin(goal[2] - psi)]))
+    clearance, normal = fence
+    c, sn = math.cos(psi), math.sin(psi)
+    parts.append(np.array([clearance / s, c * normal[0] + sn * normal[1], -sn * normal[0] + c * normal[1]]))
+    slots = np.tile([FAR / s, 0.0, 0.0], (config.nearest_obstacles, 1))
+    for k, near in enumerate(obstacles[:config.nearest_obstacles]):
+        slots[k] = [min(near.distance, FAR) / s, *(to_ego_frame(np.array(near.point), pose) / s)]
+    parts.append(slots.ravel())
+    cars = np.zeros((config.vehicle_slots, VEHICLE_SIZE))
+    cars[:, 1] = FAR / s
+    for k, (near, other) in enumerate(vehicles[:config.vehicle_slots]):
+        point = to_ego_frame(np.array(near.point), pose) / s
+        axle = to_ego_frame(other[:2], pose) / s
+        cars[k] = [1.0, min(near.distance, FAR) / s, *point, *axle, math.cos(other[2] - psi),
+                   math.sin(other[2] - psi), other[3] / spec.v_max, other[4] / spec.delta_max]
+    parts.append(cars.ravel())
+    return np.clip(np.concatenate(parts), -bound(config), bound(config))

@@ -1,0 +1,204 @@
+"""The world of the MuJoCo parking environments: a scenario on the MuJoCo plant, measured exactly.
+
+`ParkingWorld(scenario, config, parked)` simulates the scenario's vehicles on `MujocoPlant` (one step = one
+control period tau, contacts included), except the `parked` ones: those become static boxes of the MuJoCo
+model, like the lot's rows of parked cars (a push does not move them; their state stays the start). After
+every step it measures, per vehicle, the exact (FCL, `rlcr.sim.distances`) distances to the nearest
+obstacles and vehicles, the clearance to the geofence and the contacts the plant reported for it, and puts
+together its observation, goals and `info` (`rlcr.sim.parking_obs`).
+
+`info` of a vehicle in a step: `is_success` (at its goal), `cost` (1.0 when the exact distance to any body
+fell below the scenario's d_min at the end of the step, or the vehicle was in contact in any physics step of
+it, or its body left the geofence: the Safety-Gymnasium convention; else 0.0), `min_distance` (m, FCL, to
+the nearest body at the end of the step), `contacts` (physics steps of the step in contact with another
+body), `contact_bodies` (their names), `collision` (a contact, a negative distance or outside the geofence),
+`fence_clearance` (m), `effort` (the effort term's |action|^2 / 2), `goal_half_size` (m), `scenario`.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+
+from rlcr.core.geometry import body_corners, body_polytope
+from rlcr.core.plant import PlantStep
+from rlcr.scenario import Obstacle, Scenario
+from rlcr.sim.distances import BoxDistances, Nearest
+from rlcr.sim.mujoco_plant import MujocoPlant
+from rlcr.sim.parking_config import ParkingEnvConfig
+from rlcr.sim.parking_obs import (
+    achieved_goal,
+    desired_goal,
+    fence_clearance,
+    goal_reward,
+    goal_success,
+    observe,
+)
+
+
+class LeanMujocoPlant(MujocoPlant):
+    """`MujocoPlant` with the same physics and the same reports, stepped with less Python per physics step:
+    contacts are read only in physics steps in which MuJoCo has any, and the steering end stop is the same
+    clip written as a minimum of a maximum (tests/test_parking_env.py checks that both plants agree)."""
+
+    def step(self, inputs: np.ndarray, duration: float) -> PlantStep:
+        w = self.world
+        inputs = np.asarray(inputs, dtype=float)
+        if inputs.shape != (len(self.vehicle_ids), 2):
+            raise ValueError(f"inputs must have shape ({len(self.vehicle_ids)}, 2), got {inputs.shape}")
+        model, data = w.model, w.data
+        timestep = model.opt.timestep
+        n_steps = round(duration / timestep)
+        if (n_steps < self.samples_per_period or n_steps % self.samples_per_period
+                or abs(n_steps * timestep - duration) > 1e-9):
+            raise ValueError(f"duration {duration} s must be a multiple of {self.samples_per_period} physics "
+                             f"steps of {timestep} s")
+        spec = w.scenario.vehicle
+        data.ctrl[w.drive] = inputs[:, 0]
+        omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max)
+        steer_qpos, steer, delta_max = w.qpos_steer[:, 0], w.steer, spec.delta_max
+        per_sample = n_steps // self.samples_per_period
+        contacts: Counter[tuple[str, str]] = Counter()
+        states = []
+        for k in range(1, n_steps + 1):
+            delta = data.qpos[steer_qpos]
+            data.ctrl[steer] = np.minimum(np.maximum(omega, (-delta_max - delta) / timestep),
+                                          (delta_max - delta) / timestep)
+            mujoco.mj_step(model, data)
+            if data.ncon:
+                contacts.update(w.contact_pairs())
+            if k % per_sample == 0:
+                states.append(w.read_states())
+        times = self.time + duration * np.arange(1, self.samples_per_period + 1) / self.samples_per_period
+        self.time += duration
+        return PlantStep(times=times, states=np.stack(states), contacts=dict(contacts))
+
+
+class ParkingWorld:
+    """A scenario's vehicles on the MuJoCo plant, the `parked` ones as static boxes (module docstring)."""
+
+    def __init__(self, scenario: Scenario, config: ParkingEnvConfig, parked: tuple[str, ...] = ()):
+        self.scenario, self.config, self.spec = scenario, config, scenario.vehicle
+        self.ids = scenario.vehicle_ids
+        self.parked = tuple(v for v in self.ids if v in set(parked))
+        self.moving = tuple(v for v in self.ids if v not in set(parked))
+        self.moving_rows = np.array([self.ids.index(v) for v in self.moving], dtype=int)
+        self.starts = np.stack([v.start.as_state() for v in scenario.vehicles])
+        lot = scenario.lot
+        parked_boxes = tuple(Obstacle(v, body_polytope(scenario.task(v).start.as_state(), self.spec))
+                             for v in self.parked)
+        simulated = replace(scenario, lot=replace(lot, obstacles=lot.obstacles + parked_boxes),
+                            vehicles=tuple(scenario.task(v) for v in self.moving))
+        physics = config.physics
+        physics.check_period(config.mpc.tau, "mujoco")
+        self.plant = LeanMujocoPlant(simulated, physics, physics.samples_per_period)
+        self.boxes = BoxDistances.of_scenario(simulated, physics.collision_height)
+        n_moving, n_obstacles = len(self.moving), len(lot.obstacles)
+        self.obstacle_boxes = tuple(range(n_moving, n_moving + n_obstacles))
+        self.vehicle_box = {v: k for k, v in enumerate(self.moving)}
+        self.vehicle_box.update({v: n_moving + n_obstacles + k for k, v in enumerate(self.parked)})
+        self.box_vehicle = {k: v for v, k in self.vehicle_box.items()}
+        fence = lot.geofence
+        self.fence = (fence.A, fence.b)
+        lo, hi = fence.vertices.min(axis=0), fence.vertices.max(axis=0)
+        self.center = (lo + hi) / 2
+        self.targets = {t.id: t.target for t in scenario.vehicles}
+        self.states = self.starts.copy()
+        self.time = 0.0
+        self.last_step: PlantStep | None = None
+
+    def reset(self) -> None:
+        self.plant.reset(self.starts[self.moving_rows])
+        self.states = self.starts.copy()
+        self.time = 0.0
+        self.last_step = None
+        self._place()
+
+    def _place(self) -> None:
+        self.boxes.set_poses(self.states[self.moving_rows, :3])
+
+    def step(self, inputs: np.ndarray) -> PlantStep:
+        """One control period with inputs (len(moving), 2) (clipped to the limits by the plant)."""
+        inputs = np.asarray(inputs, dtype=float).reshape(len(self.moving), 2)
+        step = self.plant.step(inputs, self.config.mpc.tau)
+        self.states = self.states.copy()
+        self.states[self.moving_rows] = step.final
+        self.time = step.times[-1]
+        self.last_step = step
+        self._place()
+        return step
+
+    # ------------------------------------------------------------ measuring one vehicle
+
+    def contacts_of(self, vehicle: str) -> tuple[int, tuple[str, ...]]:
+        """Physics steps of the last step in which `vehicle` touched another body, and those bodies."""
+        if self.last_step is None:
+            return 0, ()
+        count, bodies = 0, []
+        for (a, b), n in self.last_step.contacts.items():
+            if vehicle in (a, b):
+                count += n
+                bodies.append(b if a == vehicle else a)
+        return count, tuple(sorted(set(bodies)))
+
+    def measure(self, vehicle: str) -> tuple[list[Nearest], list[Nearest], tuple[float, np.ndarray]]:
+        """(nearest obstacles, nearest other vehicles, (fence clearance, outward normal)) of `vehicle`; at
+        least one of each kind, where there is one, for min_distance."""
+        box, config = self.vehicle_box[vehicle], self.config
+        obstacles = self.boxes.nearest(box, self.obstacle_boxes, max(1, config.nearest_obstacles))
+        others = [self.vehicle_box[v] for v in self.ids if v != vehicle]
+        vehicles = self.boxes.nearest(box, others, max(1, config.vehicle_slots))
+        corners = body_corners(self.states[self.ids.index(vehicle), :3], self.spec)
+        return obstacles, vehicles, fence_clearance(corners, *self.fence)
+
+    def goals(self, vehicle: str) -> tuple[np.ndarray, np.ndarray]:
+        """(achieved_goal, desired_goal) of `vehicle` now."""
+        target = self.targets[vehicle]
+        state = self.states[self.ids.index(vehicle)]
+        return (achieved_goal(state, self.center, self.config, self.spec),
+                desired_goal(target.center, target.psi, self.center, self.config))
+
+    def half_size(self, vehicle: str) -> np.ndarray:
+        target = self.targets[vehicle]
+        (x0, x1), (y0, y1) = target.x_range, target.y_range
+        return np.array([(x1 - x0) / 2, (y1 - y0) / 2])
+
+    def observe(self, vehicle: str, action: np.ndarray | None = None) -> tuple[dict, dict]:
+        """(observation dict, info) of `vehicle` after the last step; `action` (the agent's, in [-1, 1]^2)
+        for the effort term."""
+        obstacles, vehicles, fence = self.measure(vehicle)
+        row = self.ids.index(vehicle)
+        state = self.states[row]
+        target = self.targets[vehicle]
+        goal = np.array([*target.center, target.psi])
+        nearby = [(n, self.states[self.ids.index(self.box_vehicle[n.index])]) for n in vehicles]
+        vector = observe(state, goal, fence, obstacles, nearby, self.center, self.config, self.spec)
+        achieved, desired = self.goals(vehicle)
+        half = self.half_size(vehicle)
+        distances = [n.distance for n in (*obstacles[:1], *vehicles[:1])]
+        min_distance = min(distances) if distances else float("inf")
+        contacts, bodies = self.contacts_of(vehicle)
+        clearance = fence[0]
+        collision = contacts > 0 or min_distance < 0 or clearance < 0
+        effort = 0.0 if action is None else float(np.sum(np.square(action)) / 2)
+        info = {
+            "is_success": bool(goal_success(achieved, desired, half, self.config, self.spec)),
+            "cost": float(collision or min_distance < self.scenario.safety_distance),
+            "min_distance": float(min_distance),
+            "contacts": int(contacts),
+            "contact_bodies": bodies,
+            "collision": bool(collision),
+            "fence_clearance": float(clearance),
+            "effort": effort,
+            "goal_half_size": half,
+            "scenario": self.scenario.name,
+        }
+        obs = {"observation": vector, "achieved_goal": achieved, "desired_goal": desired}
+        return obs, info
+
+    def reward(self, obs: dict, info: dict) -> float:
+        return float(goal_reward(obs["achieved_goal"], obs["desired_goal"], info, self.config, self.spec,
+                                 info["goal_half_size"]))
