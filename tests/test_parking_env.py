@@ -20,7 +20,7 @@ from rlcr.sim.parking_world import LeanMujocoPlant
 
 
 def parked(**options):
-    return ParkingMujocoEnv(others="parked", **options)
+    return ParkingMujocoEnv(**{"others": "parked", "scenario": "paper-4v", **options})
 
 
 def test_made_in_a_fresh_interpreter_and_nothing_heavy_imported_by_import_rlcr():
@@ -41,7 +41,7 @@ def test_lazy_export_from_rlcr_sim():
         rlcr.sim.NoSuchThing  # noqa: B018
 
 
-@pytest.mark.parametrize("options", [{}, {"scenario": "random", "goal_in_observation": False,
+@pytest.mark.parametrize("options", [{"scenario": "paper-4v"}, {"goal_in_observation": False,
                                           "nearest_obstacles": 0, "vehicle_slots": 1}])
 def test_passes_the_gymnasium_checker(options):
     env = gymnasium.make(ENV_ID, others="parked", **options)
@@ -183,7 +183,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds():
 ])
 def test_bad_options_are_one_line_config_errors(options, phrase):
     with pytest.raises(ConfigError) as raised:
-        ParkingMujocoEnv(**{"others": "parked", **options})
+        ParkingMujocoEnv(**{"others": "parked", "scenario": "paper-4v", **options})
     message = str(raised.value)
     assert phrase in message and "\n" not in message and message.startswith(ENV_ID)
 
@@ -197,3 +197,30 @@ def test_bad_reset_options_and_actions():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="2 finite numbers"):
         env.step(np.array([np.nan, 0.0]))
+
+
+def test_the_defaults_are_single_vehicle_parking_in_the_paper_lot():
+    env = gymnasium.make(ENV_ID)
+    _, info = env.reset(seed=0)
+    assert info["scenario"] == f"random-1v-seed{info['scenario_seed']}"
+    assert env.unwrapped.others is None and env.unwrapped.config.others == "dmpc"
+
+
+@pytest.mark.slow
+def test_the_others_on_the_dmpc_avoid_the_ego_through_its_broadcast_prediction():
+    # paper-2v: v1's target is the spot v2 starts in; v2 (the ego) stays there, so v1 must stop short of it
+    env = ParkingMujocoEnv(scenario="paper-2v", ego="v2")
+    env.reset(seed=0)
+    ego, v1 = env.world.vehicle_box["v2"], env.world.vehicle_box["v1"]
+    start = env.world.states[0, :2].copy()
+    gaps = []
+    for _ in range(80):
+        *_, info = env.step(np.zeros(2))
+        gaps.append(env.world.boxes.distance(ego, v1))
+        assert info["contacts"] == 0
+    moved = np.linalg.norm(env.world.states[0, :2] - start)
+    assert moved > 3.0 and min(gaps) >= env.world.scenario.safety_distance
+    assert not env.others.faults
+    assert env.others.bus.inbox("v1")["v2"].step == 79  # the ego's prediction of the last period
+    env.reset(seed=1)  # the references are kept, the controllers new
+    assert env.others.units and env.world.states[0, 0] == start[0]

@@ -77,10 +77,11 @@ class ParkingReward:
 class ParkingEnvConfig:
     """Every option of the MuJoCo parking environments; the envs take these as constructor keywords."""
 
-    scenario: str = "paper-4v"
-    """The scenario: a built-in (`paper-4v`), a random one by name (`random-3v-seed42`), a TOML file, or
-    "random": a new `random_scenario(random_vehicles, seed)` at every reset, the seed drawn from `seeds`.
-    The constructors also take a `Scenario` object."""
+    scenario: str = RANDOM
+    """The scenario: "random", a new `random_scenario(random_vehicles, seed)` at every reset with the seed
+    drawn from `seeds` (by default single-vehicle parking among the parked rows of the paper's lot), or a
+    built-in (`paper-4v`), a random one by name (`random-3v-seed42`), a TOML file. The constructors also take
+    a `Scenario` object."""
     ego: str = ""
     """The vehicle the single-agent env drives ("": the scenario's first); ignored by the parallel env."""
     random_vehicles: int = 1
@@ -88,7 +89,7 @@ class ParkingEnvConfig:
     rows."""
     seeds: tuple[int, int] = TRAIN_SEEDS
     """Scenario seeds [first, end) of scenario "random" (TRAIN_SEEDS; EVAL_SEEDS for held-out evaluation)."""
-    others: str = "parked"
+    others: str = "dmpc"
     """What drives the vehicles other than the ego in the single-agent env: "parked" (they stay where they
     start, static boxes like the parked rows), or a controller of the harness by name (rlcr.control.
     controllers: "dmpc", the distributed MPC along references through a strategy of the exact search, which

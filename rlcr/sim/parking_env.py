@@ -179,7 +179,7 @@ class ParkingMujocoEnv(gymnasium.Env):
             self.world = ParkingWorld(scenario, self.config, parked)
             self._close_renderer()
         self.world.reset()
-        if self.config.others != PARKED:
+        if self.config.others != PARKED and len(scenario.vehicles) > 1:
             from rlcr.sim.parking_others import OtherDrivers
 
             if self.others is None:
