@@ -80,6 +80,30 @@ def check_controller(name: str, where: str) -> None:
         raise ConfigError(f"{where}: others: {exc}") from None
 
 
+def draw_scenario(config: ParkingEnvConfig, fixed: Scenario | None, rng: np.random.Generator,
+                  options: dict | None, world: ParkingWorld | None,
+                  where: str) -> tuple[Scenario, int | None]:
+    """(the scenario of a new episode, its random seed or None): the fixed one, or a random scenario with
+    the reset option scenario_seed or a seed drawn from config.seeds with `rng` (the current world's scenario
+    again when it has that seed)."""
+    seed = (options or {}).get("scenario_seed")
+    if fixed is not None:
+        if seed is not None:
+            raise ConfigError(f"{where}: reset option scenario_seed needs scenario {RANDOM!r}")
+        return fixed, None
+    if seed is None:
+        seed = int(rng.integers(*config.seeds))
+    elif isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ConfigError(f"{where}: reset option scenario_seed must be a whole number, got {seed!r}")
+    name = f"random-{config.random_vehicles}v-seed{seed}"
+    if world is not None and world.scenario.name == name:
+        return world.scenario, int(seed)
+    try:
+        return random_scenario(config.random_vehicles, int(seed)), int(seed)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: scenario_seed: {exc}") from None
+
+
 def target_outline(scenario: Scenario) -> tuple[np.ndarray, ...]:
     """Each vehicle's target box as a closed path (5, 2), drawn in its colour by the renderer."""
     paths = []
@@ -108,7 +132,41 @@ class EpisodeRecord:
         return np.concatenate(self.times), np.concatenate(self.states, axis=1)
 
 
-class ParkingMujocoEnv(gymnasium.Env):
+class EpisodePictures:
+    """`render()` and `save_video(path)` of the parking envs, from their `world`, `record`, `render_mode` and
+    `config`."""
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without render_mode: make the env with render_mode='rgb_array'")
+            return None
+        if self.world is None:
+            raise gymnasium.error.ResetNeeded("call reset() before render()")
+        if self._renderer is None:
+            from rlcr.sim.render import OffscreenRenderer
+
+            self._renderer = OffscreenRenderer(self.world.scenario, self.config.render)
+        return self._renderer.render(self.world.states, self.world.time, target_outline(self.world.scenario))
+
+    def save_video(self, path: Any) -> int:
+        """Write the episode so far (every vehicle, the plant's sub-samples) as an mp4; the frame count."""
+        if self.record is None:
+            raise gymnasium.error.ResetNeeded("call reset() before save_video()")
+        from rlcr.sim.render import Overlays, render_video
+
+        t, states = self.record.arrays()
+        if len(t) < 2:
+            raise ValueError("save_video needs at least one step of the episode")
+        overlays = Overlays(references=target_outline(self.world.scenario))
+        return render_video(self.world.scenario, t, states, path, self.config.render, overlays)
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class ParkingMujocoEnv(EpisodePictures, gymnasium.Env):
     """The single-agent MuJoCo parking env (module docstring)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": list(RENDER_MODES), "render_fps": 10}
@@ -145,30 +203,14 @@ class ParkingMujocoEnv(gymnasium.Env):
                               f"{', '.join(scenario.vehicle_ids)})")
         return ego
 
-    def _draw(self, options: dict | None) -> Scenario:
-        seed = (options or {}).get("scenario_seed")
-        if self._fixed is not None:
-            if seed is not None:
-                raise ConfigError(f"{ENV_ID}: reset option scenario_seed needs scenario {RANDOM!r}")
-            self.scenario_seed = None
-            return self._fixed
-        if seed is None:
-            seed = int(self.np_random.integers(*self.config.seeds))
-        elif isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-            raise ConfigError(f"{ENV_ID}: reset option scenario_seed must be a whole number, got {seed!r}")
-        self.scenario_seed = int(seed)
-        name = f"random-{self.config.random_vehicles}v-seed{seed}"
-        if self.world is not None and self.world.scenario.name == name:
-            return self.world.scenario
-        return random_scenario(self.config.random_vehicles, int(seed))
-
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
         unknown = sorted(set(options or {}) - {"scenario_seed"})
         if unknown:
             raise ConfigError(f"{ENV_ID}: unknown reset option {', '.join(map(str, unknown))} (options: "
                               "scenario_seed)")
-        scenario = self._draw(options)
+        scenario, self.scenario_seed = draw_scenario(self.config, self._fixed, self.np_random, options,
+                                                     self.world, ENV_ID)
         self.ego = self.ego_of(scenario)
         parked = (tuple(v for v in scenario.vehicle_ids if v != self.ego) if self.config.others == PARKED
                   else ())
@@ -222,37 +264,6 @@ class ParkingMujocoEnv(gymnasium.Env):
         same function the step uses, so a relabelled goal is rewarded as that goal would have been."""
         default = self.world.half_size(self.ego) if self.world is not None else np.array([1.25, 1.25])
         return goal_reward(achieved_goal, desired_goal, info, self.config, self.spec_vehicle, default)
-
-    # ------------------------------------------------------------ pictures
-
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() without render_mode: make the env with render_mode='rgb_array'")
-            return None
-        if self.world is None:
-            raise gymnasium.error.ResetNeeded("call reset() before render()")
-        if self._renderer is None:
-            from rlcr.sim.render import OffscreenRenderer
-
-            self._renderer = OffscreenRenderer(self.world.scenario, self.config.render)
-        return self._renderer.render(self.world.states, self.world.time, target_outline(self.world.scenario))
-
-    def save_video(self, path: Any) -> int:
-        """Write the episode so far (every vehicle, the plant's sub-samples) as an mp4; the frame count."""
-        if self.record is None:
-            raise gymnasium.error.ResetNeeded("call reset() before save_video()")
-        from rlcr.sim.render import Overlays, render_video
-
-        t, states = self.record.arrays()
-        if len(t) < 2:
-            raise ValueError("save_video needs at least one step of the episode")
-        overlays = Overlays(references=target_outline(self.world.scenario))
-        return render_video(self.world.scenario, t, states, path, self.config.render, overlays)
-
-    def _close_renderer(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
     def close(self) -> None:
         self._close_renderer()
