@@ -69,11 +69,11 @@ def action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
 
-def to_ego_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """Points (..., 2) in the frame of rear-axle pose (x, y, psi)."""
+def to_ego_frame(point: Sequence[float], pose: Sequence[float]) -> tuple[float, float]:
+    """A point (x, y) in the frame of rear-axle pose (x, y, psi)."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    d = np.asarray(points, dtype=float) - pose[:2]
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    dx, dy = point[0] - pose[0], point[1] - pose[1]
+    return c * dx + s * dy, -s * dx + c * dy
 
 
 def achieved_goal(state: np.ndarray, center: np.ndarray, config: ParkingEnvConfig,
@@ -152,26 +152,32 @@ def observe(state: np.ndarray, goal: np.ndarray | None, fence: tuple[float, np.n
     """One agent's `observation` vector (module docstring). `goal` is (x, y, psi) of its target centre, or
     None without goal_in_observation; `obstacles` the nearest static boxes; `vehicles` pairs of the nearest
     vehicles' distances and their states (5,)."""
-    s, pose = config.position_scale, np.asarray(state[:3], dtype=float)
-    psi = pose[2]
-    parts = [np.array([(pose[0] - center[0]) / s, (pose[1] - center[1]) / s, math.cos(psi), math.sin(psi),
-                       state[3] / spec.v_max, state[4] / spec.delta_max])]
+    s = config.position_scale
+    pose = [float(z) for z in state[:3]]
+    psi, c, sn = pose[2], math.cos(pose[2]), math.sin(pose[2])
+
+    def local(point: Sequence[float]) -> list[float]:
+        x, y = to_ego_frame(point, pose)
+        return [x / s, y / s]
+
+    out = [(pose[0] - center[0]) / s, (pose[1] - center[1]) / s, c, sn, float(state[3]) / spec.v_max,
+           float(state[4]) / spec.delta_max]
     if config.goal_in_observation:
-        g = to_ego_frame(goal[:2], pose) / s
-        parts.append(np.array([g[0], g[1], math.cos(goal[2] - psi), math.sin(goal[2] - psi)]))
+        out += [*local(goal[:2]), math.cos(goal[2] - psi), math.sin(goal[2] - psi)]
     clearance, normal = fence
-    c, sn = math.cos(psi), math.sin(psi)
-    parts.append(np.array([clearance / s, c * normal[0] + sn * normal[1], -sn * normal[0] + c * normal[1]]))
-    slots = np.tile([FAR / s, 0.0, 0.0], (config.nearest_obstacles, 1))
-    for k, near in enumerate(obstacles[:config.nearest_obstacles]):
-        slots[k] = [min(near.distance, FAR) / s, *(to_ego_frame(np.array(near.point), pose) / s)]
-    parts.append(slots.ravel())
-    cars = np.zeros((config.vehicle_slots, VEHICLE_SIZE))
-    cars[:, 1] = FAR / s
-    for k, (near, other) in enumerate(vehicles[:config.vehicle_slots]):
-        point = to_ego_frame(np.array(near.point), pose) / s
-        axle = to_ego_frame(other[:2], pose) / s
-        cars[k] = [1.0, min(near.distance, FAR) / s, *point, *axle, math.cos(other[2] - psi),
-                   math.sin(other[2] - psi), other[3] / spec.v_max, other[4] / spec.delta_max]
-    parts.append(cars.ravel())
-    return np.clip(np.concatenate(parts), -bound(config), bound(config))
+    out += [clearance / s, c * normal[0] + sn * normal[1], -sn * normal[0] + c * normal[1]]
+    for k in range(config.nearest_obstacles):
+        if k < len(obstacles):
+            out += [min(obstacles[k].distance, FAR) / s, *local(obstacles[k].point)]
+        else:
+            out += [FAR / s, 0.0, 0.0]
+    for k in range(config.vehicle_slots):
+        if k < len(vehicles):
+            near, other = vehicles[k]
+            out += [1.0, min(near.distance, FAR) / s, *local(near.point), *local(other[:2]),
+                    math.cos(other[2] - psi), math.sin(other[2] - psi), other[3] / spec.v_max,
+                    other[4] / spec.delta_max]
+        else:
+            out += [0.0, FAR / s] + [0.0] * (VEHICLE_SIZE - 2)
+    limit = bound(config)
+    return np.clip(np.array(out, dtype=float), -limit, limit)

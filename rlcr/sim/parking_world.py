@@ -41,8 +41,9 @@ from rlcr.sim.parking_obs import (
 
 class LeanMujocoPlant(MujocoPlant):
     """`MujocoPlant` with the same physics and the same reports, stepped with less Python per physics step:
-    contacts are read only in physics steps in which MuJoCo has any, and the steering end stop is the same
-    clip written as a minimum of a maximum (tests/test_parking_env.py checks that both plants agree)."""
+    the steering end stop is the same clip computed on Python floats (the same IEEE arithmetic), and
+    contacts are read only in physics steps in which MuJoCo has any (tests/test_parking_env.py checks that
+    both plants agree)."""
 
     def step(self, inputs: np.ndarray, duration: float) -> PlantStep:
         w = self.world
@@ -58,23 +59,35 @@ class LeanMujocoPlant(MujocoPlant):
                              f"steps of {timestep} s")
         spec = w.scenario.vehicle
         data.ctrl[w.drive] = inputs[:, 0]
-        omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max)
-        steer_qpos, steer, delta_max = w.qpos_steer[:, 0], w.steer, spec.delta_max
+        omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max).tolist()
+        steering = list(zip(w.qpos_steer[:, 0].tolist(), w.steer.tolist(), omega))
+        delta_max = float(spec.delta_max)
+        qpos, ctrl = data.qpos, data.ctrl
         per_sample = n_steps // self.samples_per_period
         contacts: Counter[tuple[str, str]] = Counter()
         states = []
         for k in range(1, n_steps + 1):
-            delta = data.qpos[steer_qpos]
-            data.ctrl[steer] = np.minimum(np.maximum(omega, (-delta_max - delta) / timestep),
-                                          (delta_max - delta) / timestep)
+            for q, actuator, rate in steering:  # np.clip(rate, lo, hi) is min(max(rate, lo), hi)
+                delta = float(qpos[q])
+                lo, hi = (-delta_max - delta) / timestep, (delta_max - delta) / timestep
+                ctrl[actuator] = min(max(rate, lo), hi)
             mujoco.mj_step(model, data)
             if data.ncon:
-                contacts.update(w.contact_pairs())
+                contacts.update(self._contact_pairs())
             if k % per_sample == 0:
                 states.append(w.read_states())
         times = self.time + duration * np.arange(1, self.samples_per_period + 1) / self.samples_per_period
         self.time += duration
         return PlantStep(times=times, states=np.stack(states), contacts=dict(contacts))
+
+    def _contact_pairs(self) -> set[tuple[str, str]]:
+        """`MujocoWorld.contact_pairs`, the owners looked up for all contacts at once."""
+        w = self.world
+        pairs = set()
+        for a, b in np.sort(w.geom_owner[w.data.contact.geom[: w.data.ncon]], axis=1).tolist():
+            if a >= 0:
+                pairs.add((w.body_names[a], w.body_names[b]))
+        return pairs
 
 
 class ParkingWorld:
