@@ -8,6 +8,8 @@ empty folder or over a run folder of rlcr's with `overwrite` (`rlcr.run.files.Ru
   `rlcr run --config` reads to run it again (`read_run_config`);
 - `scenario.toml`, `strategy.json`, `references.npz`, `trajectories.npz`, `solves.csv`;
 - `audit.json` (FCL distances cross-checked with MuJoCo), `metrics.json` (the headline numbers);
+- `controller_fault.txt` when a controller faulted: the first fault and its traceback
+  (rlcr.control.harness);
 - `video.mp4` (unless disabled) and `figures/`;
 - `.rlcr-run`, the marker that says rlcr wrote the folder.
 
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -30,6 +32,13 @@ import tomli_w
 from rlcr import __version__
 from rlcr.audit import Audit, AuditConfig, audit
 from rlcr.control.closed_loop import ClosedLoopConfig, ClosedLoopResult, run_closed_loop
+from rlcr.control.controllers import (
+    DEFAULT_CONTROLLER,
+    assign_controllers,
+    check_fleet,
+    fleet_text,
+    parse_fleet,
+)
 from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
 from rlcr.core.config import (
@@ -81,6 +90,11 @@ class RunConfig:
     """When the policy does not resolve the scenario, use the exact search instead (reported, not silent)."""
     plant: str = "mujoco"
     """`mujoco` (physics, contacts) or `kinematic` (the bicycle model integrated accurately)."""
+    controller: str = DEFAULT_CONTROLLER
+    """What drives the vehicles in the closed loop (rlcr.control.controllers): a built-in (`dmpc`, the paper's
+    distributed MPC; `tracking`, `replay`, `centralized`), an entry point of the group `rlcr.controllers` or
+    `module:attribute`; or a fleet, one per vehicle, `v0=mypkg:make,*=dmpc` (`*`: the others; dmpc when left
+    out). In Python a mapping {vehicle: name} is accepted too, kept as that text."""
     video: bool = True
     """Render `video.mp4` off-screen."""
     figures: bool = True
@@ -106,6 +120,9 @@ class RunConfig:
     """Injected communication, actuation and state-estimation faults (none by default)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.controller, Mapping):
+            object.__setattr__(self, "controller", fleet_text(dict(self.controller)))
+        parse_fleet(self.controller)  # the syntax; the names are found when the run starts
         if self.plant not in PLANTS:
             raise RunError(f"unknown plant {self.plant!r}; choose one of {', '.join(PLANTS)}")
         if self.strategy not in STRATEGY_SOURCES:
@@ -175,6 +192,8 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
     config.physics.check_period(config.mpc.tau, config.plant)
     scenario = load_scenario(config.scenario if scenario is None else scenario)
     config.faults.check_against(scenario)  # before the strategy and references are paid for
+    fleet = assign_controllers(config.controller, scenario.vehicle_ids)
+    check_fleet(config.controller)  # every controller named can be found and imported
     n = len(scenario.vehicles)
 
     t0 = time.perf_counter()
@@ -199,7 +218,7 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
                   for v in scenario.vehicle_ids}
     closed = run_closed_loop(scenario, trajectories, config.mpc, config.closed_loop, plant=plant,
                              progress=lambda k: progress("closed loop", k, steps), faults=config.faults,
-                             replanners=replanners)
+                             replanners=replanners, controller=fleet)
     timings["closed_loop_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -214,6 +233,9 @@ def run(config: RunConfig, progress: Progress = _no_progress, scenario: Scenario
 # ---------------------------------------------------------------- files
 
 
+CONTROLLER_FAULT_FILE = "controller_fault.txt"
+"""The file of a run folder that holds the run's first controller fault and its traceback (when there was
+one)."""
 VERSION_KEY, SCENARIO_KEY = "rlcr_version", "scenario_definition"
 """The keys of `config.toml` besides RunConfig's: the rlcr that wrote it, and the scenario in full."""
 
@@ -235,6 +257,8 @@ def run_config_from_document(document: dict, source: str) -> tuple[RunConfig, Sc
     if not isinstance(version, str):
         raise ConfigError(f"{source}: {VERSION_KEY} must be a string, got {show(version)}")
     table = {k: v for k, v in document.items() if k not in (VERSION_KEY, SCENARIO_KEY)}
+    if "controller" in table:
+        table["controller"] = fleet_setting(table["controller"], source)
     config = config_from_table(RunConfig(), table, source)
     if SCENARIO_KEY not in document:
         return config, None
@@ -246,6 +270,19 @@ def run_config_from_document(document: dict, source: str) -> tuple[RunConfig, Sc
         raise ConfigError(f"{source}: scenario = {show(config.scenario)} but {SCENARIO_KEY} is scenario "
                           f"{show(scenario.name)}; remove one of them")
     return config, scenario
+
+
+def fleet_setting(value: object, source: str) -> object:
+    """A `controller` setting as read from TOML: a fleet given as a table (`controller = {v0 = "mine",
+    "*" = "dmpc"}`) as its text, anything else as it is (for `config_from_table` to check)."""
+    if not isinstance(value, dict):
+        return value
+    if not value or not all(isinstance(k, str) and isinstance(n, str) for k, n in value.items()):
+        raise ConfigError(f"{source}: controller must map vehicle ids to controller names, got {show(value)}")
+    try:
+        return fleet_text(value)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 def read_run_config(path: str | Path) -> tuple[RunConfig, Scenario | None]:
@@ -261,10 +298,13 @@ def metrics(outcome: RunOutcome) -> dict:
     solve = closed.solve_times()
     percentile = (lambda q: float(np.percentile(solve, q))) if solve.size else (lambda q: None)
     fallbacks = closed.fallbacks
+    faults, misses = closed.controller_faults, closed.deadline_misses
+    rtf, first = closed.real_time_factor, closed.first_fault
     return {
         "scenario": outcome.scenario.name,
         "success": bool(outcome.success),
         "status": closed.status,
+        "controller": outcome.config.controller,
         "strategy_source": outcome.strategy_note,
         "strategy_lengths": outcome.strategy.lengths,
         "step_duration_s": _step_duration(outcome.references),
@@ -275,6 +315,9 @@ def metrics(outcome: RunOutcome) -> dict:
                 "reference_duration_s": float(outcome.references[vid].reference.duration),
                 "reference_solve_s": float(outcome.references[vid].record.wall_s),
                 "fallbacks": int(fallbacks.get(vid, 0)),
+                "controller": closed.controllers.get(vid, DEFAULT_CONTROLLER),
+                "controller_faults": int(faults.get(vid, 0)),
+                "deadline_misses": int(misses.get(vid, 0)),
             }
             for vid in outcome.scenario.vehicle_ids
         },
@@ -286,6 +329,10 @@ def metrics(outcome: RunOutcome) -> dict:
         "solve_time_s": {"median": percentile(50), "p95": percentile(95), "p99": percentile(99),
                          "max": float(solve.max()) if solve.size else None, "count": int(solve.size)},
         "fallbacks": int(sum(fallbacks.values())),
+        "controller_faults": int(sum(faults.values())),
+        "first_controller_fault": None if first is None else first.text().splitlines()[0],
+        "deadline_misses": int(sum(misses.values())),
+        "real_time_factor": None if rtf is None else float(rtf),
         "plant": outcome.config.plant,
         "plant_model_mismatch_m": _mismatch(closed),
         "messages": closed.bus_counts,
@@ -343,6 +390,8 @@ def write_run_files(outcome: RunOutcome, writer: RunFolderWriter, progress: Prog
     save_solve_records(closed.records, out / "solves.csv", config.mpc.tau)
     outcome.audit.write(out / "audit.json")
     write_json(metrics(outcome), out / "metrics.json")
+    if closed.first_fault is not None:
+        (out / CONTROLLER_FAULT_FILE).write_text(closed.first_fault.text(), encoding="utf-8")
     try:
         _write_pictures(outcome, out, progress)
     except Exception:
@@ -401,5 +450,9 @@ def summary_table(outcome: RunOutcome) -> str:
         (f"MPC solve time: median {scaled(st['median'], 'ms', 1e3, 1)}, "
          f"p95 {scaled(st['p95'], 'ms', 1e3, 1)}, p99 {scaled(st['p99'], 'ms', 1e3, 1)}, "
          f"max {scaled(st['max'], 'ms', 1e3, 1)} over {st['count']} solves; fallbacks {m['fallbacks']}"),
+        (f"controller {m['controller']}: faults {m['controller_faults']}, deadline misses "
+         f"{m['deadline_misses']}, real-time factor {scaled(m['real_time_factor'], '', digits=2).strip()}"),
     ]
+    if m["first_controller_fault"]:
+        rows.append(f"first controller fault: {m['first_controller_fault']} (controller_fault.txt)")
     return "\n".join(rows)
