@@ -224,3 +224,28 @@ def test_the_others_on_the_dmpc_avoid_the_ego_through_its_broadcast_prediction()
     assert env.others.bus.inbox("v1")["v2"].step == 79  # the ego's prediction of the last period
     env.reset(seed=1)  # the references are kept, the controllers new
     assert env.others.units and env.world.states[0, 0] == start[0]
+
+
+@pytest.mark.slow
+def test_rgb_array_frames_and_an_episode_saved_as_mp4(tmp_path):
+    import imageio.v2 as imageio
+
+    env = parked(ego="v1", render_mode="rgb_array", render={"width": 320, "height": 240})
+    check_env(env)  # with the render check
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(20):
+        env.step(np.array([1.0, 0.3]))
+    last = env.render()
+    assert first.shape == last.shape == (240, 320, 3) and first.dtype == np.uint8
+    assert np.abs(first.astype(int) - last.astype(int)).mean() > 0.1  # the ego moved
+    n = env.save_video(tmp_path / "episode.mp4")
+    assert n == 41  # 2 s at 20 frames per second, both ends
+    with imageio.get_reader(tmp_path / "episode.mp4", format="FFMPEG") as reader:
+        frames = [frame for frame in reader]
+    assert len(frames) == n and frames[0].shape == (240, 320, 3)
+    env.close()
+    plain = parked()
+    plain.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert plain.render() is None
