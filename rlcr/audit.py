@@ -10,7 +10,7 @@ between the boxes as triangle meshes (BVH, exact triangle-triangle distances); o
 `fcl.distance` with `enable_signed_distance` (EPA; without that flag FCL returns -1 for any overlap). Per
 pair the audit keeps the minimum, its time, every interval spent below d_min, and the samples at which
 MuJoCo's collision detection finds a contact at the same poses (plus the contacts the plant reported during
-the run, when given).
+the run, when given). The FCL queries are `rlcr.sim.distances.BoxDistances`'.
 
 Cross-check: MuJoCo's `mj_geomDistance` on the same poses must agree with FCL to `engine_tolerance` (1e-6 m)
 wherever either engine sees the boxes apart. Both engines see the boxes of `rlcr.sim.mjcf` (footprint x
@@ -31,7 +31,6 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import fcl
 import mujoco
 import numpy as np
 
@@ -40,7 +39,8 @@ from rlcr.core.errors import RlcrError, RlcrFailure
 from rlcr.core.trajectory import Trajectories, interpolate_states
 from rlcr.core.userfiles import RunFileError, read_json, write_json
 from rlcr.scenario import Scenario
-from rlcr.sim.mjcf import VehiclePhysics, polytope_rectangle
+from rlcr.sim.distances import BoxDistances
+from rlcr.sim.mjcf import VehiclePhysics
 from rlcr.sim.mujoco_plant import MujocoWorld
 
 AUDIT_FILE = "audit.json"
@@ -256,24 +256,6 @@ def densify(t: np.ndarray, states: np.ndarray, max_interval: float) -> tuple[np.
     return fine, interpolate_states(t, states, fine)
 
 
-def _box_mesh(lx: float, ly: float, lz: float) -> fcl.BVHModel:
-    """A centred box as a closed triangle mesh."""
-    corners = np.array([[sx * lx / 2, sy * ly / 2, sz * lz / 2]
-                        for sz in (-1, 1) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
-    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
-    triangles = np.array([t for q in quads for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
-    mesh = fcl.BVHModel()
-    mesh.beginModel(len(corners), len(triangles))
-    mesh.addSubModel(corners, triangles)
-    mesh.endModel()
-    return mesh
-
-
-def _rotation(psi: float) -> np.ndarray:
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scenario: Scenario,
           control_period: float, plant_contacts: dict[tuple[str, str], int] | None = None,
           config: AuditConfig = AuditConfig(), physics: VehiclePhysics = VehiclePhysics()) -> Audit:
@@ -296,7 +278,6 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
         raise AuditInputError(f"control_period must be > 0, got {control_period}")
     t, states = densify(t, states, control_period / config.min_samples_per_period)
     world = MujocoWorld(scenario.subset(vehicle_ids), physics)
-    spec, H = scenario.vehicle, physics.collision_height
     names = (*vehicle_ids, *world.obstacle_names)
     V = len(vehicle_ids)
     pairs = [(a, b) for a in range(V) for b in range(a + 1, len(names))]
@@ -307,19 +288,7 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
         raise AuditInputError(f"plant contacts name unknown pairs {unknown_pairs[:3]}; bodies are "
                               f"{list(names)}")
 
-    centre_offset = (spec.front_length - spec.rear_overhang) / 2
-    shapes = [(spec.length, spec.width, None)] * V
-    for o in scenario.lot.obstacles:
-        r = polytope_rectangle(o.polytope, f"obstacle {o.name!r}")
-        placed = fcl.Transform(_rotation(r.angle), np.array([*r.center, H / 2]))
-        shapes.append((2 * r.half_size[0], 2 * r.half_size[1], placed))
-    boxes = [fcl.CollisionObject(fcl.Box(lx, ly, H)) for lx, ly, _ in shapes]
-    meshes = [fcl.CollisionObject(_box_mesh(lx, ly, H)) for lx, ly, _ in shapes]
-    for k, (_, _, pose) in enumerate(shapes[V:], start=V):
-        boxes[k].setTransform(pose)
-        meshes[k].setTransform(pose)
-    collide_request = fcl.CollisionRequest(num_max_contacts=1, enable_contact=False)
-    signed_request, mesh_request = fcl.DistanceRequest(enable_signed_distance=True), fcl.DistanceRequest()
+    boxes = BoxDistances.of_scenario(scenario.subset(vehicle_ids), physics.collision_height)  # as `names`
 
     distances = np.empty((len(pairs), t.shape[0]))
     contact_samples = np.zeros(len(pairs), dtype=int)
@@ -327,18 +296,10 @@ def audit(t: np.ndarray, states: np.ndarray, vehicle_ids: tuple[str, ...], scena
     m, d, geoms = world.model, world.data, world.collision_geoms
     for s in range(t.shape[0]):
         poses = states[:, s, :3]
-        for v in range(V):
-            x, y, psi = poses[v]
-            centre = np.array([x + centre_offset * math.cos(psi), y + centre_offset * math.sin(psi), H / 2])
-            pose = fcl.Transform(_rotation(psi), centre)
-            boxes[v].setTransform(pose)
-            meshes[v].setTransform(pose)
+        boxes.set_poses(poses)
         world.set_poses(poses)
         for k, (a, b) in enumerate(pairs):
-            if fcl.collide(boxes[a], boxes[b], collide_request, fcl.CollisionResult()):
-                d_fcl = fcl.distance(boxes[a], boxes[b], signed_request, fcl.DistanceResult())
-            else:
-                d_fcl = fcl.distance(meshes[a], meshes[b], mesh_request, fcl.DistanceResult())
+            d_fcl = boxes.distance(a, b)
             d_mj = mujoco.mj_geomDistance(m, d, geoms[a], geoms[b], config.distance_cap, None)
             distances[k, s] = d_fcl
             if max(d_fcl, d_mj) >= 0:

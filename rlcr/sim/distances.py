@@ -96,8 +96,10 @@ class BoxDistances:
             corners = rectangle_corners(rect)
             self._bounds[k] = [*corners.min(axis=0), *corners.max(axis=0)]
         self._collide = fcl.CollisionRequest(num_max_contacts=1, enable_contact=False)
-        self._signed = fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True)
-        self._separated = fcl.DistanceRequest(enable_nearest_points=True)
+        self._signed = {True: fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True),
+                        False: fcl.DistanceRequest(enable_signed_distance=True)}
+        self._separated = {True: fcl.DistanceRequest(enable_nearest_points=True),
+                           False: fcl.DistanceRequest()}
 
     @classmethod
     def of_scenario(cls, scenario: Scenario, height: float, extra: Sequence[Rectangle] = ()) -> BoxDistances:
@@ -126,10 +128,10 @@ class BoxDistances:
     def _query(self, a: int, b: int, points: bool) -> tuple[float, tuple[float, float] | None]:
         if fcl.collide(self._boxes[a], self._boxes[b], self._collide, fcl.CollisionResult()):
             result = fcl.DistanceResult()
-            d = fcl.distance(self._boxes[a], self._boxes[b], self._signed, result)
+            d = fcl.distance(self._boxes[a], self._boxes[b], self._signed[points], result)
         else:
             result = fcl.DistanceResult()
-            d = fcl.distance(self._meshes[a], self._meshes[b], self._separated, result)
+            d = fcl.distance(self._meshes[a], self._meshes[b], self._separated[points], result)
         if not points:
             return float(d), None
         p = result.nearest_points[1]
