@@ -69,14 +69,18 @@ def drive(env: ParkingMujocoEnv, n: int, episode_cap: int | None = None) -> dict
                 plant_step.fn, observe.fn = world.plant.step, world.observe
                 world.plant.step, world.observe = plant_step, observe
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    return {"steps": n, "resets": resets, "wall_s": round(wall, 3), "steps_per_s": round(n / wall, 1),
-            "cpu_steps_per_s": round(n / cpu, 1), "plant_share": round(plant_step.total / wall, 3),
+    return {"steps": n, "resets": resets, "wall_s": round(wall, 3), "steps_per_s": round(n / wall, 3),
+            "cpu_steps_per_s": round(n / cpu, 3), "plant_share": round(plant_step.total / wall, 3),
             "observe_share": round(observe.total / wall, 3)}
 
 
+def rate(x: float) -> str:
+    return f"{x:.0f}" if x >= 10 else f"{x:.2f}"
+
+
 def line(name: str, r: dict) -> str:
-    return (f"{name:>10}: {r['steps']} steps in {r['wall_s']:.2f} s, {r['steps_per_s']:.0f} steps/s "
-            f"({r['cpu_steps_per_s']:.0f} per CPU second), {r['resets']} resets; plant "
+    return (f"{name:>10}: {r['steps']} steps in {r['wall_s']:.2f} s, {rate(r['steps_per_s'])} steps/s "
+            f"({rate(r['cpu_steps_per_s'])} per CPU second), {r['resets']} resets; plant "
             f"{100 * r['plant_share']:.0f} %, distances and observation {100 * r['observe_share']:.0f} %")
 
 
