@@ -24,13 +24,22 @@ def parked(**options):
 
 
 def test_made_in_a_fresh_interpreter_and_nothing_heavy_imported_by_import_rlcr():
-    code = ("import sys, gymnasium, rlcr\n"
+    code = ("import sys, gymnasium, rlcr, rlcr.sim\n"
             "heavy = [m for m in ('mujoco', 'fcl', 'casadi', 'rlcr.sim.parking_env') if m in sys.modules]\n"
             f"env = gymnasium.make({ENV_ID!r}, others='parked')\n"
             "obs, info = env.reset(seed=0)\n"
             "print(heavy, sorted(obs))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[] ['achieved_goal', 'desired_goal', 'observation']"
+
+
+def test_every_option_is_documented():
+    from rlcr.core.config import field_docs
+    from rlcr.sim.parking_config import ParkingReward
+
+    for cls in (ParkingEnvConfig, ParkingReward):
+        docs = field_docs(cls)
+        assert set(docs) == {f for f in cls.__dataclass_fields__}, cls
 
 
 def test_lazy_export_from_rlcr_sim():
