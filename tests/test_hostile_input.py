@@ -101,6 +101,7 @@ def test_scenario_check_lists_the_problems_and_exits_1(bad, files, capsys):
     assert code == 1 and "Traceback" not in out + err and "problem" in out
 
 
+@pytest.mark.slow
 def test_unwritable_output_folders_are_one_line_errors(files, capsys):
     below_a_file = files["a_file"] / "sub"  # as root nothing is read-only; a path through a file never works
     for argv, phrase in [
@@ -175,6 +176,7 @@ def test_an_unreachable_goal_is_a_one_line_error(files, tmp_path, capsys):
         assert_one_line_error(code, err, "cannot reach their goals")
 
 
+@pytest.mark.slow
 def test_audit_of_a_run_folder_with_corrupt_files_is_a_one_line_error(tmp_path, capsys):
     import shutil
 

@@ -1,11 +1,13 @@
 import casadi as ca
 import numpy as np
+import pytest
 
 from rlcr.core.geometry import body_polytope, polytope_distance
 from rlcr.core.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
 from rlcr.scenario import VehicleSpec, paper_lot
 
 
+@pytest.mark.slow
 def test_dual_guess_certifies_the_exact_distance_on_random_poses():
     spec, rng = VehicleSpec(), np.random.default_rng(0)
     obstacles = [o.polytope.normalized() for o in paper_lot().obstacles]

@@ -98,6 +98,7 @@ def test_toml_round_trip_custom_lot(tmp_path):
     assert load_scenario(save_scenario(loaded, tmp_path / "c.toml")) == loaded
 
 
+@pytest.mark.slow
 def test_random_scenario_is_seeded_and_valid():
     for n in (1, 2, 3, 4, 6):
         for seed in range(5):
