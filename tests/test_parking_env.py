@@ -258,3 +258,14 @@ def test_rgb_array_frames_and_an_episode_saved_as_mp4(tmp_path):
     plain.reset(seed=0)
     with pytest.warns(UserWarning, match="render_mode"):
         assert plain.render() is None
+
+
+@pytest.mark.slow
+def test_the_others_on_any_controller_the_harness_loads():
+    env = ParkingMujocoEnv(scenario="paper-2v", ego="v2", others="replay")  # the reference's inputs
+    env.reset(seed=0)
+    start = env.world.states[0].copy()
+    for _ in range(20):
+        env.step(np.zeros(2))
+    assert np.linalg.norm(env.world.states[0, :2] - start[:2]) > 1.0 and not env.others.faults
+    np.testing.assert_array_equal(env.world.states[1, :3], env.world.starts[1, :3])  # the ego stood still
