@@ -14,6 +14,8 @@ from rlcr.core.errors import RlcrError
 from rlcr.scenario import BUILTIN_SCENARIOS, check_scenario_file, load_scenario, save_scenario
 
 SCENARIO_HELP = f"built-in name ({', '.join(BUILTIN_SCENARIOS)}) or TOML file"
+CONTROLLER_HELP = ("what drives the vehicles: dmpc (the paper's MPC, default), tracking, replay, centralized,"
+                   " an entry point (group rlcr.controllers), module:attribute, or per vehicle v0=NAME,*=...")
 SHIELDED_HELP = ("roll the policy out with the shield: where the greedy joint step would bounce a vehicle or "
                  "repeat a joint state, vehicles of lower priority take their next-ranked actions by Q first")
 
@@ -176,7 +178,6 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     from rlcr.run.files import audit_run_dir
 
     out = _audit_out(run_dir, args.out)
-
     try:
         result = audit_run_dir(run_dir)
     except RunFileError as exc:
@@ -437,7 +438,7 @@ def _run_overrides(config, scenario, args: argparse.Namespace):
 
     values = given(("scenario", args.scenario), ("strategy", args.strategy), ("model", args.model),
                    ("plant", args.plant), ("shielded", args.shielded or None),
-                   ("video", False if args.no_video else None),
+                   ("controller", args.controller), ("video", False if args.no_video else None),
                    ("figures", False if args.no_figures else None))
     faults = given(("drop_probability", args.drop_probability), ("delay_periods", args.delay_periods),
                    ("actuation_noise", args.actuation_noise), ("state_noise", args.state_noise),
@@ -491,6 +492,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace OUT when it holds a run already (everything in it is deleted)")
     p.add_argument("--plant", choices=PLANTS, help="simulator driven by the MPC (default mujoco)")
+    p.add_argument("--controller", metavar="NAME", help=CONTROLLER_HELP)
     p.add_argument("--strategy", choices=STRATEGY_SOURCES,
                    help="strategy source: the shipped DQN policy (default) or the exact search")
     p.add_argument("--model", help="policy model file (default: the shipped paper-scenario model)")
@@ -515,17 +517,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     from rlcr.evaluation.report import write_report
     from rlcr.evaluation.runner import run_suite
-    from rlcr.evaluation.suite import load_suite
+    from rlcr.evaluation.suite import load_suite, with_controllers, with_settings
 
-    suite = load_suite(args.suite)
-    overrides = {k: v for k, v in (("plant", args.plant), ("strategy", args.strategy)) if v is not None}
-    if overrides:
-        suite = replace(suite, jobs=tuple(replace(j, config=replace(j.config, **overrides))
-                                          for j in suite.jobs))
+    suite = with_settings(load_suite(args.suite), plant=args.plant, strategy=args.strategy)
+    if args.controllers is not None:
+        suite = with_controllers(suite, args.controllers)
     with _writable_folder(args.out, suite=True) as out:
         results = run_suite(suite, out, workers=args.workers, backend=args.backend,
                             ray_address=args.ray_address, progress=not args.no_progress)
@@ -559,6 +557,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray-address", help="Ray cluster to join (default: RAY_ADDRESS, else a local instance)")
     p.add_argument("--plant", choices=PLANTS, help="override the suite's plant")
     p.add_argument("--strategy", choices=STRATEGY_SOURCES, help="override the suite's strategy source")
+    p.add_argument("--controllers", metavar="A,B,...",
+                   help="run every scenario with each of these controllers and compare them (a fleet's "
+                        "entries separated by ';': 'v0=mine;*=dmpc')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval)
 

@@ -5,6 +5,11 @@ signed distance went negative in some scenario; `intervals_below_d_min` counts t
 closer than d_min; `contacts` are MuJoCo's (sampled poses and the plant's own). A scenario that failed or
 crashed counts as not successful. Solve-time percentiles pool every MPC solve of every completed scenario.
 `summary.json` is strict JSON: a figure over no values (no completed scenario, no solve) is null.
+
+`summary.json` also holds the same figures per controller (`controllers`, keyed by the controller's name or
+fleet); a suite that compares controllers gets them side by side in `summary.md` and in
+`plots/controllers.png`. Controller faults and deadline misses are rlcr.control.harness's; the real-time
+factor is each run's simulated time over the time its controllers took (the slowest per period).
 """
 
 from __future__ import annotations
@@ -16,14 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
+from rlcr.control.controllers import DEFAULT_CONTROLLER
 from rlcr.core.userfiles import write_json
 from rlcr.evaluation.suite import Suite
 
-CSV_COLUMNS = ("key", "outcome", "success", "status", "vehicles", "strategy_source", "policy_failed",
-               "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m", "intervals_below_d_min",
-               "collision_pairs", "contacts", "fallbacks", "step_duration_s", "max_time_to_goal_s",
-               "solve_median_ms", "solve_p95_ms", "solve_max_ms", "solves", "stale_solves",
-               "messages_dropped", "messages_silenced", "wall_s", "error")
+CSV_COLUMNS = ("key", "controller", "outcome", "success", "status", "vehicles", "strategy_source",
+               "policy_failed", "min_distance_vehicle_vehicle_m", "min_distance_vehicle_obstacle_m",
+               "intervals_below_d_min", "collision_pairs", "contacts", "fallbacks", "step_duration_s",
+               "max_time_to_goal_s", "solve_median_ms", "solve_p95_ms", "solve_max_ms", "solves",
+               "stale_solves", "controller_faults", "deadline_misses", "real_time_factor", "messages_dropped",
+               "messages_silenced", "wall_s", "error")
 # rlcr.run.compute_strategy's note when the exact search stood in for a policy that failed
 POLICY_FAILED_PREFIX = "exact joint search (policy"
 
@@ -44,7 +51,8 @@ def _percentiles(values, qs=(50, 95, 99)) -> dict:
 def scenario_row(result: dict) -> dict:
     """The CSV row of one scenario's result."""
     row = dict.fromkeys(CSV_COLUMNS, "")
-    row |= {"key": result["key"], "outcome": result["outcome"], "success": False,
+    row |= {"key": result["key"], "controller": controller_of(result), "outcome": result["outcome"],
+            "success": False,
             "wall_s": _round(result.get("wall_s"), 3),
             "error": (result.get("error") or "").splitlines()[0:1]}
     row["error"] = row["error"][0] if row["error"] else ""
@@ -67,9 +75,17 @@ def scenario_row(result: dict) -> dict:
         "solve_median_ms": _round(_ms(solve["median"]), 2), "solve_p95_ms": _round(_ms(solve["p95"]), 2),
         "solve_max_ms": _round(_ms(solve["max"]), 2), "solves": solve["count"],
         "stale_solves": result.get("stale_solves", 0),
+        "controller_faults": m.get("controller_faults", 0), "deadline_misses": m.get("deadline_misses", 0),
+        "real_time_factor": _round(m.get("real_time_factor"), 2),
         "messages_dropped": messages.get("dropped", 0), "messages_silenced": messages.get("silenced", 0),
     }
     return row
+
+
+def controller_of(result: dict) -> str:
+    """The controller (fleet) a scenario's result was run with; results from before RunConfig named
+    controllers ran the default."""
+    return result.get("controller") or (result.get("metrics") or {}).get("controller") or DEFAULT_CONTROLLER
 
 
 def _ms(seconds):
@@ -120,8 +136,54 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "messages": dict(sum((Counter(m.get("messages") or {}) for m in ms), Counter())),
         "failed_scenarios": {r["key"]: r["error"] for r in results if r["outcome"] != "completed"},
         "unsuccessful_scenarios": [r["key"] for r in completed if not r["metrics"]["success"]],
+        "controller_faults": sum(m.get("controller_faults", 0) for m in ms),
+        "deadline_misses": sum(m.get("deadline_misses", 0) for m in ms),
+        "controllers": {name: compare_figures(group) for name, group in by_controller(results).items()},
         "wall_s": sum(r["wall_s"] or 0.0 for r in results),
     }
+
+
+def by_controller(results: list[dict]) -> dict[str, list[dict]]:
+    """The results grouped by controller, in the order the controllers first appear."""
+    groups: dict[str, list[dict]] = {}
+    for r in results:
+        groups.setdefault(controller_of(r), []).append(r)
+    return groups
+
+
+def compare_figures(results: list[dict]) -> dict:
+    """One controller's figures for the comparison: success, FCL collisions, intervals below d_min, contacts,
+    minimum margins, time to goal, solve-time percentiles, deadline misses, controller faults, real-time
+    factor."""
+    completed = [r for r in results if r["outcome"] == "completed"]
+    ms = [r["metrics"] for r in completed]
+    reached = [v["time_to_goal_s"] for m in ms for v in m["vehicles"].values()
+               if v["time_to_goal_s"] is not None]
+    rtf = [m["real_time_factor"] for m in ms if m.get("real_time_factor") is not None]
+    return {
+        "scenarios": len(results), "completed": len(completed),
+        "successes": sum(m["success"] for m in ms),
+        "success_rate": sum(m["success"] for m in ms) / len(results) if results else None,
+        "collisions": sum(r["collision_pairs"] for r in completed),
+        "scenarios_with_collisions": sum(r["collision_pairs"] > 0 for r in completed),
+        "intervals_below_d_min": sum(m["intervals_below_d_min"] for m in ms),
+        "contacts": sum(m["contacts"] for m in ms),
+        "min_distance_vehicle_vehicle_m": _least(m["min_distance_vehicle_vehicle_m"] for m in ms),
+        "min_distance_vehicle_obstacle_m": _least(m["min_distance_vehicle_obstacle_m"] for m in ms),
+        "time_to_goal_s": {**_percentiles(reached, (50, 95)), "reached": len(reached),
+                           "vehicles": sum(len(m["vehicles"]) for m in ms)},
+        "solve_time_s": _percentiles([t for r in completed for t in r["solve_times_s"]]),
+        "deadline_misses": sum(m.get("deadline_misses", 0) for m in ms),
+        "controller_faults": sum(m.get("controller_faults", 0) for m in ms),
+        "fallbacks": sum(m["fallbacks"] for m in ms),
+        "real_time_factor": {"min": min(rtf), "median": float(np.median(rtf))} if rtf else
+                            {"min": None, "median": None},
+    }
+
+
+def _least(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(min(values)) if values else None
 
 
 def _none_first(item: tuple) -> tuple:
@@ -161,10 +223,14 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
     vv, vo = s["min_distance_vehicle_vehicle_m"], s["min_distance_vehicle_obstacle_m"]
     config = suite.jobs[0].config
     faults = config.faults
+    compared = len(s["controllers"]) > 1 or bool(suite.controllers)
+    controllers = ", ".join(f"`{c}`" for c in s["controllers"])
     lines = [
         f"# Suite `{suite.name}`", "", suite.description, "",
-        (f"{s['scenarios']} scenarios; plant `{config.plant}`, strategy `{config.strategy}`"
+        (f"{s['scenarios']} {'runs' if compared else 'scenarios'}; plant `{config.plant}`, strategy "
+         f"`{config.strategy}`, controller{'s' if len(s['controllers']) > 1 else ''} {controllers}"
          f"{', faults ' + str(faults) if faults.any else ', no faults'}."), "",
+        *(comparison_markdown(s["controllers"], plots) if compared else []),
         "| figure | value |", "| --- | --- |",
         (f"| success rate | {_fmt(s['success_rate'], 100, 1, ' %')} "
          f"({s['successes']} of {s['scenarios']}) |"),
@@ -185,6 +251,8 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
          f"{_fmt(st['p95'], 1e3, 1)} / {_fmt(st['p99'], 1e3, 1)} / {_fmt(st['max'], 1e3, 1)} ms over "
          f"{st['count']} solves |"),
         f"| braking fallbacks | {s['fallbacks']} |",
+        (f"| controller faults / deadline misses (periods) | {s['controller_faults']} / "
+         f"{s['deadline_misses']} |"),
         f"| stale predictions used (solves) | {s['stale_solves']} |",
         (f"| messages delivered / dropped / silenced | {s['messages'].get('delivered', '-')} / "
          f"{s['messages'].get('dropped', '-')} / {s['messages'].get('silenced', '-')} |"),
@@ -212,8 +280,42 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         lines += [f"- `{k}`: {e.splitlines()[0] if e else '-'}" for k, e in s["failed_scenarios"].items()]
         lines += ["", f"Tracebacks of crashes are in `{out.name}/results/KEY.json`."]
     if plots:
-        lines += ["", "## Distributions", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots]
+        lines += ["", "## Distributions", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots
+                                                  if p.name != COMPARISON_PLOT]
     return "\n".join(lines) + "\n"
+
+
+COMPARISON_PLOT = "controllers.png"
+
+
+def comparison_markdown(controllers: dict[str, dict], plots: list[Path]) -> list[str]:
+    """The side-by-side table of the controllers (summary.json's `controllers`), and its plot."""
+    lines = [
+        "## Controllers", "",
+        ("| controller | success | collisions (FCL pairs) | intervals below d_min | contacts | "
+         "min veh-veh / veh-obs (m) | time to goal median / max (s), reached | "
+         "solve time median / p95 / p99 / max (ms) | deadline misses | controller faults | "
+         "real-time factor min / median |"),
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, c in controllers.items():
+        st, ttg, rtf = c["solve_time_s"], c["time_to_goal_s"], c["real_time_factor"]
+        lines.append(
+            f"| `{name}` | {c['successes']} of {c['scenarios']} | {c['collisions']} | "
+            f"{c['intervals_below_d_min']} | {c['contacts']} | "
+            f"{_fmt(c['min_distance_vehicle_vehicle_m'])} / {_fmt(c['min_distance_vehicle_obstacle_m'])} | "
+            f"{_fmt(ttg['median'], 1, 1)} / {_fmt(ttg['max'], 1, 1)}, "
+            f"{ttg['reached']} of {ttg['vehicles']} | "
+            f"{_fmt(st['median'], 1e3, 1)} / {_fmt(st['p95'], 1e3, 1)} / {_fmt(st['p99'], 1e3, 1)} / "
+            f"{_fmt(st['max'], 1e3, 1)} | {c['deadline_misses']} | {c['controller_faults']} | "
+            f"{_fmt(rtf['min'], 1, 2)} / {_fmt(rtf['median'], 1, 2)} |")
+    lines += ["", ("Collisions are FCL pairs whose signed distance went negative; the solve time is each "
+                   "controller step's own record (the centralized MPC's is the whole fleet's problem); a "
+                   "deadline miss is a step longer than the control period; the real-time factor is "
+                   "simulated time over the time the controllers took, the slowest per period.")]
+    if any(p.name == COMPARISON_PLOT for p in plots):
+        lines += ["", f"![controllers](plots/{COMPARISON_PLOT})"]
+    return [*lines, ""]
 
 
 def write_plots(results: list[dict], folder: Path) -> list[Path]:
@@ -262,4 +364,42 @@ def write_plots(results: list[dict], folder: Path) -> list[Path]:
         ax.legend()
     ax.set(title="MPC solve time", xlabel="ms", ylabel="solves")
     save(fig, "solve_times.png")
+    groups = by_controller(results)
+    if len(groups) > 1:
+        save(_comparison_figure({name: compare_figures(group) for name, group in groups.items()}),
+             COMPARISON_PLOT)
     return paths
+
+
+def _comparison_figure(controllers: dict[str, dict]):
+    """Bars per controller: success rate, minimum margins, solve time percentiles, time to goal."""
+    from matplotlib.figure import Figure
+
+    names = list(controllers)
+    x = np.arange(len(names))
+    fig = Figure(figsize=(11, 6.4))
+    (success, margins), (solves, goal) = fig.subplots(2, 2)
+
+    def values(get) -> np.ndarray:
+        return np.array([np.nan if get(c) is None else get(c) for c in controllers.values()], dtype=float)
+
+    success.bar(x, 100 * values(lambda c: c["success_rate"]), color="tab:green")
+    success.set(title="success (no FCL collision, all reached)", ylabel="% of scenarios", ylim=(0, 105))
+    for offset, key, label in ((-0.2, "min_distance_vehicle_vehicle_m", "vehicle-vehicle"),
+                               (0.2, "min_distance_vehicle_obstacle_m", "vehicle-obstacle")):
+        margins.bar(x + offset, values(lambda c, key=key: c[key]), width=0.4, label=label)
+    margins.axhline(0.0, color="k", lw=0.8)
+    margins.set(title="smallest distance over the scenarios (FCL)", ylabel="m")
+    margins.legend(fontsize="small")
+    for offset, q in ((-0.27, "median"), (0.0, "p95"), (0.27, "max")):
+        solves.bar(x + offset, 1e3 * values(lambda c, q=q: c["solve_time_s"][q]), width=0.27, label=q)
+    solves.set_yscale("log")
+    solves.set(title="controller step (solve) time", ylabel="ms")
+    solves.legend(fontsize="small")
+    for offset, q in ((-0.2, "median"), (0.2, "max")):
+        goal.bar(x + offset, values(lambda c, q=q: c["time_to_goal_s"][q]), width=0.4, label=q)
+    goal.set(title="time to goal (vehicles that arrived)", ylabel="s")
+    goal.legend(fontsize="small")
+    for ax in (success, margins, solves, goal):
+        ax.set_xticks(x, names, rotation=15, fontsize="small")
+    return fig

@@ -33,6 +33,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import asdict
 from pathlib import Path
 
+from rlcr.control.controllers import DEFAULT_CONTROLLER
 from rlcr.core.errors import RlcrError
 from rlcr.evaluation import BACKENDS
 from rlcr.evaluation.suite import Suite, SuiteError, SuiteJob
@@ -52,8 +53,12 @@ def fingerprint(job: SuiteJob) -> str:
     """Identifies the settings of a job: a stored result with another fingerprint is out of date.
 
     Computed by the process that runs the suite and handed to the workers: a worker importing a newer rlcr
-    (a settings class with a new field) must not file its result under other settings."""
-    text = json.dumps({"key": job.key, "config": asdict(job.config)}, sort_keys=True, default=str)
+    (a settings class with a new field) must not file its result under other settings. The default
+    controller is left out, so results stored before RunConfig named controllers stay valid."""
+    config = asdict(job.config)
+    if config["controller"] == DEFAULT_CONTROLLER:
+        del config["controller"]
+    text = json.dumps({"key": job.key, "config": config}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -99,7 +104,8 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict
 
     _limit_threads()
     start = time.perf_counter()
-    result: dict = {"key": job.key, "fingerprint": stamp, "scenario": job.config.scenario}
+    result: dict = {"key": job.key, "fingerprint": stamp, "scenario": job.config.scenario,
+                    "controller": job.config.controller}
     try:
         outcome = run(job.config)
         _limit_threads()  # the policy imports torch
@@ -124,7 +130,8 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict
 
 def crashed_result(job: SuiteJob, error: str, trace: str = "") -> dict:
     return {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario,
-            "outcome": "crashed", "error": error, "traceback": trace, "wall_s": None}
+            "controller": job.config.controller, "outcome": "crashed", "error": error, "traceback": trace,
+            "wall_s": None}
 
 
 def _child(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> None:

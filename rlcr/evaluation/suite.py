@@ -13,9 +13,11 @@ A suite file:
     random_count = 100                  # how many (0: none)
     random_vehicles = [2, 3, 4]         # random scenario k has random_vehicles[k % len] vehicles
 
-    [run]                               # RunConfig settings: plant, strategy, model, shielded,
+    [run]                               # RunConfig settings: plant, strategy, model, shielded, controller,
     plant = "kinematic"                 # search_if_policy_fails, video, figures (video and figures are off in
                                         # suites by default)
+    controllers = ["dmpc", "tracking"]  # or: every scenario with each of these controllers (fleets: a name,
+                                        # "v0=mine,*=dmpc" or a table {v0 = "mine"}), side by side
     [mpc]                               # MpcConfig fields; its nested settings as [mpc.solver], ...
     [closed_loop]                       # ClosedLoopConfig fields (parallel is refused: workers run scenarios)
     [physics]                           # PlantConfig fields: MuJoCo's vehicle physics, samples per period
@@ -23,20 +25,28 @@ A suite file:
     [audit]  [faults]                   # AuditConfig, FaultConfig fields
 
 Every key is checked by `rlcr.core.config.config_from_table`: unknown keys, wrong types, NaN and infinite
-numbers are errors that name the file and the key; a setting that is None is written "none".
+numbers are errors that name the file and the key; a setting that is None is written "none". Every
+controller named must be found and imported when the suite is read (rlcr.control.controllers).
+
+A suite that compares controllers (`controllers`, or `rlcr eval --controllers`) has one job per scenario and
+controller, keyed `SCENARIO@CONTROLLER` (the controller's name, characters other than letters, digits, `.`,
+`_` and `-` as `_`); the report compares them side by side.
 """
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 
+from rlcr.control.controllers import check_fleet, fleet_text, split_controllers
 from rlcr.core.config import ConfigError, check_keys, config_from_table, listed, typed_value
 from rlcr.core.userfiles import InputFileError, parse_user_toml, read_user_text
 from rlcr.evaluation import BUILTIN_SUITES
 from rlcr.run import RunConfig
+from rlcr.run.pipeline import fleet_setting
 from rlcr.scenario import (
     BUILTIN_SCENARIOS,
     MAX_RANDOM_SEED,
@@ -49,7 +59,10 @@ from rlcr.scenario import (
 )
 
 # RunConfig's own settings a suite may set in [run]; `scenario` comes from [scenarios].
-RUN_KEYS = ("strategy", "model", "shielded", "search_if_policy_fails", "plant", "video", "figures")
+RUN_KEYS = ("strategy", "model", "shielded", "search_if_policy_fails", "plant", "controller", "video",
+            "figures")
+COMPARED_KEY = "controllers"
+"""The key of [run] that lists the controllers a suite compares."""
 # Tables of nested settings, each named after the RunConfig field it fills (MpcConfig, ClosedLoopConfig, ...).
 SECTIONS = ("search", "reference", "replan", "mpc", "closed_loop", "physics", "audit", "faults")
 SCENARIO_KEYS = ("names", "random_first_seed", "random_count", "random_vehicles")
@@ -83,6 +96,50 @@ class Suite:
     """The file or built-in name it was read from."""
     text: str
     """The suite file as read (copied into the report folder)."""
+    controllers: tuple[str, ...] = ()
+    """The controllers (fleets) compared, each scenario run with each; () when the suite compares none (every
+    job runs its [run] controller)."""
+    scenario_jobs: tuple[SuiteJob, ...] = ()
+    """One job per scenario before the controllers are compared (`with_controllers` starts from these); the
+    same as `jobs` when none are."""
+
+
+def compared_jobs(scenario_jobs: tuple[SuiteJob, ...], controllers: tuple[str, ...]) -> tuple[SuiteJob, ...]:
+    """Every scenario job with every controller, keyed SCENARIO@CONTROLLER (the jobs as they are for no
+    controllers)."""
+    if not controllers:
+        return scenario_jobs
+    slugs: list[str] = []
+    for fleet in controllers:
+        slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", fleet).strip("_.") or "controller"
+        slugs.append(slug if slug not in slugs else f"{slug}_{len(slugs)}")
+    return tuple(SuiteJob(f"{job.key}@{slug}", replace(job.config, controller=fleet))
+                 for job in scenario_jobs for fleet, slug in zip(controllers, slugs))
+
+
+def with_controllers(suite: Suite, controllers: tuple[str, ...] | str,
+                     source: str = "--controllers") -> Suite:
+    """The suite comparing `controllers` (fleets, or the text of `rlcr eval --controllers`) instead of its
+    own; SuiteError for a fleet that is not one or names a controller that cannot be found."""
+    try:
+        if isinstance(controllers, str):
+            controllers = split_controllers(controllers)
+        fleets = tuple(dict.fromkeys(fleet_text(f) for f in controllers))
+        for fleet in fleets:
+            check_fleet(fleet)
+    except ConfigError as exc:
+        raise SuiteError(f"{source}: {exc}") from None
+    return replace(suite, controllers=fleets, jobs=compared_jobs(suite.scenario_jobs, fleets))
+
+
+def with_settings(suite: Suite, **settings) -> Suite:
+    """The suite with RunConfig `settings` (plant, strategy, ...; None: keep the suite's) in every job."""
+    settings = {k: v for k, v in settings.items() if v is not None}
+
+    def changed(jobs: tuple[SuiteJob, ...]) -> tuple[SuiteJob, ...]:
+        return tuple(replace(j, config=replace(j.config, **settings)) for j in jobs)
+
+    return replace(suite, jobs=changed(suite.jobs), scenario_jobs=changed(suite.scenario_jobs))
 
 
 def load_suite(name_or_path: str | Path) -> Suite:
@@ -133,9 +190,16 @@ def _suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
     description = typed_value(data.get("description", ""), str, f"{source}: description")
     keep_runs = typed_value(data.get("keep_runs", False), bool, f"{source}: keep_runs")
 
-    run_table = _table(data, "run", source)
-    check_keys(run_table, RUN_KEYS, f"{source}: [run]")
+    run_table = dict(_table(data, "run", source))
+    check_keys(run_table, (*RUN_KEYS, COMPARED_KEY), f"{source}: [run]")
+    controllers = _controllers(run_table, source)
+    if "controller" in run_table:
+        run_table["controller"] = fleet_setting(run_table["controller"], f"{source}: [run]")
     template = config_from_table(RunConfig(video=False, figures=False), run_table, f"{source}: [run]")
+    try:
+        check_fleet(template.controller)
+    except ConfigError as exc:
+        raise SuiteError(f"{source}: [run] {exc}") from None
     template = replace(template, **{key: config_from_table(getattr(template, key), _table(data, key, source),
                                                            f"{source}: [{key}]") for key in SECTIONS})
     if template.closed_loop.parallel:
@@ -159,7 +223,22 @@ def _suite_from_toml(content: str, source: str, base: Path | None) -> Suite:
     if duplicates:
         raise SuiteError(f"{source}: scenarios listed twice: {listed(duplicates)}")
     jobs = tuple(SuiteJob(key, replace(template, scenario=scenario)) for key, scenario in scenarios)
-    return Suite(name, description, keep_runs, jobs, source, content)
+    suite = Suite(name, description, keep_runs, jobs, source, content, scenario_jobs=jobs)
+    return with_controllers(suite, controllers, f"{source}: [run] {COMPARED_KEY}") if controllers else suite
+
+
+def _controllers(run_table: dict, source: str) -> tuple[str, ...]:
+    """The fleets [run] controllers lists (taken out of the table), each a name, a fleet's text or a table."""
+    where = f"{source}: [run] {COMPARED_KEY}"
+    if COMPARED_KEY not in run_table:
+        return ()
+    if "controller" in run_table:
+        raise SuiteError(f"{source}: [run] has controller and {COMPARED_KEY}; give one of them")
+    listed_fleets = typed_value(run_table.pop(COMPARED_KEY), list, where)
+    if not listed_fleets:
+        raise SuiteError(f"{where} must list at least one controller")
+    return tuple(typed_value(fleet_setting(f, f"{where}[{k}]"), str, f"{where}[{k}]")
+                 for k, f in enumerate(listed_fleets))
 
 
 def _scenarios(table: dict, source: str, base: Path | None) -> list[tuple[str, str]]:
