@@ -46,7 +46,6 @@ from rlcr.control.mpc_problem import (
 from rlcr.core.dynamics import NU, NX
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.core.obca import body_G_g
-from rlcr.core.solver import SUCCESS_STATUSES
 from rlcr.core.trajectory import Reference
 from rlcr.planning.replan import Replanner
 from rlcr.scenario import Scenario
@@ -200,8 +199,8 @@ class VehicleController:
                               *[ca.vec(P.T) for P in poses], extra)
         # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
         # guesses without multipliers: the first period and the period after a braking plan
-        self._solver = build_solver("dmpc", nlp, cfg.solver, warm=True)
-        self._cold_solver = build_solver("dmpc_cold", nlp, cfg.solver, warm=False)
+        self._solver = build_solver("dmpc", nlp, cfg.solver, warm=True, nodes=self._nodes)
+        self._cold_solver = build_solver("dmpc_cold", nlp, cfg.solver, warm=False, nodes=self._nodes)
 
     # ------------------------------------------------------------ messages
 
@@ -355,7 +354,8 @@ class VehicleController:
                      lbx=nodes.lbx, ubx=ubx, lbg=nodes.lbg, ubg=nodes.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
-        return sol, status, bool(stats["success"]) and status in SUCCESS_STATUSES, int(stats["iter_count"])
+        usable = bool(stats["success"]) and status in self.config.solver.success_statuses
+        return sol, status, usable, int(stats["iter_count"])
 
     def _restart_due(self, step: int, sol: dict) -> bool:
         """Whether the solved plan costs so much (RecoveryConfig.restart_cost) that a start from the reference

@@ -25,6 +25,8 @@ import casadi as ca
 import numpy as np
 
 from rlcr.control.mpc_config import MpcConfig
+from rlcr.control.stages import StagedSolver, stage_program
+from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4_casadi
 from rlcr.core.geometry import Polytope, body_halfspaces
 from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
@@ -57,6 +59,8 @@ class NodeProgram:
 
     Every variable and constraint is declared with a name, and its place in the node block is recorded as it
     is declared (`columns`, `rows`): the builders read their layouts from there instead of counting offsets.
+    A variable is declared a "state", an "input" or (the default) a "local" of its node, a constraint as
+    "dynamics" or (the default) a "path" constraint: the stage structure FATROP needs (rlcr.control.stages).
     """
 
     n_nodes: int
@@ -68,6 +72,7 @@ class NodeProgram:
     ubg: list[list] = field(default_factory=list)
     columns: list[dict[str, slice]] = field(default_factory=list)
     rows: list[dict[str, slice]] = field(default_factory=list)
+    kinds: dict[str, str] = field(default_factory=dict)
     cost: ca.SX = field(default_factory=lambda: ca.SX(0))
 
     def __post_init__(self) -> None:
@@ -76,22 +81,34 @@ class NodeProgram:
         self.columns = [{} for _ in range(self.n_nodes)]
         self.rows = [{} for _ in range(self.n_nodes)]
 
-    def var(self, k: int, name: str, lb: np.ndarray, ub: np.ndarray) -> ca.SX:
-        """A variable of node block k, its columns recorded as `columns[k][name]`."""
+    def var(self, k: int, name: str, lb: np.ndarray, ub: np.ndarray, kind: str = "local") -> ca.SX:
+        """A variable of node block k, its columns recorded as `columns[k][name]`; `kind` "state", "input" or
+        "local"."""
         lb, ub = np.asarray(lb, dtype=float), np.asarray(ub, dtype=float)
         sym = ca.SX.sym(f"{name}_{k}", len(lb))
         _span(self.columns[k], name, len(lb))
+        self._kind(name, kind, ("state", "input", "local"))
         self.x[k].append(sym)
         self.lbx[k].append(lb)
         self.ubx[k].append(ub)
         return sym
 
-    def con(self, k: int, name: str, expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> None:
-        """Constraints lb <= expr <= ub of node block k, their rows recorded as `rows[k][name]`."""
+    def con(self, k: int, name: str, expr: ca.SX, lb: np.ndarray, ub: np.ndarray, kind: str = "path") -> None:
+        """Constraints lb <= expr <= ub of node block k, their rows recorded as `rows[k][name]`; `kind`
+        "dynamics" (z_k - f(z_{k-1}, u_{k-1}), one row per state) or "path"."""
         _span(self.rows[k], name, expr.shape[0])
+        self._kind(name, kind, ("dynamics", "path"))
         self.g[k].append(expr)
         self.lbg[k].append(np.broadcast_to(np.asarray(lb, dtype=float), (expr.shape[0],)))
         self.ubg[k].append(np.broadcast_to(np.asarray(ub, dtype=float), (expr.shape[0],)))
+
+    def _kind(self, name: str, kind: str, kinds: tuple[str, ...]) -> None:
+        if kind not in kinds or self.kinds.setdefault(name, kind) != kind:
+            raise AssertionError(f"{name!r} declared as {kind!r}: must be one of {kinds}, the same at every "
+                                 f"node")
+
+    def _of_kind(self, parts: dict[str, slice], kind: str) -> np.ndarray:
+        return index_array(*(part for name, part in parts.items() if self.kinds[name] == kind))
 
     def assemble(self) -> tuple[dict, NodeBlocks]:
         for k in range(1, self.n_nodes):
@@ -99,6 +116,7 @@ class NodeProgram:
                 raise AssertionError(f"node block {k} is laid out unlike node block 0")
         x = ca.vertcat(*[ca.vertcat(*blk) for blk in self.x])
         g = ca.vertcat(*[ca.vertcat(*blk) for blk in self.g])
+        columns, rows = self.columns[0], self.rows[0]
         blocks = NodeBlocks(
             n_nodes=self.n_nodes,
             x_block=max((part.stop for part in self.columns[0].values()), default=0),
@@ -107,6 +125,8 @@ class NodeProgram:
             ubx=np.concatenate([np.concatenate(b) for b in self.ubx]),
             lbg=np.concatenate([np.concatenate(b) for b in self.lbg]),
             ubg=np.concatenate([np.concatenate(b) for b in self.ubg]),
+            states=self._of_kind(columns, "state"), inputs=self._of_kind(columns, "input"),
+            dynamics=self._of_kind(rows, "dynamics"),
         )
         return {"x": x, "g": g, "f": self.cost}, blocks
 
@@ -122,6 +142,12 @@ class NodeBlocks:
     ubx: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
+    states: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    """Columns of a block declared as states (NodeProgram.var's kind)."""
+    inputs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    """Columns of a block declared as inputs."""
+    dynamics: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    """Rows of a block declared as dynamics (NodeProgram.con's kind)."""
 
     def blocks(self, flat: np.ndarray, kind: str) -> np.ndarray:
         """A flat x- or g-vector as (n_nodes, block) rows."""
@@ -203,9 +229,9 @@ def add_vehicle(prog: NodeProgram, spec: VehicleSpec, cfg: MpcConfig, z0: ca.SX,
     fence_margin = cfg.obstacle_margin(spec)
     for k in range(1, cfg.horizon + 1):
         node = k - 1
-        u_prev = prog.var(node, f"{name}_u", spec.input_lower, spec.input_upper)
-        z_k = prog.var(node, f"{name}_z", spec.state_lower, spec.state_upper)
-        prog.con(node, f"{name}_dynamics", z_k - f_dt(z[-1], u_prev), 0.0, 0.0)
+        u_prev = prog.var(node, f"{name}_u", spec.input_lower, spec.input_upper, kind="input")
+        z_k = prog.var(node, f"{name}_z", spec.state_lower, spec.state_upper, kind="state")
+        prog.con(node, f"{name}_dynamics", z_k - f_dt(z[-1], u_prev), 0.0, 0.0, kind="dynamics")
         ref = z_ref[node, :].T
         dpsi = z_k[2] - ref[2]
         prog.cost += (cfg.position_weight * ((z_k[0] - ref[0]) ** 2 + (z_k[1] - ref[1]) ** 2)
@@ -267,10 +293,17 @@ def pose_polytope_sym(pose: ca.SX, spec: VehicleSpec) -> tuple[ca.SX, ca.SX]:
     return ca.vertcat(*[ca.horzcat(*row) for row in G]), ca.vertcat(*g)
 
 
-def build_solver(name: str, nlp: dict, options: SolverOptions, warm: bool) -> ca.Function:
-    """The IPOPT nlpsol of an assembled program; `warm` starts from the given primal and dual values. Its
-    functions are not compiled: their evaluations are a small part of a solve's CPU time, so a compile (most
-    of a minute with gcc) would save little."""
+def build_solver(name: str, nlp: dict, options: SolverOptions, warm: bool,
+                 nodes: NodeBlocks | None = None) -> ca.Function | StagedSolver:
+    """The solver of an assembled program by `options.method`: IPOPT's nlpsol, `warm` starting from the given
+    primal and dual values, or FATROP on the program laid out stage by stage (`nodes`, its layout, needed;
+    rlcr.control.stages), `warm` from primal values. Both are called alike. Their functions are not compiled:
+    their evaluations are a small part of a solve's CPU time, so a compile (most of a minute with gcc) would
+    save little."""
+    if options.method == "fatrop":
+        if nodes is None:
+            raise ConfigError(f"solver {name!r}: method 'fatrop' needs the program's node blocks")
+        return StagedSolver(name, stage_program(nlp, nodes), options.fatrop_options(warm))
     return ca.nlpsol(name, "ipopt", nlp, options.ipopt_options(warm))
 
 
