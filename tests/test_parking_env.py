@@ -157,14 +157,18 @@ def test_time_limit_truncates():
 
 
 def test_the_lean_plant_is_the_mujoco_plant():
-    scenario = load_scenario("paper-4v").subset(["v1", "v0"])
+    scenario = load_scenario("paper-4v")
     plants = [MujocoPlant(scenario, samples_per_period=10), LeanMujocoPlant(scenario, samples_per_period=10)]
-    inputs = np.array([[1.5, 0.3], [0.0, -1.0]])
-    for _ in range(30):
+    rng = np.random.default_rng(0)
+    touched = 0
+    for k in range(80):
+        ram = np.array([[0.0, 0.0], [1.5, 0.3], [0.0, 0.0], [0.0, 0.0]])  # v1 into v0, then anything
+        inputs = ram if k < 30 else rng.uniform(-2, 2, (4, 2))
         steps = [p.step(inputs, 0.1) for p in plants]
         np.testing.assert_array_equal(steps[0].states, steps[1].states)
         assert steps[0].contacts == steps[1].contacts
-    assert steps[0].contacts  # v1 ran into v0
+        touched += bool(steps[0].contacts)
+    assert touched  # v1 ran into v0
 
 
 def test_evaluation_seeds_are_disjoint_from_training_seeds():
