@@ -192,7 +192,6 @@ class ParkingMujocoEnv(EpisodePictures, gymnasium.Env):
         self.scenario_seed: int | None = None
         self.steps = 0
         self._renderer = None
-        self._last_action = np.zeros(2)
 
     # ------------------------------------------------------------ episodes
 
@@ -228,7 +227,6 @@ class ParkingMujocoEnv(EpisodePictures, gymnasium.Env):
                 self.others = OtherDrivers(self.world, self.ego, self.config)
             self.others.reset()
         self.steps = 0
-        self._last_action = np.zeros(2)
         self.record = EpisodeRecord(self.world)
         obs, info = self.world.observe(self.ego)
         info["scenario_seed"] = self.scenario_seed
@@ -250,7 +248,6 @@ class ParkingMujocoEnv(EpisodePictures, gymnasium.Env):
                 inputs[self.world.moving.index(v)] = others_input
         self.world.step(inputs)
         self.steps += 1
-        self._last_action = a
         self.record.add()
         obs, info = self.world.observe(self.ego, a)
         info["scenario_seed"] = self.scenario_seed
