@@ -21,6 +21,14 @@ the swept line at node k reads z_{k-1}. `stage_program` lays the same program ou
 Small stages keep the recursion's dense blocks small: one stage per node (some 90 variables with K = 4 slots
 and 3 other vehicles) took ten times as long per iteration. The copies add variables and rows, linear ones.
 Multipliers are not carried over: FATROP starts from primal values only.
+
+Twins: CasADi 3.8.2's FATROP interface counts per stage the variables with equal bounds (equalities to
+FATROP) and those with finite ones (inequalities), and when a count changes between two calls it builds its
+FATROP solver anew without the options it was given, which then solves with FATROP's defaults (tolerance
+1e-8, barrier start 0.1) and fails on problems it solves otherwise. A margin slack fixed at 0 (the margin
+kept hard) is an equality, a relaxed one an inequality, and which are relaxed changes from period to period.
+So every local with finite bounds gets a twin, a variable of its stage in no cost and no row, fixed at 0
+while the local is free and free in [0, 1] while it is fixed: each stage keeps its counts.
 """
 
 from __future__ import annotations
@@ -43,6 +51,8 @@ class NodeLayout(Protocol):
     states: np.ndarray
     inputs: np.ndarray
     dynamics: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,6 +73,10 @@ class StagedProgram:
     """Per node-block column, its staged variable."""
     rows: np.ndarray
     """Per node-block row, its staged row."""
+    twins: np.ndarray
+    """The staged twin variables (see `stage_program`)."""
+    twinned: np.ndarray
+    """Per twin, the node-block column it balances."""
 
     @property
     def structure(self) -> dict:
@@ -75,9 +89,13 @@ class StagedProgram:
         return np.asarray(x, dtype=float).ravel()[self.source]
 
     def x_bounds(self, lbx: np.ndarray, ubx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Staged variable bounds; copies are free (their rows tie them)."""
+        """Staged variable bounds; copies are free (their rows tie them), a twin is fixed at 0 while the
+        column it balances is free and lies in [0, 1] while that one is fixed."""
+        lbx, ubx = np.ravel(lbx), np.ravel(ubx)
         lb, ub = np.full(len(self.source), -np.inf), np.full(len(self.source), np.inf)
-        lb[self.columns], ub[self.columns] = np.ravel(lbx), np.ravel(ubx)
+        lb[self.columns], ub[self.columns] = lbx, ubx
+        lb[self.twins] = 0.0
+        ub[self.twins] = np.where(lbx[self.twinned] == ubx[self.twinned], 1.0, 0.0)
         return lb, ub
 
     def g_bounds(self, lbg: np.ndarray, ubg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +109,7 @@ class StagedProgram:
 @dataclass
 class _Stage:
     states: list = field(default_factory=list)
-    """(symbol, the node-block column it starts from, whether it is that column's own symbol)"""
+    """(symbol, the node-block column it starts from, "own" (that column's symbol), "copy" or "twin")"""
     controls: list = field(default_factory=list)
     path: list = field(default_factory=list)
     """(expression, its node-block row)"""
@@ -135,7 +153,8 @@ def stage_program(nlp: dict, nodes: NodeLayout) -> StagedProgram:
         reads.setdefault(r, []).append(c)
     sym = [x[i] for i in range(x.shape[0])]
     stage0 = _Stage()
-    stage0.controls = [(sym[c], c, True) for c in sorted(inputs)]
+    stage0.controls = [(sym[c], c, "own") for c in sorted(inputs)]
+    toggles = set(np.flatnonzero(np.isfinite(nodes.lbx) & np.isfinite(nodes.ubx)).tolist())
     stages = [stage0]
     order: list[int] | None = None  # the states in the order of the dynamics rows
     for b in range(N):
@@ -198,15 +217,17 @@ def stage_program(nlp: dict, nodes: NodeLayout) -> StagedProgram:
                 if p is not None:
                     into += [(e, -1) for e in ca.vertsplit(p - last_p)]
             stage = _Stage()
-            stage.states = [(z[i], base + c, ego) for i, c in enumerate(order)]
+            stage.states = [(z[i], base + c, "own" if ego else "copy") for i, c in enumerate(order)]
             if p is not None:
-                stage.states += [(p[i], prev + c, False) for i, c in enumerate(carried)]
+                stage.states += [(p[i], prev + c, "copy") for i, c in enumerate(carried)]
             if ego:  # u_k, and any locals no row reads
                 own = sorted(base + xb + c for c in inputs) if b + 1 < N else []
                 own += sorted(base + c for c in all_locals - {c for cols, _ in chain for c in cols})
             else:
                 own = [base + c for c in columns]
-            stage.controls = [(sym[c], c, True) for c in own]
+            stage.controls = [(sym[c], c, "own") for c in own]
+            stage.controls += [(ca.SX.sym(f"twin_{c}"), c, "twin") for c in own
+                               if c in toggles and c % xb not in inputs]
             if rows:
                 expr = ca.vertcat(*[g[row] for row in rows])
                 sub_from, sub_to = [z_orig], [z]
@@ -222,7 +243,8 @@ def stage_program(nlp: dict, nodes: NodeLayout) -> StagedProgram:
 def _assemble(nlp: dict, stages: list[_Stage], n_x: int, n_g: int) -> StagedProgram:
     variables = [v for s in stages for v in (*s.states, *s.controls)]
     source = np.array([c for _, c, _ in variables], dtype=int)
-    is_original = np.array([own for _, _, own in variables], dtype=bool)
+    role = np.array([r for _, _, r in variables])
+    is_original, twins = role == "own", np.flatnonzero(role == "twin")
     exprs = [(e, r) for s in stages for e, r in (*s.gap, *s.path)]
     originals = np.flatnonzero(is_original)
     staged_rows = np.array([r for _, r in exprs], dtype=int)
@@ -236,7 +258,7 @@ def _assemble(nlp: dict, stages: list[_Stage], n_x: int, n_g: int) -> StagedProg
     staged = {"x": ca.vertcat(*[v for v, _, _ in variables]), "g": ca.vertcat(*[e for e, _ in exprs]),
               "f": nlp["f"], "p": nlp.get("p", ca.SX(0, 1))}
     return StagedProgram(staged, tuple(len(s.states) for s in stages), tuple(len(s.controls) for s in stages),
-                         tuple(len(s.path) for s in stages), source, columns, rows)
+                         tuple(len(s.path) for s in stages), source, columns, rows, twins, source[twins])
 
 
 class StagedSolver:
@@ -265,7 +287,9 @@ class StagedSolver:
                  ubg: np.ndarray, lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> dict:
         prog = self.program
         (lbx, ubx), (lbg, ubg) = prog.x_bounds(lbx, ubx), prog.g_bounds(lbg, ubg)
-        sol = self._solver(x0=prog.primal(x0), p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        x0 = prog.primal(x0)
+        x0[prog.twins] = 0.5 * ubx[prog.twins]
+        sol = self._solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         x, lam_x, lam_g = (sol[k].full().ravel() for k in ("x", "lam_x", "lam_g"))
         return {"x": ca.DM(x[prog.columns]), "lam_x": ca.DM(lam_x[prog.columns]),
                 "lam_g": ca.DM(lam_g[prog.rows]), "f": sol["f"]}
