@@ -5,7 +5,9 @@
 Three set-ups, each driven by the same seeded smooth random actions (sums of sines in [-1, 1]):
 
 - `parked`: paper-4v, ego v0, the three others parked (static boxes) among the six rows; episodes reset when
-  they end (the reset time is counted).
+  they end (the reset time is counted). Random actions drive into the rows and cars much of the time, and
+  contacts cost MuJoCo's solver and the contact count: `parked-idle` is the same with zero actions (the ego
+  stands, no contact), the cost of a step without contacts.
 - `random-1v`: the env's defaults, single-vehicle parking in random scenarios of the paper's lot (a new
   scenario, and so a new MuJoCo model, at every reset; episodes are cut to 100 steps to count resets).
 - `dmpc`: paper-4v, ego v0, the three others on the distributed MPC along their references; the first reset
@@ -49,18 +51,20 @@ class Timed:
             self.total += time.perf_counter() - start
 
 
-def drive(env: ParkingMujocoEnv, n: int, episode_cap: int | None = None) -> dict:
-    """Step `env` n times (resetting when an episode ends or reaches episode_cap steps); figures."""
-    actions = smooth_actions(n)
+def drive(env: ParkingMujocoEnv, n: int, episode_cap: int | None = None, idle: bool = False) -> dict:
+    """Step `env` n times (resetting when an episode ends or reaches episode_cap steps); figures. `idle`:
+    zero actions (the ego stands, no contacts) instead of the smooth random ones."""
+    actions = np.zeros((n, 2)) if idle else smooth_actions(n)
     env.reset(seed=0)
     world = env.world
     plant_step, observe = Timed(world.plant.step), Timed(world.observe)
     world.plant.step, world.observe = plant_step, observe  # instance attributes shadow the methods
-    resets, length = 0, 0
+    resets, length, touching = 0, 0, 0
     wall, cpu = time.perf_counter(), time.process_time()
     for a in actions:
-        _, _, terminated, truncated, _ = env.step(a)
+        _, _, terminated, truncated, info = env.step(a)
         length += 1
+        touching += info["contacts"] > 0
         if terminated or truncated or (episode_cap is not None and length >= episode_cap):
             env.reset()
             resets, length = resets + 1, 0
@@ -71,7 +75,7 @@ def drive(env: ParkingMujocoEnv, n: int, episode_cap: int | None = None) -> dict
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     return {"steps": n, "resets": resets, "wall_s": round(wall, 3), "steps_per_s": round(n / wall, 3),
             "cpu_steps_per_s": round(n / cpu, 3), "plant_share": round(plant_step.total / wall, 3),
-            "observe_share": round(observe.total / wall, 3)}
+            "observe_share": round(observe.total / wall, 3), "contact_step_share": round(touching / n, 3)}
 
 
 def rate(x: float) -> str:
@@ -79,8 +83,9 @@ def rate(x: float) -> str:
 
 
 def line(name: str, r: dict) -> str:
-    return (f"{name:>10}: {r['steps']} steps in {r['wall_s']:.2f} s, {rate(r['steps_per_s'])} steps/s "
-            f"({rate(r['cpu_steps_per_s'])} per CPU second), {r['resets']} resets; plant "
+    return (f"{name:>11}: {r['steps']} steps in {r['wall_s']:.2f} s, {rate(r['steps_per_s'])} steps/s "
+            f"({rate(r['cpu_steps_per_s'])} per CPU second), {r['resets']} resets, "
+            f"{100 * r['contact_step_share']:.0f} % of steps in contact; plant "
             f"{100 * r['plant_share']:.0f} %, distances and observation {100 * r['observe_share']:.0f} %")
 
 
@@ -91,8 +96,11 @@ def main() -> None:
     parser.add_argument("--no-dmpc", action="store_true", help="skip the DMPC set-up (it takes minutes)")
     args = parser.parse_args()
     results = {}
-    results["parked"] = drive(ParkingMujocoEnv(scenario="paper-4v", others="parked"), args.steps)
+    parked = {"scenario": "paper-4v", "others": "parked"}
+    results["parked"] = drive(ParkingMujocoEnv(**parked), args.steps)
     print(line("parked", results["parked"]), flush=True)
+    results["parked-idle"] = drive(ParkingMujocoEnv(**parked), args.steps, idle=True)
+    print(line("parked-idle", results["parked-idle"]), flush=True)
     results["random-1v"] = drive(ParkingMujocoEnv(), args.steps, episode_cap=100)
     print(line("random-1v", results["random-1v"]), flush=True)
     if not args.no_dmpc:
