@@ -50,10 +50,12 @@ def comparable(result: dict) -> dict:
     for key in ("wall_s", "solve_times_s"):
         result.pop(key, None)
     m = result["metrics"]
-    m.pop("timings_s")
+    for key in ("timings_s", "real_time_factor", "deadline_misses"):  # wall times, and what follows from them
+        m.pop(key)
     m["solve_time_s"] = m["solve_time_s"]["count"]
     for v in m["vehicles"].values():
         v.pop("reference_solve_s")
+        v.pop("deadline_misses")
     return result
 
 
@@ -68,7 +70,11 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     assert {j.key.split("-")[1] for j in random.jobs} == {"2v", "3v", "4v"}
     for suite in (paper, random):
         assert all(not j.config.video and not j.config.figures for j in suite.jobs)
-    assert set(BUILTIN_SUITES) == {"paper", "random-100"}
+    assert set(BUILTIN_SUITES) == {"paper", "random-100", "compare-paper"}
+    compare = load_suite("compare-paper")
+    assert compare.controllers == ("dmpc", "tracking", "replay", "centralized")
+    assert [j.key for j in compare.jobs][:4] == [f"paper-2v@{c}" for c in compare.controllers]
+    assert len(compare.jobs) == 12 and {j.config.plant for j in compare.jobs} == {"mujoco"}
 
 
 @pytest.mark.parametrize("extra, message", [

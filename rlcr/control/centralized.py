@@ -38,7 +38,6 @@ from rlcr.control.mpc_problem import (
 )
 from rlcr.core.dynamics import NX
 from rlcr.core.plant import Plant
-from rlcr.core.solver import SUCCESS_STATUSES
 from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
 
@@ -144,9 +143,9 @@ class CentralizedController:
                                      tuple(tuple(outside[i, j] for j in range(len(poses))) for i in range(V)))
         nlp["p"] = ca.vertcat(*z0, *[ca.vec(r.T) for r in z_ref], *[slot_param_vector(*s) for s in slots],
                               *[ca.vec(P.T) for P in poses])
-        self._solver = build_solver("central", nlp, cfg.solver, warm=True)
+        self._solver = build_solver("central", nlp, cfg.solver, warm=True, nodes=self._nodes)
         # no multipliers to start from
-        self._cold_solver = build_solver("central_cold", nlp, cfg.solver, warm=False)
+        self._cold_solver = build_solver("central_cold", nlp, cfg.solver, warm=False, nodes=self._nodes)
         self._guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _car(self, x: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -204,7 +203,7 @@ class CentralizedController:
                      lbx=nodes.lbx, ubx=nodes.ubx, lbg=nodes.lbg, ubg=nodes.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
-        success = bool(stats["success"]) and status in SUCCESS_STATUSES
+        success = bool(stats["success"]) and status in cfg.solver.success_statuses
         if success:
             x = nodes.blocks(sol["x"].full().ravel(), "x")
             blocks = (x, nodes.blocks(sol["lam_x"].full().ravel(), "x"),

@@ -247,11 +247,10 @@ def _check_name(name: str) -> None:
 def fleet_text(fleet: Mapping[str, str] | str) -> str:
     """The canonical text of a fleet (a RunConfig's `controller`): the name when every vehicle has the same,
     else `v0=name,v1=name,*=name`."""
-    if isinstance(fleet, str):
-        fleet = parse_fleet(fleet)
-    else:
-        fleet = parse_fleet(",".join(f"{v}={n}" for v, n in fleet.items())) if fleet else {}
-    if set(fleet) == {OTHERS}:
+    if not isinstance(fleet, str):
+        fleet = ",".join(f"{v}={n}" for v, n in fleet.items()) if fleet else DEFAULT_CONTROLLER
+    fleet = parse_fleet(fleet)
+    if len(set(fleet.values())) == 1:  # the same for every vehicle
         return fleet[OTHERS]
     listed = [f"{v}={n}" for v, n in fleet.items() if v != OTHERS]
     return ",".join([*listed, f"{OTHERS}={fleet.get(OTHERS, DEFAULT_CONTROLLER)}"])

@@ -37,7 +37,6 @@ from rlcr.control.controllers import (
     assign_controllers,
     check_fleet,
     fleet_text,
-    parse_fleet,
 )
 from rlcr.control.faults import FaultConfig
 from rlcr.control.mpc_problem import MpcConfig
@@ -94,7 +93,8 @@ class RunConfig:
     """What drives the vehicles in the closed loop (rlcr.control.controllers): a built-in (`dmpc`, the paper's
     distributed MPC; `tracking`, `replay`, `centralized`), an entry point of the group `rlcr.controllers` or
     `module:attribute`; or a fleet, one per vehicle, `v0=mypkg:make,*=dmpc` (`*`: the others; dmpc when left
-    out). In Python a mapping {vehicle: name} is accepted too, kept as that text."""
+    out). In Python a mapping {vehicle: name} is accepted too; either is kept in that text's one form
+    (`rlcr.control.controllers.fleet_text`)."""
     video: bool = True
     """Render `video.mp4` off-screen."""
     figures: bool = True
@@ -120,9 +120,9 @@ class RunConfig:
     """Injected communication, actuation and state-estimation faults (none by default)."""
 
     def __post_init__(self) -> None:
-        if isinstance(self.controller, Mapping):
-            object.__setattr__(self, "controller", fleet_text(dict(self.controller)))
-        parse_fleet(self.controller)  # the syntax; the names are found when the run starts
+        # the syntax, kept in its one form (the names are found when the run starts)
+        fleet = dict(self.controller) if isinstance(self.controller, Mapping) else self.controller
+        object.__setattr__(self, "controller", fleet_text(fleet))
         if self.plant not in PLANTS:
             raise RunError(f"unknown plant {self.plant!r}; choose one of {', '.join(PLANTS)}")
         if self.strategy not in STRATEGY_SOURCES:
