@@ -62,3 +62,19 @@ def point_to_polygon(p, polygon):
     a, b = polygon, np.roll(polygon, -1, axis=0)
     t = np.clip(np.einsum("ij,ij->i", p - a, b - a) / np.einsum("ij,ij->i", b - a, b - a), 0, 1)
     return float(np.min(np.linalg.norm(p - (a + t[:, None] * (b - a)), axis=1)))
+
+
+def test_footprint_corners_and_fence_clearance():
+    from rlcr.sim.parking_obs import Fence, footprint_corners
+
+    scenario = load_scenario("paper-2v")
+    fence = Fence(scenario.lot.geofence.A, scenario.lot.geofence.b)  # x in [2.5, 32.5], y in [7.5, 27.5]
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        state = [rng.uniform(0, 35), rng.uniform(5, 30), rng.uniform(-4, 4)]
+        corners = np.array(footprint_corners(state, scenario.vehicle))
+        np.testing.assert_allclose(corners, body_corners(np.array(state), scenario.vehicle), atol=1e-12)
+        clearance, normal = fence.clearance(corners.tolist())
+        expected = min((corners[:, 0] - 2.5).min(), (32.5 - corners[:, 0]).min(),
+                       (corners[:, 1] - 7.5).min(), (27.5 - corners[:, 1]).min())
+        assert clearance == pytest.approx(expected, abs=1e-12) and np.hypot(*normal) == pytest.approx(1.0)

@@ -88,13 +88,13 @@ class BoxDistances:
         sizes += [(2 * r.half_size[0], 2 * r.half_size[1]) for r in self.statics]
         self._boxes = [fcl.CollisionObject(fcl.Box(lx, ly, height)) for lx, ly in sizes]
         self._meshes = [fcl.CollisionObject(box_mesh(lx, ly, height)) for lx, ly in sizes]
-        self._bounds = np.zeros((self.n_bodies, 4))  # x_lo, y_lo, x_hi, y_hi of each body's footprint
+        self._bounds = [(0.0, 0.0, 0.0, 0.0)] * self.n_bodies  # x_lo, y_lo, x_hi, y_hi of each footprint
         for k, rect in enumerate(self.statics, start=self.n_vehicles):
             pose = fcl.Transform(rotation_z(rect.angle), np.array([*rect.center, height / 2]))
             self._boxes[k].setTransform(pose)
             self._meshes[k].setTransform(pose)
             corners = rectangle_corners(rect)
-            self._bounds[k] = [*corners.min(axis=0), *corners.max(axis=0)]
+            self._bounds[k] = (*map(float, corners.min(axis=0)), *map(float, corners.max(axis=0)))
         self._collide = fcl.CollisionRequest(num_max_contacts=1, enable_contact=False)
         self._signed = {True: fcl.DistanceRequest(enable_nearest_points=True, enable_signed_distance=True),
                         False: fcl.DistanceRequest(enable_signed_distance=True)}
@@ -113,8 +113,7 @@ class BoxDistances:
         if poses.ndim != 2 or poses.shape[0] != self.n_vehicles or poses.shape[1] < 3:
             raise ValueError(f"poses must have shape ({self.n_vehicles}, 3), got {poses.shape}")
         spec, h = self.spec, self.height
-        for v in range(self.n_vehicles):
-            x, y, psi = poses[v, :3]
+        for v, (x, y, psi) in enumerate(poses[:, :3].tolist()):
             c, s = math.cos(psi), math.sin(psi)
             cx, cy = x + self._offset * c, y + self._offset * s
             pose = fcl.Transform(rotation_z(psi), np.array([cx, cy, h / 2]))
@@ -146,24 +145,25 @@ class BoxDistances:
         d, p = self._query(a, b, points=True)
         return Nearest(b, d, p)
 
+    def _gap(self, a: int, b: int) -> float:
+        ax0, ay0, ax1, ay1 = self._bounds[a]
+        bx0, by0, bx1, by1 = self._bounds[b]
+        return math.hypot(max(0.0, bx0 - ax1, ax0 - bx1), max(0.0, by0 - ay1, ay0 - by1))
+
     def lower_bounds(self, a: int) -> np.ndarray:
         """(n_bodies,): the gaps between body a's bounding box and every body's, each <= the exact distance
         (0 for a itself)."""
-        lo, hi = self._bounds[:, :2], self._bounds[:, 2:]
-        gap = np.maximum(0.0, np.maximum(lo - hi[a], lo[a] - hi))
-        return np.hypot(gap[:, 0], gap[:, 1])
+        return np.array([self._gap(a, b) for b in range(self.n_bodies)])
 
     def nearest(self, a: int, candidates: Sequence[int], k: int) -> list[Nearest]:
         """The (up to) k candidates nearest to body a, nearest first, with exact distances and points."""
-        candidates = np.asarray([c for c in candidates if c != a], dtype=int)
-        if k <= 0 or not len(candidates):
+        if k <= 0:
             return []
-        bounds = self.lower_bounds(a)[candidates]
-        order = np.argsort(bounds, kind="stable")
+        ranked = sorted((self._gap(a, int(c)), int(c)) for c in candidates if c != a)
         found: list[Nearest] = []
-        for rank, c in enumerate(candidates[order]):
-            if len(found) >= k and found[k - 1].distance <= bounds[order[rank]]:
+        for bound, c in ranked:
+            if len(found) >= k and found[k - 1].distance <= bound:
                 break
-            found.append(self.closest(a, int(c)))
+            found.append(self.closest(a, c))
             found.sort(key=lambda n: n.distance)
         return found[:k]

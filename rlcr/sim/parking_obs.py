@@ -136,17 +136,34 @@ def goal_reward(achieved: np.ndarray, desired: np.ndarray, info: Any, config: Pa
     return float(reward[0]) if single else reward
 
 
-def fence_clearance(corners: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[float, np.ndarray]:
-    """(signed clearance (m) of a body's corners (4, 2) inside the convex fence {p : A p <= b}, outward unit
-    normal (2,) of the side it is nearest to)."""
-    norms = np.linalg.norm(A, axis=1)
-    slack = (b[:, None] - A @ corners.T) / norms[:, None]  # (sides, corners)
-    per_side = slack.min(axis=1)
-    side = int(np.argmin(per_side))
-    return float(per_side[side]), A[side] / norms[side]
+class Fence:
+    """A convex geofence {p : A p <= b}, its sides as unit outward normals and offsets."""
+
+    def __init__(self, A: np.ndarray, b: np.ndarray):
+        norms = np.linalg.norm(A, axis=1)
+        self.sides = [(float(n[0] / s), float(n[1] / s), float(c / s)) for n, c, s in zip(A, b, norms)]
+
+    def clearance(self, corners: Sequence[tuple[float, float]]) -> tuple[float, tuple[float, float]]:
+        """(signed clearance (m) of a body's corners inside the fence: negative when one is outside,
+        the outward unit normal of the side it is nearest to)."""
+        best, normal = math.inf, (0.0, 0.0)
+        for nx, ny, offset in self.sides:
+            slack = min(offset - nx * x - ny * y for x, y in corners)
+            if slack < best:
+                best, normal = slack, (nx, ny)
+        return best, normal
 
 
-def observe(state: np.ndarray, goal: np.ndarray | None, fence: tuple[float, np.ndarray],
+def footprint_corners(state: Sequence[float], spec: VehicleSpec) -> list[tuple[float, float]]:
+    """The body's corners at rear-axle pose (x, y, psi), as `rlcr.core.geometry.body_corners`."""
+    x, y, psi = float(state[0]), float(state[1]), float(state[2])
+    c, s = math.cos(psi), math.sin(psi)
+    front, half, rear = spec.front_length, spec.width / 2, spec.rear_overhang
+    return [(x + c * lx - s * ly, y + s * lx + c * ly)
+            for lx, ly in ((front, -half), (front, half), (-rear, half), (-rear, -half))]
+
+
+def observe(state: np.ndarray, goal: np.ndarray | None, fence: tuple[float, Sequence[float]],
             obstacles: Sequence[Nearest], vehicles: Sequence[tuple[Nearest, np.ndarray]], center: np.ndarray,
             config: ParkingEnvConfig, spec: VehicleSpec) -> np.ndarray:
     """One agent's `observation` vector (module docstring). `goal` is (x, y, psi) of its target centre, or

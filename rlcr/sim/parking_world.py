@@ -23,16 +23,17 @@ from dataclasses import replace
 import mujoco
 import numpy as np
 
-from rlcr.core.geometry import body_corners, body_polytope
+from rlcr.core.geometry import body_polytope
 from rlcr.core.plant import PlantStep
 from rlcr.scenario import Obstacle, Scenario
 from rlcr.sim.distances import BoxDistances, Nearest
 from rlcr.sim.mujoco_plant import MujocoPlant
 from rlcr.sim.parking_config import ParkingEnvConfig
 from rlcr.sim.parking_obs import (
+    Fence,
     achieved_goal,
     desired_goal,
-    fence_clearance,
+    footprint_corners,
     goal_reward,
     goal_success,
     observe,
@@ -115,10 +116,14 @@ class ParkingWorld:
         self.vehicle_box.update({v: n_moving + n_obstacles + k for k, v in enumerate(self.parked)})
         self.box_vehicle = {k: v for v, k in self.vehicle_box.items()}
         fence = lot.geofence
-        self.fence = (fence.A, fence.b)
+        self.fence = Fence(fence.A, fence.b)
         lo, hi = fence.vertices.min(axis=0), fence.vertices.max(axis=0)
         self.center = (lo + hi) / 2
         self.targets = {t.id: t.target for t in scenario.vehicles}
+        self._desired = {v: desired_goal(t.center, t.psi, self.center, config)
+                         for v, t in self.targets.items()}
+        self._half = {v: np.array([(t.x_range[1] - t.x_range[0]) / 2, (t.y_range[1] - t.y_range[0]) / 2])
+                      for v, t in self.targets.items()}
         self.states = self.starts.copy()
         self.time = 0.0
         self.last_step: PlantStep | None = None
@@ -157,27 +162,24 @@ class ParkingWorld:
                 bodies.append(b if a == vehicle else a)
         return count, tuple(sorted(set(bodies)))
 
-    def measure(self, vehicle: str) -> tuple[list[Nearest], list[Nearest], tuple[float, np.ndarray]]:
+    def measure(self, vehicle: str) -> tuple[list[Nearest], list[Nearest], tuple[float, tuple[float, float]]]:
         """(nearest obstacles, nearest other vehicles, (fence clearance, outward normal)) of `vehicle`; at
         least one of each kind, where there is one, for min_distance."""
         box, config = self.vehicle_box[vehicle], self.config
         obstacles = self.boxes.nearest(box, self.obstacle_boxes, max(1, config.nearest_obstacles))
         others = [self.vehicle_box[v] for v in self.ids if v != vehicle]
         vehicles = self.boxes.nearest(box, others, max(1, config.vehicle_slots))
-        corners = body_corners(self.states[self.ids.index(vehicle), :3], self.spec)
-        return obstacles, vehicles, fence_clearance(corners, *self.fence)
+        corners = footprint_corners(self.states[self.ids.index(vehicle)], self.spec)
+        return obstacles, vehicles, self.fence.clearance(corners)
 
     def goals(self, vehicle: str) -> tuple[np.ndarray, np.ndarray]:
-        """(achieved_goal, desired_goal) of `vehicle` now."""
-        target = self.targets[vehicle]
+        """(achieved_goal, desired_goal) of `vehicle` now (fresh arrays)."""
         state = self.states[self.ids.index(vehicle)]
-        return (achieved_goal(state, self.center, self.config, self.spec),
-                desired_goal(target.center, target.psi, self.center, self.config))
+        return achieved_goal(state, self.center, self.config, self.spec), self._desired[vehicle].copy()
 
     def half_size(self, vehicle: str) -> np.ndarray:
-        target = self.targets[vehicle]
-        (x0, x1), (y0, y1) = target.x_range, target.y_range
-        return np.array([(x1 - x0) / 2, (y1 - y0) / 2])
+        """The half sizes (m) of `vehicle`'s target box (a fresh array)."""
+        return self._half[vehicle].copy()
 
     def observe(self, vehicle: str, action: np.ndarray | None = None) -> tuple[dict, dict]:
         """(observation dict, info) of `vehicle` after the last step; `action` (the agent's, in [-1, 1]^2)
