@@ -42,9 +42,9 @@ from rlcr.sim.parking_obs import (
 
 class LeanMujocoPlant(MujocoPlant):
     """`MujocoPlant` with the same physics and the same reports, stepped with less Python per physics step:
-    the steering end stop is the same clip computed on Python floats (the same IEEE arithmetic), and
-    contacts are read only in physics steps in which MuJoCo has any (tests/test_parking_env.py checks that
-    both plants agree)."""
+    the steering end stop is the same clip computed on Python floats (the same IEEE arithmetic), and the
+    contacts of a physics step are kept as their geom pairs, turned into body pairs once per distinct set at
+    the end of the period (tests/test_parking_env.py checks that both plants agree)."""
 
     def step(self, inputs: np.ndarray, duration: float) -> PlantStep:
         w = self.world
@@ -65,7 +65,7 @@ class LeanMujocoPlant(MujocoPlant):
         delta_max = float(spec.delta_max)
         qpos, ctrl = data.qpos, data.ctrl
         per_sample = n_steps // self.samples_per_period
-        contacts: Counter[tuple[str, str]] = Counter()
+        touching: Counter[bytes] = Counter()  # the contacts' geom pairs of a physics step -> such steps
         states = []
         for k in range(1, n_steps + 1):
             for q, actuator, rate in steering:  # np.clip(rate, lo, hi) is min(max(rate, lo), hi)
@@ -74,18 +74,23 @@ class LeanMujocoPlant(MujocoPlant):
                 ctrl[actuator] = min(max(rate, lo), hi)
             mujoco.mj_step(model, data)
             if data.ncon:
-                contacts.update(self._contact_pairs())
+                touching[data.contact.geom[: data.ncon].tobytes()] += 1
             if k % per_sample == 0:
                 states.append(w.read_states())
+        contacts: Counter[tuple[str, str]] = Counter()
+        kind = data.contact.geom.dtype
+        for geoms, n in touching.items():
+            for pair in self._contact_pairs(np.frombuffer(geoms, dtype=kind).reshape(-1, 2)):
+                contacts[pair] += n
         times = self.time + duration * np.arange(1, self.samples_per_period + 1) / self.samples_per_period
         self.time += duration
         return PlantStep(times=times, states=np.stack(states), contacts=dict(contacts))
 
-    def _contact_pairs(self) -> set[tuple[str, str]]:
-        """`MujocoWorld.contact_pairs`, the owners looked up for all contacts at once."""
+    def _contact_pairs(self, geoms: np.ndarray) -> set[tuple[str, str]]:
+        """`MujocoWorld.contact_pairs` of one physics step's contacts, given by their geom pairs (n, 2)."""
         w = self.world
         pairs = set()
-        for a, b in np.sort(w.geom_owner[w.data.contact.geom[: w.data.ncon]], axis=1).tolist():
+        for a, b in np.sort(w.geom_owner[geoms], axis=1).tolist():
             if a >= 0:
                 pairs.add((w.body_names[a], w.body_names[b]))
         return pairs
