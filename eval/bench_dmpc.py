@@ -2,12 +2,18 @@
 
 Strategy from the shipped policy (what `rlcr run` uses; `--strategy search`: the exact grid search, `both`:
 one after the other), references from problem (9), then Algorithm 1's loop until every vehicle rests in its
-target set (or deadlock / timeout). Prints per vehicle and overall the solve times as the control loop sees
-them (median, p95, p99, max), IPOPT iterations and failures, the sampled clearances, and the centralized
-baseline's solve times over its first periods; ends with one JSON line: the figures of the first strategy
-named, and with `both` every strategy's under `by_strategy`.
+target set (or deadlock / timeout), once with the NLP method `--method` (default: the MPC's default) and once
+more with `--compare` (default: the other method; `none`: skip) on the same strategy and references. Prints
+per run, per vehicle and overall the solve times as the control loop sees them (median, p95, p99, max),
+iterations and failures, the sampled clearances, and the centralized baseline's solve times (IPOPT) over its
+first periods; ends with one JSON line: the figures of the first strategy named with `--method`, the compared
+method's as `<method>_median_ms`, `_p95_ms`, `_p99_ms`, `_max_ms`, `_failures`, `_success`,
+`_min_distance_m`, `_wall_s`, `_cpu_s` (the closed loop's wall and CPU seconds in this process: on a busy
+machine the CPU time compares the methods better), and `speedup_median` (the compared method's median over
+`--method`'s); with `both` every strategy's under `by_strategy`.
 
     .venv/bin/python eval/bench_dmpc.py [--scenario paper-4v] [--strategy policy|search|both] [--parallel]
+                                        [--method ipopt|fatrop] [--compare ipopt|fatrop|none]
                                         [--central-steps 40]
 """
 
@@ -25,6 +31,7 @@ from rlcr.control.centralized import run_centralized
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.mpc_config import MpcConfig
+from rlcr.core.solver import METHODS
 from rlcr.planning.reference import solve_references
 from rlcr.run import RunConfig, compute_strategy
 from rlcr.scenario import Scenario, load_scenario
@@ -54,7 +61,15 @@ def main() -> None:
     parser.add_argument("--max-time", type=float, default=90.0, help="simulated seconds before timeout")
     parser.add_argument("--central-steps", type=int, default=40,
                         help="periods of the centralized baseline (0: skip)")
+    parser.add_argument("--method", choices=METHODS, default=MpcConfig().solver.method,
+                        help="the NLP method of the DMPC whose figures the JSON line has first")
+    parser.add_argument("--compare", choices=(*METHODS, "none"), default=None,
+                        help="a second method on the same strategy (default: the other one)")
     args = parser.parse_args()
+    if args.compare is None:
+        args.compare = next(m for m in METHODS if m != args.method)
+    if args.compare == args.method:
+        parser.error(f"--compare {args.compare} is --method itself")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     scenario = load_scenario(args.scenario)
@@ -65,24 +80,65 @@ def main() -> None:
 
 
 def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) -> dict:
-    """The closed loop (and the centralized baseline) with the strategy from `source`; its summary figures."""
+    """The closed loops with `args.method` and `args.compare` (and the centralized baseline) with the strategy
+    from `source`; its summary figures."""
     t0 = time.perf_counter()
     strategy, note = compute_strategy(scenario, RunConfig(scenario=args.scenario, strategy=source))
     solutions = solve_references(scenario, strategy, RunConfig().reference)
     references = {v: s.reference for v, s in solutions.items()}
     print(f"{scenario.name}, strategy from {note}: lengths {strategy.lengths}, strategy and references in "
           f"{time.perf_counter() - t0:.1f} s")
+    base = MpcConfig()
 
-    mpc = MpcConfig()
-    t0 = time.perf_counter()
+    def with_method(method: str) -> MpcConfig:
+        return replace(base, solver=replace(base.solver, method=method))
+
+    summary, result = bench_method(scenario, references, with_method(args.method), args)
+    if args.compare != "none":
+        other, _ = bench_method(scenario, references, with_method(args.compare), args)
+        keys = ("median_ms", "p95_ms", "p99_ms", "max_ms", "failures", "success", "min_distance_m", "wall_s",
+                "cpu_s")
+        summary.update({f"{args.compare}_{k}": other[k] for k in keys})
+        summary["speedup_median"] = other["median_ms"] / summary["median_ms"]
+        print(f"{args.compare} median / {args.method} median: {summary['speedup_median']:.2f}")
+    central = {}
+    if args.central_steps > 0:
+        t0 = time.perf_counter()
+        # the same problem settings, but room to finish: the distributed caps would fail every central solve
+        central_mpc = replace(base, solver=replace(base.solver, method="ipopt", max_wall_time=60.0,
+                                                   max_iter=1000))
+        cres = run_centralized(scenario, references, args.central_steps, central_mpc,
+                               plant=KinematicPlant(scenario))
+        cms = 1000 * cres.solve_times()
+        first = [r for r in result.records if r.step < args.central_steps]
+        dist_first = 1000 * np.array([r.wall_time for r in first])
+        caps = central_mpc.solver
+        print(f"centralized MPC (problem 3), first {args.central_steps} periods "
+              f"({time.perf_counter() - t0:.0f} s wall, IPOPT caps {caps.max_iter} iterations / "
+              f"{caps.max_wall_time:.0f} s):")
+        print(_line("central", cms, np.array([r.iterations for r in cres.records]),
+                    sum(not r.success for r in cres.records)))
+        first_iterations = np.array([r.iterations for r in first])
+        print(_line("dmpc", dist_first, first_iterations, sum(r.fallback for r in first))
+              + f"  (same periods, per vehicle, {args.method})")
+        central = {f"central_{k}": v for k, v in _stats(cms).items()}
+    return {**summary, "method": args.method, "strategy": source, "strategy_note": note, **central}
+
+
+def bench_method(scenario: Scenario, references: dict, mpc: MpcConfig, args: argparse.Namespace
+                 ) -> tuple[dict, object]:
+    """The distributed MPC's closed loop with `mpc` (its solver's method); its figures and the result."""
+    t0, cpu0 = time.perf_counter(), time.process_time()
     loop = ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel)
     result = run_closed_loop(scenario, references, mpc, loop, plant=KinematicPlant(scenario))
-    run_s = time.perf_counter() - t0
+    run_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
     clear = sampled_clearances(scenario, result.sub_states)
-    print(f"closed loop: {result.status} after {result.times[-1]:.1f} s simulated ({run_s:.0f} s wall, "
-          f"{'parallel' if args.parallel else 'sequential'}); N={mpc.horizon}, tau={mpc.tau}, "
-          f"K={mpc.obstacle_slots} obstacle slots, linear solver {mpc.solver.linear_solver}")
-    print("distributed MPC, solve time as the loop sees it:")
+    print(f"closed loop, method {mpc.solver.method}: {result.status} after {result.times[-1]:.1f} s "
+          f"simulated ({run_s:.0f} s wall, {cpu_s:.0f} s CPU in this process, "
+          f"{'parallel' if args.parallel else 'sequential'}); "
+          f"N={mpc.horizon}, tau={mpc.tau}, K={mpc.obstacle_slots} obstacle slots"
+          + (f", linear solver {mpc.solver.linear_solver}" if mpc.solver.method == "ipopt" else ""))
+    print(f"distributed MPC ({mpc.solver.method}), solve time as the loop sees it:")
     for v in result.vehicle_ids:
         recs = [r for r in result.records if r.vehicle_id == v]
         ttg = result.time_to_goal[v]
@@ -102,32 +158,11 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
           f"distance: vehicle-vehicle {clear.vehicle_vehicle:.4f} m at {clear.vehicle_vehicle_at}, "
           f"vehicle-obstacle {clear.vehicle_obstacle:.4f} m at {clear.vehicle_obstacle_at}, "
           f"geofence {clear.geofence:.4f} m (d_min {scenario.safety_distance} m)")
-
-    central = {}
-    if args.central_steps > 0:
-        t0 = time.perf_counter()
-        # the same problem settings, but room to finish: the distributed caps would fail every central solve
-        central_mpc = replace(mpc, solver=replace(mpc.solver, max_wall_time=60.0, max_iter=1000))
-        cres = run_centralized(scenario, references, args.central_steps, central_mpc,
-                               plant=KinematicPlant(scenario))
-        cms = 1000 * cres.solve_times()
-        first = [r for r in result.records if r.step < args.central_steps]
-        dist_first = 1000 * np.array([r.wall_time for r in first])
-        caps = central_mpc.solver
-        print(f"centralized MPC (problem 3), first {args.central_steps} periods "
-              f"({time.perf_counter() - t0:.0f} s wall, IPOPT caps {caps.max_iter} iterations / "
-              f"{caps.max_wall_time:.0f} s):")
-        print(_line("central", cms, np.array([r.iterations for r in cres.records]),
-                    sum(not r.success for r in cres.records)))
-        first_iterations = np.array([r.iterations for r in first])
-        print(_line("dmpc", dist_first, first_iterations, sum(r.fallback for r in first))
-              + "  (same periods, per vehicle)")
-        central = {f"central_{k}": v for k, v in _stats(cms).items()}
-
-    return {**_stats(all_ms), "failures": failures, "success": result.success,
-            "min_distance_m": float(clear.minimum), "vehicle_vehicle_m": float(clear.vehicle_vehicle),
-            "vehicle_obstacle_m": float(clear.vehicle_obstacle), "status": result.status,
-            "sim_time_s": float(result.times[-1]), "strategy": source, "strategy_note": note, **central}
+    summary = {**_stats(all_ms), "failures": failures, "success": result.success,
+               "min_distance_m": float(clear.minimum), "vehicle_vehicle_m": float(clear.vehicle_vehicle),
+               "vehicle_obstacle_m": float(clear.vehicle_obstacle), "status": result.status,
+               "sim_time_s": float(result.times[-1]), "wall_s": run_s, "cpu_s": cpu_s}
+    return summary, result
 
 
 if __name__ == "__main__":

@@ -295,6 +295,9 @@ class StagedSolver:
                 "lam_g": ca.DM(lam_g[prog.rows]), "f": sol["f"]}
 
     def stats(self) -> dict:
+        """The nlpsol's statistics, the return status named: FATROP's return flag (CasADi's return_status is
+        FATROP's 0 for success, 1 for any other flag, an acceptable stop too, and -1 for an exception)."""
         stats = dict(self._solver.stats())
-        status = fatrop_status(int(stats["return_status"]))
+        flag = -1 if int(stats["return_status"]) == -1 else int(stats["fatrop"]["return_flag"])
+        status = fatrop_status(flag)
         return {**stats, "return_status": status, "success": status in FATROP_SUCCESS_STATUSES}
