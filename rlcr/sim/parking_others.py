@@ -1,10 +1,11 @@
 """The vehicles other than the ego in `rlcr/ParkingMujoco-v0`, driven by a controller of the harness.
 
-At the first reset in a scenario the exact joint search (`rlcr.strategy.search`) gives a strategy for every
-vehicle, the ego included, and `solve_references` a reference for each (kept for later resets in the same
-scenario). Each other vehicle is then driven by the controller `others` names (`rlcr.control.controllers`;
-by default "dmpc", the paper's distributed MPC tracking its reference), guarded by the harness
-(`rlcr.control.harness.ControllerUnit`: a controller that raises or misbehaves brakes instead).
+At the first reset in a scenario the exact joint search (`rlcr.strategy.search`, with `SEARCH`) gives a
+strategy for every vehicle, the ego included, and `solve_references` a reference for each (kept for later
+resets in the same scenario). Each other vehicle is then driven by the controller `others` names
+(`rlcr.control.controllers`; by default "dmpc", the paper's distributed MPC tracking its reference), guarded
+by the harness (`rlcr.control.harness.ControllerUnit`: a controller that raises or misbehaves brakes
+instead).
 
 Messages go over a `Bus` as in the closed loop: in period k every controller reads the predictions of
 period k - 1 and publishes its own. The ego broadcasts too, so that the distributed MPC avoids it: its
@@ -29,10 +30,15 @@ from rlcr.sim.parking_config import ParkingEnvConfig
 from rlcr.sim.parking_world import ParkingWorld
 from rlcr.strategy.search import SearchConfig, search_strategy
 
+SEARCH = SearchConfig(body_gap=0.3)
+"""The exact search of the others' strategy: the bodies kept 0.3 m apart, not just their cells, as `rlcr run`
+does by default (RunConfig.search), so that the references it leads to do not overlap (on paper-4v: 8 s of
+reference solves instead of 28)."""
+
 
 def scenario_references(scenario: Scenario) -> dict[str, Reference]:
     """A reference for every vehicle of the scenario, through the exact search's strategy."""
-    strategy = search_strategy(scenario, SearchConfig()).strategy
+    strategy = search_strategy(scenario, SEARCH).strategy
     return {v: s.reference for v, s in solve_references(scenario, strategy, ReferenceConfig()).items()}
 
 
