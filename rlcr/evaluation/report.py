@@ -384,7 +384,8 @@ def _comparison_figure(controllers: dict[str, dict]):
         return np.array([np.nan if get(c) is None else get(c) for c in controllers.values()], dtype=float)
 
     success.bar(x, 100 * values(lambda c: c["success_rate"]), color="tab:green")
-    success.set(title="success (no FCL collision, all reached)", ylabel="% of scenarios", ylim=(0, 105))
+    success.set(title="success (all arrived, no interval below d_min)", ylabel="% of scenarios",
+                ylim=(0, 105))
     for offset, key, label in ((-0.2, "min_distance_vehicle_vehicle_m", "vehicle-vehicle"),
                                (0.2, "min_distance_vehicle_obstacle_m", "vehicle-obstacle")):
         margins.bar(x + offset, values(lambda c, key=key: c[key]), width=0.4, label=label)
