@@ -31,7 +31,9 @@ that needs more fails and the braking plan takes over. `adaptive` barrier update
 `monotone` on the hard periods that make the tail of the solve times; mu_init 1e-5 lets a warm solve from the
 shifted plan finish in about one iteration, and a push of 1e-3 off the bounds keeps its KKT systems
 well-conditioned. MUMPS without scaling costs less CPU time per warm solve, with the same iterations. No wall
-time cap: max_iter bounds every solve, and a cap would make runs depend on the machine's load."""
+time cap: max_iter bounds every solve, and a cap would make runs depend on the machine's load. IPOPT, not
+FATROP: on paper-4v's closed loop FATROP, which takes no warm multipliers, solved slower at the median and
+failed some solves IPOPT solves (eval/bench_dmpc.py compares them)."""
 
 
 def _positive(value: float | None) -> bool:
@@ -178,7 +180,8 @@ class MpcConfig:
     geofence: bool = True
     """Keep the body corners inside the lot's drivable region (part of Z)."""
     solver: SolverOptions = MPC_SOLVER
-    """IPOPT's settings (MPC_SOLVER says why these); the warm-started solver adds IPOPT's warm start."""
+    """The NLP solver's settings, IPOPT's by default (MPC_SOLVER says why these); the warm-started solver adds
+    the method's warm start. `method = "fatrop"` solves with FATROP instead."""
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     """Failed solves, costly plans and stuck vehicles."""
     clock: ClockConfig = field(default_factory=ClockConfig)
