@@ -171,10 +171,10 @@ def stage_program(nlp: dict, nodes: NodeLayout) -> StagedProgram:
                 raise ValueError(f"row {r} of node block {b} reads variables outside its own node block and "
                                  f"the previous node's states")
             if r in dynamics:
-                own = here & states
-                if len(own) != 1 or not here <= states | inputs:
+                next_state = here & states
+                if len(next_state) != 1 or not here <= states | inputs:
                     raise ValueError(f"dynamics row {r} must read one state of its node and no locals")
-                state_of[r] = own.pop()
+                state_of[r] = next_state.pop()
             elif here & inputs:
                 raise ValueError(f"path row {r} of node block {b} reads an input")
             else:
