@@ -154,6 +154,8 @@ def test_config_rejects_bad_values_by_name():
         ReferenceConfig(free_step_durations=True, step_duration=9.0)
     with pytest.raises(ConfigError, match="max_refinements must be 0..20"):
         ReferenceConfig(max_refinements=21)
+    with pytest.raises(ConfigError, match="solver.method must be 'ipopt' for the reference"):
+        ReferenceConfig(solver=SolverOptions(method="fatrop"))
 
 
 def test_the_solver_options_are_the_ones_ipopt_is_given(scenario, v1_strategy):

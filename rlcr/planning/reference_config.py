@@ -152,6 +152,8 @@ class ReferenceConfig:
             problems.append(f"max_refinements must be 0..20, got {self.max_refinements}")
         if not isinstance(self.solver, SolverOptions):
             problems.append(f"solver must be SolverOptions, got {type(self.solver).__name__}")
+        elif self.solver.method != "ipopt":  # FATROP needs a stage-wise layout, which only the MPC's has
+            problems.append(f"solver.method must be 'ipopt' for the reference, got {self.solver.method!r}")
         if problems:
             raise ConfigError("ReferenceConfig: " + "; ".join(problems))
 
