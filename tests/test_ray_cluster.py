@@ -62,15 +62,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def cluster_processes(token: str) -> dict[int, str]:
-    """The processes (pid: command line) whose environment carries `token`: the cluster's, and the drivers
-    started with it."""
+def cluster_processes(token: str, temp: str) -> dict[int, str]:
+    """The processes (pid: command line) whose environment carries `token` or that hold a file in the
+    cluster's `temp` folder (Ray's agents overwrite their environment with their process title)."""
     found = {}
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
             continue
         try:
-            if f"{TOKEN_VARIABLE}={token}".encode() in (proc / "environ").read_bytes().split(b"\0"):
+            ours = f"{TOKEN_VARIABLE}={token}".encode() in (proc / "environ").read_bytes().split(b"\0")
+            ours = ours or any(os.readlink(fd).startswith(temp + "/") for fd in (proc / "fd").iterdir())
+            if ours:
                 found[int(proc.name)] = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
         except OSError:  # gone, or not ours
             continue
@@ -97,7 +99,7 @@ def results_of(out: Path) -> dict[str, dict]:
 @pytest.fixture
 def ray_cluster():
     """A head node with 2 CPUs on the loopback interface: (its address, the environment token of its
-    processes)."""
+    processes, its temp folder)."""
     pytest.importorskip("ray", reason="ray is not installed (pip install 'rlcr[ray]')")
     token = uuid.uuid4().hex
     temp = tempfile.mkdtemp(prefix="rr", dir="/tmp")  # short: Ray's socket paths must fit in 107 bytes
@@ -108,15 +110,17 @@ def ray_cluster():
                         "--node-ip-address", "127.0.0.1", "--include-dashboard=false", "--temp-dir", temp,
                         "--disable-usage-stats"],
                        env=env, check=True, capture_output=True, timeout=120)
-        yield f"127.0.0.1:{port}", token
+        yield f"127.0.0.1:{port}", token, temp
     finally:
-        kill_all(cluster_processes(token))
+        kill_all(cluster_processes(token, temp))
+        time.sleep(1)
+        kill_all(cluster_processes(token, temp))  # any started meanwhile
         subprocess.run(["rm", "-rf", temp], check=False)
 
 
 def test_a_killed_ray_worker_loses_nothing_the_rerun_finishes_the_suite_as_the_local_backend(ray_cluster,
                                                                                             tmp_path):
-    address, token = ray_cluster
+    address, token, temp = ray_cluster
     suite_file = tmp_path / "suite.toml"
     suite_file.write_text(SUITE)
     keys = [j.key for j in suite_from_toml(SUITE, "suite.toml", base=None).jobs]
@@ -128,7 +132,7 @@ def test_a_killed_ray_worker_loses_nothing_the_rerun_finishes_the_suite_as_the_l
         victim = None
         deadline = time.monotonic() + 120
         while victim is None and first.poll() is None and time.monotonic() < deadline:
-            running = [pid for pid, cmd in cluster_processes(token).items()
+            running = [pid for pid, cmd in cluster_processes(token, temp).items()
                        if cmd.startswith("ray::execute_job")]  # Ray's title for a worker running the task
             if running:
                 victim = min(running)
