@@ -10,6 +10,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from rlcr import __version__
 from rlcr.core.errors import RlcrError
 from rlcr.scenario import BUILTIN_SCENARIOS, check_scenario_file, load_scenario, save_scenario
 
@@ -20,8 +21,7 @@ SHIELDED_HELP = ("roll the policy out with the shield: where the greedy joint st
                  "repeat a joint state, vehicles of lower priority take their next-ranked actions by Q first")
 
 # Errors of the operating system mean "the user asked for something that cannot be done here" (a missing file,
-# a folder that cannot be written, a full disk); rlcr's own errors derive from RlcrError. Both are reported in
-# one line, without a traceback.
+# a folder that cannot be written, a full disk); rlcr's own errors derive from RlcrError: both print one line.
 USER_ERRORS: tuple[type[BaseException], ...] = (OSError,)
 
 
@@ -571,6 +571,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rlcr",
                                      description="Multi-vehicle conflict resolution in tight spaces.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in SUBCOMMANDS:
         add(sub)

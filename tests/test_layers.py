@@ -20,7 +20,7 @@ import pytest
 
 PACKAGE = Path(__file__).parents[1] / "rlcr"
 LAYERS = ("core", "scenario", "grid", "strategy", "rl", "planning", "control", "sim", "audit", "run",
-          "evaluation", "cli")
+          "evaluation", "cli", "__main__")  # rlcr/__main__.py: `python -m rlcr`, the cli's entry
 
 
 def module_name(path: Path) -> str:

@@ -20,6 +20,7 @@ regular file within the size limit), unpickled with `weights_only=True`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,9 @@ from rlcr.rl.networks import build_network
 from rlcr.scenario import paper_lot
 
 MODEL_FORMAT_VERSION = 1
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+# The shipped models are package data (rlcr/models: a link to the repository's models/ in a source checkout,
+# real files in a wheel), named by their real place.
+MODELS_DIR = Path(str(files("rlcr") / "models")).resolve()
 PAPER_MODEL = MODELS_DIR / "paper-4v.pt"  # trained on paper-4v and its sub-scenarios
 GENERALIST_MODEL = MODELS_DIR / "generalist.pt"  # trained on random 1-4 vehicle scenarios
 _REQUIRED = {"format": str, "version": int, "obs_mode": str, "obs_shape": (list, tuple), "n_actions": int,
