@@ -8,7 +8,7 @@ The env is `rlcr/ParkingMujoco-v0` with its defaults (a random single-vehicle sc
 episode, the parked rows around; the others, if any, parked) except `goal_in_observation=False`: hindsight
 replay relabels `desired_goal` only, so the goal must not hide in `observation` too. Training draws its
 scenarios from the training seeds (rlcr.sim.parking_config.TRAIN_SEEDS, [0, 1 000 000)); the success rate
-is measured on held-out scenarios with seeds EVAL_SEEDS[0] + k (60 000 000 + k), k = 0 .. eval_episodes - 1,
+is measured on held-out scenarios with seeds EVAL_SEEDS[0] + k (61 000 000 + k), k = 0 .. eval_episodes - 1,
 acting deterministically. Success is the env's `is_success`: target box, heading within 0.15 rad, speed
 below 0.1 m/s. The last line is JSON: success rate, mean cost (steps below d_min or in contact) of the
 held-out episodes, env steps, wall time.

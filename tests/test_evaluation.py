@@ -68,9 +68,13 @@ def test_builtin_suites_load_and_random_seeds_are_disjoint_from_training_and_pol
     assert len(set(seeds)) == 100 and min(seeds) >= TRAIN_SEED_BOUND
     assert min(seeds) > HELD_OUT_SEED_START + 1_000_000  # far from eval/eval_policy.py's held-out seeds
     assert {j.key.split("-")[1] for j in random.jobs} == {"2v", "3v", "4v"}
-    for suite in (paper, random):
+    large = load_suite("random-1000")
+    large_seeds = [int(j.key.rsplit("seed", 1)[1]) for j in large.jobs]
+    assert large_seeds == list(range(60_000_000, 60_001_000))  # disjoint from every other range, below 70e6
+    assert {j.key.split("-")[1] for j in large.jobs} == {"2v", "3v", "4v"}
+    for suite in (paper, random, large):
         assert all(not j.config.video and not j.config.figures for j in suite.jobs)
-    assert set(BUILTIN_SUITES) == {"paper", "random-100", "compare-paper"}
+    assert set(BUILTIN_SUITES) == {"paper", "random-100", "random-1000", "compare-paper"}
     compare = load_suite("compare-paper")
     assert compare.controllers == ("dmpc", "tracking", "replay", "centralized")
     assert [j.key for j in compare.jobs][:4] == [f"paper-2v@{c}" for c in compare.controllers]

@@ -30,7 +30,7 @@ def test_a_few_hundred_steps_of_sac_with_her_train_and_evaluate(script, tmp_path
     assert (tmp_path / "sac.zip").stat().st_size > 0
     result = script.evaluate(model, 2, env_options={"time_limit": 2.0})
     assert result["episodes"] == 2 and 0.0 <= result["success_rate"] <= 1.0
-    assert result["seeds"] == [60_000_000, 60_000_002] and result["mean_length"] == 20.0
+    assert result["seeds"] == [61_000_000, 61_000_002] and result["mean_length"] == 20.0
 
 
 def test_relabelled_rewards_are_the_envs(script):

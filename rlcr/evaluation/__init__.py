@@ -2,4 +2,4 @@
 
 # Kept here, away from the pipeline's imports, so the command line can list them without loading the solvers.
 BACKENDS = ("local", "ray")
-BUILTIN_SUITES = ("paper", "random-100", "compare-paper")
+BUILTIN_SUITES = ("paper", "random-100", "random-1000", "compare-paper")

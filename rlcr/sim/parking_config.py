@@ -6,8 +6,9 @@ its default and what it means; the constructors take them as keywords. Options t
 
 Seeds. With `scenario="random"` every `reset` draws a scenario `random_scenario(random_vehicles, s)` with s
 from `seeds`, a half-open range [first, end). Training uses `TRAIN_SEEDS` = [0, 1 000 000), the range rlcr's
-grid-world training draws from too; evaluation uses `EVAL_SEEDS` = [60 000 000, 61 000 000), disjoint from
-it and from the ranges rlcr's evaluation suites use (10 000 000 - 50 000 000).
+grid-world training draws from too; evaluation uses `EVAL_SEEDS` = [61 000 000, 62 000 000), disjoint from
+it and from the ranges rlcr's evaluation suites use (10 000 000 - 50 000 000, and random-1000's
+60 000 000 - 60 000 999).
 `reset(options={"scenario_seed": s})` picks one scenario seed directly.
 """
 
@@ -29,7 +30,7 @@ PARKED = "parked"
 """`others` value: the other vehicles stay where they start, as static boxes."""
 TRAIN_SEEDS = (0, 1_000_000)
 """Scenario seeds [first, end) for training: those of rlcr's grid-world training (rlcr.rl.config)."""
-EVAL_SEEDS = (60_000_000, 61_000_000)
+EVAL_SEEDS = (61_000_000, 62_000_000)
 """Scenario seeds [first, end) for held-out evaluation, disjoint from TRAIN_SEEDS and from the suites'."""
 MAX_SEED = 70_000_000
 """Scenario seeds stay below this (rlcr never uses random-scenario seeds at or above it)."""
