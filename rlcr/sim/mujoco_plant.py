@@ -139,17 +139,24 @@ class MujocoPlant:
     def states(self) -> np.ndarray:
         return self.world.read_states()
 
-    def step(self, inputs: np.ndarray, duration: float) -> PlantStep:
-        w = self.world
+    def checked_step(self, inputs: np.ndarray, duration: float) -> tuple[np.ndarray, int]:
+        """The inputs as a (V, 2) float array and the physics steps of `duration`; ValueError when the shape
+        is wrong or `duration` is not a multiple of `samples_per_period` physics steps."""
         inputs = np.asarray(inputs, dtype=float)
         if inputs.shape != (len(self.vehicle_ids), 2):
             raise ValueError(f"inputs must have shape ({len(self.vehicle_ids)}, 2), got {inputs.shape}")
-        timestep = w.model.opt.timestep
+        timestep = self.world.model.opt.timestep
         n_steps = round(duration / timestep)
         if (n_steps < self.samples_per_period or n_steps % self.samples_per_period
                 or abs(n_steps * timestep - duration) > 1e-9):
             raise ValueError(f"duration {duration} s must be a multiple of {self.samples_per_period} physics "
                              f"steps of {timestep} s")
+        return inputs, n_steps
+
+    def step(self, inputs: np.ndarray, duration: float) -> PlantStep:
+        w = self.world
+        inputs, n_steps = self.checked_step(inputs, duration)
+        timestep = w.model.opt.timestep
         spec = w.scenario.vehicle
         w.data.ctrl[w.drive] = inputs[:, 0]  # MuJoCo clamps to the actuators' ctrlrange = the input limits
         omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max)

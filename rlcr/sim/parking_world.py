@@ -48,16 +48,9 @@ class LeanMujocoPlant(MujocoPlant):
 
     def step(self, inputs: np.ndarray, duration: float) -> PlantStep:
         w = self.world
-        inputs = np.asarray(inputs, dtype=float)
-        if inputs.shape != (len(self.vehicle_ids), 2):
-            raise ValueError(f"inputs must have shape ({len(self.vehicle_ids)}, 2), got {inputs.shape}")
+        inputs, n_steps = self.checked_step(inputs, duration)
         model, data = w.model, w.data
         timestep = model.opt.timestep
-        n_steps = round(duration / timestep)
-        if (n_steps < self.samples_per_period or n_steps % self.samples_per_period
-                or abs(n_steps * timestep - duration) > 1e-9):
-            raise ValueError(f"duration {duration} s must be a multiple of {self.samples_per_period} physics "
-                             f"steps of {timestep} s")
         spec = w.scenario.vehicle
         data.ctrl[w.drive] = inputs[:, 0]
         omega = np.clip(inputs[:, 1], -spec.omega_max, spec.omega_max).tolist()
