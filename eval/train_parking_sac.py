@@ -25,13 +25,18 @@ the buffer then holds steps + demo transitions, so the demos are never overwritt
 first: N rounds of one SAC update on the buffer (the demos alone, relabelled) and one behaviour-cloning step
 of the actor (MSE of its deterministic action to the demo's action). `--demo-fraction F` draws that share of
 every batch from the demos (relabelled as the rest), as Nair et al.'s separate demo buffer does; without it
-the demos are sampled as often as any transition, ever less as the buffer fills.
+the demos are sampled as often as any transition, ever less as the buffer fills. `--bc-weight W` keeps
+cloning the demos while SAC learns (Nair et al.'s Q-filter): after every env step one more actor step on
+W times the squared difference of its deterministic action and the demo action, over the demo transitions
+of a batch where the critic rates the demo action above the actor's; without it the actor may forget the
+warm-up's cloning as soon as SAC's own loss takes over.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -159,6 +164,46 @@ def demo_replay_buffer_class():
     return DemoHerReplayBuffer
 
 
+def q_filtered_cloning_loss(model, demos: dict[str, np.ndarray], rows: np.ndarray, weight: float):
+    """`weight` times the mean squared difference of the actor's deterministic actions and the demo actions
+    of `rows`, counted only where the critic's smaller Q of the demo action exceeds that of the actor's
+    action (Nair et al.'s Q-filter: no cloning where the policy already does better); a torch scalar."""
+    import torch as th
+
+    obs = {k.removeprefix("obs."): th.as_tensor(v[rows], dtype=th.float32) for k, v in demos.items()
+           if k.startswith("obs.")}
+    demo_actions = th.as_tensor(demos["actions"][rows], dtype=th.float32)
+    actions = model.actor(obs, deterministic=True)
+    with th.no_grad():
+        q_demo = th.min(th.cat(model.critic(obs, demo_actions), dim=1), dim=1).values
+        q_actor = th.min(th.cat(model.critic(obs, actions), dim=1), dim=1).values
+        better = (q_demo > q_actor).float()
+    return weight * th.mean(better * th.sum((actions - demo_actions) ** 2, dim=1))
+
+
+def cloning_callback(demos: dict[str, np.ndarray], weight: float, batch_size: int, seed: int):
+    """A stable-baselines3 callback that, once learning has started, takes one actor step on
+    q_filtered_cloning_loss over `batch_size` demo transitions after every env step."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Clone(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.rng = np.random.default_rng(seed)
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps <= self.model.learning_starts:
+                return True
+            rows = self.rng.integers(len(demos["actions"]), size=batch_size)
+            loss = q_filtered_cloning_loss(self.model, demos, rows, weight)
+            self.model.actor.optimizer.zero_grad()
+            loss.backward()
+            self.model.actor.optimizer.step()
+            return True
+
+    return Clone()
+
+
 def warm_up(model, demos: dict[str, np.ndarray], steps: int) -> None:
     """`steps` rounds of one SAC update on the replay buffer (the demos, before any env step) and one
     behaviour-cloning step of the actor on a batch of demo transitions."""
@@ -176,10 +221,11 @@ def warm_up(model, demos: dict[str, np.ndarray], steps: int) -> None:
 
 def train(steps: int, seed: int = 0, env_options: dict | None = None, callback=None,
           demos: dict[str, np.ndarray] | None = None, bc_steps: int = 0, demo_fraction: float = 0.0,
-          **sac_options):
+          bc_weight: float = 0.0, **sac_options):
     """A SAC + HER model trained for `steps` env steps; `sac_options` replace SAC_OPTIONS' entries. With
     `demos` (load_demos), the buffer starts with them, and `bc_steps` rounds of warm_up come first; with
-    `demo_fraction`, that share of every batch is drawn from the demos (demo_replay_buffer_class)."""
+    `demo_fraction`, that share of every batch is drawn from the demos (demo_replay_buffer_class); with
+    `bc_weight`, the actor keeps cloning the demos through the Q-filter (cloning_callback)."""
     from stable_baselines3 import SAC, HerReplayBuffer
 
     env = make_env(**(env_options or {}))
@@ -196,6 +242,11 @@ def train(steps: int, seed: int = 0, env_options: dict | None = None, callback=N
         buffer_options.update(demo_transitions=n_demo, demo_fraction=demo_fraction)
     model = SAC("MultiInputPolicy", env, seed=seed, device="cpu", replay_buffer_class=buffer_class,
                 replay_buffer_kwargs=buffer_options, verbose=0, **options)
+    if bc_weight > 0:
+        if demos is None or not math.isfinite(bc_weight):
+            raise ValueError(f"bc_weight {bc_weight} needs demos and a finite weight")
+        clone = cloning_callback(demos, bc_weight, options["batch_size"], seed)
+        callback = clone if callback is None else [callback, clone]
     if demos is not None:
         add_demos(model.replay_buffer, demos)
         if bc_steps > 0:
@@ -240,6 +291,8 @@ def main() -> None:
     parser.add_argument("--bc-steps", type=int, default=0, help="warm-up rounds on the demos (0: none)")
     parser.add_argument("--demo-fraction", type=float, default=0.0,
                         help="share of every batch drawn from the demos (0: the demos are sampled as any)")
+    parser.add_argument("--bc-weight", type=float, default=0.0,
+                        help="weight of the Q-filtered cloning of the demos while SAC learns (0: none)")
     parser.add_argument("--gamma", type=float, default=SAC_OPTIONS["gamma"],
                         help="discount (0.95 looks ~20 steps ahead; a demo parks in ~170)")
     parser.add_argument("--learning-starts", type=int, default=SAC_OPTIONS["learning_starts"],
@@ -247,8 +300,10 @@ def main() -> None:
     parser.add_argument("--buffer-size", type=int, default=None, help="replay buffer transitions (default "
                         f"{SAC_OPTIONS['buffer_size']}, with --demos at least steps + demo transitions)")
     args = parser.parse_args()
-    if (args.bc_steps or args.demo_fraction) and args.demos is None:
-        parser.error("--bc-steps and --demo-fraction need --demos")
+    if (args.bc_steps or args.demo_fraction or args.bc_weight) and args.demos is None:
+        parser.error("--bc-steps, --demo-fraction and --bc-weight need --demos")
+    if not (args.bc_weight >= 0 and math.isfinite(args.bc_weight)):
+        parser.error(f"--bc-weight must be a finite number >= 0, got {args.bc_weight}")
     if not 0 <= args.demo_fraction < 1:
         parser.error(f"--demo-fraction must be in [0, 1), got {args.demo_fraction}")
     demos = load_demos(*args.demos) if args.demos is not None else None
@@ -265,8 +320,8 @@ def main() -> None:
                 if args.validate_every > 0 else None)
     start = time.perf_counter()
     model = train(args.steps, args.seed, callback=callback, demos=demos, bc_steps=args.bc_steps,
-                  demo_fraction=args.demo_fraction, learning_starts=args.learning_starts,
-                  buffer_size=buffer_size, gamma=args.gamma)
+                  demo_fraction=args.demo_fraction, bc_weight=args.bc_weight,
+                  learning_starts=args.learning_starts, buffer_size=buffer_size, gamma=args.gamma)
     train_s = time.perf_counter() - start
     print(f"trained {args.steps} env steps in {train_s:.0f} s ({args.steps / train_s:.0f} steps/s)",
           flush=True)
@@ -288,7 +343,8 @@ def main() -> None:
                       "eval_episodes": result["episodes"], "eval_seeds": result["seeds"],
                       "env_steps": args.steps, "train_s": round(train_s, 1), "wall_s": round(wall, 1),
                       "seed": args.seed, "demo_episodes": len(demos["episode_lengths"]) if demos else 0,
-                      "bc_steps": args.bc_steps, "demo_fraction": args.demo_fraction, "gamma": args.gamma}))
+                      "bc_steps": args.bc_steps, "demo_fraction": args.demo_fraction,
+                      "bc_weight": args.bc_weight, "gamma": args.gamma}))
 
 
 if __name__ == "__main__":

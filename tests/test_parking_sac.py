@@ -120,7 +120,8 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
                                                                               capsys, tmp_path):
     argv = ["--steps", "40", "--eval-episodes", "1", "--demos", str(demo_file[0]), "--bc-steps", "2",
             "--demo-fraction", "0.25", "--learning-starts", "20", "--validate-every", "20",
-            "--validate-episodes", "1", "--gamma", "0.98", "--out", str(tmp_path / "sac.zip")]
+            "--validate-episodes", "1", "--gamma", "0.98", "--bc-weight", "0.5",
+            "--out", str(tmp_path / "sac.zip")]
     monkeypatch.setattr(sys, "argv", ["train_parking_sac.py", *argv])
     script.main()
     lines = capsys.readouterr().out.strip().splitlines()
@@ -130,6 +131,25 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
     result = json.loads(lines[-1])
     assert result["demo_episodes"] == 2 and result["bc_steps"] == 2 and result["env_steps"] == 40
     assert result["demo_fraction"] == 0.25 and result["eval_episodes"] == 1 and result["gamma"] == 0.98
+    assert result["bc_weight"] == 0.5
+
+
+def test_the_q_filter_clones_only_where_the_critic_prefers_the_demo_action(script, demo_file):
+    import torch as th
+
+    demos = script.load_demos(demo_file[0])
+    model = script.train(0, demos=demos, batch_size=32, policy_kwargs={"net_arch": [32, 32]})
+    rows = np.arange(len(demos["actions"]))
+    obs = {k.removeprefix("obs."): th.as_tensor(v, dtype=th.float32) for k, v in demos.items()
+           if k.startswith("obs.")}
+    with th.no_grad():
+        actor = model.actor(obs, deterministic=True).numpy()
+    squared = np.sum((actor - demos["actions"]) ** 2, axis=1)
+    model.critic = lambda _obs, actions: (actions[:, :1], actions[:, :1] + 1)  # Q = the first action entry
+    prefers_demo = demos["actions"][:, 0] > actor[:, 0]
+    assert 0 < prefers_demo.sum() < len(rows)  # both cases occur
+    loss = script.q_filtered_cloning_loss(model, demos, rows, weight=2.0).item()
+    assert loss == pytest.approx(2.0 * np.mean(squared * prefers_demo), rel=1e-5)
 
 
 def test_a_demo_fraction_of_every_batch_comes_from_the_demos(script, demo_file):
