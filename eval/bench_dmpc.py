@@ -2,18 +2,24 @@
 
 Strategy from the shipped policy (what `rlcr run` uses; `--strategy search`: the exact grid search, `both`:
 one after the other), references from problem (9), then Algorithm 1's loop until every vehicle rests in its
-target set (or deadlock / timeout), once with the NLP method `--method` (default: the MPC's default) and once
-more with `--compare` (default: the other method; `none`: skip) on the same strategy and references. Prints
-per run, per vehicle and overall the solve times as the control loop sees them (median, p95, p99, max),
-iterations and failures, the sampled clearances, and the centralized baseline's solve times (IPOPT) over its
-first periods; ends with one JSON line: the figures of the first strategy named with `--method`, the compared
-method's as `<method>_median_ms`, `_p95_ms`, `_p99_ms`, `_max_ms`, `_failures`, `_success`,
-`_min_distance_m`, `_wall_s`, `_cpu_s` (the closed loop's wall and CPU seconds in this process: on a busy
-machine the CPU time compares the methods better), and `speedup_median` (the compared method's median over
-`--method`'s); with `both` every strategy's under `by_strategy`.
+target set (or deadlock / timeout), once with the MPC settings `--variant` and once more with `--compare`
+(`none`: skip) on the same strategy and references. The variants:
+
+- `default`: rlcr's MPC settings (MpcConfig()): IPOPT on just the OBCA pairs that can bind (pair_reach);
+- `ipopt`: the paper's fixed program, every pair in every solve (pair_reach None), IPOPT with MUMPS: the
+  MPC as it was before pair_reach;
+- `fatrop`: the default with FATROP in place of IPOPT.
+
+Prints per run, per vehicle and overall the solve times as the control loop sees them (median, p95, p99,
+max), iterations, OBCA pairs per solve and failures, the sampled clearances, and the centralized baseline's
+solve times (IPOPT) over its first periods; ends with one JSON line: the figures of the first strategy with
+`--variant`, the compared variant's as `<variant>_median_ms`, `_p95_ms`, `_p99_ms`, `_max_ms`, `_failures`,
+`_success`, `_min_distance_m`, `_wall_s`, `_cpu_s` (the closed loop's wall and CPU seconds in this process:
+on a busy machine the CPU time compares the variants better), and `speedup_median` (the compared variant's
+median over `--variant`'s); with `both` every strategy's under `by_strategy`.
 
     .venv/bin/python eval/bench_dmpc.py [--scenario paper-4v] [--strategy policy|search|both] [--parallel]
-                                        [--method ipopt|fatrop] [--compare ipopt|fatrop|none]
+                                        [--variant default|ipopt|fatrop] [--compare ipopt|default|fatrop|none]
                                         [--central-steps 40]
 """
 
@@ -31,11 +37,17 @@ from rlcr.control.centralized import run_centralized
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.mpc_config import MpcConfig
-from rlcr.core.solver import METHODS
 from rlcr.planning.reference import solve_references
 from rlcr.run import RunConfig, compute_strategy
 from rlcr.scenario import Scenario, load_scenario
 from rlcr.sim.kinematic import KinematicPlant
+
+VARIANTS = {
+    "default": MpcConfig(),
+    "ipopt": replace(MpcConfig(), pair_reach=None),
+    "fatrop": replace(MpcConfig(), solver=replace(MpcConfig().solver, method="fatrop")),
+}
+"""The MPC settings a run can be benchmarked with (the module docstring says what each is)."""
 
 
 def _stats(ms: np.ndarray) -> dict[str, float]:
@@ -61,15 +73,13 @@ def main() -> None:
     parser.add_argument("--max-time", type=float, default=90.0, help="simulated seconds before timeout")
     parser.add_argument("--central-steps", type=int, default=40,
                         help="periods of the centralized baseline (0: skip)")
-    parser.add_argument("--method", choices=METHODS, default=MpcConfig().solver.method,
-                        help="the NLP method of the DMPC whose figures the JSON line has first")
-    parser.add_argument("--compare", choices=(*METHODS, "none"), default=None,
-                        help="a second method on the same strategy (default: the other one)")
+    parser.add_argument("--variant", choices=tuple(VARIANTS), default="default",
+                        help="the MPC settings whose figures the JSON line has first")
+    parser.add_argument("--compare", choices=(*VARIANTS, "none"), default="ipopt",
+                        help="a second variant on the same strategy")
     args = parser.parse_args()
-    if args.compare is None:
-        args.compare = next(m for m in METHODS if m != args.method)
-    if args.compare == args.method:
-        parser.error(f"--compare {args.compare} is --method itself")
+    if args.compare == args.variant:
+        parser.error(f"--compare {args.compare} is --variant itself")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     scenario = load_scenario(args.scenario)
@@ -89,18 +99,14 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
     print(f"{scenario.name}, strategy from {note}: lengths {strategy.lengths}, strategy and references in "
           f"{time.perf_counter() - t0:.1f} s")
     base = MpcConfig()
-
-    def with_method(method: str) -> MpcConfig:
-        return replace(base, solver=replace(base.solver, method=method))
-
-    summary, result = bench_method(scenario, references, with_method(args.method), args)
+    summary, result = bench_variant(scenario, references, args.variant, args)
     if args.compare != "none":
-        other, _ = bench_method(scenario, references, with_method(args.compare), args)
+        other, _ = bench_variant(scenario, references, args.compare, args)
         keys = ("median_ms", "p95_ms", "p99_ms", "max_ms", "failures", "success", "min_distance_m", "wall_s",
                 "cpu_s")
         summary.update({f"{args.compare}_{k}": other[k] for k in keys})
         summary["speedup_median"] = other["median_ms"] / summary["median_ms"]
-        print(f"{args.compare} median / {args.method} median: {summary['speedup_median']:.2f}")
+        print(f"{args.compare} median / {args.variant} median: {summary['speedup_median']:.2f}")
     central = {}
     if args.central_steps > 0:
         t0 = time.perf_counter()
@@ -120,25 +126,27 @@ def bench_strategy(scenario: Scenario, source: str, args: argparse.Namespace) ->
                     sum(not r.success for r in cres.records)))
         first_iterations = np.array([r.iterations for r in first])
         print(_line("dmpc", dist_first, first_iterations, sum(r.fallback for r in first))
-              + f"  (same periods, per vehicle, {args.method})")
+              + f"  (same periods, per vehicle, {args.variant})")
         central = {f"central_{k}": v for k, v in _stats(cms).items()}
-    return {**summary, "method": args.method, "strategy": source, "strategy_note": note, **central}
+    return {**summary, "variant": args.variant, "strategy": source, "strategy_note": note, **central}
 
 
-def bench_method(scenario: Scenario, references: dict, mpc: MpcConfig, args: argparse.Namespace
-                 ) -> tuple[dict, object]:
-    """The distributed MPC's closed loop with `mpc` (its solver's method); its figures and the result."""
+def bench_variant(scenario: Scenario, references: dict, variant: str, args: argparse.Namespace
+                  ) -> tuple[dict, object]:
+    """The distributed MPC's closed loop with the settings VARIANTS[variant]; its figures and the result."""
+    mpc = VARIANTS[variant]
     t0, cpu0 = time.perf_counter(), time.process_time()
     loop = ClosedLoopConfig(max_time=args.max_time, parallel=args.parallel)
     result = run_closed_loop(scenario, references, mpc, loop, plant=KinematicPlant(scenario))
     run_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
     clear = sampled_clearances(scenario, result.sub_states)
-    print(f"closed loop, method {mpc.solver.method}: {result.status} after {result.times[-1]:.1f} s "
+    print(f"closed loop, {variant} (method {mpc.solver.method}, pair_reach {mpc.pair_reach}): "
+          f"{result.status} after {result.times[-1]:.1f} s "
           f"simulated ({run_s:.0f} s wall, {cpu_s:.0f} s CPU in this process, "
           f"{'parallel' if args.parallel else 'sequential'}); "
           f"N={mpc.horizon}, tau={mpc.tau}, K={mpc.obstacle_slots} obstacle slots"
           + (f", linear solver {mpc.solver.linear_solver}" if mpc.solver.method == "ipopt" else ""))
-    print(f"distributed MPC ({mpc.solver.method}), solve time as the loop sees it:")
+    print(f"distributed MPC ({variant}), solve time as the loop sees it:")
     for v in result.vehicle_ids:
         recs = [r for r in result.records if r.vehicle_id == v]
         ttg = result.time_to_goal[v]
@@ -151,8 +159,10 @@ def bench_method(scenario: Scenario, references: dict, mpc: MpcConfig, args: arg
     statuses: dict[str, int] = {}
     for r in result.records:
         statuses[r.status] = statuses.get(r.status, 0) + 1
+    pairs = np.array([r.pairs for r in result.records if r.pairs > 0] or [0])
     print(f"  statuses {statuses}; periods with more obstacles in reach than slots: "
-          f"{sum(r.obstacle_overflow > 0 for r in result.records)}")
+          f"{sum(r.obstacle_overflow > 0 for r in result.records)}; OBCA pairs per solve: mean "
+          f"{pairs.mean():.2f}, max {pairs.max()}")
     per_tau = mpc.tau / (result.sub_times[1] - result.sub_times[0])
     print(f"clearances sampled {len(result.sub_times) - 1} times ({per_tau:.0f} per tau), exact polygon "
           f"distance: vehicle-vehicle {clear.vehicle_vehicle:.4f} m at {clear.vehicle_vehicle_at}, "
@@ -161,7 +171,8 @@ def bench_method(scenario: Scenario, references: dict, mpc: MpcConfig, args: arg
     summary = {**_stats(all_ms), "failures": failures, "success": result.success,
                "min_distance_m": float(clear.minimum), "vehicle_vehicle_m": float(clear.vehicle_vehicle),
                "vehicle_obstacle_m": float(clear.vehicle_obstacle), "status": result.status,
-               "sim_time_s": float(result.times[-1]), "wall_s": run_s, "cpu_s": cpu_s}
+               "sim_time_s": float(result.times[-1]), "wall_s": run_s, "cpu_s": cpu_s,
+               "pairs_mean": float(pairs.mean())}
     return summary, result
 
 

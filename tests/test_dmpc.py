@@ -290,11 +290,11 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
                                    replace(SHORT, recovery=RecoveryConfig(retry_max_periods=4)))
     real, periods = controller._solve, []
 
-    def failing_six_periods(solver, guess, params, ubx):
-        sol, status, success, iterations = real(solver, guess, params, ubx)
+    def failing_six_periods(warm, guess, data, ubx):
+        sol, status, success, iterations, pairs = real(warm, guess, data, ubx)
         if len(set(periods)) <= 6:
-            return sol, "Forced_Failure", False, iterations
-        return sol, status, success, iterations
+            return None, "Forced_Failure", False, iterations, pairs
+        return sol, status, success, iterations, pairs
 
     controller._solve = failing_six_periods
     records = []

@@ -142,7 +142,10 @@ def swap():
 def test_the_closed_loop_runs_under_each_fault_reproducibly(faults, swap):
     scenario, refs, clean = swap
     faulty = run_closed_loop(scenario, refs, SHORT, LOOP, faults=faults, plant=KinematicPlant(scenario))
-    assert not np.array_equal(faulty.states, clean.states)  # the fault changed the run
+    if faults.communication:  # the controllers read stale predictions (apart, the states need not change)
+        assert any(r.stale for r in faulty.records) and not any(r.stale for r in clean.records)
+    else:
+        assert not np.array_equal(faulty.states, clean.states)  # the fault changed the run
     again = run_closed_loop(scenario, refs, SHORT, LOOP, faults=faults, plant=KinematicPlant(scenario))
     np.testing.assert_array_equal(faulty.states, again.states)
     if faults.communication:

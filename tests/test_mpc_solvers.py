@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from dmpc_fixtures import swap_scenario
 
-from rlcr.control import dmpc
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.dmpc import VehicleController
@@ -79,16 +78,10 @@ def _controller(config: MpcConfig, vehicle: str = "a") -> VehicleController:
 
 
 @pytest.mark.slow
-def test_the_staged_program_holds_the_same_program_in_stage_order(monkeypatch):
-    captured = {}
-
-    def capture(name, program, options, warm, nodes=None):
-        captured["nlp"], captured["nodes"] = program, nodes
-        return ca.Function()
-
-    monkeypatch.setattr(dmpc, "build_solver", capture)
+def test_the_staged_program_holds_the_same_program_in_stage_order():
     controller = _controller(SHORT)
-    nlp, nodes = captured["nlp"], captured["nodes"]
+    _, program = controller._program(controller._obstacles.n_slots, len(controller.others))
+    nlp, nodes = program.nlp, program.nodes
     staged = stage_program(nlp, nodes)
     n_x, n_g = nodes.n_nodes * nodes.x_block, nodes.n_nodes * nodes.g_block
     assert sorted(staged.columns) == sorted(set(staged.columns)) and len(staged.columns) == n_x
@@ -139,11 +132,13 @@ def test_a_fatrop_solve_reaches_fatrop_and_agrees_with_ipopt_on_the_first_plan()
     scenario, refs = swap_scenario(lane_gap=1.85)
     plans = {}
     for name, config in (("ipopt", SHORT), ("fatrop", _fatrop())):
+        config = replace(config, pair_reach=None)  # the full program, every pair
         controllers = {v: VehicleController(scenario, v, refs[v], config) for v in scenario.vehicle_ids}
         inbox = {v: c.initial_message() for v, c in controllers.items()}
-        out = controllers["a"].step(refs["a"].sample([0.0])[0], {"b": inbox["b"]}, 0)
-        assert out.record.success and not out.record.fallback
-        solver = controllers["a"]._cold_solver
+        a = controllers["a"]
+        out = a.step(refs["a"].sample([0.0])[0], {"b": inbox["b"]}, 0)
+        assert out.record.success and not out.record.fallback and out.record.pairs == len(a._all_pairs)
+        solver = a.solvers.solver(a._maps[a._all_pairs][0], warm=False)
         if name == "fatrop":
             assert isinstance(solver, StagedSolver) and out.record.status in FATROP.success_statuses
             assert "fatrop" in solver.stats() and solver.stats()["iter_count"] == out.record.iterations

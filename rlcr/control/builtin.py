@@ -35,7 +35,7 @@ def dmpc(scenario: Scenario, vehicle_id: str, reference: Reference | None, *,
     replanner."""
     context = context or ControllerContext()
     return VehicleController(scenario, vehicle_id, _reference_of("dmpc", vehicle_id, reference), context.mpc,
-                             context.replanners.get(vehicle_id))
+                             context.replanners.get(vehicle_id), context.dmpc_solvers)
 
 
 class TrackingController:
@@ -43,7 +43,8 @@ class TrackingController:
 
     def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference, context: ControllerContext):
         self.vehicle_id = vehicle_id
-        self._mpc = VehicleController(scenario.subset([vehicle_id]), vehicle_id, reference, context.mpc)
+        self._mpc = VehicleController(scenario.subset([vehicle_id]), vehicle_id, reference, context.mpc,
+                                      solvers=context.dmpc_solvers)
 
     def initial_message(self) -> PredictionMessage:
         return self._mpc.initial_message()

@@ -54,6 +54,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
+from rlcr.control.dmpc_program import DmpcSolvers
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.core.config import ConfigError, show
 from rlcr.planning.replan import Replanner
@@ -107,6 +108,9 @@ class ControllerContext:
     """Per vehicle, what re-solves its reference when it is stuck (rlcr.planning.replan); may be empty."""
     name: str = DEFAULT_CONTROLLER
     """The name the factory was selected by."""
+    dmpc_solvers: DmpcSolvers = field(default_factory=DmpcSolvers)
+    """The distributed MPC's programs and solvers by size, shared by the run's vehicles in this process (they
+    do not depend on the vehicle): each is built once."""
 
 
 # ---------------------------------------------------------------- finding a factory by name

@@ -1,13 +1,15 @@
 """One vehicle's distributed MPC, problem (11): a controller object that holds only its own state, its
 reference, its solver and warm start, and the messages it received.
 
-The NLP is built once (one `nlpsol` with a parameter vector). Its structure is fixed: K obstacle slots, filled
-each period with the obstacles nearest to the predicted path (unused slots parked far away), and one slot per
-other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period. A warm
-solver starts from the shifted solution, duals included; a cold one (IPOPT's own barrier start) serves the
-first period, the period after a braking plan, as one retry when the warm solve fails, and for a second start
-from the reference when a plan costs too much (RecoveryConfig.restart_cost: a warm start can trap a plan
-behind a separating line it once chose). Every solve is timed as the control loop sees it and its status is
+The NLP is built with a parameter vector (rlcr.control.dmpc_program). Its full layout holds K obstacle slots,
+filled each period with the obstacles nearest to the predicted path (unused slots parked far away), and one
+slot per other vehicle, filled with that vehicle's last broadcast prediction shifted to the current period;
+each period solves the program of just the pairs near enough to bind (`MpcConfig.pair_reach`), and keeps the
+plan only if the pairs left out keep their margins along it. A warm solver starts from the shifted solution,
+duals included; a cold one (IPOPT's own barrier start) serves the first period, the period after a braking
+plan, as one retry when the warm solve fails, and for a second start from the reference when a plan costs
+too much (RecoveryConfig.restart_cost: a warm start can trap a plan behind a separating line it once
+chose). Every solve is timed as the control loop sees it and its status is
 checked; a failed solve is replaced by a braking plan, or by the rest of the plan broadcast the period before
 where that keeps more clearance (rlcr.control.fallback), counted in the record.
 
@@ -18,35 +20,22 @@ is hard wherever the guess keeps it and relaxed, per node and solve, only by wha
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
-import casadi as ca
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.clearance import pass_margin
+from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, pair_gaps, pairs_within
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import stale_inflation
 from rlcr.control.jam import Yield, higher_priority_partners, yield_reference
 from rlcr.control.mpc_config import MpcConfig
-from rlcr.control.mpc_problem import (
-    NodeBlocks,
-    NodeProgram,
-    ObcaIndex,
-    ObstacleSlots,
-    VehicleIndex,
-    add_obca,
-    add_vehicle,
-    build_solver,
-    dual_guesses,
-    index_array,
-    pose_polytope_sym,
-    slot_param_vector,
-    slot_symbols,
-)
-from rlcr.core.dynamics import NU, NX
+from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots, dual_guesses
+from rlcr.core.dynamics import NU
 from rlcr.core.geometry import body_corners, polygon_distances
-from rlcr.core.obca import body_G_g
 from rlcr.core.trajectory import Reference
 from rlcr.planning.replan import Replanner
 from rlcr.scenario import Scenario
@@ -67,6 +56,7 @@ class SolveRecord:
     success: bool
     fallback: bool  # True when the braking plan was applied instead of the MPC solution
     obstacle_overflow: int  # obstacles near the predicted path that found no slot (0 when K suffices)
+    pairs: int = 0  # OBCA pairs (obstacle slots, vehicles) in the period's last solve (MpcConfig.pair_reach)
     stale: str = ""  # other vehicles whose prediction was older than one period: "b 3 periods +0.50 m, ..."
     unstuck: str = ""  # what was done this period because the vehicle was stuck (replan, clock set back)
     replan_s: float = 0.0  # s spent re-solving the reference (at rest; not part of wall_time)
@@ -90,33 +80,23 @@ class ControlOutput:
 
 
 @dataclass(frozen=True, eq=False)
-class DmpcLayout:
-    """Where problem (11)'s variables (columns) and constraints (rows) sit in every node block, as recorded
-    while they were declared."""
+class _Data:
+    """The parameters of one period's problem, for the full program or any of its pairs."""
 
-    vehicle: VehicleIndex
-    """The vehicle's own input, state, dynamics and geofence."""
-    obstacles: tuple[ObcaIndex, ...]
-    """OBCA against each obstacle slot, with the swept line."""
-    vehicles: tuple[ObcaIndex, ...]
-    """OBCA against each other vehicle, in `VehicleController.others` order."""
+    state: np.ndarray  # (5,): the measured state, node 0
+    z_ref: np.ndarray  # (N, 5): the reference at nodes 1..N
+    slots: list[tuple[np.ndarray, np.ndarray]]  # (A, b) per obstacle slot, an unused one parked far away
+    slotted: list[tuple[np.ndarray, np.ndarray] | None]  # the same, None for an unused slot
+    others: list[np.ndarray]  # (N + 1, 5) per other vehicle: its prediction for this period on
+    extra: np.ndarray  # (others, N): extra margin against each other vehicle per node
 
-    @property
-    def duals(self) -> np.ndarray:
-        """Every OBCA column: duals and margin slacks."""
-        pairs = (*self.obstacles, *self.vehicles)
-        return index_array(*(i for p in pairs for i in (p.lam, p.mu, p.lam_prev, p.sigma)))
-
-    @property
-    def columns(self) -> np.ndarray:
-        """Every column named here, part by part (each column once: tests/test_mpc_layout.py)."""
-        return np.concatenate([self.vehicle.columns, *[p.columns for p in (*self.obstacles, *self.vehicles)]])
-
-    @property
-    def constraint_rows(self) -> np.ndarray:
-        """Every constraint row named here, part by part."""
-        return np.concatenate([self.vehicle.constraint_rows,
-                               *[p.constraint_rows for p in (*self.obstacles, *self.vehicles)]])
+    def params(self, pairs: PairSet) -> np.ndarray:
+        """The parameter vector of the program of `pairs` (dmpc_program.DmpcProgram.nlp's p)."""
+        return np.concatenate([self.state, self.z_ref.ravel(),
+                               *[self.slots[s][0].ravel() for s in pairs.obstacles],
+                               *[self.slots[s][1] for s in pairs.obstacles],
+                               *[self.others[j][1:, :3].ravel() for j in pairs.vehicles],
+                               self.extra[list(pairs.vehicles)].ravel()])
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,13 +106,15 @@ class _Solution:
     x: np.ndarray  # (N, x_block)
     lam_x: np.ndarray  # (N, x_block)
     lam_g: np.ndarray  # (N, g_block)
+    cost: float = float("nan")  # the objective, for a solution
 
 
 class VehicleController:
     """Problem (11) for vehicle `vehicle_id` of `scenario`, tracking `reference`."""
 
     def __init__(self, scenario: Scenario, vehicle_id: str, reference: Reference,
-                 config: MpcConfig = MpcConfig(), replanner: Replanner | None = None):
+                 config: MpcConfig = MpcConfig(), replanner: Replanner | None = None,
+                 solvers: DmpcSolvers | None = None):
         if vehicle_id not in scenario.vehicle_ids:
             raise ValueError(f"vehicle {vehicle_id!r} is not in scenario {scenario.name!r} "
                              f"({list(scenario.vehicle_ids)})")
@@ -143,6 +125,7 @@ class VehicleController:
         self.reference = reference
         self.config = config
         self.replanner = replanner  # re-solves the reference when the vehicle is stuck (resync_after)
+        self.solvers = solvers if solvers is not None else DmpcSolvers()  # the vehicles of a loop may share
         self.spec = scenario.vehicle
         self.d_min = scenario.safety_distance
         self.others = tuple(v for v in scenario.vehicle_ids if v != vehicle_id)
@@ -167,44 +150,22 @@ class VehicleController:
         self._order = scenario.vehicle_ids  # the jam priority: the first vehicle has the right of way
         self._targets = {task.id: task.target for task in scenario.vehicles}
         self._yield: Yield | None = None  # giving way in a jam (rlcr.control.jam)
+        self._stale: set[tuple[str, int]] = set()  # pairs ("o", slot) or ("v", vehicle) left out of the last
+        # solve: their duals in the guess are not a solution's, and are guessed afresh when they join
 
     # ------------------------------------------------------------ problem
 
     def _build(self, scenario: Scenario) -> None:
-        cfg, spec, N = self.config, self.spec, self.config.horizon
-        z0 = ca.SX.sym("z0", NX)
-        z_ref = ca.SX.sym("z_ref", N, NX)
-        n_slots, rows = self._obstacles.n_slots, self._obstacles.rows
-        obs_A, obs_b = slot_symbols(n_slots, rows)
-        poses = [ca.SX.sym(f"pose_{j}", N, 3) for j in self.others]
-        # extra margin (m) against another vehicle, per vehicle and node: an old prediction's inflation, the
-        # pass margin
-        extra = ca.SX.sym("extra", len(self.others) * N)
-        prog = NodeProgram(N)
-        fence = scenario.lot.geofence if cfg.geofence else None
-        me = add_vehicle(prog, spec, cfg, z0, z_ref, "ego", fence)
-        m_obs, m_veh, rho = cfg.obstacle_margin(spec), cfg.vehicle_margin(spec), cfg.margin_penalty
-        slots: dict[int, ObcaIndex] = {}  # the same at every node (NodeProgram.assemble checks)
-        vehicles: dict[int, ObcaIndex] = {}
-        for k in range(1, N + 1):
-            G, g = me.body[k]
-            previous = body_G_g(z0, spec) if k == 1 else me.body[k - 1]
-            for s in range(n_slots):
-                slots[s] = add_obca(prog, k - 1, f"o{s}", G, g, obs_A[s], obs_b[s], self.d_min, m_obs, rho,
-                                    previous)
-            for j, pose in enumerate(poses):
-                A, b = pose_polytope_sym(pose[k - 1, :].T, spec)
-                d_pair = self.d_min + extra[j * N + k - 1]
-                vehicles[j] = add_obca(prog, k - 1, f"v{j}", G, g, A, b, d_pair, m_veh, rho)
-        nlp, self._nodes = prog.assemble()
-        self._layout = DmpcLayout(me.index, tuple(slots[s] for s in range(n_slots)),
-                                  tuple(vehicles[j] for j in range(len(poses))))
-        nlp["p"] = ca.vertcat(z0, ca.vec(z_ref.T), slot_param_vector(obs_A, obs_b),
-                              *[ca.vec(P.T) for P in poses], extra)
-        # a warm-started solver for the shifted solution, and a cold one (IPOPT's default barrier start) for
-        # guesses without multipliers: the first period and the period after a braking plan
-        self._solver = build_solver("dmpc", nlp, cfg.solver, warm=True, nodes=self._nodes)
-        self._cold_solver = build_solver("dmpc_cold", nlp, cfg.solver, warm=False, nodes=self._nodes)
+        """The full program (every slot, every other vehicle): its layout holds guesses and solutions."""
+        self._fence = scenario.lot.geofence if self.config.geofence else None
+        self._all_pairs = PairSet(tuple(range(self._obstacles.n_slots)), tuple(range(len(self.others))))
+        _, full = self._program(len(self._all_pairs.obstacles), len(self._all_pairs.vehicles))
+        self._nodes, self._layout = full.nodes, full.layout
+        self._maps: dict[PairSet, tuple[tuple, PairMap]] = {}
+
+    def _program(self, n_obstacles: int, n_vehicles: int):
+        return self.solvers.program(self.spec, self.d_min, self._fence, self.config, self._obstacles.rows,
+                                    n_obstacles, n_vehicles)
 
     # ------------------------------------------------------------ messages
 
@@ -248,35 +209,32 @@ class VehicleController:
         extra = np.repeat(inflation[:, None], N, axis=1)  # (others, N)
         if cfg.pass_margin:
             extra += np.array([pass_margin(nodes, o, self.spec) for o in others]).reshape(extra.shape)
-        params = np.concatenate([state, z_ref.ravel(), *self._obstacles.params(),
-                                 *[o[1:, :3].ravel() for o in others], extra.ravel()])
+        data = _Data(state, z_ref, [self._obstacles.polytope(s) for s in range(self._obstacles.n_slots)],
+                     [None if i is None else self._obstacles.polytopes[i] for i in self._obstacles.slots],
+                     others, extra)
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
         # a held braking plan follows its steering, which may lead towards an obstacle
+        pairs = 0
         if step < self._retry_at and abs(state[3]) <= cfg.recovery.hold_speed:
             sol, status, success, iterations = None, HELD, False, 0
         else:
-            ubx = self._margin_slack(path, others, extra, recovering=self._failures > 0)
-            solver = self._solver if warm else self._cold_solver
-            sol, status, success, iterations = self._solve(solver, guess, params, ubx)
+            ubx = partial(self._margin_slack, path, others, extra, self._failures > 0)
+            sol, status, success, iterations, pairs = self._solve(warm, guess, data, ubx)
             if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
                 cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
-                ubx = self._margin_slack(path, others, extra, recovering=True)
-                sol, status, success, more = self._solve(self._cold_solver, cold, params, ubx)
+                ubx = partial(self._margin_slack, path, others, extra, True)
+                sol, status, success, more, pairs = self._solve(False, cold, data, ubx)
                 iterations += more
             if success and self._restart_due(step, sol):
-                sol, more = self._restart_from_reference(sol, state, times, others, params, ubx)
-                iterations += more
+                sol, more, restart_pairs = self._restart_from_reference(sol, times, data, ubx)
+                iterations, pairs = iterations + more, restart_pairs or pairs
             self._failures = 0 if success else self._failures + 1
             if self._failures:
                 self._retry_at = step + min(2 ** (self._failures - 1), cfg.recovery.retry_max_periods)
         if success:
-            nodes_of = self._nodes.blocks
-            x = nodes_of(sol["x"].full().ravel(), "x")
-            plan_states = np.vstack([state, x[:, self._layout.vehicle.z]])
-            plan_inputs = x[:, self._layout.vehicle.u].copy()
-            solution = _Solution(x, nodes_of(sol["lam_x"].full().ravel(), "x"),
-                                 nodes_of(sol["lam_g"].full().ravel(), "g"))
-            self._guess = self._shifted(solution)
+            plan_states = np.vstack([state, sol.x[:, self._layout.vehicle.z]])
+            plan_inputs = sol.x[:, self._layout.vehicle.u].copy()
+            self._guess = self._shifted(sol)
             self._guess_is_solution = True
         else:
             plan = braking_plan(state, self.spec, cfg.tau, N, self._obstacles.active_vertices(), others,
@@ -291,7 +249,7 @@ class VehicleController:
                                for j, a, e in zip(self.others, ages, inflation) if e > 0)
         wall_time = time.perf_counter() - start - replan_s
         record = SolveRecord(self.vehicle_id, step, wall_time, iterations, status, success, not success,
-                             overflow, stale_note, unstuck, replan_s, self._lag, rate)
+                             overflow, pairs, stale_note, unstuck, replan_s, self._lag, rate)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:
@@ -375,47 +333,118 @@ class VehicleController:
         note = "replan failed, " if self.replanner is not None else ""
         return nearest, f"stuck {lag:.2f} m behind: {note}clock set back {now - nearest:.1f} s", replan_s
 
-    def _solve(self, solver: ca.Function, guess: _Solution, params: np.ndarray,
-               ubx: np.ndarray) -> tuple[dict, str, bool, int]:
-        nodes = self._nodes
-        sol = solver(x0=guess.x.ravel(), lam_x0=guess.lam_x.ravel(), lam_g0=guess.lam_g.ravel(), p=params,
-                     lbx=nodes.lbx, ubx=ubx, lbg=nodes.lbg, ubg=nodes.ubg)
+    def _solve(self, warm: bool, guess: _Solution, data: _Data,
+               ubx: Callable[[PairSet], np.ndarray]) -> tuple[_Solution | None, str, bool, int, int]:
+        """Problem (11) from `guess` (warm: from its duals too) with the pairs near enough to bind along the
+        guess, more joining while the plan leaves a pair outside short of its margin (see
+        rlcr.control.dmpc_program); with `MpcConfig.pair_reach` None, with every pair. `ubx(pairs)` gives the
+        variables' upper bounds, margin slacks set for those pairs (_margin_slack). Returns the solution
+        in the full layout (None when unusable), the status, whether it is usable, the iterations spent and
+        the pairs of the last solve."""
+        reach = self.config.pair_reach
+        path = guess.x[:, self._layout.vehicle.z]
+        pairs = self._all_pairs if reach is None else pairs_within(*self._gaps(path, data), reach)
+        iterations = 0
+        while True:
+            guess = self._wake(guess, data, pairs)
+            sol, status, usable, its = self._solve_pairs(warm, guess, data, ubx(pairs), pairs)
+            iterations += its
+            if not usable or pairs == self._all_pairs:
+                break
+            grown = pairs | pairs_within(*self._gaps(sol.x[:, self._layout.vehicle.z], data), 0.0)
+            if grown == pairs:
+                break
+            pairs = grown
+        if usable:
+            self._stale = ({("o", s) for s in self._all_pairs.obstacles if s not in pairs.obstacles}
+                           | {("v", j) for j in self._all_pairs.vehicles if j not in pairs.vehicles})
+        return (sol if usable else None), status, usable, iterations, len(pairs)
+
+    def _gaps(self, path: np.ndarray, data: _Data) -> tuple[np.ndarray, np.ndarray]:
+        """Each pair's distance beyond its constraint along the plan `path` (N, 5) (pair_gaps)."""
+        cfg = self.config
+        return pair_gaps(np.vstack([data.state, path]), data.slotted, data.others, data.extra, self.spec,
+                         self.d_min, cfg.obstacle_margin(self.spec), cfg.vehicle_margin(self.spec))
+
+    def _solve_pairs(self, warm: bool, guess: _Solution, data: _Data, ubx: np.ndarray,
+                     pairs: PairSet) -> tuple[_Solution, str, bool, int]:
+        """One solve of the program of `pairs`, picked out of and written back into the full layout (the
+        pairs left out keep the guess's values, their multipliers zero)."""
+        if pairs not in self._maps:
+            key, program = self._program(len(pairs.obstacles), len(pairs.vehicles))
+            self._maps[pairs] = key, PairMap.of(self._layout, program.layout, pairs, program.nodes)
+        key, where = self._maps[pairs]
+        nodes = self._program(len(pairs.obstacles), len(pairs.vehicles))[1].nodes
+        solver = self.solvers.solver(key, warm)
+        full, sub = where.full_columns, where.columns
+
+        def pick(blocks: np.ndarray, size: int, to: np.ndarray, of: np.ndarray) -> np.ndarray:
+            out = np.zeros((len(blocks), size))
+            out[:, to] = blocks[:, of]
+            return out.ravel()
+
+        x0 = pick(guess.x, nodes.x_block, sub, full)
+        lam_x0 = pick(guess.lam_x, nodes.x_block, sub, full)
+        lam_g0 = pick(guess.lam_g, nodes.g_block, where.rows, where.full_rows)
+        ub = pick(self._nodes.blocks(ubx, "x"), nodes.x_block, sub, full)
+        raw = solver(x0=x0, lam_x0=lam_x0, lam_g0=lam_g0, p=data.params(pairs), lbx=nodes.lbx, ubx=ub,
+                     lbg=nodes.lbg, ubg=nodes.ubg)
         stats = solver.stats()
         status = str(stats["return_status"])
         usable = bool(stats["success"]) and status in self.config.solver.success_statuses
-        return sol, status, usable, int(stats["iter_count"])
+        x, lam_x = guess.x.copy(), np.zeros_like(guess.lam_x)
+        lam_g = np.zeros_like(guess.lam_g)
+        x[:, full] = nodes.blocks(raw["x"].full().ravel(), "x")[:, sub]
+        lam_x[:, full] = nodes.blocks(raw["lam_x"].full().ravel(), "x")[:, sub]
+        lam_g[:, where.full_rows] = nodes.blocks(raw["lam_g"].full().ravel(), "g")[:, where.rows]
+        return _Solution(x, lam_x, lam_g, float(raw["f"])), status, usable, int(stats["iter_count"])
 
-    def _restart_due(self, step: int, sol: dict) -> bool:
+    def _wake(self, guess: _Solution, data: _Data, pairs: PairSet) -> _Solution:
+        """The guess with fresh dual guesses for the pairs of `pairs` left out of the last solve."""
+        slots = [s for s in pairs.obstacles if ("o", s) in self._stale]
+        vehicles = [j for j in pairs.vehicles if ("v", j) in self._stale]
+        if not slots and not vehicles:
+            return guess
+        self._stale -= {("o", s) for s in slots} | {("v", j) for j in vehicles}
+        path = guess.x[:, self._layout.vehicle.z]
+        return self._guess_duals(guess, data.state, path, data.others, slots, vehicles)
+
+    def _restart_due(self, step: int, sol: _Solution) -> bool:
         """Whether the solved plan costs so much (RecoveryConfig.restart_cost) that a start from the reference
         is tried, at most every restart_every periods."""
         rec = self.config.recovery
-        if rec.restart_cost is None or float(sol["f"]) <= rec.restart_cost or step < self._restart_at:
+        if rec.restart_cost is None or sol.cost <= rec.restart_cost or step < self._restart_at:
             return False
         self._restart_at = step + rec.restart_every
         return True
 
-    def _restart_from_reference(self, sol: dict, state: np.ndarray, times: np.ndarray,
-                                others: list[np.ndarray], params: np.ndarray,
-                                ubx: np.ndarray) -> tuple[dict, int]:
+    def _restart_from_reference(self, sol: _Solution, times: np.ndarray, data: _Data,
+                                ubx: Callable[[PairSet], np.ndarray]) -> tuple[_Solution, int, int]:
         """The same problem solved cold from the reference (nodes at `times`); returns the plan kept, the
-        cheaper one, and the iterations spent. Kept only if no obstacle outside the slots comes within reach
-        of its path (the slots were filled for the warm plan's path; the swept lines hold for slotted ones
-        only)."""
+        cheaper one, the iterations spent and the restart's pairs (0 when it failed). Kept only if no obstacle
+        outside the slots comes within reach of its path (the slots were filled for the warm plan's path; the
+        swept lines hold for slotted ones only)."""
         path, inputs = self._reference_nodes(times)
         guess = _Solution(self._primal(path, inputs),
                           np.zeros((self._nodes.n_nodes, self._nodes.x_block)),
                           np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
         # no duals yet: every slot and vehicle is guessed
-        guess = self._fill_slot_duals(guess, state, path, others)
-        alt, _, success, iterations = self._solve(self._cold_solver, guess, params, ubx)
-        if not success or float(alt["f"]) >= float(sol["f"]):
-            return sol, iterations
-        plan = self._nodes.blocks(alt["x"].full().ravel(), "x")[:, self._layout.vehicle.z]
-        return (alt if self._obstacles.covers(np.vstack([state, plan])) else sol), iterations
+        guess = self._fill_slot_duals(guess, data.state, path, data.others)
+        stale = self._stale
+        alt, _, success, iterations, pairs = self._solve(False, guess, data, ubx)
+        if not success or alt.cost >= sol.cost:
+            self._stale = stale  # the warm plan is kept, and with it its pairs' duals
+            return sol, iterations, 0
+        plan = alt.x[:, self._layout.vehicle.z]
+        if not self._obstacles.covers(np.vstack([data.state, plan])):
+            self._stale = stale
+            return sol, iterations, 0
+        return alt, iterations, pairs
 
     def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray,
-                      recovering: bool = False) -> np.ndarray:
-        """Upper bounds of the variables, with each node's margin slack set from the guess.
+                      recovering: bool = False, pairs: PairSet | None = None) -> np.ndarray:
+        """Upper bounds of the variables, with each node's margin slack set from the guess for the `pairs`
+        (default every pair; the others' slacks stay 0).
 
         Against another vehicle the margin includes `extra` (others, N): an old prediction's inflation and the
         pass margin, relaxed like the rest.
@@ -436,16 +465,17 @@ class VehicleController:
         m_obs, m_veh = self.config.obstacle_margin(self.spec), self.config.vehicle_margin(self.spec)
         # (column, margin, hazard, reach); a hazard is one polygon, or one per node
         columns: list[tuple[int, float, np.ndarray | None, float]] = []
-        for s in range(self._obstacles.n_slots):
+        pairs = self._all_pairs if pairs is None else pairs
+        for s in pairs.obstacles:
             i = self._obstacles.slots[s]
             hazard = None if i is None else self._obstacles.vertices[i]
             reach = 0.0 if i is None else float(np.linalg.norm(hazard - hazard.mean(0), axis=1).max())
             columns.append((self._layout.obstacles[s].sigma, m_obs, hazard, reach))
-        for j, other in enumerate(others):
+        for j in pairs.vehicles:
             columns.append((self._layout.vehicles[j].sigma, m_veh + extra[j],
-                            body_corners(other[1:], self.spec), radius))
+                            body_corners(others[j][1:], self.spec), radius))
+        ubx[:, [p.sigma for p in (*self._layout.obstacles, *self._layout.vehicles)]] = 0.0
         for column, margin, hazard, reach in columns:
-            ubx[:, column] = 0.0
             if hazard is None:
                 continue
             margin = np.broadcast_to(margin, len(path))
@@ -518,16 +548,25 @@ class VehicleController:
         cold = not np.any(guess.x[:, self._layout.duals])
         if not cold and not self._obstacles.fresh:
             return guess
+        slots = range(self._obstacles.n_slots) if cold else sorted(self._obstacles.fresh)
+        return self._guess_duals(guess, state, path, others, slots, range(len(others)) if cold else ())
+
+    def _guess_duals(self, guess: _Solution, state: np.ndarray, path: np.ndarray, others: list[np.ndarray],
+                     slots, vehicles) -> _Solution:
+        """The guess with dual guesses from the path's geometry for the obstacle `slots` and the other
+        `vehicles` (indices), their multipliers zero."""
         x, lam_x, lam_g = guess.x.copy(), guess.lam_x.copy(), guess.lam_g.copy()
         previous = np.vstack([state, path[:-1]])  # the body before each node: the swept-line duals
-        for s in (range(self._obstacles.n_slots) if cold else self._obstacles.fresh):
+        for s in slots:
             slot, polytope = self._layout.obstacles[s], self._obstacles.polytope(s)
             x[:, slot.lam], x[:, slot.mu] = dual_guesses(path, self.spec, polytope)
             x[:, slot.lam_prev] = dual_guesses(previous, self.spec, polytope)[0]
             lam_x[:, slot.columns] = 0.0  # multipliers of the previous obstacle mean nothing here
             lam_g[:, slot.constraint_rows] = 0.0
-        if cold:
-            for pair, other in zip(self._layout.vehicles, others):
-                x[:, pair.lam], x[:, pair.mu] = dual_guesses(path, self.spec, other[1:])
+        for j in vehicles:
+            pair = self._layout.vehicles[j]
+            x[:, pair.lam], x[:, pair.mu] = dual_guesses(path, self.spec, others[j][1:])
+            lam_x[:, pair.columns] = 0.0
+            lam_g[:, pair.constraint_rows] = 0.0
         return _Solution(x, lam_x, lam_g)
 

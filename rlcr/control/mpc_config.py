@@ -158,6 +158,12 @@ class MpcConfig:
     obstacle_slots: int = 4
     """K (not paper: speed): OBCA against the K obstacles nearest to the predicted path. Obstacles within
     reach left without a slot are counted in SolveRecord.obstacle_overflow."""
+    pair_reach: float | None = 0.5
+    """(not paper: speed) Distance (m) beyond an OBCA pair's constraint within which the pair is in a solve:
+    each period solves the program of just the pairs whose bounding discs come that near along the guess,
+    and keeps the plan only if every pair left out still keeps its margin along the plan (else those join
+    and it solves again; rlcr.control.dmpc_program). None: every pair in every solve, the paper's fixed
+    program."""
     slot_reach: float = 1.0
     """Distance (m) beyond the body's reach from the rear axle within which an obstacle is near the predicted
     path (overflow, and a restart's check that its path needs no other slots): the plan moves within a
@@ -197,6 +203,8 @@ class MpcConfig:
                             f"tau={self.tau}")
         if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
             problems.append(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
+        if self.pair_reach is not None and not _non_negative(self.pair_reach):
+            problems.append(f"pair_reach must be a finite distance >= 0 m or None, got {self.pair_reach}")
         if not all(_non_negative(v) for v in (self.slot_reach, self.relax_threshold)):
             problems.append(f"slot_reach and relax_threshold must be finite and >= 0 m; got "
                             f"{self.slot_reach} and {self.relax_threshold}")

@@ -1,0 +1,118 @@
+"""The distributed MPC solves with just the OBCA pairs that can bind (MpcConfig.pair_reach): the disc bound
+of a pair's clearance, the same plan as the full program, pairs that join when a plan falls short, and the
+programs shared by a loop's vehicles."""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from dmpc_fixtures import swap_scenario
+
+from rlcr.control import dmpc
+from rlcr.control.clearance import sampled_clearances
+from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
+from rlcr.control.dmpc import VehicleController
+from rlcr.control.dmpc_program import DmpcSolvers, PairSet, pair_gaps
+from rlcr.control.mpc_config import MpcConfig
+from rlcr.core.config import ConfigError
+from rlcr.core.geometry import Polytope, body_corners, polygon_distances
+from rlcr.core.vehicle import VehicleSpec
+from rlcr.sim.kinematic import KinematicPlant
+
+SHORT = MpcConfig(horizon=10)
+
+
+def test_the_disc_gap_never_exceeds_the_true_clearance_at_or_between_nodes():
+    spec, d_min, m_obs, m_veh = VehicleSpec(), 0.05, 0.03, 0.1
+    rng = np.random.default_rng(7)
+    box = Polytope.box((10.0, 12.0), (10.0, 14.0))
+    unit = box.normalized()
+    vertices = box.vertices
+    checked = 0
+    for _ in range(200):
+        start = rng.uniform([2, 2, -np.pi], [20, 22, np.pi])
+        steps = np.cumsum(rng.uniform(-0.25, 0.25, size=(6, 3)) * [1, 1, 0.4], axis=0)
+        nodes = np.vstack([start, start + steps])
+        other = nodes + rng.uniform(-6, 6, size=3) * [1, 1, 0.3]
+        extra = rng.uniform(0, 0.2, size=(1, len(nodes) - 1))
+        obstacle_gap, vehicle_gap = pair_gaps(nodes, [(unit.A, unit.b)], [other], extra, spec, d_min, m_obs,
+                                              m_veh)
+        # between nodes: poses along each interval's chord
+        fine = np.vstack([nodes[k] + t * (nodes[k + 1] - nodes[k]) for k in range(len(nodes) - 1)
+                          for t in np.linspace(0, 1, 9)])
+        clearance = polygon_distances(body_corners(fine, spec), vertices).min()
+        assert obstacle_gap[0] <= clearance - d_min - m_obs + 1e-9
+        apart = polygon_distances(body_corners(nodes[1:], spec), body_corners(other[1:], spec))
+        assert vehicle_gap[0] <= (apart - extra[0]).min() - d_min - m_veh + 1e-9
+        checked += obstacle_gap[0] > -1.0 and vehicle_gap[0] > -1.0
+    assert checked > 20  # not only pairs far inside each other
+    gaps = pair_gaps(nodes, [None], [], np.zeros((0, len(nodes) - 1)), spec, d_min, m_obs, m_veh)
+    assert gaps[0][0] == np.inf and len(gaps[1]) == 0  # an empty slot never binds
+
+
+def _drive(config: MpcConfig, steps: int):
+    scenario, refs = swap_scenario(lane_gap=1.85)
+    solvers = DmpcSolvers()
+    controllers = {v: VehicleController(scenario, v, refs[v], config, solvers=solvers)
+                   for v in scenario.vehicle_ids}
+    inbox = {v: c.initial_message() for v, c in controllers.items()}
+    outs = []
+    for step in range(steps):
+        out = {v: c.step(refs[v].sample([step * config.tau])[0],
+                         {j: m for j, m in inbox.items() if j != v}, step) for v, c in controllers.items()}
+        inbox = {v: o.message for v, o in out.items()}
+        outs.append(out)
+    return outs, controllers, solvers
+
+
+def test_with_only_the_near_pairs_the_plan_is_the_full_programs():
+    near, controllers, solvers = _drive(SHORT, 25)
+    full, _, _ = _drive(replace(SHORT, pair_reach=None), 25)
+    everyone = len(controllers["a"]._all_pairs)
+    pairs = [out["a"].record.pairs for out in near]
+    assert min(pairs) < everyone and all(out["a"].record.pairs == everyone for out in full)
+    for mine, theirs in zip(near, full):
+        for v in ("a", "b"):
+            assert mine[v].record.success and theirs[v].record.success
+            np.testing.assert_allclose(mine[v].input, theirs[v].input, atol=2e-3)
+            np.testing.assert_allclose(mine[v].message.states, theirs[v].message.states, atol=2e-3)
+    # both vehicles solved with the same solvers, each size built once
+    assert solvers.sizes_built <= 2 * len({(r.pairs, v) for out in near for v, r in
+                                           ((v, o.record) for v, o in out.items())})
+
+
+def test_a_pair_left_out_whose_margin_the_plan_breaks_joins_and_the_problem_is_solved_again(monkeypatch):
+    real = dmpc.pairs_within
+
+    def none_at_first(obstacle_gaps, vehicle_gaps, reach):  # the selection leaves every pair out
+        return PairSet((), ()) if reach > 0 else real(obstacle_gaps, vehicle_gaps, reach)
+
+    monkeypatch.setattr(dmpc, "pairs_within", none_at_first)
+    scenario, refs = swap_scenario(lane_gap=1.85)
+    result = run_closed_loop(scenario, refs, SHORT, ClosedLoopConfig(max_time=12.0),
+                             plant=KinematicPlant(scenario))
+    # the references pass 0.05 m apart: only the pairs joining after a solve keep the vehicles apart
+    assert any(r.pairs > 0 for r in result.records)
+    assert sampled_clearances(scenario, result.sub_states).minimum >= scenario.safety_distance - 1e-4
+
+
+def test_the_solvers_are_shared_in_a_process_and_start_empty_in_another():
+    solvers = DmpcSolvers()
+    scenario, refs = swap_scenario()
+    a = VehicleController(scenario, "a", refs["a"], SHORT, solvers=solvers)
+    b = VehicleController(scenario, "b", refs["b"], SHORT, solvers=solvers)
+    assert a._program(1, 1)[1] is b._program(1, 1)[1]
+    key = a._program(1, 1)[0]
+    assert solvers.solver(key, warm=True) is solvers.solver(key, warm=True)
+    assert solvers.sizes_built == 1
+    copy = pickle.loads(pickle.dumps(solvers))
+    assert copy.sizes_built == 0 and copy._programs == {}
+
+
+@pytest.mark.parametrize("reach", [-0.1, float("nan"), float("inf")])
+def test_a_pair_reach_that_cannot_be_used_is_a_config_error(reach):
+    with pytest.raises(ConfigError, match="pair_reach must be a finite distance"):
+        MpcConfig(pair_reach=reach)
