@@ -116,3 +116,12 @@ def test_the_solvers_are_shared_in_a_process_and_start_empty_in_another():
 def test_a_pair_reach_that_cannot_be_used_is_a_config_error(reach):
     with pytest.raises(ConfigError, match="pair_reach must be a finite distance"):
         MpcConfig(pair_reach=reach)
+
+
+def test_building_a_size_first_needed_is_recorded_apart_from_the_solve_time():
+    outs, _, solvers = _drive(SHORT, 6)
+    records = [r for out in outs for r in (out["a"].record, out["b"].record)]
+    assert records[0].build_s > 0  # the first period builds its size's solvers
+    # each solver is built once, in the period that first needs it; the full program was built before
+    assert 0 < sum(r.build_s > 0 for r in records) <= solvers.sizes_built
+    assert sum(r.build_s for r in records) < solvers.build_s

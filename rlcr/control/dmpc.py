@@ -60,6 +60,7 @@ class SolveRecord:
     stale: str = ""  # other vehicles whose prediction was older than one period: "b 3 periods +0.50 m, ..."
     unstuck: str = ""  # what was done this period because the vehicle was stuck (replan, clock set back)
     replan_s: float = 0.0  # s spent re-solving the reference (at rest; not part of wall_time)
+    build_s: float = 0.0  # s spent building a program size's solver first needed now (not part of wall_time)
     lag: float = 0.0  # m off the reference point (rear or front axle), broadcast for the shared clock
     clock_rate: float = 1.0  # how fast the shared clock ran this period (ClockConfig.slow_lag)
     # set by the closed loop (rlcr.control.harness), whatever the controller:
@@ -179,7 +180,7 @@ class VehicleController:
 
     def step(self, state: np.ndarray, inbox: dict[str, PredictionMessage], step: int) -> ControlOutput:
         """Problem (11) at period `step` from the measured `state`, against the other vehicles' messages."""
-        start = time.perf_counter()
+        start, built_before = time.perf_counter(), self.solvers.build_s
         cfg, N = self.config, self.config.horizon
         state = np.asarray(state, dtype=float)
         missing = [j for j in self.others if j not in inbox]
@@ -247,9 +248,10 @@ class VehicleController:
         message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states, self._lag, stuck)
         stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m"
                                for j, a, e in zip(self.others, ages, inflation) if e > 0)
-        wall_time = time.perf_counter() - start - replan_s
+        build_s = self.solvers.build_s - built_before
+        wall_time = time.perf_counter() - start - replan_s - build_s
         record = SolveRecord(self.vehicle_id, step, wall_time, iterations, status, success, not success,
-                             overflow, pairs, stale_note, unstuck, replan_s, self._lag, rate)
+                             overflow, pairs, stale_note, unstuck, replan_s, build_s, self._lag, rate)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:

@@ -17,6 +17,7 @@ them.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -128,6 +129,8 @@ class DmpcSolvers:
     def __init__(self) -> None:
         self._programs: dict[tuple, DmpcProgram] = {}
         self._solvers: dict[tuple, object] = {}
+        self.build_s = 0.0
+        """Seconds spent building programs and solvers so far."""
 
     def __getstate__(self) -> dict:
         return {}  # casadi solvers stay in the process that built them
@@ -146,7 +149,9 @@ class DmpcSolvers:
         """The program of this size (and its key for `solver`)."""
         key = self._key(spec, d_min, fence, config, rows, n_obstacles, n_vehicles)
         if key not in self._programs:
+            started = time.perf_counter()
             self._programs[key] = build_program(spec, d_min, fence, config, rows, n_obstacles, n_vehicles)
+            self.build_s += time.perf_counter() - started
         return key, self._programs[key]
 
     def solver(self, key: tuple, warm: bool):
@@ -154,8 +159,10 @@ class DmpcSolvers:
         if (key, warm) not in self._solvers:
             program, config = self._programs[key], key[3]
             name = f"dmpc_{program.n_obstacles}o{program.n_vehicles}v" + ("" if warm else "_cold")
+            started = time.perf_counter()
             self._solvers[key, warm] = build_solver(name, program.nlp, config.solver, warm=warm,
                                                     nodes=program.nodes)
+            self.build_s += time.perf_counter() - started
         return self._solvers[key, warm]
 
     @property
