@@ -13,13 +13,13 @@ from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, Recovery
 from rlcr.core.config import ConfigError, config_from_table, config_to_table, field_docs
 from rlcr.core.solver import SolverOptions
 
-# The options the MPC's solvers were built with before the solver settings had a section of their own.
+# The IPOPT options of the MPC's solvers (since 2026-12-18: monotone barrier, refinement only where needed).
 COLD = {
     "print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes",
     "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-4, "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-3,
     "ipopt.acceptable_iter": 5,
-    "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4, "ipopt.mu_strategy": "adaptive",
-    "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
+    "ipopt.constr_viol_tol": 1e-4, "ipopt.acceptable_constr_viol_tol": 1e-4, "ipopt.mu_strategy": "monotone",
+    "ipopt.min_refinement_steps": 0, "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
 }
 WARM = COLD | {
     "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5, "ipopt.warm_start_bound_push": 1e-3,
@@ -27,7 +27,7 @@ WARM = COLD | {
 }
 
 
-def test_the_mpc_solver_defaults_give_the_ipopt_options_the_mpc_always_had():
+def test_the_mpc_solver_defaults_give_these_ipopt_options():
     solver = MpcConfig().solver
     assert solver == MPC_SOLVER and isinstance(solver, SolverOptions)
     assert solver.ipopt_options(warm=False) == COLD
@@ -47,6 +47,8 @@ def test_the_mpc_solver_defaults_give_the_ipopt_options_the_mpc_always_had():
     (lambda: MpcConfig(clock=ClockConfig(slow_lag=0.3), recovery=RecoveryConfig(resync_lag=0.9)),
      "resync_lag must be below the clock's stop_lag"),
     (lambda: replace(MPC_SOLVER, max_wall_time=0.0), "max_wall_time must be > 0 s or None"),
+    (lambda: replace(MPC_SOLVER, min_refinement_steps=11), "min_refinement_steps must be a whole number 0"),
+    (lambda: replace(MPC_SOLVER, min_refinement_steps=True), "min_refinement_steps must be a whole number"),
     (lambda: MpcConfig(slot_reach=-1.0), "slot_reach and relax_threshold must be finite and >= 0 m"),
     (lambda: MpcConfig(relax_threshold=float("nan")), "slot_reach and relax_threshold must be finite"),
     (lambda: RecoveryConfig(hold_speed=-0.1), "hold_speed and margin_slack must be finite and >= 0"),

@@ -23,18 +23,19 @@ MAX_OBSTACLE_SLOTS = 64
 
 MPC_SOLVER = SolverOptions(
     tol=1e-4, max_iter=150, constraint_violation=1e-4, acceptable_tol_factor=10.0, acceptable_iter=5,
-    acceptable_constraint_violation=1e-4, mu_strategy="adaptive", mu_init=1e-5, warm_start_push=1e-3,
-    mumps_scaling=False, expand=True, max_wall_time=None,
+    acceptable_constraint_violation=1e-4, mu_strategy="monotone", mu_init=1e-5, warm_start_push=1e-3,
+    min_refinement_steps=0, mumps_scaling=False, expand=True, max_wall_time=None,
 )
 """The MPC's IPOPT settings (not paper). tol 1e-4 for speed, while a solution still keeps the constraints to
 1e-4 m, an acceptable one too (IPOPT's 1 cm is too much in a parking lot); 150 iterations at most, a solve
-that needs more fails and the braking plan takes over. `adaptive` barrier updates need fewer iterations than
-`monotone` on the hard periods that make the tail of the solve times; mu_init 1e-5 lets a warm solve from the
-shifted plan finish in about one iteration, and a push of 1e-3 off the bounds keeps its KKT systems
-well-conditioned. MUMPS without scaling costs less CPU time per warm solve, with the same iterations. No wall
-time cap: max_iter bounds every solve, and a cap would make runs depend on the machine's load. IPOPT, not
-FATROP: on paper-4v's closed loop FATROP, which takes no warm multipliers, solved slower at the median and
-failed some solves IPOPT solves (eval/bench_dmpc.py compares them)."""
+that needs more fails and the braking plan takes over. A warm solve starts from the shifted plan at the
+barrier parameter mu_init 1e-5 and most finish in two or three iterations: `monotone` barrier updates then
+cost less than `adaptive` ones, whose every iteration solves its linear system several times more to choose
+the barrier, and with iterative refinement only where a residual asks for it (min_refinement_steps 0). A
+push of 1e-3 off the bounds keeps the KKT systems well-conditioned. MUMPS without scaling costs less CPU time
+per warm solve, with the same iterations. No wall time cap: max_iter bounds every solve, and a cap would make
+runs depend on the machine's load. IPOPT, not FATROP: on paper-4v's closed loop FATROP, which takes no warm
+multipliers, failed solves IPOPT solves (eval/bench_dmpc.py compares them)."""
 
 
 def _positive(value: float | None) -> bool:

@@ -89,6 +89,9 @@ class SolverOptions:
     warm_start_push: float = 1e-3
     """How far a warm start's primal values and multipliers are pushed off their bounds (IPOPT's default).
     IPOPT only: FATROP's is `fatrop.warm_bound_push`."""
+    min_refinement_steps: int = 1
+    """Iterative refinement steps IPOPT takes at least after each linear solve (`min_refinement_steps`,
+    IPOPT's default 1); with 0 it refines only where the solve's residual asks for it. IPOPT only."""
     linear_solver: str = "mumps"
     """IPOPT's linear solver; the casadi wheel ships MUMPS only. IPOPT only: FATROP solves its KKT systems
     by a Riccati recursion stage by stage."""
@@ -123,6 +126,10 @@ class SolverOptions:
             problems.append(f"max_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.max_iter}")
         if not 1 <= self.acceptable_iter <= MAX_IPOPT_ITERATIONS:
             problems.append(f"acceptable_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.acceptable_iter}")
+        steps = self.min_refinement_steps
+        if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= 10:
+            problems.append(f"min_refinement_steps must be a whole number 0..10 (IPOPT's "
+                            f"max_refinement_steps is 10), got {steps!r}")
         if self.mu_strategy not in MU_STRATEGIES:
             problems.append(f"mu_strategy must be one of {', '.join(MU_STRATEGIES)}, "
                             f"got {self.mu_strategy!r}")
@@ -157,6 +164,8 @@ class SolverOptions:
             "ipopt.acceptable_constr_viol_tol": self.acceptable_constraint_violation,
             "ipopt.mu_strategy": self.mu_strategy,
         }
+        if self.min_refinement_steps != 1:  # IPOPT's default otherwise
+            opts["ipopt.min_refinement_steps"] = self.min_refinement_steps
         if self.max_wall_time is not None:
             opts["ipopt.max_wall_time"] = self.max_wall_time
         if not self.mumps_scaling:
