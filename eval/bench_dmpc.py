@@ -6,8 +6,8 @@ target set (or deadlock / timeout), once with the MPC settings `--variant` and o
 (`none`: skip) on the same strategy and references. The variants:
 
 - `default`: rlcr's MPC settings (MpcConfig()): IPOPT on just the OBCA pairs that can bind (pair_reach);
-- `ipopt`: the paper's fixed program, every pair in every solve (pair_reach None), IPOPT with MUMPS: the
-  MPC as it was before pair_reach;
+- `ipopt`: the MPC as it was before pair_reach: the paper's fixed program, every pair in every solve
+  (pair_reach None), IPOPT with MUMPS, adaptive barrier updates and IPOPT's default refinement;
 - `fatrop`: the default with FATROP in place of IPOPT.
 
 Prints per run, per vehicle and overall the solve times as the control loop sees them (median, p95, p99,
@@ -44,7 +44,8 @@ from rlcr.sim.kinematic import KinematicPlant
 
 VARIANTS = {
     "default": MpcConfig(),
-    "ipopt": replace(MpcConfig(), pair_reach=None),
+    "ipopt": replace(MpcConfig(), pair_reach=None,
+                     solver=replace(MpcConfig().solver, mu_strategy="adaptive", min_refinement_steps=1)),
     "fatrop": replace(MpcConfig(), solver=replace(MpcConfig().solver, method="fatrop")),
 }
 """The MPC settings a run can be benchmarked with (the module docstring says what each is)."""
