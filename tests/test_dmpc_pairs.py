@@ -125,3 +125,14 @@ def test_building_a_size_first_needed_is_recorded_apart_from_the_solve_time():
     # each solver is built once, in the period that first needs it; the full program was built before
     assert 0 < sum(r.build_s > 0 for r in records) <= solvers.sizes_built
     assert sum(r.build_s for r in records) < solvers.build_s
+
+
+def test_a_failed_solve_of_a_smaller_program_falls_back_to_braking():
+    scenario, refs = swap_scenario(lane_gap=1.85)
+    config = replace(SHORT, solver=replace(SHORT.solver, max_iter=1))
+    controllers = {v: VehicleController(scenario, v, refs[v], config) for v in scenario.vehicle_ids}
+    inbox = {v: c.initial_message() for v, c in controllers.items()}
+    out = controllers["a"].step(refs["a"].sample([0.0])[0], {"b": inbox["b"]}, 0)
+    assert out.record.pairs < len(controllers["a"]._all_pairs)  # a smaller program was solved
+    assert out.record.status == "Maximum_Iterations_Exceeded" and out.record.fallback
+    assert not out.record.success and np.all(np.abs(out.plan_inputs[:, 0]) <= scenario.vehicle.a_max)
