@@ -40,10 +40,18 @@ def pass_margin(mine: np.ndarray, other: np.ndarray, spec: VehicleSpec) -> np.nd
     """Extra node margin (m) against another vehicle for the dip between nodes, at nodes 1..N of two node
     sequences (N + 1, >=3): half the largest chord a body point travels in one interval relative to the other
     vehicle's rear axle, summed over both bodies, the larger of the node's two intervals."""
-    corners = body_corners(mine[:, :3], spec), body_corners(other[:, :3], spec)  # (N + 1, 4, 2) each
-    axle = np.diff(other[:, :2], axis=0)[:, None, :]
-    chord = sum(np.linalg.norm(np.diff(c, axis=0) - axle, axis=2).max(axis=1) for c in corners) / 2
-    return np.maximum(chord, np.append(chord[1:], 0.0))
+    return pass_margins(mine, np.asarray(other, dtype=float)[None], spec)[0]
+
+
+def pass_margins(mine: np.ndarray, others: np.ndarray, spec: VehicleSpec) -> np.ndarray:
+    """`pass_margin` against each of several vehicles' node sequences (M, N + 1, >=3) at once: (M, N)."""
+    mine, others = np.asarray(mine, dtype=float), np.asarray(others, dtype=float)
+    mine_steps = np.diff(body_corners(mine[:, :3], spec), axis=0)[None]  # (1, N, 4, 2)
+    their_steps = np.diff(body_corners(others[..., :3], spec), axis=1)  # (M, N, 4, 2)
+    axle = np.diff(others[..., :2], axis=1)[:, :, None, :]  # (M, N, 1, 2)
+    chord = (np.linalg.norm(mine_steps - axle, axis=3).max(axis=2)
+             + np.linalg.norm(their_steps - axle, axis=3).max(axis=2)) / 2
+    return np.maximum(chord, np.concatenate([chord[:, 1:], np.zeros((len(others), 1))], axis=1))
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from functools import partial
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
-from rlcr.control.clearance import pass_margin
+from rlcr.control.clearance import pass_margins
 from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, pair_gaps, pairs_within
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import stale_inflation
@@ -206,10 +206,10 @@ class VehicleController:
         path = guess.x[:, self._layout.vehicle.z]
         nodes = np.vstack([state, path])
         overflow = self._obstacles.assign(nodes)
-        guess = self._fill_slot_duals(guess, state, path, others)
+        self._mark_stale(guess)
         extra = np.repeat(inflation[:, None], N, axis=1)  # (others, N)
-        if cfg.pass_margin:
-            extra += np.array([pass_margin(nodes, o, self.spec) for o in others]).reshape(extra.shape)
+        if cfg.pass_margin and others:
+            extra += pass_margins(nodes, np.array(others), self.spec)
         data = _Data(state, z_ref, [self._obstacles.polytope(s) for s in range(self._obstacles.n_slots)],
                      [None if i is None else self._obstacles.polytopes[i] for i in self._obstacles.slots],
                      others, extra)
@@ -346,7 +346,7 @@ class VehicleController:
         reach = self.config.pair_reach
         path = guess.x[:, self._layout.vehicle.z]
         pairs = self._all_pairs if reach is None else pairs_within(*self._gaps(path, data), reach)
-        iterations = 0
+        iterations, stale = 0, set(self._stale)
         while True:
             guess = self._wake(guess, data, pairs)
             sol, status, usable, its = self._solve_pairs(warm, guess, data, ubx(pairs), pairs)
@@ -360,6 +360,8 @@ class VehicleController:
         if usable:
             self._stale = ({("o", s) for s in self._all_pairs.obstacles if s not in pairs.obstacles}
                            | {("v", j) for j in self._all_pairs.vehicles if j not in pairs.vehicles})
+        else:
+            self._stale = stale  # the guesses woken for this solve go with it
         return (sol if usable else None), status, usable, iterations, len(pairs)
 
     def _gaps(self, path: np.ndarray, data: _Data) -> tuple[np.ndarray, np.ndarray]:
@@ -430,9 +432,9 @@ class VehicleController:
         guess = _Solution(self._primal(path, inputs),
                           np.zeros((self._nodes.n_nodes, self._nodes.x_block)),
                           np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
-        # no duals yet: every slot and vehicle is guessed
-        guess = self._fill_slot_duals(guess, data.state, path, data.others)
-        stale = self._stale
+        # no duals yet: every pair's are guessed as it joins the solve
+        stale, self._stale = self._stale, {("o", s) for s in self._all_pairs.obstacles} | {
+            ("v", j) for j in self._all_pairs.vehicles}
         alt, _, success, iterations, pairs = self._solve(False, guess, data, ubx)
         if not success or alt.cost >= sol.cost:
             self._stale = stale  # the warm plan is kept, and with it its pairs' duals
@@ -526,7 +528,7 @@ class VehicleController:
         return x
 
     def _plan_guess(self, states: np.ndarray, inputs: np.ndarray, shift: bool) -> _Solution:
-        """A primal guess from a plan (nodes 1..N); duals to be filled in by _fill_slot_duals."""
+        """A primal guess from a plan (nodes 1..N); duals to be guessed as the pairs join (_mark_stale)."""
         x = self._primal(states, inputs)
         guess = _Solution(x, np.zeros_like(x), np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
         self._obstacles.reset()  # all duals must be guessed again
@@ -543,15 +545,14 @@ class VehicleController:
             return yield_reference(self.reference, times, self._yield.to_time)
         return self.reference.sample(times), self.reference.sample_inputs(times - self.config.tau)
 
-    def _fill_slot_duals(self, guess: _Solution, state: np.ndarray, path: np.ndarray,
-                         others: list[np.ndarray]) -> _Solution:
-        """Dual guesses from the path's geometry for newly filled obstacle slots and, on a cold start,
-        vehicles."""
-        cold = not np.any(guess.x[:, self._layout.duals])
-        if not cold and not self._obstacles.fresh:
-            return guess
-        slots = range(self._obstacles.n_slots) if cold else sorted(self._obstacles.fresh)
-        return self._guess_duals(guess, state, path, others, slots, range(len(others)) if cold else ())
+    def _mark_stale(self, guess: _Solution) -> None:
+        """Newly filled obstacle slots and, on a cold start (a guess without duals), every pair need dual
+        guesses from the path's geometry: _wake makes them when the pair joins a solve."""
+        if not np.any(guess.x[:, self._layout.duals]):
+            self._stale |= {("o", s) for s in self._all_pairs.obstacles} | {
+                ("v", j) for j in self._all_pairs.vehicles}
+        else:
+            self._stale |= {("o", s) for s in self._obstacles.fresh}
 
     def _guess_duals(self, guess: _Solution, state: np.ndarray, path: np.ndarray, others: list[np.ndarray],
                      slots, vehicles) -> _Solution:
