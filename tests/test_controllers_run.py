@@ -1,7 +1,7 @@
 """Controllers end to end: a third-party controller through `rlcr run` and `rlcr eval` by module:attribute
 and through an entry point of an installed package, misbehaving controllers recorded as faults with the audit
-still run, a mixed fleet, `tracking` caught colliding by the audit, and `dmpc` reproducing the metrics of
-paper-2v from before controllers were named."""
+still run, a mixed fleet, `tracking` caught colliding by the audit, and `dmpc` reproducing pinned metrics of
+paper-2v (tests/data/paper-2v-kinematic-dmpc.json, renewed only when the MPC is meant to change)."""
 
 from __future__ import annotations
 
@@ -160,7 +160,7 @@ def test_the_audit_catches_tracking_where_the_references_alone_collide():
     assert m["controller_faults"] == 0
 
 
-def test_dmpc_reproduces_the_paper_2v_metrics_from_before_controllers_were_named():
+def test_dmpc_reproduces_the_pinned_paper_2v_metrics():
     before = json.loads((TESTS / "data" / "paper-2v-kinematic-dmpc.json").read_text())["metrics"]
     now = metrics(run(RunConfig(scenario="paper-2v", plant="kinematic", video=False, figures=False)))
     assert now["controller"] == "dmpc" and now["controller_faults"] == 0
