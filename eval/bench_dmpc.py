@@ -36,6 +36,7 @@ import numpy as np
 from rlcr.control.centralized import run_centralized
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
+from rlcr.control.dmpc import HELD
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.planning.reference import solve_references
 from rlcr.run import RunConfig, compute_strategy
@@ -160,7 +161,7 @@ def bench_variant(scenario: Scenario, references: dict, variant: str, args: argp
     statuses: dict[str, int] = {}
     for r in result.records:
         statuses[r.status] = statuses.get(r.status, 0) + 1
-    pairs = np.array([r.pairs for r in result.records if r.pairs > 0] or [0])
+    pairs = np.array([r.pairs for r in result.records if r.status != HELD] or [0])  # periods that solved
     print(f"  statuses {statuses}; periods with more obstacles in reach than slots: "
           f"{sum(r.obstacle_overflow > 0 for r in result.records)}; OBCA pairs per solve: mean "
           f"{pairs.mean():.2f}, max {pairs.max()}")
