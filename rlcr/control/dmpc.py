@@ -162,7 +162,8 @@ class VehicleController:
         self._all_pairs = PairSet(tuple(range(self._obstacles.n_slots)), tuple(range(len(self.others))))
         _, full = self._program(len(self._all_pairs.obstacles), len(self._all_pairs.vehicles))
         self._nodes, self._layout = full.nodes, full.layout
-        self._maps: dict[PairSet, tuple[tuple, PairMap]] = {}
+        # per pair set solved: its program's key, node blocks and map into the full layout
+        self._maps: dict[PairSet, tuple[tuple, NodeBlocks, PairMap]] = {}
 
     def _program(self, n_obstacles: int, n_vehicles: int):
         return self.solvers.program(self.spec, self.d_min, self._fence, self.config, self._obstacles.rows,
@@ -215,20 +216,20 @@ class VehicleController:
                      others, extra)
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
         # a held braking plan follows its steering, which may lead towards an obstacle
-        pairs = 0
+        n_pairs = 0
         if step < self._retry_at and abs(state[3]) <= cfg.recovery.hold_speed:
             sol, status, success, iterations = None, HELD, False, 0
         else:
             ubx = partial(self._margin_slack, path, others, extra, self._failures > 0)
-            sol, status, success, iterations, pairs = self._solve(warm, guess, data, ubx)
+            sol, status, success, iterations, n_pairs = self._solve(warm, guess, data, ubx)
             if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
                 cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
                 ubx = partial(self._margin_slack, path, others, extra, True)
-                sol, status, success, more, pairs = self._solve(False, cold, data, ubx)
+                sol, status, success, more, n_pairs = self._solve(False, cold, data, ubx)
                 iterations += more
             if success and self._restart_due(step, sol):
                 sol, more, restart_pairs = self._restart_from_reference(sol, times, data, ubx)
-                iterations, pairs = iterations + more, restart_pairs or pairs
+                iterations, n_pairs = iterations + more, restart_pairs or n_pairs
             self._failures = 0 if success else self._failures + 1
             if self._failures:
                 self._retry_at = step + min(2 ** (self._failures - 1), cfg.recovery.retry_max_periods)
@@ -251,7 +252,7 @@ class VehicleController:
         build_s = self.solvers.build_s - built_before
         wall_time = time.perf_counter() - start - replan_s - build_s
         record = SolveRecord(self.vehicle_id, step, wall_time, iterations, status, success, not success,
-                             overflow, pairs, stale_note, unstuck, replan_s, build_s, self._lag, rate)
+                             overflow, n_pairs, stale_note, unstuck, replan_s, build_s, self._lag, rate)
         return ControlOutput(self.vehicle_id, plan_inputs[0].copy(), plan_inputs, message, record)
 
     def _clock_rate(self, inbox: dict[str, PredictionMessage], step: int) -> float:
@@ -358,8 +359,7 @@ class VehicleController:
                 break
             pairs = grown
         if usable:
-            self._stale = ({("o", s) for s in self._all_pairs.obstacles if s not in pairs.obstacles}
-                           | {("v", j) for j in self._all_pairs.vehicles if j not in pairs.vehicles})
+            self._stale = self._all_pairs.keys() - pairs.keys()
         else:
             self._stale = stale  # the guesses woken for this solve go with it
         return (sol if usable else None), status, usable, iterations, len(pairs)
@@ -376,9 +376,9 @@ class VehicleController:
         pairs left out keep the guess's values, their multipliers zero)."""
         if pairs not in self._maps:
             key, program = self._program(len(pairs.obstacles), len(pairs.vehicles))
-            self._maps[pairs] = key, PairMap.of(self._layout, program.layout, pairs, program.nodes)
-        key, where = self._maps[pairs]
-        nodes = self._program(len(pairs.obstacles), len(pairs.vehicles))[1].nodes
+            self._maps[pairs] = key, program.nodes, PairMap.of(self._layout, program.layout, pairs,
+                                                               program.nodes)
+        key, nodes, where = self._maps[pairs]
         solver = self.solvers.solver(key, warm)
         full, sub = where.full_columns, where.columns
 
@@ -433,8 +433,7 @@ class VehicleController:
                           np.zeros((self._nodes.n_nodes, self._nodes.x_block)),
                           np.zeros((self._nodes.n_nodes, self._nodes.g_block)))
         # no duals yet: every pair's are guessed as it joins the solve
-        stale, self._stale = self._stale, {("o", s) for s in self._all_pairs.obstacles} | {
-            ("v", j) for j in self._all_pairs.vehicles}
+        stale, self._stale = self._stale, self._all_pairs.keys()
         alt, _, success, iterations, pairs = self._solve(False, guess, data, ubx)
         if not success or alt.cost >= sol.cost:
             self._stale = stale  # the warm plan is kept, and with it its pairs' duals
@@ -549,8 +548,7 @@ class VehicleController:
         """Newly filled obstacle slots and, on a cold start (a guess without duals), every pair need dual
         guesses from the path's geometry: _wake makes them when the pair joins a solve."""
         if not np.any(guess.x[:, self._layout.duals]):
-            self._stale |= {("o", s) for s in self._all_pairs.obstacles} | {
-                ("v", j) for j in self._all_pairs.vehicles}
+            self._stale |= self._all_pairs.keys()
         else:
             self._stale |= {("o", s) for s in self._obstacles.fresh}
 

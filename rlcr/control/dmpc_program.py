@@ -185,6 +185,10 @@ class PairSet:
     def __len__(self) -> int:
         return len(self.obstacles) + len(self.vehicles)
 
+    def keys(self) -> set[tuple[str, int]]:
+        """The pairs as ("o", slot) and ("v", vehicle)."""
+        return {("o", s) for s in self.obstacles} | {("v", j) for j in self.vehicles}
+
 
 @dataclass(frozen=True, eq=False)
 class PairMap:
