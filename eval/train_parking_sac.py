@@ -121,14 +121,21 @@ def add_demos(buffer, demos: dict[str, np.ndarray]) -> int:
     return len(demos["actions"])
 
 
+def demo_observations(demos: dict[str, np.ndarray], rows: np.ndarray) -> dict:
+    """The Dict observations of the demo transitions `rows`, as the policy's float32 torch tensors."""
+    import torch as th
+
+    return {k.removeprefix("obs."): th.as_tensor(v[rows], dtype=th.float32) for k, v in demos.items()
+            if k.startswith("obs.")}
+
+
 def behaviour_cloning_loss(model, demos: dict[str, np.ndarray], rows: np.ndarray | None = None):
     """Mean squared difference of the actor's deterministic actions and the demo actions (of `rows`, default
     all), a torch scalar."""
     import torch as th
 
     rows = np.arange(len(demos["actions"])) if rows is None else rows
-    obs = {k.removeprefix("obs."): th.as_tensor(v[rows], dtype=th.float32) for k, v in demos.items()
-           if k.startswith("obs.")}
+    obs = demo_observations(demos, rows)
     return th.mean((model.actor(obs, deterministic=True) - th.as_tensor(demos["actions"][rows])) ** 2)
 
 
@@ -170,8 +177,7 @@ def q_filtered_cloning_loss(model, demos: dict[str, np.ndarray], rows: np.ndarra
     action (Nair et al.'s Q-filter: no cloning where the policy already does better); a torch scalar."""
     import torch as th
 
-    obs = {k.removeprefix("obs."): th.as_tensor(v[rows], dtype=th.float32) for k, v in demos.items()
-           if k.startswith("obs.")}
+    obs = demo_observations(demos, rows)
     demo_actions = th.as_tensor(demos["actions"][rows], dtype=th.float32)
     actions = model.actor(obs, deterministic=True)
     with th.no_grad():
