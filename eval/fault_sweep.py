@@ -1,11 +1,13 @@
-r"""Fault sweep: a suite under each fault level (drops 0, 10, 30 %; delays 0, 1, 3 periods; one noise level).
+r"""Fault sweep: a suite under each fault level (bus drops and delays, a silent vehicle, noise).
 
-Each level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
+The levels: drops of 0, 10 and 30 %; delays of 1 and 3 periods; v0 falling silent; one noise level. Each level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
 (crash-isolated, resumable: a rerun skips finished scenarios); the table of success and FCL collisions per
 level goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
 
     .venv/bin/python eval/fault_sweep.py --suite paper --plant kinematic --workers 2 \
         --out eval/reports/fault-sweep
+    .venv/bin/python eval/fault_sweep.py --suite eval/suites/fault-random-30.toml \
+        --levels none drop-30 delay-3 silent noise --workers 2 --out eval/reports/fault-sweep/random-30
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ LEVELS: dict[str, dict] = {
     "drop-30": {"drop_probability": 0.3},
     "delay-1": {"delay_periods": 1},
     "delay-3": {"delay_periods": 3},
+    # v0 (every scenario has one) stops broadcasting 2 s in, while the vehicles are still moving off.
+    "silent": {"silent_vehicle": "v0", "silent_from": 2.0},
     "noise": NOISE,
 }
 
