@@ -1,6 +1,7 @@
 r"""Fault sweep: a suite under each fault level (bus drops and delays, a silent vehicle, noise).
 
-The levels: drops of 0, 10 and 30 %; delays of 1 and 3 periods; v0 falling silent; one noise level. Each level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
+The levels: drops of 0, 10 and 30 %; delays of 1 and 3 periods; v0 falling silent; one noise level. Each
+level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
 (crash-isolated, resumable: a rerun skips finished scenarios); the table of success and FCL collisions per
 level goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
 
