@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -319,27 +320,47 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
         RecoveryConfig(retry_max_periods=0)
 
 
-def test_a_costly_plan_is_solved_again_from_the_reference_at_most_every_restart_every_periods():
-    """The restart itself, out of a warm start's trap, is random-3v-seed20000001's in tests/test_run.py."""
+def test_a_costly_plan_is_solved_again_from_the_reference_less_often_while_restarts_do_not_help():
+    """Restarts every restart_every periods while they give cheaper plans, the wait doubling while they do
+    not. The restart itself, out of a warm start's trap, is random-3v-seed20000001's in tests/test_run.py."""
     scenario, refs = swap_scenario()
     parked_b = refs["b"].sample([30.0])[0]
-    for mpc, expected in [(replace(SHORT, recovery=RecoveryConfig(restart_every=4)), [80, 84, 88]),
-                          (replace(SHORT, recovery=RecoveryConfig(restart_cost=None)), [])]:
-        controller = VehicleController(scenario, "a", refs["a"], mpc)
-        restarts, real = [], controller._restart_from_reference
+    cases = [(RecoveryConfig(restart_every=4, restart_backoff=1.0), None, [80, 84, 88]),
+             (RecoveryConfig(restart_every=1), True, list(range(80, 90))),  # each gives a cheaper plan
+             (RecoveryConfig(restart_every=1), False, [80, 82, 86]),  # none does: waits of 2, 4, 8
+             (RecoveryConfig(restart_every=1, restart_max_every=2), False, [80, 82, 84, 86, 88]),
+             (RecoveryConfig(restart_cost=None), None, [])]
+    for recovery, helps, expected in cases:
+        controller = VehicleController(scenario, "a", refs["a"], replace(SHORT, recovery=recovery))
+        restarts, real, period = [], controller._restart_from_reference, [0]
 
-        def spy(sol, *args, controller=controller, mpc=mpc, restarts=restarts, real=real):
-            restarts.append(controller._restart_at - mpc.recovery.restart_every)  # the period it was due
-            return real(sol, *args)
+        def spy(sol, *args, restarts=restarts, real=real, helps=helps, period=period):
+            restarts.append(period[0])
+            kept, iterations, pairs = real(sol, *args)
+            if helps is None:
+                return kept, iterations, pairs
+            return kept, iterations, (pairs or 0) if helps else None
 
         controller._restart_from_reference = spy
         held = refs["a"].sample([8.0])[0]
         # 1 m behind its reference point, at rest: every plan costs > 30
         held[0], held[3] = held[0] - 1.0, 0.0
-        outs = _hold_still(controller, held, parked_b, range(80, 90))
-        assert restarts == expected and all(o.record.success for o in outs)
-    with pytest.raises(ValueError, match="restart_every"):
-        RecoveryConfig(restart_every=0)
+        outs = []
+        for step in range(80, 90):
+            period[0] = step
+            outs += _hold_still(controller, held, parked_b, [step])
+        assert restarts == expected and all(o.record.success for o in outs), (recovery, helps)
+    # a plan that costs little again sets the wait back to restart_every
+    controller = VehicleController(scenario, "a", refs["a"], replace(SHORT, recovery=RecoveryConfig()))
+    controller._restart_after(10, helped=False)
+    controller._restart_after(20, helped=False)
+    assert controller._restart_wait == 20 and controller._restart_at == 40
+    cheap = SimpleNamespace(cost=1.0)
+    assert not controller._restart_due(41, cheap) and controller._restart_wait == 5
+    for bad in ({"restart_every": 0}, {"restart_backoff": 0.5}, {"restart_backoff": math.inf},
+                {"restart_every": 8, "restart_max_every": 4}):
+        with pytest.raises(ValueError, match="restart_"):
+            RecoveryConfig(**bad)
 
 
 def test_obstacle_slots_cover_a_path_only_if_every_obstacle_within_its_reach_has_a_slot():

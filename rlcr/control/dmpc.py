@@ -19,6 +19,7 @@ is hard wherever the guess keeps it and relaxed, per node and solve, only by wha
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -138,6 +139,7 @@ class VehicleController:
         self._failures = 0  # failed periods in a row (RecoveryConfig.margin_slack, retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
         self._restart_at = 0  # the first period a costly plan may be solved again from the reference
+        self._restart_wait = config.recovery.restart_every  # periods from one restart to the next
         # the inputs of the plan broadcast last period; a failed solve may go on with them
         # (rlcr.control.fallback)
         self._broadcast_inputs = np.zeros((0, NU))
@@ -229,7 +231,9 @@ class VehicleController:
                 iterations += more
             if success and self._restart_due(step, sol):
                 sol, more, restart_pairs = self._restart_from_reference(sol, times, data, ubx)
-                iterations, n_pairs = iterations + more, restart_pairs or n_pairs
+                iterations += more
+                self._restart_after(step, helped=restart_pairs is not None)
+                n_pairs = n_pairs if restart_pairs is None else restart_pairs
             self._failures = 0 if success else self._failures + 1
             if self._failures:
                 self._retry_at = step + min(2 ** (self._failures - 1), cfg.recovery.retry_max_periods)
@@ -415,19 +419,32 @@ class VehicleController:
 
     def _restart_due(self, step: int, sol: _Solution) -> bool:
         """Whether the solved plan costs so much (RecoveryConfig.restart_cost) that a start from the reference
-        is tried, at most every restart_every periods."""
+        is tried: at most every restart_every periods, less often while restarts give no cheaper plan."""
         rec = self.config.recovery
-        if rec.restart_cost is None or sol.cost <= rec.restart_cost or step < self._restart_at:
+        if rec.restart_cost is None:
             return False
-        self._restart_at = step + rec.restart_every
-        return True
+        if sol.cost <= rec.restart_cost:
+            self._restart_wait = rec.restart_every
+            return False
+        return step >= self._restart_at
+
+    def _restart_after(self, step: int, helped: bool) -> None:
+        """The next restart's period after one at `step`: the wait grows by restart_backoff (up to
+        restart_max_every) if the restart gave no cheaper plan, and is restart_every again if it did."""
+        rec = self.config.recovery
+        if helped:
+            self._restart_wait = rec.restart_every
+        else:
+            grown = math.ceil(self._restart_wait * rec.restart_backoff)
+            self._restart_wait = min(grown, rec.restart_max_every)
+        self._restart_at = step + self._restart_wait
 
     def _restart_from_reference(self, sol: _Solution, times: np.ndarray, data: _Data,
-                                ubx: Callable[[PairSet], np.ndarray]) -> tuple[_Solution, int, int]:
+                                ubx: Callable[[PairSet], np.ndarray]) -> tuple[_Solution, int, int | None]:
         """The same problem solved cold from the reference (nodes at `times`); returns the plan kept, the
-        cheaper one, the iterations spent and the restart's pairs (0 when it failed). Kept only if no obstacle
-        outside the slots comes within reach of its path (the slots were filled for the warm plan's path; the
-        swept lines hold for slotted ones only)."""
+        cheaper one, the iterations spent and the restart's pairs (None when its plan is not kept). Kept
+        only if no obstacle outside the slots comes within reach of its path (the slots were filled for the
+        warm plan's path; the swept lines hold for slotted ones only)."""
         path, inputs = self._reference_nodes(times)
         guess = _Solution(self._primal(path, inputs),
                           np.zeros((self._nodes.n_nodes, self._nodes.x_block)),
@@ -437,11 +454,11 @@ class VehicleController:
         alt, _, success, iterations, pairs = self._solve(False, guess, data, ubx)
         if not success or alt.cost >= sol.cost:
             self._stale = stale  # the warm plan is kept, and with it its pairs' duals
-            return sol, iterations, 0
+            return sol, iterations, None
         plan = alt.x[:, self._layout.vehicle.z]
         if not self._obstacles.covers(np.vstack([data.state, plan])):
             self._stale = stale
-            return sol, iterations, 0
+            return sol, iterations, None
         return alt, iterations, pairs
 
     def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray,

@@ -86,6 +86,14 @@ class RecoveryConfig:
     restart_every: int = 5
     """Periods between such restarts while the cost stays high: waiting behind another vehicle is costly too,
     and a restart there rarely helps."""
+    restart_backoff: float = 2.0
+    """Factor by which the wait before the next restart grows each time a restart gives no cheaper plan (10,
+    20, 40 periods from restart_every 5, up to restart_max_every), back to restart_every after one that does
+    or once the cost falls to restart_cost; 1 waits restart_every every time. A vehicle wedged far from its
+    reference costs much with every plan, and a cold solve from the reference takes a hundred iterations or
+    more."""
+    restart_max_every: int = 40
+    """Longest wait (periods) between restarts, however often they gave no cheaper plan."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -107,6 +115,11 @@ class RecoveryConfig:
         if self.restart_cost is not None and not (self.restart_cost >= 0 and self.restart_every >= 1):
             problems.append(f"restart_cost must be >= 0 or None and restart_every >= 1; got "
                             f"{self.restart_cost} and {self.restart_every}")
+        elif not (self.restart_backoff >= 1 and math.isfinite(self.restart_backoff)
+                  and self.restart_every <= self.restart_max_every):
+            problems.append(f"restart_backoff must be >= 1 and restart_max_every >= restart_every; got "
+                            f"{self.restart_backoff} and {self.restart_max_every} (restart_every "
+                            f"{self.restart_every})")
         if problems:
             raise ConfigError("; ".join(problems))
 
