@@ -195,14 +195,16 @@ class VehicleController:
         inflation = np.array([stale_inflation(a, self.spec, cfg.tau) for a in ages])
         rate = self._clock_rate(inbox, step)
         now, unstuck, replan_s = self._reference_time(state, step, inbox)
-        self._lag = self._off_reference(state, now)
         if self._yield is not None:  # backing off along the reference, or holding where it backed off to
             clock = step * cfg.tau - self._held
             times = self._yield.node_times(clock, cfg.tau, N)
             z_ref = yield_reference(self.reference, times, self._yield.to_time)[0]
+            self._lag = self._off_reference(state, self.reference.sample([now])[0])
         else:
             times = now + rate * np.arange(1, N + 1) * cfg.tau  # the clock's time at each node, today's rate
-            z_ref = self.reference.sample(times)
+            samples = self.reference.sample(np.concatenate([[now], times]))
+            z_ref = samples[1:]
+            self._lag = self._off_reference(state, samples[0])
         self._held += (1.0 - rate) * cfg.tau
         warm = self._guess is not None and self._guess_is_solution
         guess = self._guess or self._reference_guess(times)
@@ -270,9 +272,8 @@ class VehicleController:
         lags = [self._lag, *(m.lag for m in inbox.values() if m.age(step) * cfg.tau <= clock.message_age)]
         return float(np.clip((clock.stop_lag - max(lags)) / (clock.stop_lag - clock.slow_lag), 0.0, 1.0))
 
-    def _off_reference(self, state: np.ndarray, reference_time: float) -> float:
-        """How far (m) the rear or the front axle is from the reference point at `reference_time`."""
-        point = self.reference.sample([reference_time])[0]
+    def _off_reference(self, state: np.ndarray, point: np.ndarray) -> float:
+        """How far (m) the rear or the front axle is from the reference point `point` (x, y, psi, ...)."""
         axle = self.spec.wheelbase * np.array([np.cos(point[2]) - np.cos(state[2]),
                                                np.sin(point[2]) - np.sin(state[2])])
         rear = point[:2] - state[:2]
@@ -307,8 +308,10 @@ class VehicleController:
             return now, "", 0.0
         # net, like the closed loop's deadlock test: a vehicle rocking to and fro in place is stuck too
         moved = float(np.hypot(*(self._recent[0] - state[:2])))
-        lag = self._off_reference(state, now)
-        if moved >= rec.resync_motion or lag <= rec.resync_lag:
+        if moved >= rec.resync_motion:
+            return now, "", 0.0
+        lag = self._off_reference(state, self.reference.sample([now])[0])
+        if lag <= rec.resync_lag:
             return now, "", 0.0
         self._recent = []
         # until it gets resync_lag away from here, it waits longer before the next try

@@ -186,25 +186,27 @@ def polygon_distances(Ps: np.ndarray, Q: np.ndarray) -> np.ndarray:
     Qs = Q if Q.ndim == 3 else np.broadcast_to(Q, (len(Ps),) + Q.shape)
     if Qs.shape[0] != Ps.shape[0]:
         raise ValueError(f"polygon_distances: {Ps.shape[0]} polygons paired with {Qs.shape[0]}")
-    separation = np.full(len(Ps), -np.inf)
-    q_edges = np.roll(Qs, -1, axis=1) - Qs
-    q_normals = np.stack([q_edges[..., 1], -q_edges[..., 0]], axis=-1)
-    q_normals /= np.linalg.norm(q_normals, axis=-1, keepdims=True)
-    p_edges = np.roll(Ps, -1, axis=1) - Ps
-    p_normals = np.stack([p_edges[..., 1], -p_edges[..., 0]], axis=-1)
-    p_normals /= np.linalg.norm(p_normals, axis=-1, keepdims=True)
-    for normals in (q_normals, p_normals):  # (n, edges, 2)
-        pp = np.einsum("nkj,nej->nke", Ps, normals)
-        qq = np.einsum("nmj,nej->nme", Qs, normals)
-        gap = np.maximum(qq.min(1) - pp.max(1), pp.min(1) - qq.max(1))  # (n, e)
-        separation = np.maximum(separation, gap.max(1))
-    gaps = np.minimum(_points_to_segments_batched(Ps, Qs), _points_to_segments_batched(Qs, Ps))
+    q_edges, p_edges = _edges(Qs), _edges(Ps)
+    # SAT over the edge normals of both polygons at once (n, m + k, 2)
+    edges = np.concatenate([q_edges, p_edges], axis=1)
+    normals = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
+    normals /= np.sqrt(np.einsum("nej,nej->ne", normals, normals))[..., None]
+    pp = np.einsum("nkj,nej->nke", Ps, normals)
+    qq = np.einsum("nmj,nej->nme", Qs, normals)
+    separation = np.maximum(qq.min(1) - pp.max(1), pp.min(1) - qq.max(1)).max(1)
+    gaps = np.minimum(_points_to_segments_batched(Ps, Qs, q_edges),
+                      _points_to_segments_batched(Qs, Ps, p_edges))
     return np.where(separation <= 0, separation, gaps)
 
 
-def _points_to_segments_batched(points: np.ndarray, polygons: np.ndarray) -> np.ndarray:
-    """Per batch entry, the smallest distance from points (n, k, 2) to the boundary of polygons (n, m, 2)."""
-    ab = np.roll(polygons, -1, axis=1) - polygons  # (n, m, 2)
+def _edges(polygons: np.ndarray) -> np.ndarray:
+    """Edge vectors (n, m, 2) of polygons (n, m, 2), vertex i to vertex i + 1 (the last back to the first)."""
+    return np.concatenate([polygons[:, 1:], polygons[:, :1]], axis=1) - polygons
+
+
+def _points_to_segments_batched(points: np.ndarray, polygons: np.ndarray, ab: np.ndarray) -> np.ndarray:
+    """Per batch entry, the smallest distance from points (n, k, 2) to the boundary of polygons (n, m, 2),
+    whose edges are `ab` (n, m, 2)."""
     ap = points[:, :, None, :] - polygons[:, None, :, :]  # (n, k, m, 2)
     t = np.clip(np.einsum("nkmj,nmj->nkm", ap, ab) / np.einsum("nmj,nmj->nm", ab, ab)[:, None, :], 0.0, 1.0)
     return np.sqrt((((ap - t[..., None] * ab[:, None]) ** 2).sum(-1)).min(axis=(1, 2)))

@@ -78,7 +78,7 @@ class PiecewisePolynomial:
 def _lagrange_basis(nodes: np.ndarray, weights: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Lagrange basis values (len(s), len(nodes)) by the barycentric formula; exact at the nodes."""
     diff = s[:, None] - nodes[None, :]
-    exact = np.isclose(diff, 0.0, atol=1e-14)
+    exact = np.abs(diff) <= 1e-14
     hit = exact.any(axis=1)
     basis = exact.astype(float)
     off = ~hit
