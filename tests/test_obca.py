@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from rlcr.core.geometry import body_polytope, polytope_distance
-from rlcr.core.obca import body_dual_guesses, body_G_g, obca_dual_guess, obca_pair
+from rlcr.core.obca import body_dual_guesses, body_G_g, body_pair_dual_guesses, obca_dual_guess, obca_pair
 from rlcr.scenario import VehicleSpec, paper_lot
 
 
@@ -53,3 +53,25 @@ def test_batched_body_dual_guesses_equal_the_single_guess():
             l_single, m_single = obca_dual_guess(body.A, body.b, obstacle.A, obstacle.b)
             np.testing.assert_allclose(l_batch, l_single, atol=1e-9)
             np.testing.assert_allclose(m_batch, m_single, atol=1e-9)
+
+
+def test_vehicle_pair_dual_guesses_equal_the_single_guess_and_certify_the_distance():
+    spec, rng = VehicleSpec(), np.random.default_rng(6)
+    n = 300
+    poses = np.column_stack([rng.uniform(0, 6, n), rng.uniform(0, 6, n), rng.uniform(-4, 4, n)])
+    others = np.column_stack([rng.uniform(0, 6, n), rng.uniform(0, 6, n), rng.uniform(-4, 4, n)])
+    others[::4, 2] = poses[::4, 2]  # parallel bodies: both bodies' normals tie
+    others[1::4, 2] = poses[1::4, 2] + np.pi / 2
+    lam, mu = body_pair_dual_guesses(poses, others, spec)
+    separated = 0
+    for pose, other, l_batch, m_batch in zip(poses, others, lam, mu):
+        body, theirs = body_polytope(pose, spec), body_polytope(other, spec)
+        l_single, m_single = obca_dual_guess(body.A, body.b, theirs.A, theirs.b)
+        np.testing.assert_allclose(l_batch, l_single, atol=1e-9)
+        np.testing.assert_allclose(m_batch, m_single, atol=1e-9)
+        d = polytope_distance(body, theirs)
+        if d > 0:  # the guess is a certificate of the exact distance
+            np.testing.assert_allclose(body.A.T @ l_batch + theirs.A.T @ m_batch, 0, atol=1e-9)
+            assert abs(-body.b @ l_batch - theirs.b @ m_batch - d) < 1e-9
+            separated += 1
+    assert 50 < separated < n  # both separated and overlapping pairs were drawn

@@ -29,7 +29,7 @@ from rlcr.control.stages import StagedSolver, stage_program
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4_casadi
 from rlcr.core.geometry import Polytope, body_halfspaces
-from rlcr.core.obca import body_dual_guesses, body_G_g, geofence_rows, obca_dual_guess, obca_pair
+from rlcr.core.obca import body_dual_guesses, body_G_g, body_pair_dual_guesses, geofence_rows, obca_pair
 from rlcr.core.solver import SolverOptions
 from rlcr.scenario import VehicleSpec
 
@@ -408,11 +408,4 @@ def dual_guesses(poses: np.ndarray, spec: VehicleSpec,
     body at poses (M, >=3): lam (M, 4) and mu (M, rows)."""
     if isinstance(others, tuple):
         return body_dual_guesses(np.asarray(poses, dtype=float), spec, *others)
-    lam, mu = [], []
-    for k, pose in enumerate(poses):
-        G, g = (np.array(a, dtype=float) for a in body_halfspaces(*pose[:3], spec))
-        A, b = (np.array(a, dtype=float) for a in body_halfspaces(*others[k, :3], spec))
-        lam_k, mu_k = obca_dual_guess(G, g, A, b)
-        lam.append(lam_k)
-        mu.append(mu_k)
-    return np.array(lam), np.array(mu)
+    return body_pair_dual_guesses(poses, others, spec)

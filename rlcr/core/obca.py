@@ -82,25 +82,56 @@ def body_dual_guesses(poses: np.ndarray, spec: VehicleSpec, A: np.ndarray,
     """
     poses = np.asarray(poses, dtype=float)
     P, Q = body_corners(poses, spec), _vertices(A, b)
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    G = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1), np.stack([-c, -s], -1),
-                  np.stack([s, -c], -1)], 1)
+    G = _body_normals(poses)
     q_edges = np.roll(Q, -1, axis=0) - Q
     q_normals = np.stack([q_edges[:, 1], -q_edges[:, 0]], axis=1)
     q_normals /= np.linalg.norm(q_normals, axis=1, keepdims=True)
-    candidates = np.concatenate([G, -np.broadcast_to(q_normals, (len(poses),) + q_normals.shape)], axis=1)
-    gaps = np.einsum("mj,ncj->nmc", Q, candidates).min(1) - np.einsum("nkj,ncj->nkc", P, candidates).max(1)
-    best = np.argmax(gaps, axis=1)
-    direction = candidates[np.arange(len(poses)), best]
-    best_gap = gaps[np.arange(len(poses)), best]
-    diffs = Q[None, None, :, :] - P[:, :, None, :]  # (n, 4, m, 2)
-    flat = (diffs**2).sum(-1).reshape(len(poses), -1)
-    pair = diffs.reshape(len(poses), -1, 2)[np.arange(len(poses)), np.argmin(flat, axis=1)]
-    vertex_pair = (best_gap > 0) & (polygon_distances(P, Q) > best_gap + 1e-9)
-    direction = np.where(vertex_pair[:, None], pair / np.linalg.norm(pair, axis=1, keepdims=True), direction)
+    Qs = np.broadcast_to(Q, (len(poses),) + Q.shape)
+    direction = _dual_directions(P, Qs, -np.broadcast_to(q_normals, (len(poses),) + q_normals.shape), G)
     lam = np.maximum(np.einsum("nkj,nj->nk", G, direction), 0.0)
     mu = np.stack([nnls(A.T, -n)[0] for n in direction]) if len(poses) else np.zeros((0, len(b)))
     return lam, mu
+
+
+def body_pair_dual_guesses(poses: np.ndarray, other_poses: np.ndarray,
+                           spec: VehicleSpec) -> tuple[np.ndarray, np.ndarray]:
+    """`obca_dual_guess` for the body at poses (n, >=3) against another vehicle's body at poses (n, >=3),
+    pose by pose, vectorised: lam (n, 4) and mu (n, 4), each in the row order of `body_halfspaces`.
+
+    Both bodies' normals are two orthonormal pairs, so both cone decompositions are the positive parts of the
+    direction's components (what the non-negative least squares of `obca_dual_guess` find).
+    """
+    poses, other_poses = np.asarray(poses, dtype=float), np.asarray(other_poses, dtype=float)
+    P, Q = body_corners(poses, spec), body_corners(other_poses, spec)
+    G, A = _body_normals(poses), _body_normals(other_poses)
+    direction = _dual_directions(P, Q, -A, G)
+    lam = np.maximum(np.einsum("nkj,nj->nk", G, direction), 0.0)
+    mu = np.maximum(np.einsum("nkj,nj->nk", A, -direction), 0.0)
+    return lam, mu
+
+
+def _body_normals(poses: np.ndarray) -> np.ndarray:
+    """The body's outward unit normals (n, 4, 2) at poses (n, >=3), in the row order of `body_halfspaces`."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1), np.stack([-c, -s], -1),
+                     np.stack([s, -c], -1)], 1)
+
+
+def _dual_directions(P: np.ndarray, Q: np.ndarray, q_candidates: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Per pair, the unit vector from the polygon P (n, k, 2) towards Q (n, m, 2) along which they are
+    farthest apart (or least overlapping): the best of P's outward normals G (n, 4, 2) and Q's inward ones
+    `q_candidates` (n, m', 2), or, where the closest points are two vertices, the line between them."""
+    n = len(P)
+    candidates = np.concatenate([G, q_candidates], axis=1)
+    gaps = np.einsum("nmj,ncj->nmc", Q, candidates).min(1) - np.einsum("nkj,ncj->nkc", P, candidates).max(1)
+    best = np.argmax(gaps, axis=1)
+    direction = candidates[np.arange(n), best]
+    best_gap = gaps[np.arange(n), best]
+    diffs = Q[:, None, :, :] - P[:, :, None, :]  # (n, k, m, 2)
+    flat = (diffs**2).sum(-1).reshape(n, -1)
+    pair = diffs.reshape(n, -1, 2)[np.arange(n), np.argmin(flat, axis=1)]
+    vertex_pair = (best_gap > 0) & (polygon_distances(P, Q) > best_gap + 1e-9)
+    return np.where(vertex_pair[:, None], pair / np.linalg.norm(pair, axis=1, keepdims=True), direction)
 
 
 def _vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
