@@ -326,9 +326,11 @@ def test_a_costly_plan_is_solved_again_from_the_reference_less_often_while_resta
     scenario, refs = swap_scenario()
     parked_b = refs["b"].sample([30.0])[0]
     cases = [(RecoveryConfig(restart_every=4, restart_backoff=1.0), None, [80, 84, 88]),
-             (RecoveryConfig(restart_every=1), True, list(range(80, 90))),  # each gives a cheaper plan
-             (RecoveryConfig(restart_every=1), False, [80, 82, 86]),  # none does: waits of 2, 4, 8
-             (RecoveryConfig(restart_every=1, restart_max_every=2), False, [80, 82, 84, 86, 88]),
+             (RecoveryConfig(restart_every=1, restart_backoff=2.0), True, list(range(80, 90))),  # each helps
+             (RecoveryConfig(restart_every=1, restart_backoff=2.0), False, [80, 82, 86]),  # waits 2, 4, 8
+             (RecoveryConfig(restart_every=1, restart_backoff=2.0, restart_max_every=2), False,
+              [80, 82, 84, 86, 88]),
+             (RecoveryConfig(restart_every=2), False, [80, 82, 84, 86, 88]),  # the default factor 1
              (RecoveryConfig(restart_cost=None), None, [])]
     for recovery, helps, expected in cases:
         controller = VehicleController(scenario, "a", refs["a"], replace(SHORT, recovery=recovery))
@@ -351,7 +353,8 @@ def test_a_costly_plan_is_solved_again_from_the_reference_less_often_while_resta
             outs += _hold_still(controller, held, parked_b, [step])
         assert restarts == expected and all(o.record.success for o in outs), (recovery, helps)
     # a plan that costs little again sets the wait back to restart_every
-    controller = VehicleController(scenario, "a", refs["a"], replace(SHORT, recovery=RecoveryConfig()))
+    controller = VehicleController(scenario, "a", refs["a"],
+                                   replace(SHORT, recovery=RecoveryConfig(restart_backoff=2.0)))
     controller._restart_after(10, helped=False)
     controller._restart_after(20, helped=False)
     assert controller._restart_wait == 20 and controller._restart_at == 40

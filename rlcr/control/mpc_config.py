@@ -86,12 +86,12 @@ class RecoveryConfig:
     restart_every: int = 5
     """Periods between such restarts while the cost stays high: waiting behind another vehicle is costly too,
     and a restart there rarely helps."""
-    restart_backoff: float = 2.0
-    """Factor by which the wait before the next restart grows each time a restart gives no cheaper plan (10,
-    20, 40 periods from restart_every 5, up to restart_max_every), back to restart_every after one that does
-    or once the cost falls to restart_cost; 1 waits restart_every every time. A vehicle wedged far from its
-    reference costs much with every plan, and a cold solve from the reference takes a hundred iterations or
-    more."""
+    restart_backoff: float = 1.0
+    """Factor by which the wait before the next restart grows each time a restart gives no cheaper plan (with
+    2: 10, 20, 40 periods from restart_every 5, up to restart_max_every), back to restart_every after one that
+    does or once the cost falls to restart_cost; 1 waits restart_every every time. A vehicle wedged far from
+    its reference costs much with every plan, and a cold solve from the reference takes a hundred iterations
+    or more; yet a restart that comes later may be the one that frees a vehicle."""
     restart_max_every: int = 40
     """Longest wait (periods) between restarts, however often they gave no cheaper plan."""
 
