@@ -131,7 +131,9 @@ def _dual_directions(P: np.ndarray, Q: np.ndarray, q_candidates: np.ndarray, G: 
     flat = (diffs**2).sum(-1).reshape(n, -1)
     pair = diffs.reshape(n, -1, 2)[np.arange(n), np.argmin(flat, axis=1)]
     vertex_pair = (best_gap > 0) & (polygon_distances(P, Q) > best_gap + 1e-9)
-    return np.where(vertex_pair[:, None], pair / np.linalg.norm(pair, axis=1, keepdims=True), direction)
+    length = np.linalg.norm(pair, axis=1, keepdims=True)  # 0 only for touching bodies: no vertex pair there
+    unit = np.divide(pair, length, out=np.zeros_like(pair), where=length > 0)
+    return np.where(vertex_pair[:, None], unit, direction)
 
 
 def _vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
