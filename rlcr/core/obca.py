@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import nnls
 
-from rlcr.core.geometry import Polytope, body_corners, body_halfspaces, polygon_distance, polygon_distances
+from rlcr.core.geometry import Polytope, body_corners, body_halfspaces, polygon_distances
 from rlcr.core.vehicle import VehicleSpec
 
 
@@ -119,7 +119,7 @@ def _body_normals(poses: np.ndarray) -> np.ndarray:
 
 def _dual_directions(P: np.ndarray, Q: np.ndarray, q_candidates: np.ndarray, G: np.ndarray) -> np.ndarray:
     """Per pair, the unit vector from the polygon P (n, k, 2) towards Q (n, m, 2) along which they are
-    farthest apart (or least overlapping): the best of P's outward normals G (n, 4, 2) and Q's inward ones
+    farthest apart (or least overlapping): the best of P's outward normals G (n, k', 2) and Q's inward ones
     `q_candidates` (n, m', 2), or, where the closest points are two vertices, the line between them."""
     n = len(P)
     candidates = np.concatenate([G, q_candidates], axis=1)
@@ -142,23 +142,12 @@ def _vertices(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _separating_direction(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """Unit vector pointing from P towards Q along which they are farthest apart (or least overlapping)."""
-    best, best_n = -np.inf, np.array([1.0, 0.0])
-    for poly, sign in ((P, 1.0), (Q, -1.0)):
+    def normals(poly: np.ndarray) -> np.ndarray:  # outward unit edge normals (1, m, 2)
         edges = np.roll(poly, -1, axis=0) - poly
-        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        for n in normals:
-            n = sign * n  # outward normals of P point towards Q; those of Q point away from P
-            gap = (Q @ n).min() - (P @ n).max()
-            if gap > best:
-                best, best_n = gap, n
-    if best <= 0 or polygon_distance(P, Q) <= best + 1e-9:
-        return best_n
-    # vertex-vertex closest pair: the direction is the line between the closest points
-    diffs = Q[None, :, :] - P[:, None, :]
-    i, j = np.unravel_index(np.argmin((diffs**2).sum(-1)), diffs.shape[:2])
-    d = diffs[i, j]
-    return d / np.linalg.norm(d)
+        out = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        return (out / np.linalg.norm(out, axis=1, keepdims=True))[None]
+
+    return _dual_directions(P[None], Q[None], -normals(Q), normals(P))[0]
 
 
 def geofence_rows(z: ca.SX, spec: VehicleSpec, fence: Polytope) -> ca.SX:
