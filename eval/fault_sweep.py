@@ -33,7 +33,8 @@ LEVELS: dict[str, dict] = {
     "drop-30": {"drop_probability": 0.3},
     "delay-1": {"delay_periods": 1},
     "delay-3": {"delay_periods": 3},
-    # v0 (every scenario has one) stops broadcasting 2 s in, while the vehicles are still moving off.
+    # v0 (every scenario has one) stops broadcasting 2 s in, while the vehicles are still moving off: its
+    # radio knows, so it brakes to rest and holds there; the others hold it within its reach (LinkConfig).
     "silent": {"silent_vehicle": "v0", "silent_from": 2.0},
     "noise": NOISE,
 }
@@ -71,20 +72,22 @@ def main(argv: list[str] | None = None) -> int:
                      "success_rate": s["success_rate"], "collisions": s["collisions"],
                      "intervals_below_d_min": s["intervals_below_d_min"], "contacts": s["contacts"],
                      "fallbacks": s["fallbacks"], "stale_solves": s["stale_solves"],
+                     "vehicles": s["time_to_goal_s"]["vehicles"], "reached": s["time_to_goal_s"]["reached"],
                      "min_distance_vehicle_vehicle_m": s["min_distance_vehicle_vehicle_m"]["min"],
                      "crashed": s["crashed"], "failed": s["failed"], "status": s["status"],
                      "wall_s": round(time.perf_counter() - start, 1)})
         print(f"{level:8} success {_pct(rows[-1]['success_rate'])}, collisions {s['collisions']}, "
               f"below d_min {s['intervals_below_d_min']}, contacts {s['contacts']}, "
               f"fallbacks {s['fallbacks']}", file=sys.stderr)
-    table = [("| level | faults | success | FCL collisions | intervals below d_min | contacts | fallbacks | "
-              "stale solves | min veh-veh (m) | end status |"),
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    table = [("| level | faults | success | vehicles at goal | FCL collisions | intervals below d_min | "
+              "contacts | fallbacks | stale solves | min veh-veh (m) | end status |"),
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         vv = r["min_distance_vehicle_vehicle_m"]
         table.append(f"| {r['level']} | {_settings(r['faults'])} | {_pct(r['success_rate'])} | "
-                     f"{r['collisions']} | {r['intervals_below_d_min']} | {r['contacts']} | "
-                     f"{r['fallbacks']} | {r['stale_solves']} | "
+                     f"{r['reached']} of {r['vehicles']} | {r['collisions']} | "
+                     f"{r['intervals_below_d_min']} | {r['contacts']} | {r['fallbacks']} | "
+                     f"{r['stale_solves']} | "
                      f"{'-' if vv is None else f'{vv:.3f}'} | "
                      f"{', '.join(f'{k} {v}' for k, v in sorted(r['status'].items()))} |")
     plant = base.jobs[0].config.plant

@@ -3,11 +3,13 @@ and a closed loop that runs under each of them."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from dmpc_fixtures import swap_scenario
 
-from rlcr.control.bus import Bus, PredictionMessage
+from rlcr.control.bus import Bus, PredictionMessage, acknowledged, has_lost_bus, link_age
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.faults import (
     FaultConfig,
@@ -15,9 +17,15 @@ from rlcr.control.faults import (
     FaultyBus,
     NoisyPlant,
     StateEstimator,
+    held_prediction,
+    link_loss_reach,
     stale_inflation,
 )
-from rlcr.control.mpc_config import MpcConfig
+from rlcr.control.harness import LINK_LOST_STATUS
+from rlcr.control.mpc_config import LinkConfig, MpcConfig
+from rlcr.core.config import ConfigError
+from rlcr.core.dynamics import rk4
+from rlcr.core.geometry import body_corners
 from rlcr.scenario import VehicleSpec
 from rlcr.sim.kinematic import KinematicPlant
 
@@ -76,10 +84,113 @@ def test_a_silent_vehicle_stops_broadcasting_from_its_time_on():
     assert bus.counts.silenced == 2 * 5  # steps 3..7, to two receivers
 
 
+def acknowledging(bus, periods: int) -> list[dict[str, int]]:
+    """As `drive`, each message acknowledging its sender's inbox; per period, each vehicle's link age, and
+    the truth beside it: the periods since the newest of its messages some other vehicle holds."""
+    for v in IDS:
+        bus.publish(message(v, -1))
+    bus.close_period()
+    ages = []
+    for step in range(periods):
+        inboxes = {r: bus.inbox(r) for r in IDS}
+        for v in IDS:
+            truth = max(step - inboxes[r][v].step for r in IDS if r != v)
+            ages.append((v, link_age(v, inboxes[v], step), truth))
+        for v in IDS:
+            bus.publish(acknowledged(message(v, step), inboxes[v]))
+        bus.close_period()
+    return ages
+
+
+@pytest.mark.parametrize("faults, steady", [(None, 2), (FaultConfig(delay_periods=3), 8),
+                                            (FaultConfig(drop_probability=0.3, seed=4), None)])
+def test_acknowledgements_tell_a_vehicle_how_long_ago_the_others_heard_it(faults, steady):
+    bus = Bus(IDS) if faults is None else FaultyBus(IDS, faults)
+    ages = acknowledging(bus, 40)
+    # an acknowledgement is never newer than what the other holds: a vehicle never thinks itself better heard
+    assert all(age >= truth for _, age, truth in ages)
+    if steady is not None:  # a round trip: out one way, acknowledged back the other
+        assert {age for _, age, _ in ages[3 * 3 * steady:]} == {steady}
+    else:
+        assert max(age for _, age, _ in ages) > 2
+
+
+def test_a_silent_vehicle_finds_out_from_the_missing_acknowledgements():
+    bus = FaultyBus(IDS, FaultConfig(silent_vehicle="b", silent_from=0.3))
+    ages = [age for v, age, _ in acknowledging(bus, 20) if v == "b"]  # per period
+    assert ages[4:12] == list(range(2, 10))  # its message of period 2 was the last to get out
+    assert max(age for _, age, _ in acknowledging(FaultyBus(IDS, FaultConfig()), 20)) == 2
+
+
+def test_a_vehicle_loses_the_bus_when_one_that_still_talks_to_it_stops_hearing_it():
+    def heard(sender: str, made_at: int, heard_a_at: int) -> PredictionMessage:
+        return replace(message(sender, made_at), heard=(("a", heard_a_at),))
+
+    step, lost_after = 50, 10
+    hears = {"b": heard("b", 49, 48), "c": heard("c", 49, 48)}
+    assert not has_lost_bus("a", hears, step, lost_after)
+    assert has_lost_bus("a", hears, step, lost_after, transmitting=False)  # its own radio: it knows
+    deaf = dict(hears, c=heard("c", 49, 39))  # c talks, but has heard nothing of a since period 39
+    assert has_lost_bus("a", deaf, step, lost_after)
+    # c fell silent (its newest message is old): its old acknowledgement is no sign a is unheard
+    quiet = dict(hears, c=heard("c", 44, 39))
+    assert not has_lost_bus("a", quiet, step, lost_after)
+
+
 def test_stale_predictions_are_inflated_by_the_distance_the_other_could_travel():
     spec = VehicleSpec()
     assert stale_inflation(1, spec, 0.1) == 0.0  # made in the previous period: fresh
     assert stale_inflation(4, spec, 0.1) == pytest.approx(3 * 0.1 * spec.v_max)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_vehicle_that_lost_the_bus_stays_within_its_link_loss_reach(seed):
+    # any inputs within the limits for lost_after + 1 periods, then braking as hard as the limits allow with
+    # any steering: no corner of the body gets farther from where it was than link_loss_reach
+    spec, tau, lost_after = VehicleSpec(), 0.1, int(np.random.default_rng(seed).integers(2, 12))
+    rng = np.random.default_rng(seed)
+    z = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi), rng.uniform(spec.v_min, spec.v_max),
+                  rng.uniform(-spec.delta_max, spec.delta_max)])
+    reach = link_loss_reach(float(z[3]), spec, tau, lost_after)
+    start, farthest = body_corners(z[:3], spec), 0.0
+    for period in range(400):
+        if period <= lost_after:
+            a = (rng.choice([-1.0, 1.0]) if rng.random() < 0.3 else np.sign(z[3] or 1)) * spec.a_max
+        else:
+            a = -np.sign(z[3]) * min(spec.a_max, abs(z[3]) / tau)
+        omega = rng.uniform(-spec.omega_max, spec.omega_max)
+        for _ in range(10):  # fine steps, speed and steering kept within their limits
+            z = rk4(z, np.array([a, omega]), tau / 10, spec.wheelbase)
+            z[3] = np.clip(z[3], spec.v_min, spec.v_max)
+            z[4] = np.clip(z[4], -spec.delta_max, spec.delta_max)
+            corners = body_corners(z[:3], spec)
+            farthest = max(farthest, float(np.max(np.hypot(*(corners - start).T))))
+        if period > lost_after and abs(z[3]) < 1e-9:
+            break
+    assert abs(z[3]) < 1e-9 and farthest <= reach
+
+
+def test_a_message_older_than_lost_after_is_held_at_rest_within_its_reach():
+    spec, tau = VehicleSpec(), 0.1
+    states = np.array([[1.0 + 0.1 * k, 2.0, 0.0, 1.0, 0.0] for k in range(11)])
+    sent = PredictionMessage("b", 0, 0.0, states)
+    held, margin = held_prediction(sent, 5, spec, tau, lost_after=10)  # not yet known lost: shifted, grown
+    np.testing.assert_array_equal(held, sent.shifted(5))
+    assert margin == stale_inflation(5, spec, tau)
+    reach = link_loss_reach(1.0, spec, tau, 10)
+    old = int(np.ceil(reach / (spec.v_max * tau))) + 2
+    held, margin = held_prediction(sent, old, spec, tau, lost_after=10)  # lost: at rest where it was
+    assert margin == reach < stale_inflation(old, spec, tau)
+    np.testing.assert_array_equal(held[:, :3], np.repeat(states[:1, :3], 11, axis=0))
+    assert not held[:, 3].any()
+    _, grown = held_prediction(sent, 1000, spec, tau, lost_after=None)  # no bus-loss rule: no bound
+    assert grown == stale_inflation(1000, spec, tau)
+
+
+@pytest.mark.parametrize("bad", [1, -3, 2.5, True, "10"])
+def test_bad_lost_after_is_refused(bad):
+    with pytest.raises(ConfigError, match="lost_after"):
+        LinkConfig(lost_after=bad)
 
 
 @pytest.mark.parametrize("settings, problem", [
@@ -154,6 +265,22 @@ def test_the_closed_loop_runs_under_each_fault_reproducibly(faults, swap):
         assert any(r.stale for r in faulty.records)  # the controllers said they used old predictions
     else:
         assert faulty.bus_counts == {}
+
+
+def test_a_silent_vehicle_brakes_to_rest_and_holds_once_it_lost_the_bus(swap):
+    scenario, refs, _ = swap
+    long = ClosedLoopConfig(max_time=4.0)
+    silent = FaultConfig(silent_vehicle="b", silent_from=0.5)
+    run = run_closed_loop(scenario, refs, SHORT, long, faults=silent, plant=KinematicPlant(scenario))
+    lost = [(r.vehicle_id, r.step) for r in run.records if r.status == LINK_LOST_STATUS]
+    # b's radio knows it cannot send from period 5 on; a, which b still hears, drives on
+    assert lost == [("b", k) for k in range(5, len(run.times) - 1)]
+    b = run.vehicle_ids.index("b")
+    assert abs(run.states[b, -1, 3]) < 1e-9
+    assert all(r.fallback and not r.success for r in run.records if r.status == LINK_LOST_STATUS)
+    late = run_closed_loop(scenario, refs, SHORT, long, faults=FaultConfig(delay_periods=3),
+                           plant=KinematicPlant(scenario))
+    assert not any(r.status == LINK_LOST_STATUS for r in late.records)  # a late bus is not a lost one
 
 
 def test_rlcr_run_takes_faults_and_records_them(tmp_path, capsys):

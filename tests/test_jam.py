@@ -10,8 +10,9 @@ from dmpc_fixtures import swap_scenario
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.dmpc import VehicleController
+from rlcr.control.faults import link_loss_reach
 from rlcr.control.jam import JamConfig, Yield, higher_priority_partners, yield_reference
-from rlcr.control.mpc_config import MpcConfig
+from rlcr.control.mpc_config import LinkConfig, MpcConfig
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.vehicle import VehicleSpec
@@ -41,7 +42,7 @@ TARGETS = {v: TargetSet((28.0, 30.5), (7.5 + 2.5 * k, 10.0 + 2.5 * k), 0.0) for 
 def decisions(views: dict[str, dict[str, PredictionMessage]], step: int,
               targets: dict[str, TargetSet] = TARGETS) -> dict[str, tuple[str, ...]]:
     return {v: higher_priority_partners(v, np.array([*POSES[v], 0.0, 0.0]), views[v], step, ORDER, targets,
-                                        SPEC, TAU, JAM) for v in ORDER}
+                                        SPEC, TAU, JAM, LinkConfig().lost_after) for v in ORDER}
 
 
 def test_stuck_vehicles_near_each_other_yield_to_the_one_of_higher_priority():
@@ -66,9 +67,11 @@ def test_stuck_vehicles_near_each_other_yield_to_the_one_of_higher_priority():
 @pytest.mark.parametrize("seed", range(40))
 def test_lost_or_late_messages_never_give_two_vehicles_of_a_jam_the_right_of_way(seed):
     # every vehicle is stuck where POSES says; each receiver's newest message from each sender is random:
-    # fresh, late by up to 30 periods (made where the sender stood then, up to v_max per period away),
-    # or never received at all
+    # fresh, late by up to 30 periods (made where the sender stood then, up to v_max per period away, and
+    # no farther than a vehicle that lost the bus can get: LinkConfig), or never received at all
     rng = np.random.default_rng(seed)
+    lost_after = LinkConfig().lost_after
+    lost_reach = link_loss_reach(0.0, SPEC, TAU, lost_after)
     step = 60
     views: dict[str, dict[str, PredictionMessage]] = {}
     for v in ORDER:
@@ -77,7 +80,10 @@ def test_lost_or_late_messages_never_give_two_vehicles_of_a_jam_the_right_of_way
             if o == v or rng.random() < 0.2:
                 continue  # lost: nothing from o ever reached v
             age = int(rng.integers(1, 31))
-            drift = rng.uniform(-1, 1) * SPEC.v_max * TAU * (age - 1)  # where o stood when it sent it
+            reach = SPEC.v_max * TAU * (age - 1)
+            if age > lost_after:
+                reach = min(reach, lost_reach)
+            drift = rng.uniform(-1, 1) * reach  # where o stood when it sent it
             pose = (POSES[o][0] + drift, POSES[o][1], POSES[o][2])
             views[v][o] = standing(o, pose, step - age, stuck=bool(rng.random() < 0.7) if age > 1 else True)
     # b yields to a and c to b (and to a, when a's message is lost or old enough that a could be near),

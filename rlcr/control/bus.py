@@ -4,11 +4,18 @@ A vehicle publishes its predicted states over the horizon once per control perio
 published during period t and delivers it when the period closes, so that at period t + 1 every vehicle reads
 the predictions of period t, whatever order the vehicles were stepped in. Each message carries the period it
 was made in; a receiver shifts it to its own period and can see how stale it is (faults are injected later).
+
+Each message also acknowledges, per other vehicle, the newest message of it the sender had read when it
+published (`PredictionMessage.heard`, stamped by the closed loop with `acknowledged`). From the
+acknowledgements in its own inbox a vehicle knows how long ago the others last heard it (`link_age`); an
+acknowledgement can only be older than the truth, never newer, so a vehicle that has lost the bus always
+finds out (rlcr.control.mpc_config.LinkConfig says what it then does).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,6 +30,8 @@ class PredictionMessage:
     states: np.ndarray  # (N + 1, 5): entry k is the state predicted for period step + k
     lag: float = 0.0  # m the sender was off its reference point at period step (the shared clock's input)
     stuck: bool = False  # the sender's stuck test fired and it has not got away since (rlcr.control.jam)
+    # (vehicle, period) per other vehicle: the newest message of it the sender had read when it published
+    heard: tuple[tuple[str, int], ...] = ()
 
     def __post_init__(self) -> None:
         states = np.array(self.states, dtype=float)
@@ -31,6 +40,11 @@ class PredictionMessage:
                              f"from {self.sender!r}")
         states.setflags(write=False)
         object.__setattr__(self, "states", states)
+
+    def heard_step(self, vehicle: str) -> int:
+        """The period of the newest message of `vehicle` the sender had read; -1 (the initial messages, which
+        everyone has) when it acknowledges none."""
+        return max((step for v, step in self.heard if v == vehicle), default=-1)
 
     def age(self, step: int) -> int:
         """How many periods old the message is at period `step`."""
@@ -47,6 +61,33 @@ class PredictionMessage:
         age = self.age(step)
         n = len(self.states)
         return self.states[np.minimum(np.arange(n) + age, n - 1)]
+
+
+def acknowledged(message: PredictionMessage, inbox: Mapping[str, PredictionMessage]) -> PredictionMessage:
+    """`message` acknowledging the messages of `inbox`, the inbox its sender read this period."""
+    heard = tuple(sorted((sender, m.step) for sender, m in inbox.items() if sender != message.sender))
+    return replace(message, heard=heard)
+
+
+def link_age(vehicle: str, inbox: Mapping[str, PredictionMessage], step: int) -> int:
+    """Periods since the least recent acknowledgement of `vehicle`'s messages among the others' messages in
+    its `inbox` at period `step` (0 without others): 2 on a bus that loses nothing and is never late."""
+    return max((step - m.heard_step(vehicle) for m in inbox.values()), default=0)
+
+
+def has_lost_bus(vehicle: str, inbox: Mapping[str, PredictionMessage], step: int, lost_after: int,
+                 transmitting: bool = True) -> bool:
+    """Whether `vehicle` has lost the bus at period `step` (rlcr.control.mpc_config.LinkConfig): its radio
+    cannot send (`transmitting` False, which a radio knows of itself), or some other vehicle whose messages
+    still reach it (its newest at most lost_after // 2 periods old) has acknowledged none of its messages of
+    the last `lost_after` periods. A vehicle whose messages stopped coming has fallen silent itself and brakes
+    on its own account: waiting for its acknowledgements would stop everyone. (Half of `lost_after`: the
+    newest message of one that fell silent acknowledges what it heard a period or a delay before, so it
+    stops counting before its acknowledgement grows old.)"""
+    if not transmitting:
+        return True
+    return any(step - m.step <= lost_after // 2 and step - m.heard_step(vehicle) > lost_after
+               for m in inbox.values())
 
 
 @dataclass
@@ -68,6 +109,10 @@ class Bus:
         """Make this period's messages readable (they replace older ones from the same sender)."""
         self._delivered.update(self._pending)
         self._pending = {}
+
+    def can_send(self, sender: str, time: float) -> bool:
+        """Whether `sender`'s radio can send at `time` (always, on this bus)."""
+        return True
 
     def inbox(self, receiver: str) -> dict[str, PredictionMessage]:
         """The latest delivered message of every other vehicle, by sender."""

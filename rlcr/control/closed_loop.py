@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rlcr.control.bus import Bus, PredictionMessage
+from rlcr.control.bus import Bus, PredictionMessage, acknowledged, has_lost_bus
 from rlcr.control.controllers import (
     DEFAULT_CONTROLLER,
     ControllerContext,
@@ -198,7 +198,7 @@ def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc
 def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedLoopConfig, plant: Plant,
           stepper: SequentialStepper | ProcessStepper, progress: Callable[[int], None],
           faults: FaultConfig) -> ClosedLoopResult:
-    ids, tau = scenario.vehicle_ids, mpc.tau
+    ids, tau, lost_after = scenario.vehicle_ids, mpc.tau, mpc.link.lost_after
     bus = FaultyBus(ids, faults) if faults.communication else Bus(ids)
     estimator = StateEstimator(scenario.vehicle, faults)
     first_fault: FaultReport | None = None
@@ -213,11 +213,14 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
     status = "timeout"
     for step in range(math.ceil(time_limit / tau - 1e-9)):
         measured = dict(zip(ids, estimator.measure(states[-1])))
-        by_vehicle, reports = stepper.step(measured, {v: bus.inbox(v) for v in ids}, step)
+        inboxes = {v: bus.inbox(v) for v in ids}
+        lost = frozenset(v for v in ids if lost_after is not None
+                         and has_lost_bus(v, inboxes[v], step, lost_after, bus.can_send(v, step * tau)))
+        by_vehicle, reports = stepper.step(measured, inboxes, step, lost)
         first_fault = first_fault or (reports[0] if reports else None)
         outputs = [by_vehicle[v] for v in ids]
-        for out in outputs:
-            bus.publish(out.message)
+        for v, out in zip(ids, outputs):
+            bus.publish(acknowledged(out.message, inboxes[v]))
             records.append(out.record)
         predictions.append(np.stack([out.message.states[:, :2] for out in outputs]))
         bus.close_period()
@@ -285,10 +288,11 @@ class SequentialStepper:
         return [m for unit in self.units for m in unit.initial_messages()]
 
     def step(self, states: Mapping[str, np.ndarray], inboxes: dict[str, dict[str, PredictionMessage]],
-             step: int) -> tuple[dict[str, ControlOutput], list[FaultReport]]:
+             step: int, lost: frozenset[str] = frozenset(),
+             ) -> tuple[dict[str, ControlOutput], list[FaultReport]]:
         outputs, faults = {}, []
         for unit in self.units:
-            outs, fault = unit.step(states, inboxes, step)
+            outs, fault = unit.step(states, inboxes, step, lost)
             outputs.update((o.vehicle_id, o) for o in outs)
             faults += [fault] if fault is not None else []
         return outputs, faults
@@ -301,7 +305,8 @@ class SequentialStepper:
 
 def _serve(conn, name: str, scenario: Scenario, ids: tuple[str, ...], references: Mapping[str, Reference],
            context: ControllerContext) -> None:
-    """A worker process owning one controller: answers ("initial",) and ("step", states, inboxes, step)."""
+    """A worker process owning one controller: answers ("initial",) and ("step", states, inboxes, step,
+    lost)."""
     try:
         unit = ControllerUnit(name, scenario, ids, references, context)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises it
@@ -353,9 +358,10 @@ class ProcessStepper:
         return [m for reply in self._gather() for m in reply]
 
     def step(self, states: Mapping[str, np.ndarray], inboxes: dict[str, dict[str, PredictionMessage]],
-             step: int) -> tuple[dict[str, ControlOutput], list[FaultReport]]:
+             step: int, lost: frozenset[str] = frozenset(),
+             ) -> tuple[dict[str, ControlOutput], list[FaultReport]]:
         for (_, ids), c in zip(self.units, self.conns):
-            c.send(("step", {v: states[v] for v in ids}, {v: inboxes[v] for v in ids}, step))
+            c.send(("step", {v: states[v] for v in ids}, {v: inboxes[v] for v in ids}, step, lost))
         outputs, faults = {}, []
         for outs, fault in self._gather():
             outputs.update((o.vehicle_id, o) for o in outs)

@@ -31,7 +31,7 @@ from rlcr.control.bus import PredictionMessage
 from rlcr.control.clearance import pass_margins
 from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, pair_gaps, pairs_within
 from rlcr.control.fallback import braking_plan
-from rlcr.control.faults import stale_inflation
+from rlcr.control.faults import held_prediction
 from rlcr.control.jam import Yield, higher_priority_partners, yield_reference
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots, dual_guesses
@@ -189,10 +189,12 @@ class VehicleController:
         missing = [j for j in self.others if j not in inbox]
         if missing:
             raise ValueError(f"vehicle {self.vehicle_id!r} at period {step} has no prediction from {missing}")
-        others = [inbox[j].shifted(step) for j in self.others]  # (N + 1, 5) each, entry k for period step + k
-        # an old prediction (lost or late messages) is held and inflated by how far the other could have gone
+        # (N + 1, 5) each, entry k for period step + k; an old prediction (lost or late messages) is held and
+        # inflated by how far the other could have gone, or, its sender having lost the bus, held at rest
+        held = [held_prediction(inbox[j], step, self.spec, cfg.tau, cfg.link.lost_after) for j in self.others]
+        others = [states for states, _ in held]
         ages = [inbox[j].age(step) for j in self.others]
-        inflation = np.array([stale_inflation(a, self.spec, cfg.tau) for a in ages])
+        inflation = np.array([margin for _, margin in held])
         rate = self._clock_rate(inbox, step)
         now, unstuck, replan_s = self._reference_time(state, step, inbox)
         if self._yield is not None:  # backing off along the reference, or holding where it backed off to
@@ -326,7 +328,7 @@ class VehicleController:
         nearest = float(times[np.argmin(np.hypot(*(samples[:, :2] - state[:2]).T) + heading_gap)])
         partners = () if not cfg.jam.enabled else higher_priority_partners(
             self.vehicle_id, state, inbox or {}, step, self._order, self._targets, self.spec, cfg.tau,
-            cfg.jam)
+            cfg.jam, cfg.link.lost_after)
         if partners:
             self._yield = Yield.begin(partners, clock, nearest, cfg.jam)
             back = nearest - self._yield.to_time

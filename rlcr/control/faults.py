@@ -108,6 +108,48 @@ def stale_inflation(age: int, spec: VehicleSpec, tau: float) -> float:
     return spec.v_max * tau * max(0, age - 1)
 
 
+def body_speed_factor(spec: VehicleSpec) -> float:
+    """The most any point of the body can move per metre the rear axle moves: the body turns about the rear
+    axle at up to tan(delta_max) / wheelbase rad per metre, and its corners are farthest from it."""
+    kappa = math.tan(spec.delta_max) / spec.wheelbase
+    side = 1.0 + spec.width / 2 * kappa
+    return max(math.hypot(side, x * kappa) for x in (spec.rear_overhang, spec.front_length))
+
+
+def link_loss_reach(speed: float, spec: VehicleSpec, tau: float, lost_after: int) -> float:
+    """How far (m) any point of a vehicle's body may get from where it was in a message, made at `speed`,
+    when nothing it sent after reached the others: it drives on for at most `lost_after` + 1 periods, speeding
+    up as fast as the limits allow, before it knows it lost the bus, then brakes to rest (LinkConfig)."""
+    a, top = spec.a_max, max(spec.v_max, -spec.v_min)
+    v0, drive = min(abs(speed), top), (lost_after + 1) * tau
+    to_top = (top - v0) / a
+    if drive <= to_top:
+        distance, v_end = v0 * drive + a * drive**2 / 2, v0 + a * drive
+    else:
+        distance, v_end = (top**2 - v0**2) / (2 * a) + top * (drive - to_top), top
+    return (distance + v_end**2 / (2 * a)) * body_speed_factor(spec)
+
+
+def held_prediction(message: PredictionMessage, step: int, spec: VehicleSpec, tau: float,
+                    lost_after: int | None) -> tuple[np.ndarray, float]:
+    """Another vehicle's prediction as a receiver may take it at period `step`, (N + 1, 5), and the margin (m)
+    to add against it.
+
+    A message up to `lost_after` periods old is shifted to `step` and inflated by `stale_inflation`. An
+    older one means its sender has lost the bus and is braking or at rest (LinkConfig): when that bound is
+    the tighter, the sender is taken as standing where the message started, inflated by `link_loss_reach`.
+    """
+    age = message.age(step)
+    inflation = stale_inflation(age, spec, tau)
+    if lost_after is not None and age > lost_after:
+        reach = link_loss_reach(float(message.states[0, 3]), spec, tau, lost_after)
+        if reach < inflation:
+            rest = message.states[0].copy()
+            rest[3] = 0.0
+            return np.repeat(rest[None], len(message.states), axis=0), reach
+    return message.shifted(step), inflation
+
+
 @dataclass
 class BusCounts:
     """What the faulty bus did to the messages, over the run (one count per message and receiver)."""
@@ -147,7 +189,7 @@ class FaultyBus:
             if receiver == message.sender:
                 continue
             faults = self.faults
-            if not initial and message.sender == faults.silent_vehicle and message.time >= faults.silent_from:
+            if not initial and not self.can_send(message.sender, message.time):
                 self.counts.silenced += 1
             elif not initial and faults.drop_probability > 0 and self._rng.random() < faults.drop_probability:
                 self.counts.dropped += 1
@@ -166,6 +208,10 @@ class FaultyBus:
                 self.counts.delivered += 1
         self._published = set()
         self._period += 1
+
+    def can_send(self, sender: str, time: float) -> bool:
+        """Whether `sender`'s radio can send at `time`: not the silent vehicle's from `silent_from` on."""
+        return not (sender == self.faults.silent_vehicle and time >= self.faults.silent_from)
 
     def inbox(self, receiver: str) -> dict[str, PredictionMessage]:
         """The newest message of every other vehicle that reached `receiver`, by sender."""

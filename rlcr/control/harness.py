@@ -8,6 +8,10 @@ fast as the limits allow, steering chosen for clearance, or go on with the plan 
 before), the period's record says so (`SolveRecord.fault`, status `FAULT_STATUS`) and the first fault's
 description and traceback are kept for the run folder. A factory that raises is a fault in every period.
 
+A vehicle that has lost the bus (the closed loop says which: rlcr.control.bus.has_lost_bus) brakes to rest at
+once and holds there, whatever its controller would do, until it has the bus again (status
+`LINK_LOST_STATUS`): the others count on it (rlcr.control.mpc_config.LinkConfig).
+
 Every step is timed around the call (`SolveRecord.step_time`); a step longer than the control period is a
 *deadline miss* (`SolveRecord.deadline_miss`): the input is still applied (the simulation waits), the miss is
 counted.
@@ -38,6 +42,9 @@ from rlcr.scenario import Scenario, VehicleSpec
 
 FAULT_STATUS = "Controller_Fault"
 """The status of a period in which the controller faulted and the braking plan was applied."""
+LINK_LOST_STATUS = "Link_Lost"
+"""The status of a period in which the vehicle had lost the bus and braked, or held at rest
+(rlcr.control.mpc_config.LinkConfig); its controller was not asked."""
 INPUT_STATUS = "Controller_Input"
 """The status of a period in which the controller returned its input without a record of its own."""
 LIMIT_TOLERANCE = 1e-6
@@ -174,14 +181,16 @@ class ControllerUnit:
     # ------------------------------------------------------------ control
 
     def step(self, states: Mapping[str, np.ndarray], inboxes: Mapping[str, Mapping[str, PredictionMessage]],
-             step: int) -> tuple[list[ControlOutput], FaultReport | None]:
+             step: int, lost: frozenset[str] = frozenset()) -> tuple[list[ControlOutput], FaultReport | None]:
         """The outputs of period `step` for `vehicle_ids`, in that order, and the run's first fault if it
-        happened now (once)."""
+        happened now (once). The vehicles in `lost` have lost the bus: they brake (LinkConfig)."""
         raw: Mapping[str, Any] = {}
         problems: dict[str, tuple[str, str]] = {}  # vehicle -> (fault, traceback)
         start = time.perf_counter()
         if self.controller is None:
             problems = {v: (self._broken, "") for v in self.ids}
+        elif set(self.ids) <= lost:
+            pass  # every vehicle it drives brakes for the lost bus: nothing to ask the controller
         else:
             try:
                 if self.joint:
@@ -201,7 +210,9 @@ class ControllerUnit:
         for v in self.ids:
             state = np.asarray(states[v], dtype=float)
             output = None
-            if v not in problems:
+            if v in lost:
+                output = self._braking(v, state, inboxes[v], step, elapsed, "", LINK_LOST_STATUS)
+            elif v not in problems:
                 try:
                     if v not in raw:
                         raise ControllerFault(f"no output for vehicle {v!r}")
@@ -263,14 +274,18 @@ class ControllerUnit:
         return SolveRecord(v, step, elapsed, 0, status, not fault, bool(fault), 0, fault=fault)
 
     def _braking(self, v: str, state: np.ndarray, inbox: Mapping[str, PredictionMessage], step: int,
-                 elapsed: float, fault: str) -> ControlOutput:
-        """The braking plan of a vehicle whose controller faulted, against the others' predictions."""
+                 elapsed: float, fault: str, status: str = FAULT_STATUS) -> ControlOutput:
+        """The braking plan of a vehicle whose controller faulted, against the others' predictions; one that
+        lost the bus brakes at once (LinkConfig), not after the rest of the plan it broadcast."""
         others = [m.shifted(step) for m in inbox.values() if m.step <= step]
-        previous = self._plans.get(v)
+        previous = self._plans.get(v) if status == FAULT_STATUS else None
         plan = braking_plan(state, self.spec, self.tau, self.horizon, self._obstacles, others,
                             None if previous is None else previous[1:])
         message = PredictionMessage(v, step, step * self.tau, plan.states)
-        record = self._record(v, step, elapsed, FAULT_STATUS, fault[:MAX_FAULT_TEXT])
+        if status == FAULT_STATUS:
+            record = self._record(v, step, elapsed, status, fault[:MAX_FAULT_TEXT])
+        else:
+            record = SolveRecord(v, step, elapsed, 0, status, False, True, 0)
         return ControlOutput(v, plan.inputs[0].copy(), plan.inputs, message, record)
 
     # ------------------------------------------------------------ faults, end

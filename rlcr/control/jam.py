@@ -14,7 +14,7 @@ The priority order is the scenario's vehicle order (the first vehicle has the hi
 knows before the start: deciding it needs no message, so lost or late messages cannot make two vehicles
 disagree on it. What messages do decide is whether a partner is near and stuck, and there an unknown counts
 as the worst case: a partner's last known body is grown by how far it could have driven since
-(`rlcr.control.faults.stale_inflation`), and a message older than `message_age` counts as blocked. A partner
+(`rlcr.control.faults.held_prediction`), and a message older than `message_age` counts as blocked. A partner
 standing still shows it in every message it sends, late or not, so a vehicle of lower priority stuck next to
 it yields whatever the bus dropped or delayed: of two vehicles blocking each other at most the one of higher
 priority keeps the right of way (tests/test_jam.py checks this over random faults).
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rlcr.control.bus import PredictionMessage
-from rlcr.control.faults import stale_inflation
+from rlcr.control.faults import held_prediction
 from rlcr.core.config import ConfigError
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.core.trajectory import Reference
@@ -75,10 +75,11 @@ class JamConfig:
 
 def higher_priority_partners(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessage], step: int,
                              order: Sequence[str], targets: Mapping[str, TargetSet], spec: VehicleSpec,
-                             tau: float, config: JamConfig) -> tuple[str, ...]:
+                             tau: float, config: JamConfig, lost_after: int | None) -> tuple[str, ...]:
     """The vehicles ahead of `me` in `order` that may be blocked within partner_distance of `me` at `state`,
     judged from the messages in `inbox` at period `step`, unknowns counted as the worst case (see the module
-    docstring), and not arrived in their `targets`; empty: `me` keeps the right of way."""
+    docstring), and not arrived in their `targets`; empty: `me` keeps the right of way. `lost_after`:
+    LinkConfig.lost_after, for the margin against an old message (rlcr.control.faults.held_prediction)."""
     rank = {v: k for k, v in enumerate(order)}
     mine = body_corners(state[:3], spec)
     partners = []
@@ -88,9 +89,9 @@ def higher_priority_partners(me: str, state: np.ndarray, inbox: Mapping[str, Pre
             partners.append(other)
             continue
         age = message.age(step)
-        plan = message.shifted(step)
+        plan, inflation = held_prediction(message, step, spec, tau, lost_after)
         gap = float(polygon_distances(mine[None], body_corners(plan[0, :3], spec))[0])
-        if gap - stale_inflation(age, spec, tau) > config.partner_distance:
+        if gap - inflation > config.partner_distance:
             continue
         if age * tau <= config.message_age and targets[other].contains(plan[0], config.arrived_heading):
             continue  # parked on its goal for good

@@ -152,6 +152,35 @@ class ClockConfig:
 
 
 @dataclass(frozen=True)
+class LinkConfig:
+    """Losing the bus (not paper).
+
+    Every message acknowledges the newest message of each other vehicle its sender had read
+    (rlcr.control.bus). A vehicle has lost the bus when its radio cannot send, or when another vehicle whose
+    messages still reach it has acknowledged none of its messages of the last `lost_after` periods
+    (rlcr.control.bus.has_lost_bus). Whatever its controller, the closed loop then brakes it to rest as fast
+    as the limits allow and holds it there until it has the bus again (rlcr.control.harness). A receiver
+    whose newest message of a vehicle is more than `lost_after` periods old therefore knows that vehicle is
+    braking or at rest, no farther from where that message put it than it can travel in `lost_after` + 1
+    periods and a stop (rlcr.control.faults.held_prediction), and its margin against it stops growing. The
+    one case this misses: messages lost both ways between two vehicles for `lost_after` periods on end.
+    """
+
+    lost_after: int | None = 10
+    """Periods without an acknowledgement after which a vehicle has lost the bus. Above the round trip of an
+    acknowledgement, 2 (delay + 1) periods on a bus `delay` periods late, and half of it above a message's
+    age on arrival, delay + 1, or a late bus stops everyone; None:
+    no vehicle stops for want of acknowledgements, and the margin against an old message grows without
+    bound."""
+
+    def __post_init__(self) -> None:
+        lost = self.lost_after
+        if lost is not None and (isinstance(lost, bool) or not isinstance(lost, int) or lost < 2):
+            raise ConfigError(f"lost_after must be a whole number of periods >= 2 (the round trip of an "
+                              f"acknowledgement on a bus that is never late), or None; got {lost!r}")
+
+
+@dataclass(frozen=True)
 class MpcConfig:
     """Settings of the distributed (and centralized) MPC."""
 
@@ -209,6 +238,8 @@ class MpcConfig:
     """The shared clock of the references (off by default)."""
     jam: JamConfig = field(default_factory=JamConfig)
     """Who yields when stuck vehicles block each other, and how (rlcr.control.jam)."""
+    link: LinkConfig = field(default_factory=LinkConfig)
+    """What a vehicle that has lost the bus does, and what the others may then assume."""
 
     def __post_init__(self) -> None:
         problems = []
