@@ -3,7 +3,8 @@ r"""Fault sweep: a suite under each fault level (bus drops and delays, a silent 
 The levels: drops of 0, 10 and 30 %; delays of 1 and 3 periods; v0 falling silent; one noise level. Each
 level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
 (crash-isolated, resumable: a rerun skips finished scenarios); the table of success and FCL collisions per
-level goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
+level, for the levels run now and those already in OUT (each row says which commit ran it and the summed
+worker time), goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
 
     .venv/bin/python eval/fault_sweep.py --suite paper --plant kinematic --workers 2 \
         --out eval/reports/fault-sweep
@@ -16,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -62,26 +62,23 @@ def main(argv: list[str] | None = None) -> int:
     if overrides:
         base = replace(base, jobs=tuple(replace(j, config=replace(j.config, **overrides)) for j in base.jobs))
     out = Path(args.out)
-    rows = []
+    summaries = {}
     for level in args.levels:
         suite = with_faults(base, level, LEVELS[level], args.seed)
-        start = time.perf_counter()
         results = run_suite(suite, out / level, workers=args.workers)
-        s = write_report(suite, results, out / level)
-        rows.append({"level": level, "faults": LEVELS[level], "scenarios": s["scenarios"],
-                     "success_rate": s["success_rate"], "collisions": s["collisions"],
-                     "intervals_below_d_min": s["intervals_below_d_min"], "contacts": s["contacts"],
-                     "fallbacks": s["fallbacks"], "stale_solves": s["stale_solves"],
-                     "vehicles": s["time_to_goal_s"]["vehicles"], "reached": s["time_to_goal_s"]["reached"],
-                     "min_distance_vehicle_vehicle_m": s["min_distance_vehicle_vehicle_m"]["min"],
-                     "crashed": s["crashed"], "failed": s["failed"], "status": s["status"],
-                     "wall_s": round(time.perf_counter() - start, 1)})
-        print(f"{level:8} success {_pct(rows[-1]['success_rate'])}, collisions {s['collisions']}, "
+        summaries[level] = write_report(suite, results, out / level)
+        s = summaries[level]
+        print(f"{level:8} success {_pct(s['success_rate'])}, collisions {s['collisions']}, "
               f"below d_min {s['intervals_below_d_min']}, contacts {s['contacts']}, "
               f"fallbacks {s['fallbacks']}", file=sys.stderr)
+    for level in LEVELS:  # levels run before into OUT (by this or another commit: the table says which)
+        stored = out / level / "summary.json"
+        if level not in summaries and stored.is_file():
+            summaries[level] = json.loads(stored.read_text(encoding="utf-8"))
+    rows = [_row(level, summaries[level]) for level in LEVELS if level in summaries]
     table = [("| level | faults | success | vehicles at goal | FCL collisions | intervals below d_min | "
-              "contacts | fallbacks | stale solves | min veh-veh (m) | end status |"),
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "contacts | fallbacks | stale solves | min veh-veh (m) | end status | worker s | code |"),
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         vv = r["min_distance_vehicle_vehicle_m"]
         table.append(f"| {r['level']} | {_settings(r['faults'])} | {_pct(r['success_rate'])} | "
@@ -89,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
                      f"{r['intervals_below_d_min']} | {r['contacts']} | {r['fallbacks']} | "
                      f"{r['stale_solves']} | "
                      f"{'-' if vv is None else f'{vv:.3f}'} | "
-                     f"{', '.join(f'{k} {v}' for k, v in sorted(r['status'].items()))} |")
+                     f"{', '.join(f'{k} {v}' for k, v in sorted(r['status'].items()))} | "
+                     f"{r['wall_s']:.0f} | {', '.join(f'{k}: {v}' for k, v in r['code'].items())} |")
     plant = base.jobs[0].config.plant
     text = (f"# Fault sweep: suite `{base.name}`, plant `{plant}`, "
             f"strategy `{base.jobs[0].config.strategy}`, fault seed {args.seed}\n\n"
@@ -99,6 +97,18 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     print(json.dumps({"bench": "fault_sweep", "suite": base.name, "plant": plant, "levels": rows}))
     return 0
+
+
+def _row(level: str, s: dict) -> dict:
+    """A level's row from its suite summary (rlcr.evaluation.report.summarize)."""
+    return {"level": level, "faults": LEVELS[level], "scenarios": s["scenarios"],
+            "success_rate": s["success_rate"], "collisions": s["collisions"],
+            "intervals_below_d_min": s["intervals_below_d_min"], "contacts": s["contacts"],
+            "fallbacks": s["fallbacks"], "stale_solves": s["stale_solves"],
+            "vehicles": s["time_to_goal_s"]["vehicles"], "reached": s["time_to_goal_s"]["reached"],
+            "min_distance_vehicle_vehicle_m": s["min_distance_vehicle_vehicle_m"]["min"],
+            "crashed": s["crashed"], "failed": s["failed"], "status": s["status"],
+            "wall_s": s["wall_s"], "code": s["code"]}
 
 
 def _pct(x) -> str:
