@@ -11,10 +11,18 @@ from dmpc_fixtures import swap_scenario
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.dmpc import VehicleController
 from rlcr.control.faults import link_loss_reach
-from rlcr.control.jam import JamConfig, Yield, higher_priority_partners, yield_reference
+from rlcr.control.jam import (
+    JamConfig,
+    Yield,
+    higher_priority_partners,
+    room_reference,
+    stuck_beside,
+    yield_reference,
+)
 from rlcr.control.mpc_config import LinkConfig, MpcConfig
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
+from rlcr.core.geometry import body_corners
 from rlcr.core.vehicle import VehicleSpec
 from rlcr.scenario import TargetSet
 
@@ -169,3 +177,73 @@ def test_the_way_back_is_the_path_run_backwards_and_holding_stands_still():
     assert np.all(states[3:, 3] == 0.0) and np.all(inputs[3:] == 0.0)  # held where it backed off to
     forward = ref.sample_inputs(times[:3])
     np.testing.assert_allclose(inputs[:3], np.column_stack([forward[:, 0], -forward[:, 1]]))
+
+
+def test_a_parked_vehicle_makes_room_for_stuck_ones_beside_it_only():
+    spec, jam = SPEC, JamConfig()
+    parked = np.array([10.0, 17.5, 0.0, 0.0, 0.0])  # heading east
+    behind = (10.0 - SPEC.length - 0.6, 17.5, 0.0)  # nose to tail, 0.6 m behind it
+    targets = dict(TARGETS, p=TargetSet((9.0, 11.0), (16.5, 18.5), 0.0))
+    step = 40
+    inbox = {"a": standing("a", behind, step - 1, stuck=True)}
+    assert stuck_beside("p", parked, inbox, step, targets, spec, TAU, jam) == ("a",)
+    assert stuck_beside("p", parked, {"a": standing("a", behind, step - 1, stuck=False)}, step, targets, spec,
+                        TAU, jam) == ()  # only waiting
+    assert stuck_beside("p", parked, {"a": standing("a", behind, step - 20, stuck=True)}, step, targets, spec,
+                        TAU, jam) == ()  # too old to tell
+    far = (10.0 - SPEC.length - 3.0, 17.5, 0.0)
+    assert stuck_beside("p", parked, {"a": standing("a", far, step - 1, stuck=True)}, step, targets, spec,
+                        TAU, jam) == ()
+    arrived = dict(targets, a=TargetSet((behind[0] - 1, behind[0] + 1), (16.5, 18.5), 0.0))
+    assert stuck_beside("p", parked, inbox, step, arrived, spec, TAU, jam) == ()
+
+
+def test_making_room_drives_straight_away_holds_and_comes_back_at_rest():
+    jam = JamConfig(room_distance=1.5, room_speed=0.5, hold=2.0)
+    parked = np.array([10.0, 17.5, 0.3, 0.0, 0.0])
+    heading = np.array([np.cos(0.3), np.sin(0.3)])
+    behind = body_corners(np.array([*(parked[:2] - (SPEC.length + 0.6) * heading), 0.3]), SPEC)
+    room = room_reference("p", parked, [behind], SPEC, jam, TAU)
+    times = np.arange(0.0, room.duration + 1e-9, 0.05)
+    states = room.sample(times)
+    along = (states[:, :2] - parked[:2]) @ heading
+    assert along.max() == pytest.approx(1.5) and along.min() >= -1e-9  # forward, away from the one behind
+    np.testing.assert_allclose(np.abs((states[:, :2] - parked[:2]) @ [-heading[1], heading[0]]), 0, atol=1e-9)
+    assert np.all(np.abs(states[:, 3]) <= 0.5 + 1e-9) and np.all(states[:, 2] == 0.3)
+    np.testing.assert_allclose(room.sample([room.duration])[0], parked, atol=1e-9)  # back, at rest
+    held = times[np.isclose(along, 1.5)]
+    assert held.max() - held.min() >= 2.0 - 0.05  # held out of the way for `hold` (to the sampling)
+    # the speed is the rate of the distance along: a path the vehicle can drive
+    np.testing.assert_allclose(np.gradient(along, times)[1:-1], states[1:-1, 3], atol=0.03)
+    # boxed in front and behind alike: neither way makes room; and 0 m: parked vehicles stay
+    ahead = body_corners(np.array([*(parked[:2] + (SPEC.length + 0.6) * heading), 0.3]), SPEC)
+    assert room_reference("p", parked, [behind, ahead], SPEC, jam, TAU) is None
+    assert room_reference("p", parked, [behind], SPEC, JamConfig(room_distance=0.0), TAU) is None
+
+
+@pytest.mark.slow  # some tens of MPC solves
+def test_a_vehicle_parked_on_its_goal_makes_room_for_a_stuck_one_and_comes_back():
+    scenario, refs = swap_scenario(lane_gap=0.0)
+    ref_b = refs["b"]
+    end = ref_b.sample([ref_b.duration])[0].copy()
+    end[3] = 0.0
+    assert scenario.task("b").target.contains(end, JamConfig().arrived_heading)
+    # a stuck head-on 0.6 m in front of b (west of it, b faces west)
+    a_pose = (end[0] - 2 * SPEC.front_length - 0.6, end[1], 0.0)
+    jam = JamConfig(room_distance=1.0, hold=1.0)
+    controller = VehicleController(scenario, "b", ref_b, MpcConfig(horizon=8, jam=jam))
+    state, notes, east = end.copy(), [], []
+    step = int(np.ceil(ref_b.duration / TAU))
+    for _ in range(70):
+        a = standing("a", a_pose, step - 1, stuck=True)
+        out = controller.step(state, {"a": a}, step)
+        notes.append(out.record.unstuck)
+        assert not out.message.stuck  # making room is not being stuck: a never yields to it
+        state = rk4(state, out.input, TAU, SPEC.wheelbase, 4)
+        east.append(state[0] - end[0])
+        step += 1
+    assert "makes room" in notes[0]
+    assert max(east[:40]) > 0.8  # backed off east, away from a, held, and came back to its goal in 6.4 s
+    back = next(k for k, n in enumerate(notes) if k > 0 and "makes room" in n)
+    assert 60 <= back <= 66 and abs(east[back - 1]) < 0.15
+    assert "makes room" not in "".join(notes[1:back])  # once per time out; a still stuck: once more

@@ -32,7 +32,7 @@ from rlcr.control.clearance import pass_margins
 from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, pair_gaps, pairs_within
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import held_prediction
-from rlcr.control.jam import Yield, higher_priority_partners, yield_reference
+from rlcr.control.jam import Yield, higher_priority_partners, room_reference, stuck_beside, yield_reference
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots, dual_guesses
 from rlcr.core.dynamics import NU
@@ -300,6 +300,9 @@ class VehicleController:
             self._guess, self._guess_is_solution = None, False
             return clock - self._offset, "jam: goes on along its reference", 0.0
         now = clock - self._offset
+        room = self._make_room(state, step, inbox or {}, clock, now)
+        if room:
+            return 0.0, room, 0.0
         if rec.resync_after is None:
             return now, "", 0.0
         if self._unstuck_at is not None and np.hypot(*(state[:2] - self._unstuck_at)) >= rec.resync_lag:
@@ -344,6 +347,28 @@ class VehicleController:
         self._offset += now - nearest
         note = "replan failed, " if self.replanner is not None else ""
         return nearest, f"stuck {lag:.2f} m behind: {note}clock set back {now - nearest:.1f} s", replan_s
+
+    def _make_room(self, state: np.ndarray, step: int, inbox: dict[str, PredictionMessage], clock: float,
+                   now: float) -> str:
+        """Parked on its goal (its reference over, at rest in its target set) beside a vehicle stuck there, it
+        takes a reference out of the way and back (rlcr.control.jam.room_reference), starting now. Returns
+        what was done, or ""."""
+        cfg, jam = self.config, self.config.jam
+        if (not jam.enabled or now < self.reference.duration or abs(state[3]) > jam.standing_speed
+                or not self._targets[self.vehicle_id].contains(state, jam.arrived_heading)):
+            return ""
+        stuck = stuck_beside(self.vehicle_id, state, inbox, step, self._targets, self.spec, cfg.tau, jam)
+        if not stuck:
+            return ""
+        bodies = [body_corners(inbox[v].shifted(step)[0, :3], self.spec) for v in stuck]
+        room = room_reference(self.vehicle_id, state, bodies, self.spec, jam, cfg.tau)
+        if room is None:
+            return ""
+        self.reference, self._offset = room, clock
+        self._recent, self._patience, self._unstuck_at = [], cfg.recovery.resync_after, None
+        self._guess, self._guess_is_solution = None, False
+        return (f"parked beside {', '.join(stuck)}, stuck: makes room, {jam.room_distance:g} m out and back "
+                f"after {jam.hold:g} s")
 
     def _solve(self, warm: bool, guess: _Solution, data: _Data,
                ubx: Callable[[PairSet], np.ndarray]) -> tuple[_Solution | None, str, bool, int, int]:

@@ -32,7 +32,7 @@ from rlcr.control.bus import PredictionMessage
 from rlcr.control.faults import held_prediction
 from rlcr.core.config import ConfigError
 from rlcr.core.geometry import body_corners, polygon_distances
-from rlcr.core.trajectory import Reference
+from rlcr.core.trajectory import PiecewisePolynomial, Reference
 from rlcr.core.vehicle import VehicleSpec
 from rlcr.scenario import TargetSet
 
@@ -58,17 +58,27 @@ class JamConfig:
     closer)."""
     hold: float = 6.0
     """Seconds the yielding vehicle waits at the point it backed off to before it goes on along its
-    reference: time for the vehicle that kept the right of way to get through."""
+    reference: time for the vehicle that kept the right of way to get through. A vehicle making room waits
+    as long."""
+    room_distance: float = 1.5
+    """Metres a vehicle parked on its goal drives straight away from a stuck vehicle beside it (forward or
+    back, whichever leaves the more room) before it holds and comes back: a stuck vehicle never yields to a
+    parked one, so the parked one makes the room. 0: parked vehicles stay."""
+    room_speed: float = 0.5
+    """Top speed (m/s) of a vehicle making room, out and back."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"JamConfig.enabled must be true or false, got {self.enabled!r}")
         values = {"partner_distance": self.partner_distance, "message_age": self.message_age,
                   "standing_speed": self.standing_speed, "arrived_heading": self.arrived_heading,
-                  "back_off": self.back_off, "hold": self.hold}
+                  "back_off": self.back_off, "hold": self.hold, "room_distance": self.room_distance}
         bad = [f"{name} must be a finite number >= 0, got {value!r}" for name, value in values.items()
                if isinstance(value, bool) or not isinstance(value, int | float)
                or not (math.isfinite(value) and value >= 0)]
+        if isinstance(self.room_speed, bool) or not isinstance(self.room_speed, int | float) or not (
+                math.isfinite(self.room_speed) and self.room_speed > 0):
+            bad.append(f"room_speed must be a finite speed > 0 m/s, got {self.room_speed!r}")
         if bad:
             raise ConfigError("JamConfig: " + "; ".join(bad))
 
@@ -99,6 +109,78 @@ def higher_priority_partners(me: str, state: np.ndarray, inbox: Mapping[str, Pre
         if message.stuck or standing or age * tau > config.message_age:
             partners.append(other)
     return tuple(partners)
+
+
+def stuck_beside(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessage], step: int,
+                 targets: Mapping[str, TargetSet], spec: VehicleSpec, tau: float,
+                 config: JamConfig) -> tuple[str, ...]:
+    """The vehicles, of any priority, whose message of at most `message_age` says they are stuck, not arrived
+    in their `targets`, within partner_distance of `me` at `state`: those a vehicle parked on its goal makes
+    room for (`room_reference`). Only parked vehicles make room and a stuck one never yields to a parked one,
+    so the two never both give way or both keep it, whatever the bus lost."""
+    mine = body_corners(state[:3], spec)
+    found = []
+    for other, message in sorted(inbox.items()):
+        if other == me or not message.stuck or message.age(step) * tau > config.message_age:
+            continue
+        pose = message.shifted(step)[0]
+        if targets[other].contains(pose, config.arrived_heading):
+            continue
+        if float(polygon_distances(mine[None], body_corners(pose[:3], spec))[0]) <= config.partner_distance:
+            found.append(other)
+    return tuple(found)
+
+
+def room_reference(vehicle_id: str, state: np.ndarray, away_from: Sequence[np.ndarray], spec: VehicleSpec,
+                   config: JamConfig, tau: float) -> Reference | None:
+    """A reference for a vehicle parked at `state` making room: straight along its heading for room_distance
+    m, forward or back, whichever moves its body farther from the bodies `away_from` (corners (4, 2) each),
+    at up to room_speed, held there `hold` s, and straight back to `state` at rest. None when neither way
+    moves it farther off."""
+    if config.room_distance <= 0:
+        return None
+    heading = np.array([np.cos(state[2]), np.sin(state[2])])
+
+    def clearance(shift: float) -> float:
+        pose = np.array([*(state[:2] + shift * heading), state[2]])
+        body = body_corners(pose, spec)
+        return min(float(polygon_distances(body[None], corners)[0]) for corners in away_from)
+
+    now = clearance(0.0)
+    direction = max((1.0, -1.0), key=lambda d: clearance(d * config.room_distance))
+    if clearance(direction * config.room_distance) <= now:
+        return None
+    # trapezoidal speed profile out, a hold, the same profile back; accelerating at half the limit
+    accel, top, length = spec.a_max / 2, config.room_speed, config.room_distance
+    top = min(top, math.sqrt(accel * length))
+    ramp, cruise = top / accel, length / top - top / accel
+    leg = 2 * ramp + cruise
+    times = np.arange(0.0, 2 * leg + config.hold + tau / 2, tau / 2)
+
+    def speed_and_accel(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.clip(t, 0.0, leg)
+        v = np.minimum.reduce([accel * t, np.full_like(t, top), accel * (leg - t)]).clip(0.0)
+        a = np.where(t < ramp, accel, np.where(t > ramp + cruise, -accel, 0.0))
+        return v, np.where((t <= 0) | (t >= leg), 0.0, a)
+
+    def travelled(t: np.ndarray) -> np.ndarray:
+        t = np.clip(t, 0.0, leg)
+        up = np.minimum(t, ramp)
+        mid = np.clip(t - ramp, 0.0, cruise)
+        down = np.clip(t - ramp - cruise, 0.0, ramp)
+        return accel * up**2 / 2 + top * mid + top * down - accel * down**2 / 2
+
+    back = times - leg - config.hold
+    v_out, a_out = speed_and_accel(times)
+    v_back, a_back = speed_and_accel(back)
+    s = direction * (travelled(times) - travelled(back))
+    v = direction * (v_out - v_back)
+    a = direction * (a_out - a_back)
+    states = np.column_stack([state[0] + s * heading[0], state[1] + s * heading[1],
+                              np.full_like(times, state[2]), v, np.zeros_like(times)])
+    inputs = np.column_stack([a, np.zeros_like(times)])
+    return Reference(vehicle_id, PiecewisePolynomial.linear(times, states),
+                     PiecewisePolynomial.linear(times, inputs), np.array([0.0, float(times[-1])]))
 
 
 @dataclass(frozen=True)
