@@ -170,9 +170,8 @@ class LinkConfig:
     """Periods without an acknowledgement after which a vehicle has lost the bus. Above the round trip of an
     acknowledgement, 2 (delay + 1) periods on a bus `delay` periods late, and half of it above a message's
     age on arrival, delay + 1, or a late bus stops everyone; drops on a late bus lengthen both, so give it
-    more room there; None:
-    no vehicle stops for want of acknowledgements, and the margin against an old message grows without
-    bound."""
+    more room there. None: no vehicle stops for want of acknowledgements, and the margin against an old
+    message grows without bound."""
 
     def __post_init__(self) -> None:
         lost = self.lost_after
