@@ -247,3 +247,22 @@ def test_a_vehicle_parked_on_its_goal_makes_room_for_a_stuck_one_and_comes_back(
     back = next(k for k, n in enumerate(notes) if k > 0 and "makes room" in n)
     assert 60 <= back <= 66 and abs(east[back - 1]) < 0.15
     assert "makes room" not in "".join(notes[1:back])  # once per time out; a still stuck: once more
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_lost_or_late_messages_never_leave_a_parked_and_a_stuck_vehicle_both_waiting_on_the_other(seed):
+    # p parked on its goal, s stuck 0.6 m behind it; p's newest message from s is fresh, late by up to 30
+    # periods, or lost. Either p makes room, or s's newest message p holds is more than lost_after periods
+    # old, so s has lost the bus and holds at rest (LinkConfig): no one waits for right of way
+    rng = np.random.default_rng(seed)
+    parked = np.array([10.0, 17.5, 0.0, 0.0, 0.0])
+    behind = (10.0 - SPEC.length - 0.6, 17.5, 0.0)
+    targets = dict(TARGETS, p=TargetSet((9.0, 11.0), (16.5, 18.5), 0.0))
+    lost_after, step = LinkConfig().lost_after, 60
+    for _ in range(30):
+        inbox = {}
+        if rng.random() > 0.2:
+            age = int(rng.integers(1, 31))
+            inbox["s"] = standing("s", behind, step - age, stuck=True)
+        gives_way = stuck_beside("p", parked, inbox, step, dict(targets, s=TARGETS["a"]), SPEC, TAU, JAM)
+        assert gives_way == ("s",) or "s" not in inbox or inbox["s"].age(step) > lost_after

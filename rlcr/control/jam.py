@@ -116,8 +116,11 @@ def stuck_beside(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessa
                  config: JamConfig) -> tuple[str, ...]:
     """The vehicles, of any priority, whose message of at most `message_age` says they are stuck, not arrived
     in their `targets`, within partner_distance of `me` at `state`: those a vehicle parked on its goal makes
-    room for (`room_reference`). Only parked vehicles make room and a stuck one never yields to a parked one,
-    so the two never both give way or both keep it, whatever the bus lost."""
+    room for (`room_reference`). Only parked vehicles make room and a stuck one never yields to one it knows
+    is parked, so on a bus that loses nothing only one of the two gives way (a lost message can make both
+    give way). Nor do they both wait on the other for want of a message: one older than
+    `message_age`, 1 s, is older than LinkConfig.lost_after, 10 periods, so its sender has lost the bus and
+    holds at rest, and making room for it would free nothing."""
     mine = body_corners(state[:3], spec)
     found = []
     for other, message in sorted(inbox.items()):
