@@ -326,3 +326,16 @@ def test_suite_sections_start_from_the_run_defaults_and_optional_settings_take_v
     assert short_suite("[search]\nbody_gap = 0.2\n").jobs[0].config.search.body_gap == 0.2
     with pytest.raises(SuiteError, match=r"\[search\].*body_gap"):
         short_suite("[search]\nbody_gap = -1.0\n")
+
+
+def test_the_cause_of_an_unsuccessful_scenario_names_any_breach_of_the_audit():
+    from rlcr.evaluation.report import unsuccessful_cause
+
+    metrics = {"status": "success", "vehicles": {"v0": {"reached": True}, "v1": {"reached": True}},
+               "intervals_below_d_min": 2, "contacts": 0}
+    assert unsuccessful_cause({"metrics": metrics, "collision_pairs": 0}) == (
+        "status success; every vehicle reached its goal; 2 intervals below d_min")
+    metrics |= {"status": "timeout", "vehicles": {"v0": {"reached": False}}, "intervals_below_d_min": 0,
+                "contacts": 3}
+    assert unsuccessful_cause({"metrics": metrics, "collision_pairs": 1}) == (
+        "status timeout; not at the goal: v0; 1 FCL collision pairs; 3 contacts")

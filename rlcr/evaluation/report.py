@@ -150,12 +150,16 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
 
 
 def unsuccessful_cause(result: dict) -> str:
-    """Why a completed scenario was not a success: its end status and the vehicles that did not reach their
-    goals."""
+    """Why a completed scenario was not a success: its end status, the vehicles that did not reach their
+    goals, and any breach of the audit (a run that reached every goal but came closer than d_min fails)."""
     m = result["metrics"]
     missed = sorted(v for v, row in m["vehicles"].items() if not row["reached"])
-    return (f"status {m['status']}; " + (f"not at the goal: {', '.join(missed)}" if missed else
-                                          "every vehicle reached its goal"))
+    breaches = [f"{n} {what}" for n, what in ((result.get("collision_pairs", 0), "FCL collision pairs"),
+                                              (m["intervals_below_d_min"], "intervals below d_min"),
+                                              (m["contacts"], "contacts")) if n]
+    return "; ".join([f"status {m['status']}",
+                      f"not at the goal: {', '.join(missed)}" if missed else "every vehicle reached its goal",
+                      *breaches])
 
 
 def by_controller(results: list[dict]) -> dict[str, list[dict]]:
