@@ -4,7 +4,8 @@ The levels: drops of 0, 10 and 30 %; delays of 1 and 3 periods; v0 falling silen
 level is the suite with its [faults] replaced, run by rlcr's evaluation machinery into OUT/LEVEL/
 (crash-isolated, resumable: a rerun skips finished scenarios); the table of success and FCL collisions per
 level, for the levels run now and those already in OUT (each row says which commit ran it and the summed
-worker time), goes to OUT/fault_sweep.md and, as one JSON line, to stdout.
+worker time), goes to OUT/fault_sweep.md and, as one JSON line, to stdout. `--report-only` runs nothing and
+also gives the figures of a level not finished, marked with how many of its scenarios have run.
 
     .venv/bin/python eval/fault_sweep.py --suite paper --plant kinematic --workers 2 \
         --out eval/reports/fault-sweep
@@ -21,8 +22,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from rlcr.control.faults import FaultConfig
-from rlcr.evaluation.report import write_report
-from rlcr.evaluation.runner import run_suite
+from rlcr.evaluation.report import summarize, write_report
+from rlcr.evaluation.runner import is_finished, load_result, run_suite
 from rlcr.evaluation.suite import Suite, load_suite
 
 # One noise level: RTK-GNSS-grade estimates and actuators a few percent off their command.
@@ -55,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--levels", nargs="+", choices=tuple(LEVELS), default=tuple(LEVELS), help="levels to run")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0, help="seed of the fault draws")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing: the table of the results OUT holds, a level not finished marked with "
+                        "how many of its scenarios have run")
     args = p.parse_args(argv)
 
     base = load_suite(args.suite)
@@ -65,7 +69,18 @@ def main(argv: list[str] | None = None) -> int:
     summaries = {}
     for level in args.levels:
         suite = with_faults(base, level, LEVELS[level], args.seed)
-        results = run_suite(suite, out / level, workers=args.workers)
+        if args.report_only:
+            stored = [(job, load_result(out / level, job)) for job in suite.jobs]
+            done = [(job, r) for job, r in stored if is_finished(r)]
+            if not done:
+                continue
+            if len(done) < len(suite.jobs):  # the figures of the scenarios run so far
+                part = replace(suite, jobs=tuple(job for job, _ in done))
+                summaries[level] = summarize(part, [r for _, r in done]) | {"of": len(suite.jobs)}
+                continue
+            results = [r for _, r in done]
+        else:
+            results = run_suite(suite, out / level, workers=args.workers)
         summaries[level] = write_report(suite, results, out / level)
         s = summaries[level]
         print(f"{level:8} success {_pct(s['success_rate'])}, collisions {s['collisions']}, "
@@ -76,12 +91,14 @@ def main(argv: list[str] | None = None) -> int:
         if level not in summaries and stored.is_file():
             summaries[level] = json.loads(stored.read_text(encoding="utf-8"))
     rows = [_row(level, summaries[level]) for level in LEVELS if level in summaries]
-    table = [("| level | faults | success | vehicles at goal | FCL collisions | intervals below d_min | "
-              "contacts | fallbacks | stale solves | min veh-veh (m) | end status | worker s | code |"),
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    table = [("| level | faults | scenarios | success | vehicles at goal | FCL collisions | "
+              "intervals below d_min | contacts | fallbacks | stale solves | min veh-veh (m) | end status | "
+              "worker s | code |"),
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         vv = r["min_distance_vehicle_vehicle_m"]
-        table.append(f"| {r['level']} | {_settings(r['faults'])} | {_pct(r['success_rate'])} | "
+        run = r["scenarios"] if r["of"] is None else f"{r['scenarios']} of {r['of']} (not finished)"
+        table.append(f"| {r['level']} | {_settings(r['faults'])} | {run} | {_pct(r['success_rate'])} | "
                      f"{r['reached']} of {r['vehicles']} | {r['collisions']} | "
                      f"{r['intervals_below_d_min']} | {r['contacts']} | {r['fallbacks']} | "
                      f"{r['stale_solves']} | "
@@ -108,7 +125,7 @@ def _row(level: str, s: dict) -> dict:
             "vehicles": s["time_to_goal_s"]["vehicles"], "reached": s["time_to_goal_s"]["reached"],
             "min_distance_vehicle_vehicle_m": s["min_distance_vehicle_vehicle_m"]["min"],
             "crashed": s["crashed"], "failed": s["failed"], "status": s["status"],
-            "wall_s": s["wall_s"], "code": s["code"]}
+            "wall_s": s["wall_s"], "code": s["code"], "of": s.get("of")}
 
 
 def _pct(x) -> str:
