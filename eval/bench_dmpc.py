@@ -36,8 +36,8 @@ import numpy as np
 from rlcr.control.centralized import run_centralized
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
-from rlcr.control.dmpc import HELD
 from rlcr.control.mpc_config import MpcConfig
+from rlcr.control.output import HELD
 from rlcr.planning.reference import solve_references
 from rlcr.run import RunConfig, compute_strategy
 from rlcr.scenario import Scenario, load_scenario

@@ -18,10 +18,10 @@ from rlcr.control.controllers import (
     parse_fleet,
     split_controllers,
 )
-from rlcr.control.dmpc import ControlOutput
 from rlcr.control.fallback import braking_plan
 from rlcr.control.harness import FAULT_STATUS, INPUT_STATUS, ControllerUnit, broadcast_prediction
 from rlcr.control.mpc_config import MpcConfig
+from rlcr.control.output import ControlOutput
 from rlcr.core.config import ConfigError, config_from_table, config_to_table
 from rlcr.evaluation.suite import SuiteError, suite_from_toml
 from rlcr.run import RunConfig

@@ -13,10 +13,11 @@ from dmpc_fixtures import straight_reference, swap_scenario
 from rlcr.control.bus import Bus, PredictionMessage
 from rlcr.control.centralized import CentralizedController
 from rlcr.control.clearance import intersample_deviation, pass_margin
-from rlcr.control.dmpc import HELD, VehicleController
+from rlcr.control.dmpc import VehicleController
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
 from rlcr.control.mpc_problem import ObstacleSlots
+from rlcr.control.output import HELD
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances

@@ -75,7 +75,7 @@ def odd_message(scenario, vehicle_id, reference):
     """Broadcasts a prediction that is not finite."""
     class Odd:
         def step(self, state, inbox, step):
-            from rlcr.control.dmpc import ControlOutput
+            from rlcr.control.output import ControlOutput
 
             states = np.repeat(np.asarray(state, dtype=float)[None], 3, axis=0)
             states[-1, 0] = np.inf

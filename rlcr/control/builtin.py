@@ -18,7 +18,8 @@ import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.controllers import ControllerContext, ControllerError
-from rlcr.control.dmpc import ControlOutput, VehicleController
+from rlcr.control.dmpc import VehicleController
+from rlcr.control.output import ControlOutput
 from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario
 

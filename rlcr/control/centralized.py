@@ -19,7 +19,6 @@ import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.controllers import ControllerContext
-from rlcr.control.dmpc import ControlOutput, SolveRecord
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import (
@@ -36,6 +35,7 @@ from rlcr.control.mpc_problem import (
     slot_param_vector,
     slot_symbols,
 )
+from rlcr.control.output import ControlOutput, SolveRecord
 from rlcr.core.dynamics import NX
 from rlcr.core.plant import Plant
 from rlcr.core.trajectory import Reference

@@ -24,10 +24,10 @@ from rlcr.control.controllers import (
     fleet_text,
     is_joint,
 )
-from rlcr.control.dmpc import HELD, ControlOutput, SolveRecord
 from rlcr.control.faults import FaultConfig, FaultyBus, NoisyPlant, StateEstimator
 from rlcr.control.harness import ControllerUnit, FaultReport
 from rlcr.control.mpc_config import MpcConfig
+from rlcr.control.output import HELD, ControlOutput, SolveRecord
 from rlcr.core.config import ConfigError
 from rlcr.core.plant import Plant
 from rlcr.core.trajectory import Reference

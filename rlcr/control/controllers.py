@@ -7,10 +7,10 @@ run has no references). It returns a *controller*, an object with
 - `step(state, inbox, step)`: `state` is the vehicle's measured state (5,) (x, y, psi, v, delta), `inbox`
   maps the other vehicles' ids to their latest `PredictionMessage` (rlcr.control.bus), `step` is the control
   period.
-  It returns a `ControlOutput` (rlcr.control.dmpc: the input, the planned inputs, the prediction to broadcast
-  and a solve record; the last two may be None) or just the input, an array-like (a, omega). For a bare input
-  the closed loop broadcasts the prediction of that input held over the horizon (the vehicle model), so that
-  vehicles running the distributed MPC still avoid it;
+  It returns a `ControlOutput` (rlcr.control.output: the input, the planned inputs, the prediction to
+  broadcast and a solve record; the last two may be None) or just the input, an array-like (a, omega). For a
+  bare input the closed loop broadcasts the prediction of that input held over the horizon (the vehicle
+  model), so that vehicles running the distributed MPC still avoid it;
 - optionally `initial_message()`: the prediction broadcast before the first period (by default the reference
   sampled at the periods -1, 0, ..., N - 1, or the start state held when there is no reference);
 - optionally `close()`, called once when the run ends.

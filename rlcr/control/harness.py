@@ -34,8 +34,8 @@ import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.controllers import ControllerContext, find_factory, is_joint, make_controller
-from rlcr.control.dmpc import ControlOutput, SolveRecord
 from rlcr.control.fallback import braking_plan
+from rlcr.control.output import ControlOutput, SolveRecord
 from rlcr.core.dynamics import NU, NX, rk4
 from rlcr.core.trajectory import Reference
 from rlcr.scenario import Scenario, VehicleSpec

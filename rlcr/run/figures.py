@@ -31,7 +31,7 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 
-from rlcr.control.dmpc import HELD
+from rlcr.control.output import HELD
 from rlcr.core.geometry import body_corners, front_axle
 from rlcr.core.trajectory import Reference, Trajectories, interpolate_states
 from rlcr.core.userfiles import RunFileError, read_user_toml

@@ -70,7 +70,7 @@ from rlcr.scenario import Scenario, save_scenario, scenario_from_dict
 from rlcr.sim.config import PlantConfig
 
 if TYPE_CHECKING:  # only for the annotation: reading run files needs no optimiser
-    from rlcr.control.dmpc import SolveRecord
+    from rlcr.control.output import SolveRecord
 
 TRAJECTORIES_FILE = "trajectories.npz"
 SCENARIO_FILE = "scenario.toml"
