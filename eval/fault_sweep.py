@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rlcr.control.faults import FaultConfig
 from rlcr.evaluation.report import summarize, write_report
-from rlcr.evaluation.runner import is_finished, load_result, run_suite
+from rlcr.evaluation.runner import finished_part, run_suite
 from rlcr.evaluation.suite import Suite, load_suite
 
 # One noise level: RTK-GNSS-grade estimates and actuators a few percent off their command.
@@ -70,15 +70,12 @@ def main(argv: list[str] | None = None) -> int:
     for level in args.levels:
         suite = with_faults(base, level, LEVELS[level], args.seed)
         if args.report_only:
-            stored = [(job, load_result(out / level, job)) for job in suite.jobs]
-            done = [(job, r) for job, r in stored if is_finished(r)]
-            if not done:
+            part, results = finished_part(suite, out / level)
+            if not results:
                 continue
-            if len(done) < len(suite.jobs):  # the figures of the scenarios run so far
-                part = replace(suite, jobs=tuple(job for job, _ in done))
-                summaries[level] = summarize(part, [r for _, r in done]) | {"of": len(suite.jobs)}
+            if len(results) < len(suite.jobs):  # the figures of the scenarios run so far
+                summaries[level] = summarize(part, results) | {"of": len(suite.jobs)}
                 continue
-            results = [r for _, r in done]
         else:
             results = run_suite(suite, out / level, workers=args.workers)
         summaries[level] = write_report(suite, results, out / level)

@@ -13,11 +13,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from rlcr.evaluation.report import summarize, unsuccessful_cause
-from rlcr.evaluation.runner import is_finished, load_result
+from rlcr.evaluation.runner import finished_part
 from rlcr.evaluation.suite import load_suite
 
 
@@ -27,14 +26,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="the suite's report folder (rlcr eval --out)")
     args = p.parse_args(argv)
     suite, out = load_suite(args.suite), Path(args.out)
-    stored = [(job, load_result(out, job)) for job in suite.jobs]
-    done = [(job, r) for job, r in stored if is_finished(r)]
+    part, done = finished_part(suite, out)
     if not done:
         print(f"no finished results of suite {suite.name!r} with today's settings in {out / 'results'}",
               file=sys.stderr)
         return 1
-    s = summarize(replace(suite, jobs=tuple(job for job, _ in done)), [r for _, r in done])
-    unsuccessful = [r for _, r in done if not (r["outcome"] == "completed" and r["metrics"]["success"])]
+    s = summarize(part, done)
+    unsuccessful = [r for r in done if not (r["outcome"] == "completed" and r["metrics"]["success"])]
     vv, vo = s["min_distance_vehicle_vehicle_m"]["min"], s["min_distance_vehicle_obstacle_m"]["min"]
     finished = (f"{s['scenarios']} of {len(suite.jobs)} scenarios finished: {s['successes']} successful "
                 f"({100 * s['success_rate']:.1f} %), {s['failed']} failed, {s['crashed']} crashed")

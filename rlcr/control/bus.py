@@ -86,8 +86,8 @@ def has_lost_bus(vehicle: str, inbox: Mapping[str, PredictionMessage], step: int
     stops counting before its acknowledgement grows old.)"""
     if not transmitting:
         return True
-    return any(step - m.step <= lost_after // 2 and step - m.heard_step(vehicle) > lost_after
-               for m in inbox.values())
+    talking = {sender: m for sender, m in inbox.items() if step - m.step <= lost_after // 2}
+    return link_age(vehicle, talking, step) > lost_after
 
 
 @dataclass

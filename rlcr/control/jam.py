@@ -83,6 +83,11 @@ class JamConfig:
             raise ConfigError("JamConfig: " + "; ".join(bad))
 
 
+def _gap(corners: np.ndarray, pose: np.ndarray, spec: VehicleSpec) -> float:
+    """Distance (m) between the body with `corners` (4, 2) and the body at `pose` (x, y, psi, ...)."""
+    return float(polygon_distances(corners[None], body_corners(pose[:3], spec))[0])
+
+
 def higher_priority_partners(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessage], step: int,
                              order: Sequence[str], targets: Mapping[str, TargetSet], spec: VehicleSpec,
                              tau: float, config: JamConfig, lost_after: int | None) -> tuple[str, ...]:
@@ -100,8 +105,7 @@ def higher_priority_partners(me: str, state: np.ndarray, inbox: Mapping[str, Pre
             continue
         age = message.age(step)
         plan, inflation = held_prediction(message, step, spec, tau, lost_after)
-        gap = float(polygon_distances(mine[None], body_corners(plan[0, :3], spec))[0])
-        if gap - inflation > config.partner_distance:
+        if _gap(mine, plan[0], spec) - inflation > config.partner_distance:
             continue
         if age * tau <= config.message_age and targets[other].contains(plan[0], config.arrived_heading):
             continue  # parked on its goal for good
@@ -129,7 +133,7 @@ def stuck_beside(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessa
         pose = message.shifted(step)[0]
         if targets[other].contains(pose, config.arrived_heading):
             continue
-        if float(polygon_distances(mine[None], body_corners(pose[:3], spec))[0]) <= config.partner_distance:
+        if _gap(mine, pose, spec) <= config.partner_distance:
             found.append(other)
     return tuple(found)
 

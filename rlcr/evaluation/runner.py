@@ -30,7 +30,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from rlcr.control.controllers import DEFAULT_CONTROLLER
@@ -91,6 +91,13 @@ def load_result(out_dir: str | Path, job: SuiteJob) -> dict | None:
 
 def is_finished(result: dict | None) -> bool:
     return result is not None and result.get("outcome") in ("completed", "failed")
+
+
+def finished_part(suite: Suite, out_dir: str | Path) -> tuple[Suite, list[dict]]:
+    """The suite cut to its scenarios whose result in `out_dir` is finished with today's settings, and those
+    results, in suite order: what a resume skips, and what a report of a suite not yet finished covers."""
+    done = [(job, r) for job in suite.jobs if is_finished(r := load_result(out_dir, job))]
+    return replace(suite, jobs=tuple(job for job, _ in done)), [r for _, r in done]
 
 
 def _limit_threads() -> None:
@@ -296,10 +303,11 @@ def run_suite(suite: Suite, out_dir: str | Path, workers: int = 1, backend: str 
     if backend == "ray":
         _ray(ray_address)  # before the progress bar: a missing Ray is a one-line error
     out = Path(out_dir)
-    finished = {j.key: r for j in suite.jobs if is_finished(r := load_result(out, j))}
-    todo = [j for j in suite.jobs if j.key not in finished]
+    part, finished = finished_part(suite, out)
+    skipped = {j.key for j in part.jobs}
+    todo = [j for j in suite.jobs if j.key not in skipped]
     counts = dict.fromkeys(OUTCOMES, 0)
-    for r in finished.values():
+    for r in finished:
         counts[r["outcome"]] += 1
     bar = None
     if progress:
