@@ -22,7 +22,8 @@ COLD = {
     "ipopt.min_refinement_steps": 0, "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
 }
 WARM = COLD | {
-    "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5, "ipopt.warm_start_bound_push": 1e-3,
+    "ipopt.max_iter": 150, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
+    "ipopt.warm_start_bound_push": 1e-3,
     "ipopt.warm_start_mult_bound_push": 1e-3, "ipopt.warm_start_slack_bound_push": 1e-3,
 }
 
@@ -32,6 +33,9 @@ def test_the_mpc_solver_defaults_give_these_ipopt_options():
     assert solver == MPC_SOLVER and isinstance(solver, SolverOptions)
     assert solver.ipopt_options(warm=False) == COLD
     assert solver.ipopt_options(warm=True) == WARM
+    capped = replace(solver, warm_max_iter=40)
+    assert capped.ipopt_options(warm=True) == WARM | {"ipopt.max_iter": 40}
+    assert capped.ipopt_options(warm=False) == COLD
 
 
 @pytest.mark.parametrize("make, problem", [
@@ -47,6 +51,9 @@ def test_the_mpc_solver_defaults_give_these_ipopt_options():
     (lambda: MpcConfig(clock=ClockConfig(slow_lag=0.3), recovery=RecoveryConfig(resync_lag=0.9)),
      "resync_lag must be below the clock's stop_lag"),
     (lambda: replace(MPC_SOLVER, max_wall_time=0.0), "max_wall_time must be > 0 s or None"),
+    (lambda: replace(MPC_SOLVER, warm_max_iter=151), r"warm_max_iter must be None or a whole number 1"),
+    (lambda: replace(MPC_SOLVER, warm_max_iter=0), r"warm_max_iter must be None or a whole number"),
+    (lambda: RecoveryConfig(cold_after_warm_failure=True), "cold_after_warm_failure must be a whole number"),
     (lambda: replace(MPC_SOLVER, min_refinement_steps=11), "min_refinement_steps must be a whole number 0"),
     (lambda: replace(MPC_SOLVER, min_refinement_steps=True), "min_refinement_steps must be a whole number"),
     (lambda: MpcConfig(slot_reach=-1.0), "slot_reach and relax_threshold must be finite and >= 0 m"),

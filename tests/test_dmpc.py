@@ -321,6 +321,33 @@ def test_after_failures_in_a_row_a_vehicle_holds_its_braking_plan_longer_before_
         RecoveryConfig(retry_max_periods=0)
 
 
+@pytest.mark.parametrize("cold_periods", [0, 2])
+def test_after_a_warm_solve_fails_the_next_periods_solve_cold(cold_periods):
+    scenario, refs = swap_scenario()
+    config = replace(SHORT, recovery=RecoveryConfig(cold_after_warm_failure=cold_periods))
+    controller = VehicleController(scenario, "a", refs["a"], config)
+    real, starts, period = controller._solve, [], [0]
+
+    def warm_fails_in_period_3(warm, guess, data, ubx):
+        starts.append((period[0], warm))
+        sol, status, success, iterations, pairs = real(warm, guess, data, ubx)
+        if warm and period[0] == 3:
+            return None, "Forced_Failure", False, iterations, pairs
+        return sol, status, success, iterations, pairs
+
+    controller._solve = warm_fails_in_period_3
+    for step in range(8):
+        period[0] = step
+        b = refs["b"].sample((step - 1 + np.arange(SHORT.horizon + 1)) * 0.1)
+        out = controller.step(refs["a"].sample([step * 0.1])[0], {"b": _message("b", step - 1, b)}, step)
+        assert out.record.success, step
+    cold = [step for step, warm in starts if not warm]
+    assert cold == [0, 3, *range(4, 4 + cold_periods)]  # the first period, the retry, then cold_periods
+    assert [step for step, warm in starts if warm] == [s for s in range(1, 8) if s not in cold[2:]]
+    with pytest.raises(ConfigError, match="cold_after_warm_failure must be a whole number"):
+        RecoveryConfig(cold_after_warm_failure=-1)
+
+
 def test_a_costly_plan_is_solved_again_from_the_reference_less_often_while_restarts_do_not_help():
     """Restarts every restart_every periods while they give cheaper plans, the wait doubling while they do
     not. The restart itself, out of a warm start's trap, is random-3v-seed20000001's in tests/test_run.py."""

@@ -100,6 +100,7 @@ class VehicleController:
         self._guess_is_solution = False  # True when the guess is a shifted optimal solution, duals included
         self._failures = 0  # failed periods in a row (RecoveryConfig.margin_slack, retry_max_periods)
         self._retry_at = 0  # the period of the next solve after failures
+        self._warm_at = 0  # the first period that may solve warm again (cold_after_warm_failure)
         self._restart_at = 0  # the first period a costly plan may be solved again from the reference
         self._restart_wait = config.recovery.restart_every  # periods from one restart to the next
         # the inputs of the plan broadcast last period; a failed solve may go on with them
@@ -170,7 +171,7 @@ class VehicleController:
             z_ref = samples[1:]
             self._lag = self._off_reference(state, samples[0])
         self._held += (1.0 - rate) * cfg.tau
-        warm = self._guess is not None and self._guess_is_solution
+        warm = self._guess is not None and self._guess_is_solution and step >= self._warm_at
         guess = self._guess or self._reference_guess(times)
         path = guess.x[:, self._layout.vehicle.z]
         nodes = np.vstack([state, path])
@@ -191,6 +192,7 @@ class VehicleController:
             ubx = partial(self._margin_slack, path, others, extra, self._failures > 0)
             sol, status, success, iterations, n_pairs = self._solve(warm, guess, data, ubx)
             if warm and not success:  # the shifted solution was a poor start: one more try from IPOPT's own
+                self._warm_at = step + 1 + cfg.recovery.cold_after_warm_failure
                 cold = _Solution(guess.x, np.zeros_like(guess.lam_x), np.zeros_like(guess.lam_g))
                 ubx = partial(self._margin_slack, path, others, extra, True)
                 sol, status, success, more, n_pairs = self._solve(False, cold, data, ubx)

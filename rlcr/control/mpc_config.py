@@ -79,6 +79,11 @@ class RecoveryConfig:
     failed one, or as deep as the guess is already. A vehicle at rest exactly on a margin is a degenerate
     start that can fail every solve; a fixed depth, not relative to the guess, cannot creep down period by
     period."""
+    cold_after_warm_failure: int = 3
+    """Periods after a period whose warm-started solve failed in which the vehicle solves cold from its
+    shifted plan (the start of the cold retry) instead; 0: warm whenever the guess is a solution. Where the
+    others' plans change much from one period to the next (vehicles manoeuvring round each other), a warm
+    start can fail at max_iter period after period while its cold retry converges in a few tens."""
     restart_cost: float | None = 30.0
     """Cost above which a solved plan (about 0.1 m off the reference at every node) is solved once more cold
     from the reference, the cheaper plan kept; None: never. Warm started, IPOPT keeps a separating line it
@@ -107,6 +112,9 @@ class RecoveryConfig:
                 problems.append(f"resync_backoff must be >= 1 and resync_max_after >= resync_after; got "
                                 f"{self.resync_backoff} and {self.resync_max_after} (resync_after "
                                 f"{self.resync_after})")
+        cold = self.cold_after_warm_failure
+        if isinstance(cold, bool) or not isinstance(cold, int) or cold < 0:
+            problems.append(f"cold_after_warm_failure must be a whole number of periods >= 0, got {cold!r}")
         if self.retry_max_periods < 1:
             problems.append(f"retry_max_periods must be >= 1, got {self.retry_max_periods}")
         if not (_non_negative(self.hold_speed) and _non_negative(self.margin_slack)):

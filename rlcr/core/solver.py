@@ -70,6 +70,11 @@ class SolverOptions:
     """IPOPT's convergence tolerance `tol` (scaled NLP error); IPOPT's default is 1e-8."""
     max_iter: int = 1000
     """Iteration cap; a solve that reaches it has failed."""
+    warm_max_iter: int | None = None
+    """Iteration cap of a warm-started solve (None: `max_iter`). A warm start far from the new optimum (the
+    others' plans changed a lot since the last period) can crawl at its small barrier parameter for many
+    iterations where a cold start converges in a few tens; with a lower cap it fails sooner and the caller's
+    cold retry takes over."""
     constraint_violation: float = 1e-4
     """Largest constraint violation (m, rad) of a converged solution (`constr_viol_tol`, IPOPT's default)."""
     acceptable_tol_factor: float = 1.0
@@ -124,6 +129,11 @@ class SolverOptions:
                 problems.append(f"{name} must be a positive number, got {value}")
         if not 1 <= self.max_iter <= MAX_IPOPT_ITERATIONS:
             problems.append(f"max_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.max_iter}")
+        warm_cap = self.warm_max_iter
+        if warm_cap is not None and (isinstance(warm_cap, bool) or not isinstance(warm_cap, int)
+                                     or not 1 <= warm_cap <= self.max_iter):
+            problems.append(f"warm_max_iter must be None or a whole number 1..max_iter ({self.max_iter}), "
+                            f"got {warm_cap!r}")
         if not 1 <= self.acceptable_iter <= MAX_IPOPT_ITERATIONS:
             problems.append(f"acceptable_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.acceptable_iter}")
         steps = self.min_refinement_steps
@@ -172,6 +182,7 @@ class SolverOptions:
             opts.update({"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
         if warm:
             opts.update({
+                "ipopt.max_iter": self.warm_max_iter or self.max_iter,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": self.mu_init,
                 "ipopt.warm_start_bound_push": self.warm_start_push,
                 "ipopt.warm_start_mult_bound_push": self.warm_start_push,
@@ -188,5 +199,6 @@ class SolverOptions:
             "tol_acceptable": self.acceptable_tol_factor * self.tol, "acceptable_iter": self.acceptable_iter,
         }
         if warm:
-            fatrop.update({"mu_init": self.fatrop.warm_mu_init, "bound_push": self.fatrop.warm_bound_push})
+            fatrop.update({"max_iter": self.warm_max_iter or self.max_iter,
+                           "mu_init": self.fatrop.warm_mu_init, "bound_push": self.fatrop.warm_bound_push})
         return {"print_time": False, "expand": self.expand, "fatrop": fatrop}
