@@ -79,7 +79,7 @@ class RecoveryConfig:
     failed one, or as deep as the guess is already. A vehicle at rest exactly on a margin is a degenerate
     start that can fail every solve; a fixed depth, not relative to the guess, cannot creep down period by
     period."""
-    cold_after_warm_failure: int = 3
+    cold_after_warm_failure: int = 0
     """Periods after a period whose warm-started solve failed in which the vehicle solves cold from its
     shifted plan (the start of the cold retry) instead; 0: warm whenever the guess is a solution. Where the
     others' plans change much from one period to the next (vehicles manoeuvring round each other), a warm
