@@ -8,8 +8,10 @@ machinery around a run, not whether the MPC reaches the goals.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import pytest
@@ -283,6 +285,26 @@ def test_rerun_skips_finished_scenarios_and_redoes_broken_or_outdated_results(lo
     assert load_result(tmp_path, suite.jobs[0]) is None  # unfinished: the next run redoes it
     changed = short_suite("\n[faults]\ndrop_probability = 0.3\nseed = 5\n")
     assert load_result(tmp_path, changed.jobs[1]) is None
+
+
+def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value():
+    """A suite begun before a setting existed resumes: the fingerprint is the one the older code computed
+    (its settings document without the setting), unless the setting is given another value."""
+    job = short_suite().jobs[0]
+    older = asdict(job.config)
+    for path, _ in runner.NEUTRAL_SETTINGS:
+        table = older
+        for parent in path[:-1]:
+            table = table[parent]
+        del table[path[-1]]
+    text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
+    assert runner.fingerprint(job) == hashlib.sha256(text.encode()).hexdigest()[:16]
+    mpc = job.config.mpc
+    for config in (replace(job.config, controller="tracking"),
+                   replace(job.config, mpc=replace(mpc, solver=replace(mpc.solver, warm_max_iter=40))),
+                   replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
+                                                                         cold_after_warm_failure=3)))):
+        assert runner.fingerprint(replace(job, config=config)) != runner.fingerprint(job)
 
 
 def test_same_job_same_metrics_in_this_process_as_in_a_fresh_worker(local_run, tmp_path):

@@ -50,15 +50,31 @@ PR_SET_PDEATHSIG = 1
 """prctl(2) option: the signal the kernel sends this process when its parent dies (Linux)."""
 
 
+NEUTRAL_SETTINGS: tuple[tuple[tuple[str, ...], object], ...] = (
+    (("controller",), DEFAULT_CONTROLLER),  # before RunConfig named controllers
+    (("reference", "solver", "warm_max_iter"), None),  # before 0d56d24
+    (("mpc", "solver", "warm_max_iter"), None),
+    (("mpc", "recovery", "cold_after_warm_failure"), 0),
+)
+"""Settings added after results were stored, each with the value at which the code solves exactly as before
+the setting existed: at that value a setting is left out of the fingerprint, so a suite begun before it was
+added resumes instead of running every scenario again. At any other value it counts, as every setting does."""
+
+
 def fingerprint(job: SuiteJob) -> str:
     """Identifies the settings of a job: a stored result with another fingerprint is out of date.
 
     Computed by the process that runs the suite and handed to the workers: a worker importing a newer rlcr
-    (a settings class with a new field) must not file its result under other settings. The default
-    controller is left out, so results stored before RunConfig named controllers stay valid."""
+    (a settings class with a new field) must not file its result under other settings. The NEUTRAL_SETTINGS
+    at their neutral values are left out."""
     config = asdict(job.config)
-    if config["controller"] == DEFAULT_CONTROLLER:
-        del config["controller"]
+    for path, neutral in NEUTRAL_SETTINGS:
+        *parents, name = path
+        table = config
+        for parent in parents:
+            table = table[parent]
+        if table[name] == neutral:
+            del table[name]
     text = json.dumps({"key": job.key, "config": config}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
