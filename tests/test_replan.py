@@ -138,6 +138,8 @@ def test_replan_settings_cap_the_iterations_and_raise_the_obstacle_margin():
     assert settings.step_duration == 3.5 and settings.slower_step_durations == (4.0, 5.0)
     low = replace(config, solver=SolverOptions(max_iter=50))
     assert replan_settings(low, ReplanConfig(), 3.0, 0.0).solver.max_iter == 50
+    warm_capped = replace(config, solver=SolverOptions(max_iter=1000, warm_max_iter=500))
+    assert replan_settings(warm_capped, ReplanConfig(max_iter=200), 3.0, 0.0).solver.warm_max_iter == 200
     for bad in ({"start_slack": -0.01}, {"extra_margin": float("inf")}, {"max_iter": 0}):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             ReplanConfig(**bad)

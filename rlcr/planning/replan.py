@@ -64,7 +64,9 @@ def replan_settings(config: ReferenceConfig, replan: ReplanConfig, step_duration
     for a vehicle wedged where the MPC could not follow its reference, often round an obstacle corner that
     the reference cut at `obca_margin`, closer than the MPC keeps. At most `replan.max_iter` iterations: the
     vehicle waits at rest meanwhile."""
-    solver = replace(config.solver, max_iter=min(config.solver.max_iter, replan.max_iter))
+    cap = min(config.solver.max_iter, replan.max_iter)
+    warm = config.solver.warm_max_iter
+    solver = replace(config.solver, max_iter=cap, warm_max_iter=None if warm is None else min(warm, cap))
     return replace(config, step_duration=step_duration, solver=solver,
                    slower_step_durations=tuple(d for d in config.slower_step_durations if d > step_duration),
                    obca_margin=max(config.obca_margin, mpc_obstacle_margin + replan.extra_margin))
