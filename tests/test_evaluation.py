@@ -291,12 +291,9 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     """A suite begun before a setting existed resumes: the fingerprint is the one the older code computed
     (its settings document without the setting), unless the setting is given another value."""
     job = short_suite().jobs[0]
-    older = asdict(job.config)
-    for path, _ in runner.NEUTRAL_SETTINGS:
-        table = older
-        for parent in path[:-1]:
-            table = table[parent]
-        del table[path[-1]]
+    older = asdict(job.config)  # the settings document of the code before these settings
+    del older["controller"], older["reference"]["solver"]["warm_max_iter"]
+    del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
     assert runner.fingerprint(job) == hashlib.sha256(text.encode()).hexdigest()[:16]
     mpc = job.config.mpc

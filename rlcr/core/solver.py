@@ -159,6 +159,11 @@ class SolverOptions:
         """The method's return statuses of a solve whose solution may be used."""
         return FATROP_SUCCESS_STATUSES if self.method == "fatrop" else SUCCESS_STATUSES
 
+    @property
+    def warm_iteration_cap(self) -> int:
+        """The iteration cap of a warm-started solve: `warm_max_iter`, or `max_iter` without one."""
+        return self.max_iter if self.warm_max_iter is None else self.warm_max_iter
+
     def ipopt_options(self, warm: bool = False) -> dict:
         """CasADi `nlpsol` options; `warm` adds IPOPT's warm start from the given primal and dual values."""
         if self.method != "ipopt":
@@ -182,7 +187,7 @@ class SolverOptions:
             opts.update({"ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0})
         if warm:
             opts.update({
-                "ipopt.max_iter": self.warm_max_iter or self.max_iter,
+                "ipopt.max_iter": self.warm_iteration_cap,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": self.mu_init,
                 "ipopt.warm_start_bound_push": self.warm_start_push,
                 "ipopt.warm_start_mult_bound_push": self.warm_start_push,
@@ -199,6 +204,6 @@ class SolverOptions:
             "tol_acceptable": self.acceptable_tol_factor * self.tol, "acceptable_iter": self.acceptable_iter,
         }
         if warm:
-            fatrop.update({"max_iter": self.warm_max_iter or self.max_iter,
+            fatrop.update({"max_iter": self.warm_iteration_cap,
                            "mu_init": self.fatrop.warm_mu_init, "bound_push": self.fatrop.warm_bound_push})
         return {"print_time": False, "expand": self.expand, "fatrop": fatrop}
