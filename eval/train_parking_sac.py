@@ -5,6 +5,7 @@
         [--seed 0] [--out runs/parking-sac.zip] [--validate-every 25000 --validate-episodes 20]
         [--demos runs/demos.npz [more.npz ...] --bc-steps 2000 --demo-fraction 0.1]
         [--gamma 0.95] [--learning-starts 1000] [--buffer-size N]
+        [--backplay 0.5 --backplay-window 10 --backplay-growth 100000]
 
 The env is `rlcr/ParkingMujoco-v0` with its defaults (a random single-vehicle scenario of the paper's lot per
 episode, the parked rows around; the others, if any, parked) except `goal_in_observation=False`: hindsight
@@ -30,6 +31,15 @@ cloning the demos while SAC learns (Nair et al.'s Q-filter): after every env ste
 W times the squared difference of its deterministic action and the demo action, over the demo transitions
 of a batch where the critic rates the demo action above the actor's; without it the actor may forget the
 warm-up's cloning as soon as SAC's own loss takes over.
+
+Backplay (Resnick et al. 2018, "Backplay: 'Man muss immer umkehren'"): `--backplay P` starts a share P of the
+training episodes on a demo's path instead of at the scenario's start: in that demo's scenario, at the state
+the demo was in k steps before it parked (the reset option ego_start), k drawn uniformly from 1 to a window
+that grows linearly from `--backplay-window` steps to the longest demo over the first `--backplay-growth`
+env steps (a demo shorter than the window starts anywhere on it, its own start included). Parking from a
+second away is learnt first, and the value of arriving spreads backwards along the paths, which a discount
+of 0.95-0.98 alone does not carry over a demo's ~170 steps. The other episodes, and every evaluation, start
+where their scenarios do.
 """
 
 from __future__ import annotations
@@ -61,6 +71,80 @@ SAC_OPTIONS = {"learning_starts": 1000, "batch_size": 256, "gamma": 0.95, "tau":
                "buffer_size": 200_000, "policy_kwargs": {"net_arch": [256, 256]}}
 """SAC's settings (stable-baselines3's names), after highway-env's parking-v0 SAC + HER example; the discount
 0.95 looks about 20 steps (2 s) ahead."""
+
+
+class StoredInfo(dict):
+    """A step's info as the hindsight replay buffer keeps it: deep-copied (as the buffer does for every
+    relabelled sample) as a shallow copy, since compute_reward only reads it; copying every value of every
+    sampled info took a fifth of a training step."""
+
+    def __deepcopy__(self, memo: dict) -> dict:
+        return dict(self)
+
+
+def her_buffer_class():
+    """stable-baselines3's HerReplayBuffer, its infos stored as StoredInfo."""
+    from stable_baselines3 import HerReplayBuffer
+
+    class LeanHerReplayBuffer(HerReplayBuffer):
+        def add(self, obs, next_obs, action, reward, done, infos) -> None:
+            super().add(obs, next_obs, action, reward, done, [StoredInfo(info) for info in infos])
+
+    return LeanHerReplayBuffer
+
+
+def demo_paths(demos: dict[str, np.ndarray], env: ParkingMujocoEnv) -> list[tuple[int, np.ndarray]]:
+    """Per demo episode (its scenario seed, the ego's states (T, 5) before each of its T steps), read back
+    from the demo's observations (the ego's pose, speed and steering angle lead `observation`)."""
+    from rlcr.core.vehicle import VehicleSpec
+    from rlcr.scenario import random_scenario
+
+    scale, spec = env.config.position_scale, VehicleSpec()
+    ends = np.cumsum(demos["episode_lengths"])
+    paths = []
+    for seed, end, length in zip(demos["seeds"].tolist(), ends, demos["episode_lengths"]):
+        vertices = random_scenario(env.config.random_vehicles, seed).lot.geofence.vertices
+        center = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+        o = demos["obs.observation"][end - length:end]
+        states = np.column_stack([o[:, 0] * scale + center[0], o[:, 1] * scale + center[1],
+                                  np.arctan2(o[:, 3], o[:, 2]), o[:, 4] * spec.v_max,
+                                  o[:, 5] * spec.delta_max])
+        paths.append((int(seed), states))
+    return paths
+
+
+def backplay_env(env: ParkingMujocoEnv, demos: dict[str, np.ndarray], share: float, first_window: int,
+                 growth_steps: int, seed: int):
+    """`env` in a wrapper that starts a share of the episodes on a demo's path (module docstring, Backplay);
+    its `window` is the current window in steps."""
+    import gymnasium
+
+    paths = demo_paths(demos, env)
+    longest = max(len(states) for _, states in paths)
+
+    class Backplay(gymnasium.Wrapper):
+        def __init__(self):
+            super().__init__(env)
+            self.rng, self.steps = np.random.default_rng(seed), 0
+
+        @property
+        def window(self) -> int:
+            grown = first_window + (longest - first_window) * min(1.0, self.steps / max(growth_steps, 1))
+            return max(1, round(grown))
+
+        def reset(self, *, seed=None, options=None):
+            if options or self.rng.random() >= share:
+                return self.env.reset(seed=seed, options=options)
+            scenario_seed, states = paths[self.rng.integers(len(paths))]
+            back = int(self.rng.integers(1, min(self.window, len(states)) + 1))
+            return self.env.reset(seed=seed, options={"scenario_seed": scenario_seed,
+                                                      "ego_start": states[len(states) - back]})
+
+        def step(self, action):
+            self.steps += 1
+            return self.env.step(action)
+
+    return Backplay()
 
 
 def validation_callback(every: int, episodes: int, best_path: Path | None):
@@ -140,14 +224,13 @@ def behaviour_cloning_loss(model, demos: dict[str, np.ndarray], rows: np.ndarray
 
 
 def demo_replay_buffer_class():
-    """HerReplayBuffer whose every batch holds a share `demo_fraction` of demo transitions (Nair et al.'s
+    """her_buffer_class() whose every batch holds a share `demo_fraction` of demo transitions (Nair et al.'s
     separate demo buffer): the demos are the buffer's first `demo_transitions` rows (add_demos into the empty
     buffer), which a buffer of at least steps + demo transitions never overwrites."""
     import torch as th
-    from stable_baselines3 import HerReplayBuffer
     from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 
-    class DemoHerReplayBuffer(HerReplayBuffer):
+    class DemoHerReplayBuffer(her_buffer_class()):
         def __init__(self, *args, demo_transitions: int = 0, demo_fraction: float = 0.0, **kwargs):
             super().__init__(*args, **kwargs)
             self.demo_transitions, self.demo_fraction = demo_transitions, demo_fraction
@@ -227,17 +310,26 @@ def warm_up(model, demos: dict[str, np.ndarray], steps: int) -> None:
 
 def train(steps: int, seed: int = 0, env_options: dict | None = None, callback=None,
           demos: dict[str, np.ndarray] | None = None, bc_steps: int = 0, demo_fraction: float = 0.0,
-          bc_weight: float = 0.0, **sac_options):
+          bc_weight: float = 0.0, backplay: float = 0.0, backplay_window: int = 10,
+          backplay_growth: int = 100_000, **sac_options):
     """A SAC + HER model trained for `steps` env steps; `sac_options` replace SAC_OPTIONS' entries. With
     `demos` (load_demos), the buffer starts with them, and `bc_steps` rounds of warm_up come first; with
     `demo_fraction`, that share of every batch is drawn from the demos (demo_replay_buffer_class); with
-    `bc_weight`, the actor keeps cloning the demos through the Q-filter (cloning_callback)."""
-    from stable_baselines3 import SAC, HerReplayBuffer
+    `bc_weight`, the actor keeps cloning the demos through the Q-filter (cloning_callback); with `backplay`,
+    that share of the episodes starts on the demos' paths (backplay_env)."""
+    from stable_baselines3 import SAC
 
     env = make_env(**(env_options or {}))
+    if backplay > 0:
+        if demos is None or not 0 < backplay <= 1 or backplay_window < 1 or backplay_growth < 0:
+            raise ValueError(f"backplay {backplay} needs demos, a share in (0, 1], a window of at least 1 "
+                             f"step and a growth of at least 0 steps, got {backplay_window} and "
+                             f"{backplay_growth}")
+        env = backplay_env(env, demos, backplay, backplay_window, backplay_growth, seed)
     options = {**SAC_OPTIONS, **sac_options}
-    buffer_class, buffer_options = HerReplayBuffer, {"n_sampled_goal": 4, "goal_selection_strategy": "future",
-                                                     "copy_info_dict": True}  # the reward needs the info
+    buffer_class = her_buffer_class()
+    buffer_options = {"n_sampled_goal": 4, "goal_selection_strategy": "future",
+                      "copy_info_dict": True}  # the reward needs the info
     if demo_fraction > 0:
         n_demo = len(demos["actions"]) if demos is not None else 0
         if not 0 < demo_fraction < 1 or options["buffer_size"] < steps + n_demo or n_demo == 0:
@@ -303,11 +395,22 @@ def main() -> None:
                         help="discount (0.95 looks ~20 steps ahead; a demo parks in ~170)")
     parser.add_argument("--learning-starts", type=int, default=SAC_OPTIONS["learning_starts"],
                         help="env steps of random actions before learning")
+    parser.add_argument("--backplay", type=float, default=0.0,
+                        help="share of the training episodes started on a demo's path (0: none)")
+    parser.add_argument("--backplay-window", type=int, default=10,
+                        help="steps before a demo's end the first backplay starts lie within")
+    parser.add_argument("--backplay-growth", type=int, default=100_000,
+                        help="env steps over which the window grows to the longest demo")
     parser.add_argument("--buffer-size", type=int, default=None, help="replay buffer transitions (default "
                         f"{SAC_OPTIONS['buffer_size']}, with --demos at least steps + demo transitions)")
     args = parser.parse_args()
-    if (args.bc_steps or args.demo_fraction or args.bc_weight) and args.demos is None:
-        parser.error("--bc-steps, --demo-fraction and --bc-weight need --demos")
+    if (args.bc_steps or args.demo_fraction or args.bc_weight or args.backplay) and args.demos is None:
+        parser.error("--bc-steps, --demo-fraction, --bc-weight and --backplay need --demos")
+    if not 0 <= args.backplay <= 1:
+        parser.error(f"--backplay must be in [0, 1], got {args.backplay}")
+    if args.backplay_window < 1 or args.backplay_growth < 0:
+        parser.error(f"--backplay-window must be at least 1 and --backplay-growth at least 0, got "
+                     f"{args.backplay_window} and {args.backplay_growth}")
     if not (args.bc_weight >= 0 and math.isfinite(args.bc_weight)):
         parser.error(f"--bc-weight must be a finite number >= 0, got {args.bc_weight}")
     if not 0 <= args.demo_fraction < 1:
@@ -326,7 +429,8 @@ def main() -> None:
                 if args.validate_every > 0 else None)
     start = time.perf_counter()
     model = train(args.steps, args.seed, callback=callback, demos=demos, bc_steps=args.bc_steps,
-                  demo_fraction=args.demo_fraction, bc_weight=args.bc_weight,
+                  demo_fraction=args.demo_fraction, bc_weight=args.bc_weight, backplay=args.backplay,
+                  backplay_window=args.backplay_window, backplay_growth=args.backplay_growth,
                   learning_starts=args.learning_starts, buffer_size=buffer_size, gamma=args.gamma)
     train_s = time.perf_counter() - start
     print(f"trained {args.steps} env steps in {train_s:.0f} s ({args.steps / train_s:.0f} steps/s)",
@@ -350,7 +454,8 @@ def main() -> None:
                       "env_steps": args.steps, "train_s": round(train_s, 1), "wall_s": round(wall, 1),
                       "seed": args.seed, "demo_episodes": len(demos["episode_lengths"]) if demos else 0,
                       "bc_steps": args.bc_steps, "demo_fraction": args.demo_fraction,
-                      "bc_weight": args.bc_weight, "gamma": args.gamma}))
+                      "bc_weight": args.bc_weight, "gamma": args.gamma, "backplay": args.backplay,
+                      "backplay_window": args.backplay_window, "backplay_growth": args.backplay_growth}))
 
 
 if __name__ == "__main__":

@@ -212,6 +212,27 @@ def test_bad_reset_options_and_actions():
         env.step(np.array([np.nan, 0.0]))
 
 
+def test_reset_option_ego_start_starts_the_ego_there_for_one_episode():
+    env = parked(scenario="random")
+    obs, _ = env.reset(options={"scenario_seed": 100})
+    start = env.world.starts[0].copy()
+    again, _ = env.reset(options={"scenario_seed": 100, "ego_start": start})
+    np.testing.assert_array_equal(again["observation"], obs["observation"])
+    moved = start + np.array([0.5, 0.0, 0.0, 0.8, 0.1])
+    shifted, _ = env.reset(options={"scenario_seed": 100, "ego_start": moved})
+    scale = env.config.position_scale
+    assert shifted["achieved_goal"][0] == pytest.approx(obs["achieved_goal"][0] + 0.5 / scale)
+    assert env.world.plant.states[0, 3] == pytest.approx(0.8)  # moving, as the state says
+    env.step(np.zeros(2))  # coasting at 0.8 m/s for one period of 0.1 s
+    assert np.hypot(*(env.world.states[0, :2] - moved[:2])) == pytest.approx(0.08, abs=0.02)
+    back, _ = env.reset(options={"scenario_seed": 100})
+    np.testing.assert_array_equal(back["observation"], obs["observation"])
+    for bad in ((1.0, 2.0), (0.0, 0.0, 0.0, np.nan, 0.0), "start"):
+        with pytest.raises(ConfigError, match="ego_start must be 5 finite numbers") as raised:
+            env.reset(options={"ego_start": bad})
+        assert "\n" not in str(raised.value)
+
+
 def test_the_defaults_are_single_vehicle_parking_in_the_paper_lot():
     env = gymnasium.make(ENV_ID)
     _, info = env.reset(seed=0)

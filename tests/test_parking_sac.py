@@ -107,6 +107,54 @@ def test_demos_fill_the_her_buffer_episode_by_episode(script, demo_file):
     assert buffer.ep_start[30, 0] == 30  # the first env episode starts after the demos
 
 
+def test_demo_paths_are_the_states_the_demos_passed(script, demo_file):
+    demos = script.load_demos(demo_file[0])
+    env = script.make_env()
+    paths = script.demo_paths(demos, env)
+    assert [seed for seed, _ in paths] == [100, 101] and [len(s) for _, s in paths] == [20, 10]
+    for seed, states in paths:
+        env.reset(options={"scenario_seed": seed})
+        np.testing.assert_allclose(states[0], env.world.starts[0], atol=1e-9)
+    env.reset(options={"scenario_seed": 100})
+    for action in demos["actions"][:7]:
+        env.step(action)
+    np.testing.assert_allclose(paths[0][1][7], env.world.states[0], atol=1e-9)
+
+
+def test_backplay_starts_a_share_of_the_episodes_on_the_demos_with_a_growing_window(script, demo_file):
+    demos = script.load_demos(demo_file[0])
+    env = script.backplay_env(script.make_env(), demos, share=0.5, first_window=2, growth_steps=100, seed=0)
+    paths = dict(script.demo_paths(demos, env.unwrapped))
+    assert env.window == 2
+    on_path, back = 0, []
+    for _ in range(40):
+        _, info = env.reset()
+        state, seed = env.unwrapped.world.states[0], info["scenario_seed"]
+        if seed in paths:
+            k = len(paths[seed]) - int(np.argmin(np.abs(paths[seed] - state).sum(axis=1)))
+            assert np.abs(paths[seed][len(paths[seed]) - k] - state).max() < 1e-9
+            on_path += 1
+            back.append(k)
+        else:
+            np.testing.assert_array_equal(state, env.unwrapped.world.starts[0])  # the scenario's start
+    assert 10 <= on_path <= 30 and set(back) == {1, 2}
+    for _ in range(100):
+        env.step(np.zeros(2))
+    assert env.window == 20  # grown to the longest demo
+    _, info = env.reset(options={"scenario_seed": 7})  # a reset with options is the env's own
+    assert info["scenario_seed"] == 7
+    with pytest.raises(ValueError, match="backplay 0.5 needs demos"):
+        script.train(10, backplay=0.5)
+
+
+def test_stored_infos_are_shared_by_the_samples_that_relabel_them(script):
+    import copy
+
+    info = script.StoredInfo({"collision": True, "goal_half_size": np.array([1.0, 2.0])})
+    copied = copy.deepcopy(np.array([info], dtype=object))[0]
+    assert copied == info and copied is not info and copied["goal_half_size"] is info["goal_half_size"]
+
+
 def test_the_warm_up_clones_the_demo_actions(script, demo_file):
     demos = script.load_demos(demo_file[0])
     untrained = script.train(0, demos=demos, batch_size=32, policy_kwargs={"net_arch": [32, 32]})
@@ -120,7 +168,8 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
                                                                               capsys, tmp_path):
     argv = ["--steps", "40", "--eval-episodes", "1", "--demos", str(demo_file[0]), "--bc-steps", "2",
             "--demo-fraction", "0.25", "--learning-starts", "20", "--validate-every", "20",
-            "--validate-episodes", "1", "--gamma", "0.98", "--bc-weight", "0.5",
+            "--validate-episodes", "1", "--gamma", "0.98", "--bc-weight", "0.5", "--backplay", "0.5",
+            "--backplay-window", "3", "--backplay-growth", "20",
             "--out", str(tmp_path / "sac.zip")]
     monkeypatch.setattr(sys, "argv", ["train_parking_sac.py", *argv])
     script.main()
@@ -131,7 +180,7 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
     result = json.loads(lines[-1])
     assert result["demo_episodes"] == 2 and result["bc_steps"] == 2 and result["env_steps"] == 40
     assert result["demo_fraction"] == 0.25 and result["eval_episodes"] == 1 and result["gamma"] == 0.98
-    assert result["bc_weight"] == 0.5
+    assert result["bc_weight"] == 0.5 and result["backplay"] == 0.5 and result["backplay_window"] == 3
 
 
 def test_the_q_filter_clones_only_where_the_critic_prefers_the_demo_action(script, demo_file):

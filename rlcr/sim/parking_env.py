@@ -12,7 +12,8 @@ seeds, time_limit, reward weights, ...), or `config=ParkingEnvConfig(...)`; `sce
 - Episode: the ego vehicle (`ego`, default the scenario's first) of a scenario (fixed, or with
   `scenario="random"` one drawn per `reset(seed=...)` from `seeds`: see `parking_config` for the disjoint
   training and evaluation ranges; `reset(options={"scenario_seed": s})` picks one) starts at rest at its
-  start and must reach its target set. The other vehicles are `parked` (static boxes, like the parked rows)
+  start (or, with `reset(options={"ego_start": (x, y, psi, v, delta)})`, at that state for one episode) and
+  must reach its target set. The other vehicles are `parked` (static boxes, like the parked rows)
   or driven by a controller of the harness (default the distributed MPC along their references, which
   avoids the ego through its broadcast prediction: the ego's last action held over the horizon with the
   vehicle model; `rlcr.sim.parking_others`).
@@ -47,6 +48,25 @@ from rlcr.sim.parking_obs import action_input, action_space, goal_reward, observ
 from rlcr.sim.parking_world import ParkingWorld
 
 RENDER_MODES = ("rgb_array",)
+RESET_OPTIONS = ("scenario_seed", "ego_start")
+"""What `reset(options=...)` takes: the random scenario's seed, and a start state of the ego for this episode
+(x, y, psi, v, delta in the lot's frame; default its start in the scenario, at rest), for curricula that
+start nearer the goal."""
+
+
+def start_state(value: Any, where: str) -> np.ndarray | None:
+    """The reset option ego_start as a state (5,), or None; one-line ConfigError when it is not 5 finite
+    numbers."""
+    if value is None:
+        return None
+    try:
+        state = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        state = None
+    if state is None or state.shape != (5,) or not np.all(np.isfinite(state)):
+        raise ConfigError(f"{where}: reset option ego_start must be 5 finite numbers (x, y, psi, v, delta), "
+                          f"got {value!r}")
+    return state
 
 
 def scenario_option(options: dict) -> tuple[dict, Scenario | None]:
@@ -204,10 +224,11 @@ class ParkingMujocoEnv(EpisodePictures, gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
-        unknown = sorted(set(options or {}) - {"scenario_seed"})
+        unknown = sorted(set(options or {}) - set(RESET_OPTIONS))
         if unknown:
             raise ConfigError(f"{ENV_ID}: unknown reset option {', '.join(map(str, unknown))} (options: "
-                              "scenario_seed)")
+                              f"{', '.join(RESET_OPTIONS)})")
+        ego_start = start_state((options or {}).get("ego_start"), ENV_ID)
         scenario, self.scenario_seed = draw_scenario(self.config, self._fixed, self.np_random, options,
                                                      self.world, ENV_ID)
         self.ego = self.ego_of(scenario)
@@ -219,7 +240,7 @@ class ParkingMujocoEnv(EpisodePictures, gymnasium.Env):
                 self.others = None
             self.world = ParkingWorld(scenario, self.config, parked)
             self._close_renderer()
-        self.world.reset()
+        self.world.reset(None if ego_start is None else {self.ego: ego_start})
         if self.config.others != PARKED and len(scenario.vehicles) > 1:
             from rlcr.sim.parking_others import OtherDrivers
 

@@ -182,9 +182,15 @@ class ParkingWorld:
         self.time = 0.0
         self.last_step: PlantStep | None = None
 
-    def reset(self) -> None:
-        self.plant.reset(self.starts[self.moving_rows])
+    def reset(self, start_states: dict[str, np.ndarray] | None = None) -> None:
+        """Every vehicle back at its start, or the moving ones named in `start_states` at the state
+        (x, y, psi, v, delta) given there instead (for one episode: the next reset starts as before)."""
         self.states = self.starts.copy()
+        for vehicle, state in (start_states or {}).items():
+            if vehicle not in self.moving:
+                raise ValueError(f"start_states: {vehicle!r} is not a moving vehicle of the world")
+            self.states[self.ids.index(vehicle)] = state
+        self.plant.reset(self.states[self.moving_rows])
         self.time = 0.0
         self.last_step = None
         self._place()
