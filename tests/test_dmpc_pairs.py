@@ -9,17 +9,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from dmpc_fixtures import swap_scenario
+from dmpc_fixtures import straight_reference, swap_scenario
 
 from rlcr.control import dmpc
 from rlcr.control.clearance import sampled_clearances
 from rlcr.control.closed_loop import ClosedLoopConfig, run_closed_loop
 from rlcr.control.dmpc import VehicleController
-from rlcr.control.dmpc_program import DmpcSolvers, PairSet, pair_gaps
+from rlcr.control.dmpc_program import DmpcSolvers, PairSet, fence_gap, pair_gaps, pairs_within
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.core.config import ConfigError
 from rlcr.core.geometry import Polytope, body_corners, polygon_distances
 from rlcr.core.vehicle import VehicleSpec
+from rlcr.scenario import Placement, Pose, Scenario, TargetSet, VehicleTask, paper_lot
 from rlcr.sim.kinematic import KinematicPlant
 
 SHORT = MpcConfig(horizon=10)
@@ -87,8 +88,8 @@ def test_with_only_the_near_pairs_the_plan_is_the_full_programs():
 def test_a_pair_left_out_whose_margin_the_plan_breaks_joins_and_the_problem_is_solved_again(monkeypatch):
     real = dmpc.pairs_within
 
-    def none_at_first(obstacle_gaps, vehicle_gaps, reach):  # the selection leaves every pair out
-        return PairSet((), ()) if reach > 0 else real(obstacle_gaps, vehicle_gaps, reach)
+    def none_at_first(obstacle_gaps, vehicle_gaps, reach, fence_gap):  # the selection leaves every pair out
+        return PairSet((), (), False) if reach > 0 else real(obstacle_gaps, vehicle_gaps, reach, fence_gap)
 
     monkeypatch.setattr(dmpc, "pairs_within", none_at_first)
     scenario, refs = swap_scenario(lane_gap=1.85)
@@ -97,6 +98,42 @@ def test_a_pair_left_out_whose_margin_the_plan_breaks_joins_and_the_problem_is_s
     # the references pass 0.05 m apart: only the pairs joining after a solve keep the vehicles apart
     assert any(r.pairs > 0 for r in result.records)
     assert sampled_clearances(scenario, result.sub_states).minimum >= scenario.safety_distance - 1e-4
+
+
+def test_the_fence_gap_is_the_nearest_corner_inside_the_fence_less_the_margin():
+    spec, fence = VehicleSpec(), Polytope.box((0.0, 20.0), (0.0, 10.0))
+    nodes = np.array([[5.0, 5.0, 0.0], [10.0, 5.0, 0.0], [15.0, 5.0, 0.0]])  # the first node is not counted
+    expected = min(20.0 - (15.0 + spec.front_length), 5.0 - spec.width / 2) - 0.1
+    assert fence_gap(nodes, fence, spec, 0.1) == pytest.approx(expected)
+    assert fence_gap(nodes, None, spec, 0.1) == np.inf
+    assert pairs_within(np.zeros(0), np.zeros(0), 0.5, expected).fence == (expected < 0.5)
+    assert pairs_within(np.zeros(0), np.zeros(0), 0.0, -0.01).fence
+    assert not pairs_within(np.zeros(0), np.zeros(0), 0.5, 0.6).fence
+
+
+@pytest.mark.parametrize("fence_joins", [True, False])
+def test_the_fence_left_out_joins_when_the_plan_crosses_it(monkeypatch, fence_joins):
+    # one vehicle whose reference runs out of the lot's east side (x = 32.5 m)
+    real = dmpc.pairs_within
+
+    def fence_at_last(obstacle_gaps, vehicle_gaps, reach, fence_gap):
+        pairs = real(obstacle_gaps, vehicle_gaps, reach, fence_gap)
+        return replace(pairs, fence=pairs.fence and reach == 0 and fence_joins)
+
+    monkeypatch.setattr(dmpc, "pairs_within", fence_at_last)
+    lot = paper_lot()
+    east = float(lot.geofence.vertices[:, 0].max())
+    task = VehicleTask("a", Pose(22.0, 17.5, 0.0), TargetSet((35.0, 37.0), (17.0, 18.0), 0.0),
+                       Placement((8, 7), (9, 7)), Placement((12, 7), (13, 7)))
+    scenario = Scenario("out", lot, (task,))
+    refs = {"a": straight_reference("a", (22.0, 17.5), (36.0, 17.5), 0.0, speed=1.0)}
+    result = run_closed_loop(scenario, refs, SHORT, ClosedLoopConfig(max_time=14.0),
+                             plant=KinematicPlant(scenario))
+    front = body_corners(result.sub_states[0], scenario.vehicle)[..., 0].max()
+    if fence_joins:
+        assert front <= east + 1e-3 and all(r.success for r in result.records)
+    else:  # what the join prevents: the plan drives through the fence
+        assert front > east + 0.5
 
 
 def test_the_solvers_are_shared_in_a_process_and_start_empty_in_another():

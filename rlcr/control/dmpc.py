@@ -29,7 +29,7 @@ import numpy as np
 
 from rlcr.control.bus import PredictionMessage
 from rlcr.control.clearance import pass_margins
-from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, pair_gaps, pairs_within
+from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, fence_gap, pair_gaps, pairs_within
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import held_prediction
 from rlcr.control.jam import Yield, higher_priority_partners, room_reference, stuck_beside, yield_reference
@@ -124,15 +124,16 @@ class VehicleController:
     def _build(self, scenario: Scenario) -> None:
         """The full program (every slot, every other vehicle): its layout holds guesses and solutions."""
         self._fence = scenario.lot.geofence if self.config.geofence else None
-        self._all_pairs = PairSet(tuple(range(self._obstacles.n_slots)), tuple(range(len(self.others))))
+        self._all_pairs = PairSet(tuple(range(self._obstacles.n_slots)), tuple(range(len(self.others))),
+                                  self._fence is not None)
         _, full = self._program(len(self._all_pairs.obstacles), len(self._all_pairs.vehicles))
         self._nodes, self._layout = full.nodes, full.layout
         # per pair set solved: its program's key, node blocks and map into the full layout
         self._maps: dict[PairSet, tuple[tuple, NodeBlocks, PairMap]] = {}
 
-    def _program(self, n_obstacles: int, n_vehicles: int):
-        return self.solvers.program(self.spec, self.d_min, self._fence, self.config, self._obstacles.rows,
-                                    n_obstacles, n_vehicles)
+    def _program(self, n_obstacles: int, n_vehicles: int, fenced: bool = True):
+        return self.solvers.program(self.spec, self.d_min, self._fence if fenced else None, self.config,
+                                    self._obstacles.rows, n_obstacles, n_vehicles)
 
     # ------------------------------------------------------------ messages
 
@@ -344,7 +345,8 @@ class VehicleController:
         the pairs of the last solve."""
         reach = self.config.pair_reach
         path = guess.x[:, self._layout.vehicle.z]
-        pairs = self._all_pairs if reach is None else pairs_within(*self._gaps(path, data), reach)
+        pairs = self._all_pairs if reach is None else pairs_within(*self._gaps(path, data), reach,
+                                                                   self._fence_gap(data, path))
         iterations, stale = 0, set(self._stale)
         while True:
             guess = self._wake(guess, data, pairs)
@@ -352,7 +354,8 @@ class VehicleController:
             iterations += its
             if not usable or pairs == self._all_pairs:
                 break
-            grown = pairs | pairs_within(*self._gaps(sol.x[:, self._layout.vehicle.z], data), 0.0)
+            plan = sol.x[:, self._layout.vehicle.z]
+            grown = pairs | pairs_within(*self._gaps(plan, data), 0.0, self._fence_gap(data, plan))
             if grown == pairs:
                 break
             pairs = grown
@@ -368,12 +371,16 @@ class VehicleController:
         return pair_gaps(np.vstack([data.state, path]), data.slotted, data.others, data.extra, self.spec,
                          self.d_min, cfg.obstacle_margin(self.spec), cfg.vehicle_margin(self.spec))
 
+    def _fence_gap(self, data: _Data, path: np.ndarray) -> float:
+        return fence_gap(np.vstack([data.state, path]), self._fence, self.spec,
+                         self.config.obstacle_margin(self.spec))
+
     def _solve_pairs(self, warm: bool, guess: _Solution, data: _Data, ubx: np.ndarray,
                      pairs: PairSet) -> tuple[_Solution, str, bool, int]:
         """One solve of the program of `pairs`, picked out of and written back into the full layout (the
         pairs left out keep the guess's values, their multipliers zero)."""
         if pairs not in self._maps:
-            key, program = self._program(len(pairs.obstacles), len(pairs.vehicles))
+            key, program = self._program(len(pairs.obstacles), len(pairs.vehicles), pairs.fence)
             self._maps[pairs] = key, program.nodes, PairMap.of(self._layout, program.layout, pairs,
                                                                program.nodes)
         key, nodes, where = self._maps[pairs]

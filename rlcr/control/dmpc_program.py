@@ -8,7 +8,9 @@ guesses and solutions, and solves a smaller program holding only the pairs that 
 (`PairMap`) and written back. The plan is kept only if every pair left out keeps its margin along it: the
 bodies' bounding discs, node by node (and, against an obstacle, between nodes), are at least d_min plus the
 pair's margin apart, which implies what the pair's OBCA constraint would demand. Otherwise the pairs that fall
-short join and the problem is solved again.
+short join and the problem is solved again. The geofence's rows (four corners per side, at every node: most
+of the rows of a program with few pairs) are treated alike: in the program only where a corner comes within
+the reach of the fence along the guess, and joining if the plan crosses them (`fence_gap`).
 
 `DmpcSolvers` builds each size's program and solvers when first asked for and keeps them: they depend on the
 vehicle model, the lot's geofence, d_min and the MPC settings only, so the vehicles of a closed loop share
@@ -38,7 +40,7 @@ from rlcr.control.mpc_problem import (
     slot_symbols,
 )
 from rlcr.core.dynamics import NX
-from rlcr.core.geometry import Polytope
+from rlcr.core.geometry import Polytope, body_corners
 from rlcr.core.obca import body_G_g
 from rlcr.core.vehicle import VehicleSpec
 
@@ -173,14 +175,16 @@ class DmpcSolvers:
 
 @dataclass(frozen=True)
 class PairSet:
-    """The OBCA pairs of a solve: obstacle slots and other vehicles (indices into the full program's)."""
+    """The OBCA pairs of a solve: obstacle slots and other vehicles (indices into the full program's), and
+    whether the geofence's rows are in it (they bind only near the fence, as a pair only near its body)."""
 
     obstacles: tuple[int, ...]
     vehicles: tuple[int, ...]
+    fence: bool = True
 
     def __or__(self, other: PairSet) -> PairSet:
         return PairSet(tuple(sorted({*self.obstacles, *other.obstacles})),
-                       tuple(sorted({*self.vehicles, *other.vehicles})))
+                       tuple(sorted({*self.vehicles, *other.vehicles})), self.fence or other.fence)
 
     def __len__(self) -> int:
         return len(self.obstacles) + len(self.vehicles)
@@ -208,7 +212,9 @@ class PairMap:
         parts += [(full.vehicles[j], sub.vehicles[i]) for i, j in enumerate(pairs.vehicles)]
         full_columns = np.concatenate([f.columns for f, _ in parts])
         columns = np.concatenate([s.columns for _, s in parts])
-        full_rows = np.concatenate([f.constraint_rows for f, _ in parts])
+        fence = full.vehicle.geofence if sub.vehicle.geofence is not None else None  # else left out
+        full_rows = np.concatenate([index_array(full.vehicle.dynamics, fence),
+                                    *[f.constraint_rows for f, _ in parts[1:]]])
         rows = np.concatenate([s.constraint_rows for _, s in parts])
         if sorted(columns) != list(range(nodes.x_block)) or sorted(rows) != list(range(nodes.g_block)):
             raise AssertionError("a smaller program's layout is not covered by its pairs' columns and rows")
@@ -257,7 +263,19 @@ def pair_gaps(nodes: np.ndarray, obstacles: list[tuple[np.ndarray, np.ndarray] |
     return obstacle_gaps, vehicle_gaps
 
 
-def pairs_within(obstacle_gaps: np.ndarray, vehicle_gaps: np.ndarray, reach: float) -> PairSet:
-    """The pairs whose gap (pair_gaps) is below `reach`."""
+def fence_gap(nodes: np.ndarray, fence: Polytope | None, spec: VehicleSpec, margin: float) -> float:
+    """How far (m) the body's corners stay inside the geofence's rows (each side less `margin`, as the
+    program's fence rows demand) at the plan's nodes (N + 1, >=3) after the first (the measured state is not
+    constrained); inf without a fence."""
+    if fence is None:
+        return np.inf
+    unit = fence.normalized()
+    corners = body_corners(np.asarray(nodes, dtype=float)[1:], spec)  # (N, 4, 2)
+    return float((unit.b - margin - corners @ unit.A.T).min())
+
+
+def pairs_within(obstacle_gaps: np.ndarray, vehicle_gaps: np.ndarray, reach: float,
+                 fence_gap: float = -np.inf) -> PairSet:
+    """The pairs whose gap (pair_gaps) is below `reach`, with the fence if its gap (fence_gap) is too."""
     return PairSet(tuple(int(s) for s in np.flatnonzero(obstacle_gaps < reach)),
-                   tuple(int(j) for j in np.flatnonzero(vehicle_gaps < reach)))
+                   tuple(int(j) for j in np.flatnonzero(vehicle_gaps < reach)), bool(fence_gap < reach))

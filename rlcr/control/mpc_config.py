@@ -213,8 +213,9 @@ class MpcConfig:
     """(not paper: speed) Distance (m) beyond an OBCA pair's constraint within which the pair is in a solve:
     each period solves the program of just the pairs whose bounding discs come that near along the guess,
     and keeps the plan only if every pair left out still keeps its margin along the plan (else those join
-    and it solves again; rlcr.control.dmpc_program). None: every pair in every solve, the paper's fixed
-    program."""
+    and it solves again; rlcr.control.dmpc_program). The geofence's rows are in a solve likewise, where a
+    body corner comes that near the fence along the guess. None: every pair and the fence in every solve,
+    the paper's fixed program."""
     slot_reach: float = 1.0
     """Distance (m) beyond the body's reach from the rear axle within which an obstacle is near the predicted
     path (overflow, and a restart's check that its path needs no other slots): the plan moves within a
