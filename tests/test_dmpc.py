@@ -462,6 +462,23 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
         RecoveryConfig(resync_after=0.0)
 
 
+@pytest.mark.parametrize("heading_error, stuck", [(0.25, True), (0.1, False)])
+def test_a_vehicle_standing_near_its_reference_end_but_off_its_goal_heading_is_stuck(heading_error, stuck):
+    # at the end of its reference, less than resync_lag off it, its heading outside the goal's 0.15 rad
+    scenario, refs = swap_scenario()
+    mpc = MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0))
+    replanner = _FakeReplanner(refs["a"])
+    controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
+    end = refs["a"].duration
+    held = refs["a"].sample([end])[0] + np.array([0.0, 0.0, heading_error, 0.0, 0.0])
+    assert controller._off_reference(held, refs["a"].sample([end])[0]) < mpc.recovery.resync_lag
+    first = round(end / mpc.tau) + 5
+    outs = _hold_still(controller, held, refs["b"].sample([30.0])[0], range(first, first + 12))
+    notes = [o.record.unstuck for o in outs if o.record.unstuck]
+    assert len(replanner.calls) == int(stuck)
+    assert notes == (["stuck short of its goal: new reference from here"] if stuck else [])
+
+
 def test_a_vehicle_rocking_to_and_fro_in_place_counts_as_stuck():
     scenario, refs = swap_scenario()
     replanner = _FakeReplanner(refs["a"])

@@ -281,8 +281,12 @@ class VehicleController:
         if moved >= rec.resync_motion:
             return now, "", 0.0
         lag = self._off_reference(state, self.reference.sample([now])[0])
-        if lag <= rec.resync_lag:
+        # at rest after its reference ended, near its end but not at its goal (a heading off, say): stuck too
+        short = (now >= self.reference.duration
+                 and not self._targets[self.vehicle_id].contains(state, cfg.jam.arrived_heading))
+        if lag <= rec.resync_lag and not short:
             return now, "", 0.0
+        what = f"stuck {lag:.2f} m behind" if lag > rec.resync_lag else "stuck short of its goal"
         self._recent = []
         # until it gets resync_lag away from here, it waits longer before the next try
         self._patience = min(self._patience * rec.resync_backoff, rec.resync_max_after)
@@ -300,18 +304,18 @@ class VehicleController:
         if partners:
             self._yield = Yield.begin(partners, clock, nearest, cfg.jam)
             back = nearest - self._yield.to_time
-            return nearest, (f"stuck {lag:.2f} m behind, in a jam: yields to {', '.join(partners)}, backs "
-                             f"off {back:.1f} s of its reference"), 0.0
+            return nearest, (f"{what}, in a jam: yields to {', '.join(partners)}, backs off {back:.1f} s "
+                             "of its reference"), 0.0
         started = time.perf_counter()
         replanner = self.replanner
         fresh = None if replanner is None else replanner.replan(state, self.reference, nearest, clock)
         replan_s = time.perf_counter() - started
         if fresh is not None:
             self.reference, self._offset = fresh, clock
-            return 0.0, f"stuck {lag:.2f} m behind: new reference from here", replan_s
+            return 0.0, f"{what}: new reference from here", replan_s
         self._offset += now - nearest
         note = "replan failed, " if self.replanner is not None else ""
-        return nearest, f"stuck {lag:.2f} m behind: {note}clock set back {now - nearest:.1f} s", replan_s
+        return nearest, f"{what}: {note}clock set back {now - nearest:.1f} s", replan_s
 
     def _make_room(self, state: np.ndarray, step: int, inbox: dict[str, PredictionMessage], clock: float,
                    now: float) -> str:

@@ -57,7 +57,8 @@ class RecoveryConfig:
     is round an obstacle corner, the tracking cost would hold it still for good."""
     resync_lag: float = 1.0
     """Distance (m) of the rear or front axle from the reference point beyond which a vehicle standing still
-    is stuck."""
+    is stuck. After its reference has ended, a vehicle standing still outside its goal (target set and
+    heading) is stuck however near it stands."""
     resync_motion: float = 0.05
     """Net motion (m) over resync_after below which a vehicle counts as standing still."""
     resync_backoff: float = 2.0
