@@ -147,9 +147,38 @@ def backplay_env(env: ParkingMujocoEnv, demos: dict[str, np.ndarray], share: flo
     return Backplay()
 
 
-def validation_callback(every: int, episodes: int, best_path: Path | None):
+DEMO_PATH_BACKS = (5, 20, 50, 100, None)
+"""Where `demo_path_success` starts: steps before a demo parked (None: the demo's, the scenario's, start)."""
+
+
+def demo_path_success(model, demos: dict[str, np.ndarray], episodes: int,
+                      backs: tuple = DEMO_PATH_BACKS) -> dict[str, float]:
+    """Success rate of the model, acting deterministically, from starts on the paths of the first `episodes`
+    demos: per entry of `backs`, that many steps before the demo parked (None: its start). What backplay has
+    taught, on scenarios it trained on: against the validation's new scenarios, how far it generalises."""
+    env = make_env()
+    paths = demo_paths(demos, env)[:episodes]
+    rates = {}
+    for back in backs:
+        wins = 0
+        for seed, states in paths:
+            k = len(states) if back is None else min(back, len(states))
+            obs, _ = env.reset(options={"scenario_seed": seed, "ego_start": states[len(states) - k]})
+            done, info = False, {}
+            while not done:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, _, terminated, truncated, info = env.step(action)
+                done = terminated or truncated
+            wins += bool(info["is_success"])
+        rates["start" if back is None else str(back)] = wins / len(paths) if paths else 0.0
+    return rates
+
+
+def validation_callback(every: int, episodes: int, best_path: Path | None,
+                        demos: dict[str, np.ndarray] | None = None):
     """A stable-baselines3 callback that scores the model on `episodes` validation scenarios as learning
-    starts and every `every` steps, prints one line, and saves the best model so far to `best_path`."""
+    starts and every `every` steps, prints one line, and saves the best model so far to `best_path`; with
+    `demos`, one more line: demo_path_success on as many demos."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Validate(BaseCallback):
@@ -172,6 +201,10 @@ def validation_callback(every: int, episodes: int, best_path: Path | None):
             print(f"{self.num_timesteps} steps, {time.perf_counter() - self.start:.0f} s: validation success "
                   f"{100 * result['success_rate']:.0f} % of {episodes}, mean cost {result['mean_cost']:.1f}, "
                   f"mean length {result['mean_length']:.0f}{' (best)' if better else ''}", flush=True)
+            if demos is not None:
+                rates = demo_path_success(self.model, demos, episodes)
+                print("  success from the demos' paths, steps before the end: " + ", ".join(
+                    f"{k} {100 * v:.0f} %" for k, v in rates.items()), flush=True)
             return True
 
     return Validate()
@@ -425,7 +458,7 @@ def main() -> None:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
     best_path = args.out.with_name(args.out.stem + "-best.zip") if args.out is not None else None
-    callback = (validation_callback(args.validate_every, args.validate_episodes, best_path)
+    callback = (validation_callback(args.validate_every, args.validate_episodes, best_path, demos)
                 if args.validate_every > 0 else None)
     start = time.perf_counter()
     model = train(args.steps, args.seed, callback=callback, demos=demos, bc_steps=args.bc_steps,

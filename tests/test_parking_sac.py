@@ -147,6 +147,32 @@ def test_backplay_starts_a_share_of_the_episodes_on_the_demos_with_a_growing_win
         script.train(10, backplay=0.5)
 
 
+class _Replay:
+    """A stand-in model that acts as the nearest demo observation's action (a demo replayed from any of its
+    states), or always `action`."""
+
+    def __init__(self, demos, action=None):
+        self.demos, self.action = demos, action
+
+    def predict(self, obs, deterministic=True):
+        if self.action is not None:
+            return np.array(self.action, dtype=np.float32), None
+        rows = np.abs(self.demos["obs.observation"] - obs["observation"]).sum(axis=1)
+        return self.demos["actions"][int(np.argmin(rows))], None
+
+
+def test_demo_path_success_counts_parking_from_the_demos_own_paths(script, demos_script, tmp_path):
+    inputs, states, status = demos_script.plan(100_002)  # a short planner demo: 31 steps
+    demo = demos_script.replay(script.make_env(), 100_002, inputs, states)
+    assert status == "success" and demo.success
+    demos_script.save_demos([demo], tmp_path / "demo.npz")
+    demos = script.load_demos(tmp_path / "demo.npz")
+    assert script.demo_path_success(_Replay(demos), demos, 1) == {"5": 1.0, "20": 1.0, "50": 1.0,
+                                                                    "100": 1.0, "start": 1.0}
+    still = script.demo_path_success(_Replay(demos, action=(-1.0, 0.0)), demos, 1, backs=(None,))
+    assert still == {"start": 0.0}
+
+
 def test_stored_infos_are_shared_by_the_samples_that_relabel_them(script):
     import copy
 
@@ -176,6 +202,7 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].startswith("2 demo episodes, 30 transitions") and "replay buffer 200000" in lines[0]
     assert [line.split(" steps")[0] for line in lines if ": validation success" in line] == ["0", "20", "40"]
+    assert sum("success from the demos' paths" in line for line in lines) == 3
     assert (tmp_path / "sac-best.zip").exists() and any("evaluating the best" in line for line in lines)
     result = json.loads(lines[-1])
     assert result["demo_episodes"] == 2 and result["bc_steps"] == 2 and result["env_steps"] == 40
