@@ -5,7 +5,7 @@
         [--seed 0] [--out runs/parking-sac.zip] [--validate-every 25000 --validate-episodes 20]
         [--demos runs/demos.npz [more.npz ...] --bc-steps 2000 --demo-fraction 0.1]
         [--gamma 0.95] [--learning-starts 1000] [--buffer-size N]
-        [--backplay 0.5 --backplay-window 10 --backplay-growth 100000]
+        [--backplay 0.5 --backplay-window 10 --backplay-growth 100000] [--ego-goal]
 
 The env is `rlcr/ParkingMujoco-v0` with its defaults (a random single-vehicle scenario of the paper's lot per
 episode, the parked rows around; the others, if any, parked) except `goal_in_observation=False`: hindsight
@@ -40,6 +40,10 @@ env steps (a demo shorter than the window starts anywhere on it, its own start i
 second away is learnt first, and the value of arriving spreads backwards along the paths, which a discount
 of 0.95-0.98 alone does not carry over a demo's ~170 steps. The other episodes, and every evaluation, start
 where their scenarios do.
+
+`--ego-goal` gives the networks the goal in the ego's frame as four more features, computed from the goals
+(rlcr.sim.parking_features.EgoGoalExtractor): the goals are in the lot's frame, and the relative goal cannot
+be in `observation` with hindsight replay.
 """
 
 from __future__ import annotations
@@ -434,6 +438,8 @@ def main() -> None:
                         help="steps before a demo's end the first backplay starts lie within")
     parser.add_argument("--backplay-growth", type=int, default=100_000,
                         help="env steps over which the window grows to the longest demo")
+    parser.add_argument("--ego-goal", action="store_true",
+                        help="the goal in the ego's frame as features of the networks (EgoGoalExtractor)")
     parser.add_argument("--buffer-size", type=int, default=None, help="replay buffer transitions (default "
                         f"{SAC_OPTIONS['buffer_size']}, with --demos at least steps + demo transitions)")
     args = parser.parse_args()
@@ -449,6 +455,11 @@ def main() -> None:
     if not 0 <= args.demo_fraction < 1:
         parser.error(f"--demo-fraction must be in [0, 1), got {args.demo_fraction}")
     demos = load_demos(*args.demos) if args.demos is not None else None
+    policy_kwargs = dict(SAC_OPTIONS["policy_kwargs"])
+    if args.ego_goal:
+        from rlcr.sim.parking_features import EgoGoalExtractor
+
+        policy_kwargs["features_extractor_class"] = EgoGoalExtractor
     demo_transitions = len(demos["actions"]) if demos is not None else 0
     buffer_size = args.buffer_size or max(SAC_OPTIONS["buffer_size"],
                                           args.steps + demo_transitions if demos is not None else 0)
@@ -464,7 +475,8 @@ def main() -> None:
     model = train(args.steps, args.seed, callback=callback, demos=demos, bc_steps=args.bc_steps,
                   demo_fraction=args.demo_fraction, bc_weight=args.bc_weight, backplay=args.backplay,
                   backplay_window=args.backplay_window, backplay_growth=args.backplay_growth,
-                  learning_starts=args.learning_starts, buffer_size=buffer_size, gamma=args.gamma)
+                  learning_starts=args.learning_starts, buffer_size=buffer_size, gamma=args.gamma,
+                  policy_kwargs=policy_kwargs)
     train_s = time.perf_counter() - start
     print(f"trained {args.steps} env steps in {train_s:.0f} s ({args.steps / train_s:.0f} steps/s)",
           flush=True)
@@ -488,7 +500,8 @@ def main() -> None:
                       "seed": args.seed, "demo_episodes": len(demos["episode_lengths"]) if demos else 0,
                       "bc_steps": args.bc_steps, "demo_fraction": args.demo_fraction,
                       "bc_weight": args.bc_weight, "gamma": args.gamma, "backplay": args.backplay,
-                      "backplay_window": args.backplay_window, "backplay_growth": args.backplay_growth}))
+                      "backplay_window": args.backplay_window, "backplay_growth": args.backplay_growth,
+                      "ego_goal": args.ego_goal}))
 
 
 if __name__ == "__main__":

@@ -36,6 +36,33 @@ def test_a_few_hundred_steps_of_sac_with_her_train_and_evaluate(script, tmp_path
     assert result["seeds"] == [61_000_000, 61_000_002] and result["mean_length"] == 20.0
 
 
+def test_the_ego_goal_features_are_the_goal_in_the_egos_frame():
+    import torch as th
+
+    from rlcr.sim.parking_features import ego_goal
+
+    achieved = th.tensor([[1.0, 2.0, 0.0, 1.0, 0.3]] * 2)  # at (1, 2), heading +y
+    desired = th.tensor([[1.0, 3.0, 0.0, 1.0, 0.0], [0.0, 2.0, -1.0, 0.0, 0.0]])  # ahead; left, heading -x
+    np.testing.assert_allclose(ego_goal(achieved, desired).numpy(), [[1, 0, 1, 0], [0, 1, 0, 1]], atol=1e-7)
+
+
+def test_sac_with_the_ego_goal_extractor_trains_saves_and_loads(script, tmp_path):
+    from stable_baselines3 import SAC
+
+    from rlcr.sim.parking_features import EgoGoalExtractor
+
+    model = script.train(150, env_options={"time_limit": 5.0}, learning_starts=100, batch_size=32,
+                         buffer_size=1000, policy_kwargs={"net_arch": [32, 32],
+                                                          "features_extractor_class": EgoGoalExtractor})
+    assert model.actor.features_extractor.features_dim == sum(
+        s.shape[0] for s in model.observation_space.spaces.values()) + 4
+    model.save(tmp_path / "sac.zip")
+    loaded = SAC.load(tmp_path / "sac.zip", env=script.make_env(), device="cpu")
+    obs, _ = script.make_env().reset(seed=0)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0],
+                                  model.predict(obs, deterministic=True)[0])
+
+
 def test_relabelled_rewards_are_the_envs(script):
     # what HerReplayBuffer asks for: compute_reward over a batch of stored transitions, infos copied
     env = script.make_env()
@@ -195,7 +222,7 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
     argv = ["--steps", "40", "--eval-episodes", "1", "--demos", str(demo_file[0]), "--bc-steps", "2",
             "--demo-fraction", "0.25", "--learning-starts", "20", "--validate-every", "20",
             "--validate-episodes", "1", "--gamma", "0.98", "--bc-weight", "0.5", "--backplay", "0.5",
-            "--backplay-window", "3", "--backplay-growth", "20",
+            "--backplay-window", "3", "--backplay-growth", "20", "--ego-goal",
             "--out", str(tmp_path / "sac.zip")]
     monkeypatch.setattr(sys, "argv", ["train_parking_sac.py", *argv])
     script.main()
@@ -208,6 +235,7 @@ def test_the_script_trains_with_demos_and_evaluates_the_best_validated_model(scr
     assert result["demo_episodes"] == 2 and result["bc_steps"] == 2 and result["env_steps"] == 40
     assert result["demo_fraction"] == 0.25 and result["eval_episodes"] == 1 and result["gamma"] == 0.98
     assert result["bc_weight"] == 0.5 and result["backplay"] == 0.5 and result["backplay_window"] == 3
+    assert result["ego_goal"] is True
 
 
 def test_the_q_filter_clones_only_where_the_critic_prefers_the_demo_action(script, demo_file):
