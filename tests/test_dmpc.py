@@ -462,11 +462,12 @@ def test_a_stuck_vehicle_with_a_replanner_takes_the_new_reference_from_now():
         RecoveryConfig(resync_after=0.0)
 
 
-@pytest.mark.parametrize("heading_error, stuck", [(0.25, True), (0.1, False)])
-def test_a_vehicle_standing_near_its_reference_end_but_off_its_goal_heading_is_stuck(heading_error, stuck):
+@pytest.mark.parametrize("heading_error, on, stuck", [(0.25, True, True), (0.1, True, False),
+                                                      (0.25, False, False)])
+def test_a_vehicle_standing_near_its_reference_end_off_its_goal_heading_is_stuck(heading_error, on, stuck):
     # at the end of its reference, less than resync_lag off it, its heading outside the goal's 0.15 rad
     scenario, refs = swap_scenario()
-    mpc = MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0))
+    mpc = MpcConfig(horizon=10, recovery=RecoveryConfig(resync_after=1.0, stuck_off_goal=on))
     replanner = _FakeReplanner(refs["a"])
     controller = VehicleController(scenario, "a", refs["a"], mpc, replanner)
     end = refs["a"].duration

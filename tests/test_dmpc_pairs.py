@@ -88,8 +88,10 @@ def test_with_only_the_near_pairs_the_plan_is_the_full_programs():
 def test_a_pair_left_out_whose_margin_the_plan_breaks_joins_and_the_problem_is_solved_again(monkeypatch):
     real = dmpc.pairs_within
 
-    def none_at_first(obstacle_gaps, vehicle_gaps, reach, fence_gap):  # the selection leaves every pair out
-        return PairSet((), (), False) if reach > 0 else real(obstacle_gaps, vehicle_gaps, reach, fence_gap)
+    def none_at_first(obstacle_gaps, vehicle_gaps, reach, fence_gap, fence_reach):  # every pair left out
+        if reach > 0:
+            return PairSet((), (), False)
+        return real(obstacle_gaps, vehicle_gaps, reach, fence_gap, fence_reach)
 
     monkeypatch.setattr(dmpc, "pairs_within", none_at_first)
     scenario, refs = swap_scenario(lane_gap=1.85)
@@ -109,6 +111,8 @@ def test_the_fence_gap_is_the_nearest_corner_inside_the_fence_less_the_margin():
     assert pairs_within(np.zeros(0), np.zeros(0), 0.5, expected).fence == (expected < 0.5)
     assert pairs_within(np.zeros(0), np.zeros(0), 0.0, -0.01).fence
     assert not pairs_within(np.zeros(0), np.zeros(0), 0.5, 0.6).fence
+    assert pairs_within(np.zeros(0), np.zeros(0), 0.5, 0.6, fence_reach=1.0).fence
+    assert pairs_within(np.zeros(0), np.zeros(0), 0.5).fence  # without a gap: in every solve
 
 
 @pytest.mark.parametrize("fence_joins", [True, False])
@@ -116,9 +120,9 @@ def test_the_fence_left_out_joins_when_the_plan_crosses_it(monkeypatch, fence_jo
     # one vehicle whose reference runs out of the lot's east side (x = 32.5 m)
     real = dmpc.pairs_within
 
-    def fence_at_last(obstacle_gaps, vehicle_gaps, reach, fence_gap):
-        pairs = real(obstacle_gaps, vehicle_gaps, reach, fence_gap)
-        return replace(pairs, fence=pairs.fence and reach == 0 and fence_joins)
+    def fence_at_last(obstacle_gaps, vehicle_gaps, reach, fence_gap, fence_reach):
+        pairs = real(obstacle_gaps, vehicle_gaps, reach, fence_gap, fence_reach)
+        return replace(pairs, fence=pairs.fence and fence_reach == 0 and fence_joins)
 
     monkeypatch.setattr(dmpc, "pairs_within", fence_at_last)
     lot = paper_lot()
@@ -127,7 +131,7 @@ def test_the_fence_left_out_joins_when_the_plan_crosses_it(monkeypatch, fence_jo
                        Placement((8, 7), (9, 7)), Placement((12, 7), (13, 7)))
     scenario = Scenario("out", lot, (task,))
     refs = {"a": straight_reference("a", (22.0, 17.5), (36.0, 17.5), 0.0, speed=1.0)}
-    result = run_closed_loop(scenario, refs, SHORT, ClosedLoopConfig(max_time=14.0),
+    result = run_closed_loop(scenario, refs, replace(SHORT, fence_reach=0.5), ClosedLoopConfig(max_time=14.0),
                              plant=KinematicPlant(scenario))
     front = body_corners(result.sub_states[0], scenario.vehicle)[..., 0].max()
     if fence_joins:

@@ -294,13 +294,17 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     older = asdict(job.config)  # the settings document of the code before these settings
     del older["controller"], older["reference"]["solver"]["warm_max_iter"]
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]
+    del older["mpc"]["fence_reach"], older["mpc"]["recovery"]["stuck_off_goal"]
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
     assert runner.fingerprint(job) == hashlib.sha256(text.encode()).hexdigest()[:16]
     mpc = job.config.mpc
     for config in (replace(job.config, controller="tracking"),
                    replace(job.config, mpc=replace(mpc, solver=replace(mpc.solver, warm_max_iter=40))),
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
-                                                                         cold_after_warm_failure=3)))):
+                                                                         cold_after_warm_failure=3))),
+                   replace(job.config, mpc=replace(mpc, fence_reach=0.5)),
+                   replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
+                                                                         stuck_off_goal=True)))):
         assert runner.fingerprint(replace(job, config=config)) != runner.fingerprint(job)
 
 

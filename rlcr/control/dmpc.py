@@ -282,7 +282,7 @@ class VehicleController:
             return now, "", 0.0
         lag = self._off_reference(state, self.reference.sample([now])[0])
         # at rest after its reference ended, near its end but not at its goal (a heading off, say): stuck too
-        short = (now >= self.reference.duration
+        short = (rec.stuck_off_goal and now >= self.reference.duration
                  and not self._targets[self.vehicle_id].contains(state, cfg.jam.arrived_heading))
         if lag <= rec.resync_lag and not short:
             return now, "", 0.0
@@ -347,10 +347,10 @@ class VehicleController:
         variables' upper bounds, margin slacks set for those pairs (_margin_slack). Returns the solution
         in the full layout (None when unusable), the status, whether it is usable, the iterations spent and
         the pairs of the last solve."""
-        reach = self.config.pair_reach
+        cfg, reach = self.config, self.config.pair_reach
         path = guess.x[:, self._layout.vehicle.z]
-        pairs = self._all_pairs if reach is None else pairs_within(*self._gaps(path, data), reach,
-                                                                   self._fence_gap(data, path))
+        pairs = self._all_pairs if reach is None else pairs_within(
+            *self._gaps(path, data), reach, self._fence_gap(data, path), cfg.fence_reach)
         iterations, stale = 0, set(self._stale)
         while True:
             guess = self._wake(guess, data, pairs)
@@ -359,7 +359,7 @@ class VehicleController:
             if not usable or pairs == self._all_pairs:
                 break
             plan = sol.x[:, self._layout.vehicle.z]
-            grown = pairs | pairs_within(*self._gaps(plan, data), 0.0, self._fence_gap(data, plan))
+            grown = pairs | pairs_within(*self._gaps(plan, data), 0.0, self._fence_gap(data, plan), 0.0)
             if grown == pairs:
                 break
             pairs = grown
@@ -376,8 +376,12 @@ class VehicleController:
                          self.d_min, cfg.obstacle_margin(self.spec), cfg.vehicle_margin(self.spec))
 
     def _fence_gap(self, data: _Data, path: np.ndarray) -> float:
-        return fence_gap(np.vstack([data.state, path]), self._fence, self.spec,
-                         self.config.obstacle_margin(self.spec))
+        """How far `path` keeps inside the fence's rows; -inf (in every solve) without fence_reach."""
+        cfg = self.config
+        if cfg.fence_reach is None:
+            return -np.inf
+        margin = cfg.obstacle_margin(self.spec)
+        return fence_gap(np.vstack([data.state, path]), self._fence, self.spec, margin)
 
     def _solve_pairs(self, warm: bool, guess: _Solution, data: _Data, ubx: np.ndarray,
                      pairs: PairSet) -> tuple[_Solution, str, bool, int]:

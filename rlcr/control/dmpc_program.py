@@ -8,9 +8,10 @@ guesses and solutions, and solves a smaller program holding only the pairs that 
 (`PairMap`) and written back. The plan is kept only if every pair left out keeps its margin along it: the
 bodies' bounding discs, node by node (and, against an obstacle, between nodes), are at least d_min plus the
 pair's margin apart, which implies what the pair's OBCA constraint would demand. Otherwise the pairs that fall
-short join and the problem is solved again. The geofence's rows (four corners per side, at every node: most
-of the rows of a program with few pairs) are treated alike: in the program only where a corner comes within
-the reach of the fence along the guess, and joining if the plan crosses them (`fence_gap`).
+short join and the problem is solved again. With `MpcConfig.fence_reach`, the geofence's rows (four corners
+per side, at every node: most of the rows of a program with few pairs) are treated alike: in the program
+only where a corner comes within that reach of the fence along the guess, and joining if the plan crosses
+them (`fence_gap`).
 
 `DmpcSolvers` builds each size's program and solvers when first asked for and keeps them: they depend on the
 vehicle model, the lot's geofence, d_min and the MPC settings only, so the vehicles of a closed loop share
@@ -275,7 +276,9 @@ def fence_gap(nodes: np.ndarray, fence: Polytope | None, spec: VehicleSpec, marg
 
 
 def pairs_within(obstacle_gaps: np.ndarray, vehicle_gaps: np.ndarray, reach: float,
-                 fence_gap: float = -np.inf) -> PairSet:
-    """The pairs whose gap (pair_gaps) is below `reach`, with the fence if its gap (fence_gap) is too."""
+                 fence_gap: float = -np.inf, fence_reach: float | None = None) -> PairSet:
+    """The pairs whose gap (pair_gaps) is below `reach`, with the fence if its gap (fence_gap) is below
+    `fence_reach` (default `reach`)."""
     return PairSet(tuple(int(s) for s in np.flatnonzero(obstacle_gaps < reach)),
-                   tuple(int(j) for j in np.flatnonzero(vehicle_gaps < reach)), bool(fence_gap < reach))
+                   tuple(int(j) for j in np.flatnonzero(vehicle_gaps < reach)),
+                   bool(fence_gap < (reach if fence_reach is None else fence_reach)))

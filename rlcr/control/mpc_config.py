@@ -57,8 +57,11 @@ class RecoveryConfig:
     is round an obstacle corner, the tracking cost would hold it still for good."""
     resync_lag: float = 1.0
     """Distance (m) of the rear or front axle from the reference point beyond which a vehicle standing still
-    is stuck. After its reference has ended, a vehicle standing still outside its goal (target set and
-    heading) is stuck however near it stands."""
+    is stuck."""
+    stuck_off_goal: bool = False
+    """After its reference has ended, a vehicle standing still outside its goal (target set and heading, a
+    heading 0.2 rad off, say) is stuck however near the reference's end it stands; off: only beyond
+    resync_lag."""
     resync_motion: float = 0.05
     """Net motion (m) over resync_after below which a vehicle counts as standing still."""
     resync_backoff: float = 2.0
@@ -113,6 +116,8 @@ class RecoveryConfig:
                 problems.append(f"resync_backoff must be >= 1 and resync_max_after >= resync_after; got "
                                 f"{self.resync_backoff} and {self.resync_max_after} (resync_after "
                                 f"{self.resync_after})")
+        if not isinstance(self.stuck_off_goal, bool):
+            problems.append(f"stuck_off_goal must be true or false, got {self.stuck_off_goal!r}")
         cold = self.cold_after_warm_failure
         if isinstance(cold, bool) or not isinstance(cold, int) or cold < 0:
             problems.append(f"cold_after_warm_failure must be a whole number of periods >= 0, got {cold!r}")
@@ -214,9 +219,12 @@ class MpcConfig:
     """(not paper: speed) Distance (m) beyond an OBCA pair's constraint within which the pair is in a solve:
     each period solves the program of just the pairs whose bounding discs come that near along the guess,
     and keeps the plan only if every pair left out still keeps its margin along the plan (else those join
-    and it solves again; rlcr.control.dmpc_program). The geofence's rows are in a solve likewise, where a
-    body corner comes that near the fence along the guess. None: every pair and the fence in every solve,
-    the paper's fixed program."""
+    and it solves again; rlcr.control.dmpc_program). None: every pair in every solve, the paper's fixed
+    program."""
+    fence_reach: float | None = None
+    """(not paper: speed) Distance (m) beyond the geofence's rows within which they are in a solve: only when
+    a body corner comes that near the fence along the guess, joining if the plan crosses them (most rows of
+    a program with few pairs: about 17 % less CPU in the loop). None: in every solve."""
     slot_reach: float = 1.0
     """Distance (m) beyond the body's reach from the rear axle within which an obstacle is near the predicted
     path (overflow, and a restart's check that its path needs no other slots): the plan moves within a
@@ -258,8 +266,10 @@ class MpcConfig:
                             f"tau={self.tau}")
         if not 0 <= self.obstacle_slots <= MAX_OBSTACLE_SLOTS:
             problems.append(f"obstacle_slots must be 0..{MAX_OBSTACLE_SLOTS}, got {self.obstacle_slots}")
-        if self.pair_reach is not None and not _non_negative(self.pair_reach):
-            problems.append(f"pair_reach must be a finite distance >= 0 m or None, got {self.pair_reach}")
+        for name in ("pair_reach", "fence_reach"):
+            reach = getattr(self, name)
+            if reach is not None and not _non_negative(reach):
+                problems.append(f"{name} must be a finite distance >= 0 m or None, got {reach}")
         if not all(_non_negative(v) for v in (self.slot_reach, self.relax_threshold)):
             problems.append(f"slot_reach and relax_threshold must be finite and >= 0 m; got "
                             f"{self.slot_reach} and {self.relax_threshold}")

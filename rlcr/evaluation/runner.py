@@ -55,6 +55,8 @@ NEUTRAL_SETTINGS: tuple[tuple[tuple[str, ...], object], ...] = (
     (("reference", "solver", "warm_max_iter"), None),  # before 0d56d24
     (("mpc", "solver", "warm_max_iter"), None),
     (("mpc", "recovery", "cold_after_warm_failure"), 0),
+    (("mpc", "fence_reach"), None),  # before 1cc77be
+    (("mpc", "recovery", "stuck_off_goal"), False),
 )
 """Settings added after results were stored, each with the value at which the code solves exactly as before
 the setting existed: at that value a setting is left out of the fingerprint, so a suite begun before it was
