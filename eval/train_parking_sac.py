@@ -97,22 +97,19 @@ def her_buffer_class():
     return LeanHerReplayBuffer
 
 
-def demo_paths(demos: dict[str, np.ndarray], env: ParkingMujocoEnv) -> list[tuple[int, np.ndarray]]:
-    """Per demo episode (its scenario seed, the ego's states (T, 5) before each of its T steps), read back
-    from the demo's observations (the ego's pose, speed and steering angle lead `observation`)."""
-    from rlcr.core.vehicle import VehicleSpec
+def demo_paths(demos: dict[str, np.ndarray], env: ParkingMujocoEnv,
+               episodes: int | None = None) -> list[tuple[int, np.ndarray]]:
+    """Per demo episode (the first `episodes`, default all): its scenario seed and the ego's states (T, 5)
+    before each of its T steps, read back from the demo's observations (rlcr.sim.parking_obs.ego_state)."""
     from rlcr.scenario import random_scenario
+    from rlcr.sim.parking_obs import ego_state, lot_center
 
-    scale, spec = env.config.position_scale, VehicleSpec()
     ends = np.cumsum(demos["episode_lengths"])
     paths = []
-    for seed, end, length in zip(demos["seeds"].tolist(), ends, demos["episode_lengths"]):
-        vertices = random_scenario(env.config.random_vehicles, seed).lot.geofence.vertices
-        center = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
-        o = demos["obs.observation"][end - length:end]
-        states = np.column_stack([o[:, 0] * scale + center[0], o[:, 1] * scale + center[1],
-                                  np.arctan2(o[:, 3], o[:, 2]), o[:, 4] * spec.v_max,
-                                  o[:, 5] * spec.delta_max])
+    for seed, end, length in list(zip(demos["seeds"].tolist(), ends, demos["episode_lengths"]))[:episodes]:
+        scenario = random_scenario(env.config.random_vehicles, seed)
+        center = lot_center(scenario.lot.geofence.vertices)
+        states = ego_state(demos["obs.observation"][end - length:end], center, env.config, scenario.vehicle)
         paths.append((int(seed), states))
     return paths
 
@@ -161,7 +158,7 @@ def demo_path_success(model, demos: dict[str, np.ndarray], episodes: int,
     demos: per entry of `backs`, that many steps before the demo parked (None: its start). What backplay has
     taught, on scenarios it trained on: against the validation's new scenarios, how far it generalises."""
     env = make_env()
-    paths = demo_paths(demos, env)[:episodes]
+    paths = demo_paths(demos, env, episodes)
     rates = {}
     for back in backs:
         wins = 0

@@ -124,8 +124,7 @@ class VehicleController:
     def _build(self, scenario: Scenario) -> None:
         """The full program (every slot, every other vehicle): its layout holds guesses and solutions."""
         self._fence = scenario.lot.geofence if self.config.geofence else None
-        self._all_pairs = PairSet(tuple(range(self._obstacles.n_slots)), tuple(range(len(self.others))),
-                                  self._fence is not None)
+        self._all_pairs = PairSet(tuple(range(self._obstacles.n_slots)), tuple(range(len(self.others))))
         _, full = self._program(len(self._all_pairs.obstacles), len(self._all_pairs.vehicles))
         self._nodes, self._layout = full.nodes, full.layout
         # per pair set solved: its program's key, node blocks and map into the full layout
@@ -376,9 +375,9 @@ class VehicleController:
                          self.d_min, cfg.obstacle_margin(self.spec), cfg.vehicle_margin(self.spec))
 
     def _fence_gap(self, data: _Data, path: np.ndarray) -> float:
-        """How far `path` keeps inside the fence's rows; -inf (in every solve) without fence_reach."""
+        """How far `path` keeps inside the fence's rows; -inf (rows in every solve) if unused or unfenced."""
         cfg = self.config
-        if cfg.fence_reach is None:
+        if cfg.fence_reach is None or self._fence is None:
             return -np.inf
         margin = cfg.obstacle_margin(self.spec)
         return fence_gap(np.vstack([data.state, path]), self._fence, self.spec, margin)

@@ -168,6 +168,21 @@ def footprint_corners(state: Sequence[float], spec: VehicleSpec) -> list[tuple[f
             for lx, ly in ((front, -half), (front, half), (-rear, half), (-rear, -half))]
 
 
+def lot_center(fence_vertices: np.ndarray) -> np.ndarray:
+    """The centre (cx, cy) of the box around the lot's geofence: the origin of observations and goals."""
+    vertices = np.asarray(fence_vertices, dtype=float)
+    return (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+
+
+def ego_state(observations: np.ndarray, center: np.ndarray, config: ParkingEnvConfig,
+              spec: VehicleSpec) -> np.ndarray:
+    """The ego's states (..., 5) (x, y, psi, v, delta) that `observations` (..., n) were made at: the inverse
+    of the ego entries leading `observe`'s vector (within its clipping)."""
+    o, s = np.asarray(observations, dtype=float), config.position_scale
+    return np.stack([o[..., 0] * s + center[0], o[..., 1] * s + center[1], np.arctan2(o[..., 3], o[..., 2]),
+                     o[..., 4] * spec.v_max, o[..., 5] * spec.delta_max], axis=-1)
+
+
 def observe(state: np.ndarray, goal: np.ndarray | None, fence: tuple[float, Sequence[float]],
             obstacles: Sequence[Nearest], vehicles: Sequence[tuple[Nearest, np.ndarray]], center: np.ndarray,
             config: ParkingEnvConfig, spec: VehicleSpec) -> np.ndarray:

@@ -40,6 +40,7 @@ from rlcr.sim.parking_obs import (
     footprint_corners,
     goal_reward,
     goal_success,
+    lot_center,
     observe,
 )
 
@@ -108,8 +109,7 @@ class ParkingMeasure:
         self.vehicle_box = {v: k for k, v in enumerate(self.ids)}
         fence = lot.geofence
         self.fence = Fence(fence.A, fence.b)
-        lo, hi = fence.vertices.min(axis=0), fence.vertices.max(axis=0)
-        self.center = (lo + hi) / 2
+        self.center = lot_center(fence.vertices)
         self.targets = {t.id: t.target for t in scenario.vehicles}
         self._desired = {v: desired_goal(t.center, t.psi, self.center, config)
                          for v, t in self.targets.items()}
