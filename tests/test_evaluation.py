@@ -356,9 +356,18 @@ def test_the_cause_of_an_unsuccessful_scenario_names_any_breach_of_the_audit():
 
     metrics = {"status": "success", "vehicles": {"v0": {"reached": True}, "v1": {"reached": True}},
                "intervals_below_d_min": 2, "contacts": 0}
-    assert unsuccessful_cause({"metrics": metrics, "collision_pairs": 0}) == (
+    assert unsuccessful_cause({"outcome": "completed", "metrics": metrics, "collision_pairs": 0}) == (
         "status success; every vehicle reached its goal; 2 intervals below d_min")
     metrics |= {"status": "timeout", "vehicles": {"v0": {"reached": False}}, "intervals_below_d_min": 0,
                 "contacts": 3}
-    assert unsuccessful_cause({"metrics": metrics, "collision_pairs": 1}) == (
+    assert unsuccessful_cause({"outcome": "completed", "metrics": metrics, "collision_pairs": 1}) == (
         "status timeout; not at the goal: v0; 1 FCL collision pairs; 3 contacts")
+
+
+def test_the_cause_of_a_scenario_that_did_not_complete_is_its_error():
+    from rlcr.evaluation.report import unsuccessful_cause
+
+    error = "StrategyError: search gave up on vehicles ['v0']: node budget used up\nmore"
+    assert unsuccessful_cause({"outcome": "failed", "error": error}) == (
+        "failed: StrategyError: search gave up on vehicles ['v0']: node budget used up")
+    assert unsuccessful_cause({"outcome": "crashed", "error": None}) == "crashed: no error recorded"
