@@ -21,6 +21,7 @@ from rlcr.control.output import HELD
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances
+from rlcr.scenario import load_scenario
 
 pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
@@ -141,10 +142,37 @@ def test_braking_plan_steers_away_from_the_nearest_hazard():
     wall_left = np.array([[14.0, 18.6], [20.0, 18.6], [20.0, 25.0], [14.0, 25.0]])  # ahead on the left
     plan = braking_plan(state, spec, 0.1, 30, [wall_left], [])
     assert plan.steering == "right"
-    assert plan.clearance == pytest.approx(min(polygon_distance(c, wall_left)
-                                               for c in body_corners(plan.states[1:], spec)))
+    assert plan.clearance == pytest.approx(_fine_clearance(plan, spec, [wall_left]), abs=1e-4)
+    assert plan.clearance <= min(polygon_distance(c, wall_left) for c in body_corners(plan.states[1:], spec))
     stop = math.ceil(2.5 / spec.a_max / 0.1)
     assert np.all(plan.states[stop:, 3] == 0.0) and plan.states[stop - 1, 3] > 0
+
+
+def _fine_clearance(plan, spec, obstacles, substeps=50):
+    """The smallest distance of a braking plan's bodies to the obstacles, sampled 50 times per period."""
+    poses = []
+    for k, u in enumerate(plan.inputs):
+        z = plan.states[k]
+        for _ in range(substeps):
+            z = rk4(z, u, 0.1 / substeps, spec.wheelbase)
+            poses.append(z[:3])
+    corners = body_corners(np.array(poses), spec)
+    return min(float(polygon_distances(corners, verts).min()) for verts in obstacles)
+
+
+def test_a_braking_plan_keeps_its_clearance_between_the_nodes_too():
+    """random-4v-seed60000194 (random-1000): v1's solve failed at 2.2 m/s, steering hard 0.43 m short of the
+    bottom row. Straightening kept 0.088 m at the nodes, so it was chosen, and its body came within 0.041 m of
+    the row between two nodes (d_min 0.05). Holding the steering keeps 0.050 m throughout."""
+    scenario = load_scenario("random-4v-seed60000194")
+    spec = scenario.vehicle
+    state = np.array([14.843252015985978, 17.538208622761655, 4.779951922474171, 2.180241832419657,
+                      0.8497389625360382])
+    rows = [o.polytope.vertices for o in scenario.lot.obstacles]
+    plan = braking_plan(state, spec, 0.1, 30, rows, [])
+    assert plan.steering == "hold"
+    assert plan.clearance == pytest.approx(_fine_clearance(plan, spec, rows), abs=1e-3)
+    assert plan.clearance >= scenario.safety_distance
 
 
 def test_a_failed_solve_goes_on_with_its_broadcast_plan_when_braking_in_place_would_block_another():

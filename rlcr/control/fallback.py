@@ -7,7 +7,9 @@ place instead, because its solve failed, can be run into by a vehicle that count
 fast to stop.
 
 Every candidate is simulated with the model itself from the measured state (RK4, inputs within limits), so it
-is dynamically feasible by construction; a braking profile's speed never changes sign.
+is dynamically feasible by construction; a braking profile's speed never changes sign. Its clearance is
+measured between the nodes too (`SAMPLES_PER_PERIOD`): at 2 m/s a body moves 0.2 m in a period, and a plan
+whose node bodies all keep d_min can still pass a corner closer between them.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rlcr.core.dynamics import rk4
-from rlcr.core.geometry import body_corners, polygon_distance
+from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.scenario import VehicleSpec
 
 
@@ -28,9 +30,13 @@ class BrakingPlan:
     states: np.ndarray  # (N + 1, 5), states[0] is the measured state
     inputs: np.ndarray  # (N, 2)
     steering: str  # which steering profile was chosen
-    clearance: float  # smallest distance (m) of the plan's node bodies to the hazards (inf if none)
+    clearance: float  # smallest distance (m) of the plan's bodies, at and between its nodes, to the hazards
+    # (inf if none)
 
 
+SAMPLES_PER_PERIOD = 10
+"""Samples per period at which a candidate's clearance is measured, the last at the node: every 10 ms, as the
+audit samples the plant, so a body at the top speed moves a few centimetres between samples."""
 STEERING_PROFILES = ("hold", "straighten", "left", "right")
 BROADCAST = "broadcast"  # the profile of the candidate that goes on with the plan broadcast before
 
@@ -52,10 +58,11 @@ def braking_plan(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int,
     if broadcast is not None and len(broadcast):
         candidates.append((BROADCAST, np.asarray(broadcast, dtype=float)[:horizon]))
     best = None
+    moving = [_between_nodes(np.asarray(other, dtype=float)[:horizon + 1, :3]) for other in others]
     for profile, first in candidates:
         steering = "hold" if profile == BROADCAST else profile
         states, inputs = _simulate(state, spec, tau, horizon, steering, first)
-        clearance = _clearance(states, spec, obstacles, others)
+        clearance = _clearance(_samples(states, inputs, spec, tau), spec, obstacles, moving)
         if best is None or clearance > best.clearance + 1e-9:
             best = BrakingPlan(states, inputs, profile, clearance)
     return best
@@ -80,21 +87,50 @@ def _simulate(state: np.ndarray, spec: VehicleSpec, tau: float, horizon: int, pr
     return np.array(states), np.array(inputs)
 
 
-def _clearance(states: np.ndarray, spec: VehicleSpec, obstacles: Sequence[np.ndarray],
+def _samples(states: np.ndarray, inputs: np.ndarray, spec: VehicleSpec, tau: float) -> np.ndarray:
+    """Poses (N * SAMPLES_PER_PERIOD, 3) along a plan after its measured state: in each period, RK4 with the
+    period's input from the node before, in sub-steps of tau / SAMPLES_PER_PERIOD; the last sample of a period
+    is its node."""
+    m = SAMPLES_PER_PERIOD
+    out = np.empty((len(inputs), m, 3))
+    z = states[:-1]  # every period at once, each from its node
+    for j in range(m - 1):
+        z = rk4(z, inputs, tau / m, spec.wheelbase)
+        out[:, j] = z[:, :3]
+    out[:, m - 1] = states[1:, :3]
+    return out.reshape(-1, 3)
+
+
+def _between_nodes(poses: np.ndarray) -> np.ndarray:
+    """Another vehicle's predicted poses (N + 1, 3) at the sample times of `_samples`: each pose on the
+    straight line between its nodes, the heading interpolated the short way round."""
+    m = SAMPLES_PER_PERIOD
+    s = (np.arange(1, m + 1) / m)[None, :, None]
+    turn = np.angle(np.exp(1j * np.diff(poses[:, 2])))
+    start, step = poses[:-1, None, :], np.column_stack([np.diff(poses[:, :2], axis=0), turn])[:, None, :]
+    return (start + s * step).reshape(-1, 3)
+
+
+def _clearance(poses: np.ndarray, spec: VehicleSpec, obstacles: Sequence[np.ndarray],
                others: Sequence[np.ndarray]) -> float:
-    corners = body_corners(states[1:], spec)
+    """Smallest distance (m) of the bodies at `poses` (samples after the measured state) to the obstacles
+    (vertices) and to the other vehicles at the same samples (`_between_nodes`; a shorter prediction covers
+    the first samples only)."""
+    corners = body_corners(poses, spec)
     radius = 0.5 * math.hypot(spec.length, spec.width)
     centres = corners.mean(axis=1)
     best = math.inf
     for verts in obstacles:
         o_centre = verts.mean(axis=0)
         o_radius = float(np.linalg.norm(verts - o_centre, axis=1).max())
-        bound = np.linalg.norm(centres - o_centre, axis=1) - radius - o_radius
-        for k in np.flatnonzero(bound < best):
-            best = min(best, polygon_distance(corners[k], verts))
+        near = np.flatnonzero(np.linalg.norm(centres - o_centre, axis=1) - radius - o_radius < best)
+        if len(near):
+            best = min(best, float(polygon_distances(corners[near], verts).min()))
     for other in others:
-        other_corners = body_corners(np.asarray(other)[1:len(states)], spec)
-        bound = np.linalg.norm(centres - other_corners.mean(axis=1), axis=1) - 2 * radius
-        for k in np.flatnonzero(bound < best):
-            best = min(best, polygon_distance(corners[k], other_corners[k]))
+        n = min(len(other), len(poses))
+        other_corners = body_corners(other[:n], spec)
+        gaps = np.linalg.norm(centres[:n] - other_corners.mean(axis=1), axis=1) - 2 * radius
+        near = np.flatnonzero(gaps < best)
+        if len(near):
+            best = min(best, float(polygon_distances(corners[near], other_corners[near]).min()))
     return best
