@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcr.core.cells import wrap_angle
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.scenario import VehicleSpec
@@ -106,7 +107,7 @@ def _between_nodes(poses: np.ndarray) -> np.ndarray:
     straight line between its nodes, the heading interpolated the short way round."""
     m = SAMPLES_PER_PERIOD
     s = (np.arange(1, m + 1) / m)[None, :, None]
-    turn = np.angle(np.exp(1j * np.diff(poses[:, 2])))
+    turn = wrap_angle(np.diff(poses[:, 2]))
     start, step = poses[:-1, None, :], np.column_stack([np.diff(poses[:, :2], axis=0), turn])[:, None, :]
     return (start + s * step).reshape(-1, 3)
 
