@@ -295,8 +295,10 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     del older["controller"], older["reference"]["solver"]["warm_max_iter"]
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]
     del older["mpc"]["fence_reach"], older["mpc"]["recovery"]["stuck_off_goal"]
+    del older["search"]["fallback_weight"]  # an UNUSED_SETTINGS one: see the next test
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
-    assert runner.fingerprint(job) == hashlib.sha256(text.encode()).hexdigest()[:16]
+    older_stamp = hashlib.sha256(text.encode()).hexdigest()[:16]
+    assert runner.fingerprint(job, (("search", "fallback_weight"),)) == older_stamp
     mpc = job.config.mpc
     for config in (replace(job.config, controller="tracking"),
                    replace(job.config, mpc=replace(mpc, solver=replace(mpc.solver, warm_max_iter=40))),
@@ -306,6 +308,25 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
                                                                          stuck_off_goal=True)))):
         assert runner.fingerprint(replace(job, config=config)) != runner.fingerprint(job)
+
+
+def test_a_result_stored_before_the_fallback_search_existed_counts_unless_its_search_failed(tmp_path):
+    """SearchConfig.fallback_weight acts only when the exact search runs out of budget: a run stored before
+    the setting existed whose strategy came from the exact search counts; a failed one is run again."""
+    job = short_suite().jobs[0]
+    stamp = runner.fingerprint(job, (("search", "fallback_weight"),))  # the older code's (test above)
+    assert stamp != runner.fingerprint(job)
+    exact = {"key": job.key, "fingerprint": stamp, "outcome": "completed",
+             "metrics": {"strategy_source": "exact joint search"}}
+    store_result(tmp_path, exact)
+    assert load_result(tmp_path, job) == exact
+    store_result(tmp_path, {**exact, "outcome": "failed", "metrics": None})
+    assert load_result(tmp_path, job) is None
+    store_result(tmp_path, {**exact, "metrics": {"strategy_source": "weighted joint search (w 2, ...)"}})
+    assert load_result(tmp_path, job) is None
+    other = replace(job, config=replace(job.config, search=replace(job.config.search, max_steps=50)))
+    store_result(tmp_path, exact)
+    assert load_result(tmp_path, other) is None  # the other settings still count
 
 
 def test_same_job_same_metrics_in_this_process_as_in_a_fresh_worker(local_run, tmp_path):

@@ -147,6 +147,36 @@ def test_exhausted_node_budget_is_a_clear_error_naming_vehicles_and_budget():
         search_strategy(load_scenario("paper-2v"), SearchConfig(max_expansions=3))
 
 
+def test_weighted_search_stands_in_when_the_node_budget_runs_out():
+    """random-4v-seed16 takes the exact search 15 806 expansions; with a quarter of them the weighted
+    fallback finds a strategy, labelled as such, whose makespan keeps its bound."""
+    scenario = random_scenario(4, 16)
+    exact = search_strategy(scenario, SearchConfig(fallback_weight=None))
+    assert exact.weight == 1.0 and exact.label == "exact joint search"
+    budget = exact.expanded // 4
+    over_budget = f"node budget of {budget} expansions used up \\(max_steps 60\\)$"
+    with pytest.raises(StrategyError, match=over_budget):
+        search_strategy(scenario, SearchConfig(max_expansions=budget, fallback_weight=None))
+    weighted = search_strategy(scenario, SearchConfig(max_expansions=budget, fallback_weight=2.0))
+    assert weighted.weight == 2.0
+    assert weighted.label.startswith("weighted joint search (w 2, makespan at most")
+    assert budget < weighted.expanded <= 2 * budget
+    assert exact.strategy.makespan <= weighted.strategy.makespan <= 2 * exact.strategy.makespan
+    weighted.strategy.check_against(scenario)
+    replay_strategy(scenario, weighted.strategy)
+
+
+def test_the_exact_search_within_its_budget_never_calls_on_the_fallback():
+    scenario = load_scenario("paper-4v")
+    assert search_strategy(scenario) == search_strategy(scenario, SearchConfig(fallback_weight=None))
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.5, float("inf"), True, "2"])
+def test_search_config_rejects_a_fallback_weight_that_is_no_bound(weight):
+    with pytest.raises(ValueError, match="fallback_weight must be None or a finite number > 1"):
+        SearchConfig(fallback_weight=weight)
+
+
 def test_vehicle_that_cannot_reach_its_goal_even_alone_is_named():
     # A car standing north-south in the 2-cell-wide aisle cannot turn: it is cut off from the rest.
     scenario = hand_made("stuck", (P((2, 7), (2, 6)), P((8, 6), (7, 6))),

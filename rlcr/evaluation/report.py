@@ -34,12 +34,17 @@ CSV_COLUMNS = ("key", "controller", "outcome", "success", "status", "vehicles", 
                "stale_solves", "controller_faults", "deadline_misses", "real_time_factor", "messages_dropped",
                "messages_silenced", "wall_s", "error")
 # rlcr.run.compute_strategy's note when the exact search stood in for a policy that failed
-POLICY_FAILED_PREFIX = "exact joint search (policy"
+POLICY_FAILED = " (policy "
+"""What a strategy note holds when the policy failed and the search stood in (rlcr.run.compute_strategy)."""
+
+
+def policy_failed(note: str) -> bool:
+    return POLICY_FAILED in note and " failed: " in note
 
 
 def source_label(note: str) -> str:
     """A strategy note without the policy's failure message (that stays in each scenario's row)."""
-    return note.split(" failed: ")[0] + " failed)" if note.startswith(POLICY_FAILED_PREFIX) else note
+    return note.split(" failed: ")[0] + " failed)" if policy_failed(note) else note
 
 
 def _percentiles(values, qs=(50, 95, 99)) -> dict:
@@ -67,7 +72,7 @@ def scenario_row(result: dict) -> dict:
     row |= {
         "success": m["success"], "status": m["status"], "vehicles": len(m["vehicles"]),
         "strategy_source": m["strategy_source"],
-        "policy_failed": m["strategy_source"].startswith(POLICY_FAILED_PREFIX),
+        "policy_failed": policy_failed(m["strategy_source"]),
         "min_distance_vehicle_vehicle_m": _round(m["min_distance_vehicle_vehicle_m"], 4),
         "min_distance_vehicle_obstacle_m": _round(m["min_distance_vehicle_obstacle_m"], 4),
         "intervals_below_d_min": m["intervals_below_d_min"], "collision_pairs": result["collision_pairs"],

@@ -63,19 +63,33 @@ the setting existed: at that value a setting is left out of the fingerprint, so 
 added resumes instead of running every scenario again. At any other value it counts, as every setting does."""
 
 
-def fingerprint(job: SuiteJob) -> str:
+def _solved_without_fallback_search(result: dict) -> bool:
+    metrics = result.get("metrics")
+    return (result.get("outcome") == "completed" and isinstance(metrics, dict)
+            and "weighted joint search" not in str(metrics.get("strategy_source")))
+
+
+UNUSED_SETTINGS: tuple[tuple[tuple[str, ...], Callable[[dict], bool]], ...] = (
+    (("search", "fallback_weight"), _solved_without_fallback_search),  # before the weighted fallback search
+)
+"""Settings added after results were stored that act only in some runs, each with the test that a stored
+result's run did not use it: such a result, stored before the setting existed, still counts (see
+load_result). A failed strategy search is not such a run: it is run again."""
+
+
+def fingerprint(job: SuiteJob, leave_out: tuple[tuple[str, ...], ...] = ()) -> str:
     """Identifies the settings of a job: a stored result with another fingerprint is out of date.
 
     Computed by the process that runs the suite and handed to the workers: a worker importing a newer rlcr
     (a settings class with a new field) must not file its result under other settings. The NEUTRAL_SETTINGS
-    at their neutral values are left out."""
+    at their neutral values are left out, and the settings of `leave_out` (paths as in UNUSED_SETTINGS)."""
     config = asdict(job.config)
-    for path, neutral in NEUTRAL_SETTINGS:
+    for path, neutral in (*NEUTRAL_SETTINGS, *((path, None) for path in leave_out)):
         *parents, name = path
         table = config
         for parent in parents:
             table = table[parent]
-        if table[name] == neutral:
+        if path in leave_out or table[name] == neutral:
             del table[name]
     text = json.dumps({"key": job.key, "config": config}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -102,9 +116,15 @@ def load_result(out_dir: str | Path, job: SuiteJob) -> dict | None:
         result = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if not isinstance(result, dict) or result.get("fingerprint") != fingerprint(job):
+    if not isinstance(result, dict):
         return None
-    return result
+    stamp = result.get("fingerprint")
+    if stamp == fingerprint(job):
+        return result
+    unused = tuple(path for path, unused_by in UNUSED_SETTINGS if unused_by(result))
+    if unused and stamp == fingerprint(job, unused):
+        return result
+    return None
 
 
 def is_finished(result: dict | None) -> bool:

@@ -157,7 +157,8 @@ def _no_progress(stage: str, done: int, total: int) -> None:
 def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, str]:
     """The strategy of Algorithm 1 lines 1-6, and a note on how it was obtained."""
     if config.strategy == "search":
-        return search_strategy(scenario, config.search).strategy, "exact joint search"
+        found = search_strategy(scenario, config.search)
+        return found.strategy, found.label
     from rlcr.rl.policy import PAPER_MODEL, load_policy
     from rlcr.strategy.rollout import rollout_strategy
 
@@ -169,8 +170,8 @@ def compute_strategy(scenario: Scenario, config: RunConfig) -> tuple[Strategy, s
     except StrategyError as exc:
         if not config.search_if_policy_fails:
             raise
-        return (search_strategy(scenario, config.search).strategy,
-                f"exact joint search (policy {model.name} failed: {exc})")
+        found = search_strategy(scenario, config.search)
+        return found.strategy, f"{found.label} (policy {model.name} failed: {exc})"
 
 
 def make_plant(scenario: Scenario, config: RunConfig):

@@ -58,6 +58,10 @@ class SearchConfig:
     max_expansions: int = 3_000_000
     """Node budget: A* nodes (full or partly built joint steps) expanded before giving up, a bound on the
     search's time and memory; the paper's scenarios need a few hundred."""
+    fallback_weight: float | None = 2.0
+    """When the node budget runs out before the exact search ends: search again, with the same budget, by
+    weighted A* (heuristic times this weight, > 1), whose strategy's makespan is at most this many times the
+    optimum; the run is labelled as such. None: give up (StrategyError), as the exact search alone does."""
     body_gap: float | None = None
     """None: the grid's own collision rule (what the policy is trained on; the optimality baseline). A
     distance in metres: also keep the vehicles' nominal bodies this far apart before, after and across every
@@ -67,6 +71,11 @@ class SearchConfig:
         if self.max_steps < 1 or self.max_expansions < 1:
             raise ConfigError("SearchConfig: max_steps and max_expansions must be >= 1, got "
                               f"{self.max_steps} and {self.max_expansions}")
+        weight = self.fallback_weight
+        if weight is not None and (isinstance(weight, bool) or not isinstance(weight, int | float)
+                                   or not 1 < weight < float("inf")):
+            raise ConfigError(f"SearchConfig: fallback_weight must be None or a finite number > 1, got "
+                              f"{weight!r}")
         if self.body_gap is not None and not (0 <= self.body_gap < float("inf")):
             raise ConfigError("SearchConfig: body_gap must be None or a finite distance >= 0, got "
                               f"{self.body_gap}")
@@ -79,6 +88,17 @@ class SearchResult:
     """A* nodes expanded (including partly built joint steps)."""
     generated: int
     """A* nodes pushed on the open list."""
+    weight: float = 1.0
+    """1: the exact search's optimal strategy; above 1: the weighted fallback's, its makespan at most this
+    many times the optimum (SearchConfig.fallback_weight); `expanded` then counts both searches' nodes."""
+
+    @property
+    def label(self) -> str:
+        """How the strategy was found, for a run's report."""
+        if self.weight == 1.0:
+            return "exact joint search"
+        return (f"weighted joint search (w {self.weight:g}, makespan at most {self.weight:g} x optimal: the "
+                f"exact search used up its budget)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,10 +167,12 @@ def _placement_index(graph: PlacementGraph, placement: Placement, what: str) -> 
 
 
 def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -> SearchResult:
-    """A minimum-makespan, then minimum-total conflict-free strategy for all vehicles of `scenario`.
+    """A minimum-makespan, then minimum-total conflict-free strategy for all vehicles of `scenario`; when
+    the node budget runs out first, the weighted fallback's (`SearchConfig.fallback_weight`; the result's
+    `weight` says which).
 
-    Raises StrategyError when no strategy exists within `config.max_steps` steps, or when the node budget
-    runs out first; the message names the vehicles and the budget.
+    Raises StrategyError when no strategy exists within `config.max_steps` steps, or when the budget runs
+    out (of both searches, with the fallback); the message names the vehicles and the budget.
     """
     ids = scenario.vehicle_ids
     n = len(ids)
@@ -194,65 +216,81 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
             return max(d), h_sum
         return max(max(d[:k], default=0), max(d[k:]) - 1, 0), h_sum
 
-    # A node is (placements, k, before): vehicles < k hold their placement after the step being built,
-    # vehicles >= k their placement before it; k == n marks a full joint state. `before` is the joint state
-    # the step started from when conflicts across the step are checked (None otherwise, and at full states).
-    root = (starts, n, None)
-    best_g: dict[tuple, tuple[int, int]] = {root: (0, 0)}
-    parent: dict[tuple, tuple | None] = {root: None}
-    counter = itertools.count()
-    h0 = heuristic(starts, n)
-    open_list = [(h0[0], h0[1], h0[1], next(counter), (0, 0), root)]
-    expanded = 0
-    while open_list:
-        *_, g, node = heapq.heappop(open_list)
-        if g != best_g[node]:
-            continue  # a stale entry: this node was reached more cheaply later
-        pos, k, before = node
-        if k == n and pos == goals:
-            return _result(scenario, graph, node, parent, expanded, next(counter))
-        if expanded >= config.max_expansions:
-            raise StrategyError(
-                f"search gave up on vehicles {list(ids)} of scenario {scenario.name!r}: node budget of "
-                f"{config.max_expansions} expansions used up (max_steps {config.max_steps})")
-        expanded += 1
-        mover = next_vehicle(pos, -1) if k == n else k
-        step_cost = 1 if k == n else 0
-        for action in range(N_ACTIONS):
-            q = succ[pos[mover]][action]
-            if q < 0 or dist[mover][q] == UNREACHABLE:
-                continue
-            row = conflicts[q]
-            # Compare with the vehicles that already hold their new placement: those before the mover and
-            # the parked ones after it. The others are checked when their own move is chosen. Across the
-            # step, also with every other vehicle's old placement (pos[i] for those not yet moved, before[i]
-            # for the rest).
-            if any(row[pos[i]] for i in range(n) if i != mover and (i < mover or pos[i] == goals[i])):
-                continue
-            start_pos = pos if k == n else before
-            if across_steps and any(row[start_pos[i]] for i in range(n) if i != mover):
-                continue
-            child_pos = pos[:mover] + (q,) + pos[mover + 1:]
-            child_k = next_vehicle(child_pos, mover)
-            child = (child_pos, child_k, start_pos if across_steps and child_k < n else None)
-            child_g = (g[0] + step_cost, g[1] + 1)
-            known = best_g.get(child)
-            if known is not None and known <= child_g:
-                continue
-            h_child = heuristic(child_pos, child_k)
-            if child_g[0] + h_child[0] > config.max_steps:
-                continue
-            best_g[child] = child_g
-            parent[child] = node
-            heapq.heappush(open_list, (child_g[0] + h_child[0], child_g[1] + h_child[1], h_child[1],
-                                       next(counter), child_g, child))
-    raise StrategyError(
-        f"no conflict-free strategy exists for vehicles {list(ids)} of scenario {scenario.name!r} within "
-        f"{config.max_steps} steps (searched exhaustively, {expanded} expansions)")
+    def astar(weight: float, budget: int) -> tuple[tuple, dict, int, int] | None:
+        """The goal node, the parents, nodes expanded and generated; None when `budget` runs out first."""
+        # A node is (placements, k, before): vehicles < k hold their placement after the step being built,
+        # vehicles >= k their placement before it; k == n marks a full joint state. `before` is the joint
+        # state the step started from when conflicts across the step are checked (None otherwise, and at
+        # full states).
+        root = (starts, n, None)
+        best_g: dict[tuple, tuple[int, int]] = {root: (0, 0)}
+        parent: dict[tuple, tuple | None] = {root: None}
+        counter = itertools.count()
+        h0 = heuristic(starts, n)
+        open_list = [(weight * h0[0], weight * h0[1], h0[1], next(counter), (0, 0), root)]
+        expanded = 0
+        while open_list:
+            *_, g, node = heapq.heappop(open_list)
+            if g != best_g[node]:
+                continue  # a stale entry: this node was reached more cheaply later
+            pos, k, before = node
+            if k == n and pos == goals:
+                return node, parent, expanded, next(counter)
+            if expanded >= budget:
+                return None
+            expanded += 1
+            mover = next_vehicle(pos, -1) if k == n else k
+            step_cost = 1 if k == n else 0
+            for action in range(N_ACTIONS):
+                q = succ[pos[mover]][action]
+                if q < 0 or dist[mover][q] == UNREACHABLE:
+                    continue
+                row = conflicts[q]
+                # Compare with the vehicles that already hold their new placement: those before the mover
+                # and the parked ones after it. The others are checked when their own move is chosen. Across
+                # the step, also with every other vehicle's old placement (pos[i] for those not yet moved,
+                # before[i] for the rest).
+                if any(row[pos[i]] for i in range(n) if i != mover and (i < mover or pos[i] == goals[i])):
+                    continue
+                start_pos = pos if k == n else before
+                if across_steps and any(row[start_pos[i]] for i in range(n) if i != mover):
+                    continue
+                child_pos = pos[:mover] + (q,) + pos[mover + 1:]
+                child_k = next_vehicle(child_pos, mover)
+                child = (child_pos, child_k, start_pos if across_steps and child_k < n else None)
+                child_g = (g[0] + step_cost, g[1] + 1)
+                known = best_g.get(child)
+                if known is not None and known <= child_g:
+                    continue
+                h_child = heuristic(child_pos, child_k)
+                if child_g[0] + h_child[0] > config.max_steps:
+                    continue
+                best_g[child] = child_g
+                parent[child] = node
+                heapq.heappush(open_list, (child_g[0] + weight * h_child[0], child_g[1] + weight * h_child[1],
+                                           h_child[1], next(counter), child_g, child))
+        raise StrategyError(
+            f"no conflict-free strategy exists for vehicles {list(ids)} of scenario {scenario.name!r} within "
+            f"{config.max_steps} steps (searched exhaustively, {expanded} expansions)")
+
+    found = astar(1.0, config.max_expansions)
+    weight = 1.0
+    if found is None and config.fallback_weight is not None:
+        weight = float(config.fallback_weight)
+        found = astar(weight, config.max_expansions)
+        if found is not None:
+            found = (found[0], found[1], found[2] + config.max_expansions, found[3])
+    if found is None:
+        fallback = "" if config.fallback_weight is None else \
+            f", and so did the weighted search (fallback_weight {config.fallback_weight})"
+        raise StrategyError(
+            f"search gave up on vehicles {list(ids)} of scenario {scenario.name!r}: node budget of "
+            f"{config.max_expansions} expansions used up (max_steps {config.max_steps}){fallback}")
+    return _result(scenario, graph, *found, weight)
 
 
 def _result(scenario: Scenario, graph: PlacementGraph, goal_node: tuple, parent: dict, expanded: int,
-            generated: int) -> SearchResult:
+            generated: int, weight: float) -> SearchResult:
     """Walk back from the goal node through the full joint states and cut each vehicle's part at its
     arrival."""
     n = len(scenario.vehicles)
@@ -268,4 +306,4 @@ def _result(scenario: Scenario, graph: PlacementGraph, goal_node: tuple, parent:
         goal = graph.index[task.grid_goal]
         arrival = next(t for t, s in enumerate(states) if s[i] == goal)
         vehicles.append(VehicleStrategy(task.id, tuple(graph.placements[s[i]] for s in states[:arrival + 1])))
-    return SearchResult(Strategy(scenario.name, "search", tuple(vehicles)), expanded, generated)
+    return SearchResult(Strategy(scenario.name, "search", tuple(vehicles)), expanded, generated, weight)
