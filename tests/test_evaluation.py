@@ -291,16 +291,19 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     """A suite begun before a setting existed resumes: the fingerprint is the one the older code computed
     (its settings document without the setting), unless the setting is given another value."""
     job = short_suite().jobs[0]
+    job = replace(job, config=replace(job.config, reference=replace(job.config.reference, yield_reorders=0)))
     older = asdict(job.config)  # the settings document of the code before these settings
     del older["controller"], older["reference"]["solver"]["warm_max_iter"]
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]
     del older["mpc"]["fence_reach"], older["mpc"]["recovery"]["stuck_off_goal"]
+    del older["reference"]["yield_reorders"]
     del older["search"]["fallback_weight"]  # an UNUSED_SETTINGS one: see the next test
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
     older_stamp = hashlib.sha256(text.encode()).hexdigest()[:16]
     assert runner.fingerprint(job, (("search", "fallback_weight"),)) == older_stamp
     mpc = job.config.mpc
     for config in (replace(job.config, controller="tracking"),
+                   replace(job.config, reference=replace(job.config.reference, yield_reorders=3)),
                    replace(job.config, mpc=replace(mpc, solver=replace(mpc.solver, warm_max_iter=40))),
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
                                                                          cold_after_warm_failure=3))),

@@ -268,6 +268,33 @@ def test_yielding_references_keep_apart_between_nodes_too():
     assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt / 5) >= required - 0.005
 
 
+def test_a_vehicle_whose_reference_cannot_yield_goes_first_and_the_others_yield_to_it():
+    """random-2v-seed60000003: v0 (6 steps) reverses into its spot while v1 (10 steps) drives past it into
+    the aisle below. Solved after v0, v1 cannot keep away from it (IPOPT: infeasible), and alone its
+    reference ran through v0's by 1.5 m: the closed loop jammed for 40 s (random-1000). Solved first, v1's
+    reference is the same, and v0's keeps away from it."""
+    from rlcr.scenario import random_scenario
+    from rlcr.strategy.search import SearchConfig, search_strategy
+
+    scenario = random_scenario(2, 60_000_003)
+    strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
+    first_set = solve_references(scenario, strategy, replace(CONFIG, yield_reorders=0))
+    assert first_set["v0"].record.yielded_to == () and first_set["v1"].record.alone_because
+    assert _closest_bodies(scenario, first_set) < -1.0
+    reordered = solve_references(scenario, strategy, CONFIG)
+    assert reordered["v1"].record.yielded_to == () and reordered["v0"].record.yielded_to == ("v1",)
+    assert not any(s.record.alone_because for s in reordered.values())
+    assert np.allclose(np.diff(reordered["v0"].reference.step_times), CONFIG.step_duration)  # the paper's Ts
+    required = scenario.safety_distance + CONFIG.vehicle_margin - CONFIG.check_tolerance
+    assert _closest_bodies(scenario, reordered, dt=CONFIG.check_dt) >= required
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "3"])
+def test_yield_reorders_must_be_a_whole_number(bad):
+    with pytest.raises(ValueError, match="yield_reorders must be a whole number >= 0"):
+        ReferenceConfig(yield_reorders=bad)
+
+
 def test_start_margins_must_lie_between_zero_and_the_margin():
     assert ReferenceConfig(start_vehicle_margin=0.0, start_obca_margin=0.01).start_vehicle_margin == 0.0
     for bad in ({"start_vehicle_margin": -0.01}, {"start_vehicle_margin": 0.2}, {"start_obca_margin": 0.02},

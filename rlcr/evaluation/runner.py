@@ -57,6 +57,7 @@ NEUTRAL_SETTINGS: tuple[tuple[tuple[str, ...], object], ...] = (
     (("mpc", "recovery", "cold_after_warm_failure"), 0),
     (("mpc", "fence_reach"), None),  # before 1cc77be
     (("mpc", "recovery", "stuck_off_goal"), False),
+    (("reference", "yield_reorders"), 0),  # before the reordered references
 )
 """Settings added after results were stored, each with the value at which the code solves exactly as before
 the setting existed: at that value a setting is left out of the fingerprint, so a suite begun before it was

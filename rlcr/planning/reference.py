@@ -171,7 +171,9 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
 
     Solved shortest strategy first (ties in scenario order), each keeping away from those before it when
     `config.yield_to_earlier`. The first of `step_duration`, then `slower_step_durations`, at which every
-    vehicle's reference solves is used (with free step durations: only `step_duration`'s guess). Vehicles run
+    vehicle's reference solves is used (with free step durations: only `step_duration`'s guess), and where
+    some reference could not yield, the first order and duration at which all do (`config.yield_reorders`;
+    else the first set with the fewest references solved alone). Vehicles run
     on one clock, so they must agree on the duration: in a distributed deployment that is one round of
     messages ("feasible at Ts?") before anyone moves. `progress(done, total)` is called as vehicles finish.
     `keep_away_from` holds references of vehicles outside the strategy that every vehicle yields to as to an
@@ -180,26 +182,39 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
     """
     strategy.check_against(scenario)
     ids = scenario.vehicle_ids
-    order = sorted(ids, key=lambda v: (strategy.of(v).n_steps, ids.index(v)))
+    first_order = tuple(sorted(ids, key=lambda v: (strategy.of(v).n_steps, ids.index(v))))
     durations = (config.step_duration,) if config.free_step_durations else (config.step_duration,
                                                                              *config.slower_step_durations)
     error = None
+    fewest_alone: tuple[int, dict[str, ReferenceSolution]] | None = None
     for duration in durations:
         step_config = replace(config, step_duration=duration, slower_step_durations=())
-        solutions: dict[str, ReferenceSolution] = {}
-        try:
-            for vid in order:
-                earlier = {**(keep_away_from or {}),
-                           **{v: solution.reference for v, solution in solutions.items()}}
-                solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier)
-                if progress is not None:
-                    progress(len(solutions), len(ids))
-        except ReferenceSolveError as exc:
-            if exc.status == "not solved":  # the strategy itself does not fit: no duration helps
-                raise
-            error = exc
-            continue
-        return {vid: solutions[vid] for vid in ids}
+        order, tried = first_order, {first_order}
+        for _ in range(config.yield_reorders + 1):
+            solutions: dict[str, ReferenceSolution] = {}
+            try:
+                for vid in order:
+                    earlier = {**(keep_away_from or {}),
+                               **{v: solution.reference for v, solution in solutions.items()}}
+                    solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier)
+                    if progress is not None:
+                        progress(len(solutions), len(ids))
+            except ReferenceSolveError as exc:
+                if exc.status == "not solved":  # the strategy itself does not fit: no duration helps
+                    raise
+                error = exc
+                break
+            alone = [vid for vid in order if solutions[vid].record.alone_because]
+            if not alone or config.yield_reorders == 0:
+                return {vid: solutions[vid] for vid in ids}
+            if fewest_alone is None or len(alone) < fewest_alone[0]:
+                fewest_alone = (len(alone), solutions)
+            order = (alone[0], *(vid for vid in order if vid != alone[0]))
+            if order in tried:
+                break  # the reorders go round in a circle
+            tried.add(order)
+    if fewest_alone is not None:
+        return {vid: fewest_alone[1][vid] for vid in ids}
     if len(durations) == 1:
         raise error
     tried = ", ".join(f"{d:g}" for d in durations[:-1])

@@ -87,6 +87,13 @@ class ReferenceConfig:
     compute the earlier references itself (the strategy is known to all), so this stays distributed. Where
     the constraints make a reference infeasible, that vehicle's reference is solved alone instead, and its
     record says so."""
+    yield_reorders: int = 3
+    """Not in the paper. Where a reference cannot keep away from the earlier ones and is solved alone (see
+    yield_to_earlier), `solve_references` moves that vehicle to the front of the order, where it yields to
+    none, and solves every reference again in the new order, up to this many times at one step duration,
+    then at each slower one in turn: the first set in which every reference yields is used, else the first
+    with the fewest solved alone. A reference solved alone overlaps the others in space and time, and the
+    closed loop must undo that; 0: keep the first set, alone or not."""
     vehicle_margin: float = 0.1
     """Extra distance (metres) on top of d_min between a reference and an earlier one, at the nodes."""
     stray_from_guess: float = 1.5
@@ -132,6 +139,9 @@ class ReferenceConfig:
                             f"{self.slower_step_durations} after {self.step_duration}")
         elif self.free_step_durations and not lo <= self.step_duration <= hi:
             problems.append(f"step_duration {self.step_duration} (the guess) is outside step_duration_bounds")
+        if isinstance(self.yield_reorders, bool) or not isinstance(self.yield_reorders, int) \
+                or self.yield_reorders < 0:
+            problems.append(f"yield_reorders must be a whole number >= 0, got {self.yield_reorders!r}")
         if not 1 <= self.elements_per_step <= MAX_ELEMENTS_PER_STEP:
             problems.append(f"elements_per_step must be 1..{MAX_ELEMENTS_PER_STEP}, "
                             f"got {self.elements_per_step}")
