@@ -291,7 +291,9 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     """A suite begun before a setting existed resumes: the fingerprint is the one the older code computed
     (its settings document without the setting), unless the setting is given another value."""
     job = short_suite().jobs[0]
-    job = replace(job, config=replace(job.config, reference=replace(job.config.reference, yield_reorders=0)))
+    mpc = job.config.mpc
+    job = replace(job, config=replace(job.config, reference=replace(job.config.reference, yield_reorders=0),
+                                      mpc=replace(mpc, recovery=replace(mpc.recovery, stuck_off_goal=False))))
     older = asdict(job.config)  # the settings document of the code before these settings
     del older["controller"], older["reference"]["solver"]["warm_max_iter"]
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]

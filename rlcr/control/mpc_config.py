@@ -58,10 +58,10 @@ class RecoveryConfig:
     resync_lag: float = 1.0
     """Distance (m) of the rear or front axle from the reference point beyond which a vehicle standing still
     is stuck."""
-    stuck_off_goal: bool = False
+    stuck_off_goal: bool = True
     """After its reference has ended, a vehicle standing still outside its goal (target set and heading, a
-    heading 0.2 rad off, say) is stuck however near the reference's end it stands; off: only beyond
-    resync_lag."""
+    heading 0.2 rad off or 0.4 m to the side, say) is stuck however near the reference's end it stands: its
+    3 s horizon sees no way there, and it would stand for good. Off: only beyond resync_lag."""
     resync_motion: float = 0.05
     """Net motion (m) over resync_after below which a vehicle counts as standing still."""
     resync_backoff: float = 2.0
