@@ -17,6 +17,12 @@ walls only (reverse BFS), adjusted inside a partly built step; it is consistent 
 lexicographically, so the first goal state popped is optimal. Ties break on the smaller remaining sum, then
 on insertion order: the same scenario always gives the same strategy.
 
+When the node budget runs out first (some four-vehicle scenarios need more than millions of expansions), the
+same search runs again with the heuristic's makespan and sum weighted by `SearchConfig.fallback_weight` = w
+(weighted A*): the first goal popped then has a makespan at most w times the optimum, because some node on
+an optimal path is always open with an f at most w times the optimal makespan. It is found in a small part
+of the nodes, and the result says it is not the optimum (`SearchResult.weight`).
+
 Bodies, not cells (`SearchConfig.body_gap`): the grid's collision rule lets two cars hold neighbouring cells
 whose metric bodies overlap (a diagonal car sweeps the corners of the cells beside it: 736 of the 20,304
 grid-compatible placement pairs of the paper's lot overlap by up to 0.33 m), and lets a car enter a cell in
