@@ -38,6 +38,7 @@ from rlcr.core.errors import RlcrError
 from rlcr.core.provenance import code_version
 from rlcr.evaluation import BACKENDS
 from rlcr.evaluation.suite import Suite, SuiteError, SuiteJob
+from rlcr.strategy.search import WEIGHTED_SEARCH
 
 RESULTS_DIR = "results"
 RUNS_DIR = "runs"
@@ -67,7 +68,7 @@ added resumes instead of running every scenario again. At any other value it cou
 def _solved_without_fallback_search(result: dict) -> bool:
     metrics = result.get("metrics")
     return (result.get("outcome") == "completed" and isinstance(metrics, dict)
-            and "weighted joint search" not in str(metrics.get("strategy_source")))
+            and WEIGHTED_SEARCH not in str(metrics.get("strategy_source")))
 
 
 UNUSED_SETTINGS: tuple[tuple[tuple[str, ...], Callable[[dict], bool]], ...] = (
@@ -85,13 +86,16 @@ def fingerprint(job: SuiteJob, leave_out: tuple[tuple[str, ...], ...] = ()) -> s
     (a settings class with a new field) must not file its result under other settings. The NEUTRAL_SETTINGS
     at their neutral values are left out, and the settings of `leave_out` (paths as in UNUSED_SETTINGS)."""
     config = asdict(job.config)
-    for path, neutral in (*NEUTRAL_SETTINGS, *((path, None) for path in leave_out)):
-        *parents, name = path
+
+    def table_of(path: tuple[str, ...]) -> dict:
         table = config
-        for parent in parents:
+        for parent in path[:-1]:
             table = table[parent]
-        if path in leave_out or table[name] == neutral:
-            del table[name]
+        return table
+
+    dropped = [path for path, neutral in NEUTRAL_SETTINGS if table_of(path)[path[-1]] == neutral]
+    for path in (*dropped, *leave_out):
+        del table_of(path)[path[-1]]
     text = json.dumps({"key": job.key, "config": config}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -189,7 +189,7 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
     fewest_alone: tuple[int, dict[str, ReferenceSolution]] | None = None
     for duration in durations:
         step_config = replace(config, step_duration=duration, slower_step_durations=())
-        order, tried = first_order, {first_order}
+        order, orders_tried = first_order, {first_order}
         for _ in range(config.yield_reorders + 1):
             solutions: dict[str, ReferenceSolution] = {}
             try:
@@ -210,9 +210,9 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
             if fewest_alone is None or len(alone) < fewest_alone[0]:
                 fewest_alone = (len(alone), solutions)
             order = (alone[0], *(vid for vid in order if vid != alone[0]))
-            if order in tried:
+            if order in orders_tried:
                 break  # the reorders go round in a circle
-            tried.add(order)
+            orders_tried.add(order)
     if fewest_alone is not None:
         return {vid: fewest_alone[1][vid] for vid in ids}
     if len(durations) == 1:

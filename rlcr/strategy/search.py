@@ -87,6 +87,12 @@ class SearchConfig:
                               f"{self.body_gap}")
 
 
+EXACT_SEARCH = "exact joint search"
+"""The label of a strategy from the exact search (SearchResult.label)."""
+WEIGHTED_SEARCH = "weighted joint search"
+"""How the label of a strategy from the weighted fallback begins (SearchResult.label)."""
+
+
 @dataclass(frozen=True)
 class SearchResult:
     strategy: Strategy
@@ -102,8 +108,8 @@ class SearchResult:
     def label(self) -> str:
         """How the strategy was found, for a run's report."""
         if self.weight == 1.0:
-            return "exact joint search"
-        return (f"weighted joint search (w {self.weight:g}, makespan at most {self.weight:g} x optimal: the "
+            return EXACT_SEARCH
+        return (f"{WEIGHTED_SEARCH} (w {self.weight:g}, makespan at most {self.weight:g} x optimal: the "
                 f"exact search used up its budget)")
 
 
