@@ -289,6 +289,41 @@ def test_a_vehicle_whose_reference_cannot_yield_goes_first_and_the_others_yield_
     assert _closest_bodies(scenario, reordered, dt=CONFIG.check_dt) >= required
 
 
+def test_a_reference_that_ends_first_keeps_its_end_pose_away_from_an_earlier_one_still_moving():
+    """random-4v-seed60000269: v1 (8 steps) cannot yield to v2 (4 steps) and goes first after a reorder; v2,
+    solved after it, kept away from it only while v2 itself moved. Its end pose overlapped v1's by 0.71 m
+    from t = 12 s, where v1 reversed into its spot until t = 24 s: in random-1000's closed loop v1 stood
+    2.4 m short of its goal for 40 s (timeout). The held end pose now keeps away until v1's reference ends."""
+    from rlcr.planning.reference_problem import hold_times
+    from rlcr.scenario import random_scenario
+    from rlcr.strategy.search import SearchConfig, search_strategy
+
+    scenario = random_scenario(4, 60_000_269)
+    strategy = search_strategy(scenario, SearchConfig(body_gap=0.3)).strategy
+    assert strategy.of("v2").n_steps < strategy.of("v1").n_steps
+    first = solve_reference(scenario, strategy.of("v1"), CONFIG)
+    later = solve_reference(scenario, strategy.of("v2"), CONFIG, {"v1": first.reference})
+    assert later.record.yielded_to == ("v1",) and later.record.alone_because == ""
+    assert later.reference.duration < first.reference.duration
+    required = scenario.safety_distance + CONFIG.vehicle_margin - CONFIG.check_tolerance
+    solutions = {"v1": first, "v2": later}
+    assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt) >= required  # until v1 ends, at 24 s
+    assert later.record.vehicle_clearance >= required
+    assert later.record.vehicle_clearance == pytest.approx(_closest_bodies(scenario, solutions,
+                                                                           dt=CONFIG.check_dt), abs=1e-9)
+    # the hold times: at the nodes' mean spacing after v2's end, v1's end included
+    times = hold_times(later.reference.duration, first.reference.duration, CONFIG)
+    assert times[0] > later.reference.duration and times[-1] == first.reference.duration
+    assert np.allclose(np.diff(times)[:-1], CONFIG.step_duration / (CONFIG.elements_per_step * CONFIG.degree))
+
+
+def test_hold_times_are_empty_when_the_earlier_reference_ends_first():
+    from rlcr.planning.reference_problem import hold_times
+
+    assert hold_times(12.0, 12.0, CONFIG).size == 0 and hold_times(12.0, 9.0, CONFIG).size == 0
+    assert hold_times(12.0, 12.1, CONFIG).tolist() == [12.1]
+
+
 @pytest.mark.parametrize("bad", [-1, 1.5, True, "3"])
 def test_yield_reorders_must_be_a_whole_number(bad):
     with pytest.raises(ValueError, match="yield_reorders must be a whole number >= 0"):

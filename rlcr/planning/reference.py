@@ -29,6 +29,7 @@ from rlcr.core.trajectory import Reference
 from rlcr.planning.reference_checks import (
     Clearance,
     clearance_dips,
+    hold_dips,
     obstacle_clearance,
     refine_check_points,
     vehicle_clearance,
@@ -133,7 +134,8 @@ def _solve(scenario: Scenario, layout: Layout, config: ReferenceConfig, started:
         reference = solved_reference(layout, config, nlp, x)
         dips = clearance_dips(layout, reference, config.check_dt, layout.d_min - config.check_tolerance / 2)
         close = vehicle_dips(layout, reference, config)
-        if not dips and not close:
+        held = hold_dips(layout, reference, config)
+        if not dips and not close and not held:
             break
         if round_ == config.max_refinements:
             # near-misses of the earlier references' margin are kept; only an obstacle dip or d_min fails
@@ -149,7 +151,8 @@ def _solve(scenario: Scenario, layout: Layout, config: ReferenceConfig, started:
         refine_check_points(check_points, dips, reference, config.check_dt)
         element_length = config.step_duration / config.elements_per_step
         layout = replace(layout, others=tuple(
-            o.with_checks(close.get(o.vehicle_id, []), element_length, layout.spec) for o in layout.others))
+            o.with_checks(close.get(o.vehicle_id, []), element_length, layout.spec)
+            .with_holds(held.get(o.vehicle_id, []), layout.spec) for o in layout.others))
         duals = {key: (x[lam], x[mu]) for key, (lam, mu) in nlp.dual_index.items()}
         guess = Guess(x[nlp.state_index], x[nlp.input_index], x[nlp.duration_index], duals)
     clearance = obstacle_clearance(reference, scenario, config.check_dt)

@@ -45,11 +45,16 @@ def obstacle_clearance(reference: Reference, scenario: Scenario, dt: float) -> C
 def vehicle_clearance(reference: Reference, others: tuple[Earlier, ...], spec: VehicleSpec,
                       dt: float) -> Clearance:
     """The smallest exact distance between the body along the reference and the earlier references' bodies
-    at the same times (sampled every dt)."""
-    times = check_times(reference, dt)
-    corners = body_corners(reference.sample(times), spec)
-    bodies = ((f"vehicle {o.vehicle_id}", body_corners(o.reference.sample(times), spec)) for o in others)
-    return _closest(times, corners, bodies)
+    at the same times (sampled every dt), until the later of the two ends (a reference that has ended holds
+    its end pose)."""
+    best = Clearance(math.inf, 0.0, "")
+    for other in others:
+        times = _times_until(max(reference.duration, other.reference.duration), dt)
+        corners = body_corners(reference.sample(times), spec)
+        bodies = [(f"vehicle {other.vehicle_id}", body_corners(other.reference.sample(times), spec))]
+        closest = _closest(times, corners, bodies)
+        best = closest if closest.distance < best.distance else best
+    return best
 
 
 def _closest(times: np.ndarray, corners: np.ndarray, hazards: Iterable[tuple[str, np.ndarray]]) -> Clearance:
@@ -89,8 +94,34 @@ def vehicle_dips(layout: Layout, reference: Reference,
     return out
 
 
+def hold_dips(layout: Layout, reference: Reference, config: ReferenceConfig) -> dict[str, list[float]]:
+    """Where an earlier reference that goes on after this one ends comes closer than d_min + vehicle_margin
+    to the held end pose: vehicle id -> times (local minima of the distance sampled every `check_dt`) not yet
+    among its hold times."""
+    end = reference.duration
+    pose = body_corners(reference.sample([end]), layout.spec)
+    below = layout.d_min + config.vehicle_margin - config.check_tolerance / 2
+    out: dict[str, list[float]] = {}
+    for other in layout.others:
+        if other.reference.duration <= end:
+            continue
+        times = _times_until(other.reference.duration, config.check_dt)
+        times = times[times > end]
+        distances = polygon_distances(body_corners(other.reference.sample(times), layout.spec), pose[0])
+        padded = np.concatenate([[np.inf], distances, [np.inf]])
+        low = (distances < below) & (distances <= padded[:-2]) & (distances <= padded[2:])
+        new = [float(t) for t in times[low] if float(t) not in other.holds]
+        if new:
+            out[other.vehicle_id] = new
+    return out
+
+
 def check_times(reference: Reference, dt: float) -> np.ndarray:
-    return np.append(np.arange(0.0, reference.duration, dt), reference.duration)
+    return _times_until(reference.duration, dt)
+
+
+def _times_until(end: float, dt: float) -> np.ndarray:
+    return np.append(np.arange(0.0, end, dt), end)
 
 
 def _dips(times: np.ndarray, distances: np.ndarray, breaks: np.ndarray,

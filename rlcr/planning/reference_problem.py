@@ -13,6 +13,7 @@ left out of that step's OBCA constraints.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 import casadi as ca
@@ -43,6 +44,9 @@ class Earlier:
     checks: tuple[tuple[int, float], ...] = ()  # (element, local time in (0, 1)) between nodes
     check_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
     check_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    holds: tuple[float, ...] = ()  # times after this vehicle's end at which its held end pose keeps away
+    hold_A: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
+    hold_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
     def with_checks(self, checks: list[tuple[int, float]], element_length: float,
                     spec: VehicleSpec) -> Earlier:
@@ -56,6 +60,18 @@ class Earlier:
         return replace(self, checks=self.checks + tuple(new),
                        check_A=np.concatenate([self.check_A, np.moveaxis(np.array(G), 2, 0)]),
                        check_b=np.concatenate([self.check_b, np.array(g).T]))
+
+    def with_holds(self, times: Iterable[float], spec: VehicleSpec) -> Earlier:
+        """This constraint set with more hold times: the end pose is kept from the other body at those times
+        (after this vehicle's reference has ended, while the other's still moves)."""
+        new = [float(t) for t in times if float(t) not in self.holds]
+        if not new:
+            return self
+        poses = self.reference.sample(np.array(new))
+        G, g = body_halfspaces(poses[:, 0], poses[:, 1], poses[:, 2], spec)
+        return replace(self, holds=self.holds + tuple(new),
+                       hold_A=np.concatenate([self.hold_A, np.moveaxis(np.array(G), 2, 0)]),
+                       hold_b=np.concatenate([self.hold_b, np.array(g).T]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,7 +341,13 @@ def build_nlp(layout: Layout, config: ReferenceConfig, check_points: dict[int, l
             columns.append(ca.mtimes(Z[:, e * d: e * d + d + 1], ca.DM(weights)))
             poses.append(weights @ guess.states[e * d: e * d + d + 1])
             elements.append(e)
-        A, b_other = np.concatenate([other.A, other.check_A]), np.concatenate([other.b, other.check_b])
+        for t in other.holds:  # the end pose, held while the other still moves
+            keys.append(("vehicle hold", t, other.vehicle_id))
+            columns.append(Z[:, E * d])
+            poses.append(guess.states[E * d])
+            elements.append(E - 1)
+        A = np.concatenate([other.A, other.check_A, other.hold_A])
+        b_other = np.concatenate([other.b, other.check_b, other.hold_b])
         n = len(keys)
         G0, g0 = body_halfspaces(*np.array(poses)[:, :3].T, spec)
         G0, g0 = np.moveaxis(np.array(G0), 2, 0), np.array(g0).T
@@ -371,7 +393,9 @@ def nearby_references(layout: Layout, config: ReferenceConfig,
                       earlier: dict[str, Reference]) -> tuple[Earlier, ...]:
     """The earlier references at this problem's nodes where the two bodies may meet: body centres (guessed for
     this vehicle) closer than two body radii, the required distance and how far the solution may stray from
-    the guess (`ReferenceConfig.stray_from_guess`)."""
+    the guess (`ReferenceConfig.stray_from_guess`). An earlier reference that goes on after this one ends
+    (solved first after a reorder, or a neighbour's reference in a replan) is kept from this vehicle's held
+    end pose too, at the node spacing of a step (`hold_times`), where the bodies may meet then."""
     spec = layout.spec
     times = node_times(layout.n_steps, layout.radau, config)
     mine = layout.path.guess(times, spec)[0]
@@ -383,10 +407,27 @@ def nearby_references(layout: Layout, config: ReferenceConfig,
         gaps = body_corners(mine, spec).mean(axis=1) - body_corners(theirs, spec).mean(axis=1)
         near = np.flatnonzero(np.hypot(*gaps.T) < reach)
         near = near[near > 0]  # the start is fixed
-        if near.size:
-            G, g = body_halfspaces(theirs[near, 0], theirs[near, 1], theirs[near, 2], layout.spec)
-            out.append(Earlier(vid, reference, near, np.moveaxis(np.array(G), 2, 0), np.array(g).T))
+        later = hold_times(times[-1], reference.duration, config)
+        if later.size:
+            gaps = body_corners(mine[-1:], spec).mean(axis=1) - body_corners(reference.sample(later),
+                                                                             spec).mean(axis=1)
+            later = later[np.hypot(*gaps.T) < reach]
+        if near.size or later.size:
+            A, b = np.zeros((0, 4, 2)), np.zeros((0, 4))
+            if near.size:
+                G, g = body_halfspaces(theirs[near, 0], theirs[near, 1], theirs[near, 2], layout.spec)
+                A, b = np.moveaxis(np.array(G), 2, 0), np.array(g).T
+            out.append(Earlier(vid, reference, near, A, b).with_holds(later, spec))
     return tuple(out)
+
+
+def hold_times(end: float, other_end: float, config: ReferenceConfig) -> np.ndarray:
+    """Times in (end, other_end] at the collocation nodes' mean spacing (an element's length over the
+    degree), other_end included: where a vehicle whose reference ends at `end` holds its end pose while an
+    earlier reference still moves."""
+    spacing = config.step_duration / (config.elements_per_step * config.degree)
+    count = math.ceil((other_end - end) / spacing - 1e-9)
+    return end + np.minimum(spacing * np.arange(1, count + 1), other_end - end) if count > 0 else np.zeros(0)
 
 
 def initial_guess(layout: Layout, config: ReferenceConfig) -> Guess:
