@@ -80,13 +80,13 @@ class ReferenceConfig:
     yield_to_earlier: bool = True
     """Not in the paper. `solve_references` solves the vehicles one after another, shortest strategy first,
     and each keeps its body `d_min + vehicle_margin` away from the references already solved, at its
-    collocation nodes (OBCA against the other body at the same time; a finished vehicle holds its end pose,
-    so shortest-first covers every pair for as long as either moves). The paper solves every reference alone:
-    strategy cells are vehicle-sized, so independent references of neighbouring vehicles can overlap in space
-    and time, and the distributed MPC must then undo the overlap, sometimes into a deadlock. Every vehicle can
-    compute the earlier references itself (the strategy is known to all), so this stays distributed. Where
-    the constraints make a reference infeasible, that vehicle's reference is solved alone instead, and its
-    record says so."""
+    collocation nodes (OBCA against the other body at the same time) and, where an earlier reference goes on
+    after its own has ended (after a reorder, or in a replan), with its held end pose until the other's end.
+    The paper solves every reference alone: strategy cells are vehicle-sized, so independent references of
+    neighbouring vehicles can overlap in space and time, and the distributed MPC must then undo the overlap,
+    sometimes into a deadlock. Every vehicle can compute the earlier references itself (the strategy is known
+    to all), so this stays distributed. Where the constraints make a reference infeasible, that vehicle's
+    reference is solved alone instead, and its record says so."""
     yield_reorders: int = 3
     """Not in the paper. Where a reference cannot keep away from the earlier ones and is solved alone (see
     yield_to_earlier), `solve_references` moves that vehicle to the front of the order, where it yields to
