@@ -161,6 +161,7 @@ def test_weighted_search_stands_in_when_the_node_budget_runs_out():
     assert weighted.weight == 2.0
     assert weighted.label.startswith("weighted joint search (w 2, makespan at most")
     assert budget < weighted.expanded <= 2 * budget
+    assert weighted.generated >= weighted.expanded  # both searches' nodes: each expanded one was pushed first
     assert exact.strategy.makespan <= weighted.strategy.makespan <= 2 * exact.strategy.makespan
     weighted.strategy.check_against(scenario)
     replay_strategy(scenario, weighted.strategy)

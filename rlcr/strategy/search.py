@@ -102,7 +102,8 @@ class SearchResult:
     """A* nodes pushed on the open list."""
     weight: float = 1.0
     """1: the exact search's optimal strategy; above 1: the weighted fallback's, its makespan at most this
-    many times the optimum (SearchConfig.fallback_weight); `expanded` then counts both searches' nodes."""
+    many times the optimum (SearchConfig.fallback_weight); `expanded` and `generated` then count both
+    searches' nodes."""
 
     @property
     def label(self) -> str:
@@ -228,8 +229,8 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
             return max(d), h_sum
         return max(max(d[:k], default=0), max(d[k:]) - 1, 0), h_sum
 
-    def astar(weight: float, budget: int) -> tuple[tuple, dict, int, int] | None:
-        """The goal node, the parents, nodes expanded and generated; None when `budget` runs out first."""
+    def astar(weight: float, budget: int) -> tuple[tuple | None, dict, int, int]:
+        """The goal node (None when `budget` runs out first), the parents, nodes expanded and generated."""
         # A node is (placements, k, before): vehicles < k hold their placement after the step being built,
         # vehicles >= k their placement before it; k == n marks a full joint state. `before` is the joint
         # state the step started from when conflicts across the step are checked (None otherwise, and at
@@ -249,7 +250,7 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
             if k == n and pos == goals:
                 return node, parent, expanded, next(counter)
             if expanded >= budget:
-                return None
+                return None, parent, expanded, next(counter)
             expanded += 1
             mover = next_vehicle(pos, -1) if k == n else k
             step_cost = 1 if k == n else 0
@@ -285,20 +286,19 @@ def search_strategy(scenario: Scenario, config: SearchConfig = SearchConfig()) -
             f"no conflict-free strategy exists for vehicles {list(ids)} of scenario {scenario.name!r} within "
             f"{config.max_steps} steps (searched exhaustively, {expanded} expansions)")
 
-    found = astar(1.0, config.max_expansions)
+    goal, parent, expanded, generated = astar(1.0, config.max_expansions)
     weight = 1.0
-    if found is None and config.fallback_weight is not None:
+    if goal is None and config.fallback_weight is not None:
         weight = float(config.fallback_weight)
-        found = astar(weight, config.max_expansions)
-        if found is not None:
-            found = (found[0], found[1], found[2] + config.max_expansions, found[3])
-    if found is None:
+        goal, parent, more_expanded, more_generated = astar(weight, config.max_expansions)
+        expanded, generated = expanded + more_expanded, generated + more_generated
+    if goal is None:
         fallback = "" if config.fallback_weight is None else \
             f", and so did the weighted search (fallback_weight {config.fallback_weight})"
         raise StrategyError(
             f"search gave up on vehicles {list(ids)} of scenario {scenario.name!r}: node budget of "
             f"{config.max_expansions} expansions used up (max_steps {config.max_steps}){fallback}")
-    return _result(scenario, graph, *found, weight)
+    return _result(scenario, graph, goal, parent, expanded, generated, weight)
 
 
 def _result(scenario: Scenario, graph: PlacementGraph, goal_node: tuple, parent: dict, expanded: int,
