@@ -17,7 +17,7 @@ from rlcr.control.dmpc import VehicleController
 from rlcr.control.fallback import braking_plan
 from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
 from rlcr.control.mpc_problem import ObstacleSlots
-from rlcr.control.output import HELD
+from rlcr.control.output import BUDGET_SPENT, HELD
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances
@@ -374,6 +374,36 @@ def test_after_a_warm_solve_fails_the_next_periods_solve_cold(cold_periods):
     assert [step for step, warm in starts if warm] == [s for s in range(1, 8) if s not in cold[2:]]
     with pytest.raises(ConfigError, match="cold_after_warm_failure must be a whole number"):
         RecoveryConfig(cold_after_warm_failure=-1)
+
+
+def _swap_periods(config: MpcConfig, steps: int) -> list:
+    """Vehicle a's outputs over `steps` periods of the swap, driven along its reference, b on its own."""
+    scenario, refs = swap_scenario()
+    controller = VehicleController(scenario, "a", refs["a"], config)
+    outs = []
+    for step in range(steps):
+        b = refs["b"].sample((step - 1 + np.arange(config.horizon + 1)) * 0.1)
+        state = refs["a"].sample([step * 0.1])[0]
+        outs.append(controller.step(state, {"b": _message("b", step - 1, b)}, step))
+    return outs
+
+
+def test_a_period_spends_at_most_its_iteration_budget_over_all_its_solves():
+    free = _swap_periods(SHORT, 6)
+    assert all(o.record.success for o in free) and free[0].record.iterations > 2  # the first period is cold
+    roomy = _swap_periods(replace(SHORT, recovery=RecoveryConfig(period_max_iter=1000)), 6)
+    for a, b in zip(free, roomy):  # a budget never reached changes nothing
+        assert a.record.iterations == b.record.iterations and a.record.status == b.record.status
+        np.testing.assert_array_equal(a.plan_inputs, b.plan_inputs)
+    tight = _swap_periods(replace(SHORT, recovery=RecoveryConfig(period_max_iter=2)), 6)
+    assert all(o.record.iterations <= 2 for o in tight)
+    first = tight[0].record  # the cold start needs more: stopped at 2, no retry tried, braking instead
+    assert not first.success and first.fallback and first.status in ("User_Requested_Stop", BUDGET_SPENT)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ConfigError, match="period_max_iter must be a whole number"):
+            RecoveryConfig(period_max_iter=bad)
+    with pytest.raises(ConfigError, match="period_max_iter needs the IPOPT solver"):
+        MpcConfig(solver=replace(MPC_SOLVER, method="fatrop"), recovery=RecoveryConfig(period_max_iter=100))
 
 
 def test_a_costly_plan_is_solved_again_from_the_reference_less_often_while_restarts_do_not_help():

@@ -298,7 +298,7 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     del older["controller"], older["reference"]["solver"]["warm_max_iter"]
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]
     del older["mpc"]["fence_reach"], older["mpc"]["recovery"]["stuck_off_goal"]
-    del older["reference"]["yield_reorders"]
+    del older["reference"]["yield_reorders"], older["mpc"]["recovery"]["period_max_iter"]
     del older["search"]["fallback_weight"]  # an UNUSED_SETTINGS one: see the next test
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
     older_stamp = hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -311,7 +311,9 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
                                                                          cold_after_warm_failure=3))),
                    replace(job.config, mpc=replace(mpc, fence_reach=0.5)),
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
-                                                                         stuck_off_goal=True)))):
+                                                                         stuck_off_goal=True))),
+                   replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
+                                                                         period_max_iter=150)))):
         assert runner.fingerprint(replace(job, config=config)) != runner.fingerprint(job)
 
 

@@ -35,7 +35,7 @@ from rlcr.control.faults import held_prediction
 from rlcr.control.jam import Yield, higher_priority_partners, room_reference, stuck_beside, yield_reference
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots, dual_guesses
-from rlcr.control.output import HELD, ControlOutput, SolveRecord
+from rlcr.control.output import BUDGET_SPENT, HELD, ControlOutput, SolveRecord
 from rlcr.core.dynamics import NU
 from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.core.trajectory import Reference
@@ -148,6 +148,7 @@ class VehicleController:
         """Problem (11) at period `step` from the measured `state`, against the other vehicles' messages."""
         start, built_before = time.perf_counter(), self.solvers.build_s
         cfg, N = self.config, self.config.horizon
+        self.solvers.budget.left = cfg.recovery.period_max_iter
         state = np.asarray(state, dtype=float)
         missing = [j for j in self.others if j not in inbox]
         if missing:
@@ -391,7 +392,6 @@ class VehicleController:
             self._maps[pairs] = key, program.nodes, PairMap.of(self._layout, program.layout, pairs,
                                                                program.nodes)
         key, nodes, where = self._maps[pairs]
-        solver = self.solvers.solver(key, warm)
         full, sub = where.full_columns, where.columns
 
         def pick(blocks: np.ndarray, size: int, to: np.ndarray, of: np.ndarray) -> np.ndarray:
@@ -403,9 +403,11 @@ class VehicleController:
         lam_x0 = pick(guess.lam_x, nodes.x_block, sub, full)
         lam_g0 = pick(guess.lam_g, nodes.g_block, where.rows, where.full_rows)
         ub = pick(self._nodes.blocks(ubx, "x"), nodes.x_block, sub, full)
-        raw = solver(x0=x0, lam_x0=lam_x0, lam_g0=lam_g0, p=data.params(pairs), lbx=nodes.lbx, ubx=ub,
-                     lbg=nodes.lbg, ubg=nodes.ubg)
-        stats = solver.stats()
+        solved = self.solvers.solve(key, warm, x0=x0, lam_x0=lam_x0, lam_g0=lam_g0, p=data.params(pairs),
+                                    lbx=nodes.lbx, ubx=ub, lbg=nodes.lbg, ubg=nodes.ubg)
+        if solved is None:
+            return guess, BUDGET_SPENT, False, 0
+        raw, stats = solved
         status = str(stats["return_status"])
         usable = bool(stats["success"]) and status in self.config.solver.success_statuses
         x, lam_x = guess.x.copy(), np.zeros_like(guess.lam_x)

@@ -122,11 +122,45 @@ def build_program(spec: VehicleSpec, d_min: float, fence: Polytope | None, confi
     return DmpcProgram(n_obstacles, n_vehicles, nlp, nodes, layout)
 
 
+class IterationBudget(ca.Callback):
+    """IPOPT's iteration callback that stops a solve when the iterations left in the control period are
+    spent (RecoveryConfig.period_max_iter). A vehicle sets `left` at the start of its period; every solve
+    of the period draws on it (`DmpcSolvers.solve`)."""
+
+    def __init__(self) -> None:
+        ca.Callback.__init__(self)
+        self.left: int | None = None
+        """Iterations left in this period; None: no budget."""
+        self.calls = 0
+        """Calls in the current solve: IPOPT calls once per iteration and once at its start."""
+        self.construct("period_iteration_budget", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity(0, 0)  # the iterate is not needed: nothing is copied out of IPOPT
+
+    def eval(self, arg: list) -> list:
+        self.calls += 1
+        return [int(self.left is not None and self.calls - 1 >= self.left)]
+
+
 class DmpcSolvers:
     """Programs and solvers of problem (11) by size, built when first asked for and kept.
 
     A warm-started solver (from a shifted solution, duals included) and a cold one (the solver's own barrier
     start) per size. Shared by controllers in one process; a copy sent to another process starts empty.
+    With RecoveryConfig.period_max_iter, the IPOPT solvers stop on the period's iteration budget.
     """
 
     def __init__(self) -> None:
@@ -134,6 +168,8 @@ class DmpcSolvers:
         self._solvers: dict[tuple, object] = {}
         self.build_s = 0.0
         """Seconds spent building programs and solvers so far."""
+        self.budget = IterationBudget()
+        """The iterations left in the current control period of the vehicle solving (one at a time)."""
 
     def __getstate__(self) -> dict:
         return {}  # casadi solvers stay in the process that built them
@@ -163,10 +199,25 @@ class DmpcSolvers:
             program, config = self._programs[key], key[3]
             name = f"dmpc_{program.n_obstacles}o{program.n_vehicles}v" + ("" if warm else "_cold")
             started = time.perf_counter()
+            budgeted = config.recovery.period_max_iter is not None
             self._solvers[key, warm] = build_solver(name, program.nlp, config.solver, warm=warm,
-                                                    nodes=program.nodes)
+                                                    nodes=program.nodes,
+                                                    iteration_callback=self.budget if budgeted else None)
             self.build_s += time.perf_counter() - started
         return self._solvers[key, warm]
+
+    def solve(self, key: tuple, warm: bool, **args) -> tuple[dict, dict] | None:
+        """One solve of the program `key` names (`solver`'s arguments): its result and statistics, drawn
+        from the period's iteration budget; None, without solving, when the budget is spent."""
+        solver, budget = self.solver(key, warm), self.budget
+        if budget.left is not None and budget.left <= 0:
+            return None
+        budget.calls = 0
+        raw = solver(**args)
+        stats = solver.stats()
+        if budget.left is not None:
+            budget.left -= int(stats["iter_count"])
+        return raw, stats
 
     @property
     def sizes_built(self) -> int:

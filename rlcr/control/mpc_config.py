@@ -103,6 +103,12 @@ class RecoveryConfig:
     or more; yet a restart that comes later may be the one that frees a vehicle."""
     restart_max_every: int = 40
     """Longest wait (periods) between restarts, however often they gave no cheaper plan."""
+    period_max_iter: int | None = None
+    """Solver iterations a vehicle may spend in one control period over all its solves: the warm one, the
+    cold retry, a restart from the reference and the solves pairs join; a solve that would go beyond stops
+    there (IPOPT's User_Requested_Stop) and the next are not tried, so the period ends on the braking
+    fallback. None: each solve has its own max_iter, and a period of a vehicle in trouble can take several
+    times that. IPOPT only."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -134,6 +140,10 @@ class RecoveryConfig:
             problems.append(f"restart_backoff must be >= 1 and restart_max_every >= restart_every; got "
                             f"{self.restart_backoff} and {self.restart_max_every} (restart_every "
                             f"{self.restart_every})")
+        budget = self.period_max_iter
+        if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int) or budget < 1):
+            problems.append(f"period_max_iter must be a whole number of iterations >= 1 or None, got "
+                            f"{budget!r}")
         if problems:
             raise ConfigError("; ".join(problems))
 
@@ -279,6 +289,9 @@ class MpcConfig:
             problems.append(f"resync_lag must be below the clock's stop_lag, or a vehicle that stopped the "
                             f"clock and cannot move holds everyone for good; got {recovery.resync_lag} and "
                             f"{clock.stop_lag}")
+        if recovery.period_max_iter is not None and self.solver.method != "ipopt":
+            problems.append(f"recovery.period_max_iter needs the IPOPT solver (it stops a solve from IPOPT's "
+                            f"iteration callback), not {self.solver.method!r}")
         if problems:
             raise ConfigError("; ".join(problems))
 

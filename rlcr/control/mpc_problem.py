@@ -294,17 +294,23 @@ def pose_polytope_sym(pose: ca.SX, spec: VehicleSpec) -> tuple[ca.SX, ca.SX]:
 
 
 def build_solver(name: str, nlp: dict, options: SolverOptions, warm: bool,
-                 nodes: NodeBlocks | None = None) -> ca.Function | StagedSolver:
+                 nodes: NodeBlocks | None = None,
+                 iteration_callback: ca.Callback | None = None) -> ca.Function | StagedSolver:
     """The solver of an assembled program by `options.method`: IPOPT's nlpsol, `warm` starting from the given
     primal and dual values, or FATROP on the program laid out stage by stage (`nodes`, its layout, needed;
     rlcr.control.stages), `warm` from primal values. Both are called alike. Their functions are not compiled:
     their evaluations are a small part of a solve's CPU time, so a compile (most of a minute with gcc) would
-    save little."""
+    save little. IPOPT calls `iteration_callback` at every iteration; a non-zero return stops the solve."""
+    if iteration_callback is not None and options.method != "ipopt":
+        raise ConfigError(f"solver {name!r}: an iteration callback needs IPOPT, not {options.method!r}")
     if options.method == "fatrop":
         if nodes is None:
             raise ConfigError(f"solver {name!r}: method 'fatrop' needs the program's node blocks")
         return StagedSolver(name, stage_program(nlp, nodes), options.fatrop_options(warm))
-    return ca.nlpsol(name, "ipopt", nlp, options.ipopt_options(warm))
+    opts = options.ipopt_options(warm)
+    if iteration_callback is not None:
+        opts["iteration_callback"] = iteration_callback
+    return ca.nlpsol(name, "ipopt", nlp, opts)
 
 
 def padded_obstacle(poly: Polytope, rows: int) -> tuple[np.ndarray, np.ndarray]:

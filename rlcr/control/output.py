@@ -11,6 +11,8 @@ from rlcr.control.bus import PredictionMessage
 
 HELD = "Held_After_Failures"
 """The status of a period in which no solve was tried (RecoveryConfig.retry_max_periods)."""
+BUDGET_SPENT = "Period_Iterations_Spent"
+"""The status of a solve not tried: the period's iterations were spent (RecoveryConfig.period_max_iter)."""
 
 
 @dataclass(frozen=True)
