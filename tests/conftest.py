@@ -1,8 +1,26 @@
-"""Helpers shared by the test modules: the command line run in-process, and the one-line error it promises."""
+"""Helpers shared by the test modules: the command line run in-process, the one-line error it promises, and
+the scripts of eval/ loaded as modules."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
 from rlcr.cli import main
+
+EVAL_DIR = Path(__file__).resolve().parents[1] / "eval"
+
+
+def load_eval_script(name: str) -> ModuleType:
+    """eval/NAME.py as a module named NAME (registered in sys.modules: dataclasses look their module up while
+    a class is made, and one script may import another by name)."""
+    spec = importlib.util.spec_from_file_location(name, EVAL_DIR / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def run_cli(argv, capsys) -> tuple[int, str, str]:

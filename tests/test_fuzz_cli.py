@@ -8,26 +8,19 @@ one-line error, within its timeout and memory limit, touching no file outside it
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import textwrap
-from pathlib import Path
 
 import pytest
+from conftest import load_eval_script
 
 pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
-FUZZ_PATH = Path(__file__).resolve().parents[1] / "eval" / "fuzz_cli.py"
 FAST_INPUTS = 24  # with the set-up (a real run and a tiny training, ~30 s): 2-3 minutes on 2 shared cores
 FAST_SEED = 0
 
 
 def _load_fuzz():
-    spec = importlib.util.spec_from_file_location("rlcr_eval_fuzz_cli", FUZZ_PATH)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the class is made
-    spec.loader.exec_module(module)
-    return module
+    return load_eval_script("fuzz_cli")
 
 
 fuzz = _load_fuzz()

@@ -1,28 +1,21 @@
 """A short SAC + hindsight replay run on rlcr/ParkingMujoco-v0 (stable-baselines3, the `sb3` extra)."""
 
-import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_eval_script
 
 from rlcr.scenario import random_scenario
 
 pytest.importorskip("stable_baselines3")
 pytestmark = pytest.mark.slow  # seconds: a few hundred env steps and gradient steps
 
-SCRIPT = Path(__file__).parents[1] / "eval" / "train_parking_sac.py"
-
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("train_parking_sac", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_eval_script("train_parking_sac")
 
 
 def test_a_few_hundred_steps_of_sac_with_her_train_and_evaluate(script, tmp_path):
@@ -77,16 +70,11 @@ def test_relabelled_rewards_are_the_envs(script):
     np.testing.assert_array_equal(env.compute_reward(np.array(goals), desired, np.array(infos)), rewards)
 
 
-DEMOS_SCRIPT = SCRIPT.with_name("parking_demos.py")
 
 
 @pytest.fixture(scope="module")
 def demos_script(script):  # after `script`: parking_demos imports train_parking_sac by name
-    spec = importlib.util.spec_from_file_location("parking_demos", DEMOS_SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_eval_script("parking_demos")
 
 
 @pytest.fixture(scope="module")

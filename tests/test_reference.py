@@ -317,6 +317,20 @@ def test_a_reference_that_ends_first_keeps_its_end_pose_away_from_an_earlier_one
     assert np.allclose(np.diff(times)[:-1], CONFIG.step_duration / (CONFIG.elements_per_step * CONFIG.degree))
 
 
+def test_the_overlap_script_reports_every_pair_until_the_later_end(capsys):
+    """eval/reference_overlap.py on paper-2v: one pair, apart by at least d_min, as its JSON line says."""
+    import json
+
+    from conftest import load_eval_script
+
+    assert load_eval_script("reference_overlap").main(["paper-2v"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(lines[-1])
+    assert figures["bench"] == "reference_overlap" and list(figures["pairs"]) == ["v1-v2"]
+    assert figures["pairs"]["v1-v2"]["distance_m"] >= 0.05 and figures["below_d_min"] == []
+    assert any(line.startswith("  v1-v2: closest ") for line in lines)
+
+
 def test_hold_times_are_empty_when_the_earlier_reference_ends_first():
     from rlcr.planning.reference_problem import hold_times
 

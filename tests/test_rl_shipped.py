@@ -2,6 +2,7 @@
 policy evaluation reports both roll-outs of the generalist."""
 
 import pytest
+from conftest import load_eval_script
 
 from rlcr.rl.policy import PAPER_MODEL, load_policy
 from rlcr.scenario import load_scenario
@@ -33,14 +34,9 @@ def test_each_vehicle_of_paper_4v_gets_the_shared_roll_out(paper_policy):
 
 
 def test_eval_policy_reports_the_greedy_and_the_shielded_roll_out(capsys):
-    import importlib.util
     import json
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "eval" / "eval_policy.py"
-    spec = importlib.util.spec_from_file_location("eval_policy", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_eval_script("eval_policy")
     assert module.main(["--validation", "--n", "6", "--no-search"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     figures = json.loads(lines[-1])
