@@ -395,7 +395,7 @@ def nearby_references(layout: Layout, config: ReferenceConfig,
     this vehicle) closer than two body radii, the required distance and how far the solution may stray from
     the guess (`ReferenceConfig.stray_from_guess`). An earlier reference that goes on after this one ends
     (solved first after a reorder, or a neighbour's reference in a replan) is kept from this vehicle's held
-    end pose too, at the node spacing of a step (`hold_times`), where the bodies may meet then."""
+    end pose too, at the collocation nodes' mean spacing (`hold_times`), where the bodies may meet then."""
     spec = layout.spec
     times = node_times(layout.n_steps, layout.radau, config)
     mine = layout.path.guess(times, spec)[0]
