@@ -40,8 +40,11 @@ def main(argv: list[str] | None = None) -> int:
              f"contacts {s['contacts']}")
     status = ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items()))
     code = ", ".join(f"{k}: {v}" for k, v in s["code"].items())
+    st, slow = s["solve_time_s"], s["slow_solves"]
+    solves = (f"MPC solves: max {_ms(st['max'])}, p99 {_ms(st['p99'])} over {st['count']}; "
+              f"{slow['over_0_5_s']} over 0.5 s, {slow['over_1_s']} over 1 s")
     lines = [finished, audit, f"min distance vehicle-vehicle {_m(vv)}, vehicle-obstacle {_m(vo)}",
-             f"end status: {status}", f"summed worker time {s['wall_s']:.0f} s; code: {code}"]
+             f"end status: {status}", solves, f"summed worker time {s['wall_s']:.0f} s; code: {code}"]
     for line in lines:
         print(line)
     text = [f"# {suite.name}: in progress ({s['scenarios']} of {len(suite.jobs)} scenarios)", "",
@@ -58,12 +61,17 @@ def main(argv: list[str] | None = None) -> int:
                       "scenarios": len(suite.jobs), "success_rate": s["success_rate"],
                       "collisions": s["collisions"], "intervals_below_d_min": s["intervals_below_d_min"],
                       "contacts": s["contacts"], "crashed": s["crashed"], "code": s["code"],
+                      "max_solve_s": st["max"], "slow_solves": slow,
                       "unsuccessful": [r["key"] for r in unsuccessful]}))
     return 0
 
 
 def _m(x) -> str:
     return "-" if x is None else f"{x:.3f} m"
+
+
+def _ms(x) -> str:
+    return "-" if x is None else f"{1e3 * x:.0f} ms"
 
 
 if __name__ == "__main__":

@@ -240,6 +240,9 @@ def test_suite_run_writes_results_and_report(local_run):
         assert key in summary
     assert set(summary["solve_time_s"]) >= {"median", "p95", "p99", "max", "count"}
     assert summary["solve_time_s"]["count"] == sum(len(r["solve_times_s"]) for r in results) > 0
+    times = [t for r in results for t in r["solve_times_s"]]
+    assert summary["slow_solves"] == {"over_0_5_s": sum(t > 0.5 for t in times),
+                                      "over_1_s": sum(t > 1.0 for t in times)}
     # the suite's fault reached the runs
     assert summary["messages"]["dropped"] > 0 and summary["stale_solves"] > 0
     assert json.loads((out / "summary.json").read_text()) == summary
@@ -247,6 +250,7 @@ def test_suite_run_writes_results_and_report(local_run):
     assert [r["key"] for r in rows] == ["paper-2v", "random-2v-seed20000000"]
     text = (out / "summary.md").read_text()
     assert "success rate" in text and "collisions" in text and "solve time" in text
+    assert "| MPC solves over 0.5 s / over 1 s (periods) |" in text
     for name in ("margins", "time_to_goal", "solve_times"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     # which code ran each scenario is recorded, and the report says so

@@ -189,6 +189,9 @@ def test_a_suite_writes_its_page_with_the_comparison_every_plot_and_a_row_per_ru
             assert href(target) in parts.links, target
         assert_self_contained(suite_folder / "runs" / key / REPORT_PAGE)
     assert "two controllers on paper-2v, runs kept" in text and "plant kinematic" in text
+    slow = summary["slow_solves"]
+    assert "MPC solves over 0.5 s / over 1 s (periods)" in text
+    assert f"{slow['over_0_5_s']} / {slow['over_1_s']}" in text
 
 
 def test_rlcr_report_writes_the_page_again_and_refuses_other_folders(suite_folder, kinematic_run, tmp_path,

@@ -99,6 +99,13 @@ def _ms(seconds):
     return None if seconds is None or not math.isfinite(seconds) else 1e3 * seconds
 
 
+def _slow_solves(times) -> dict:
+    """How many control periods' solves took more than half a period's second and more than a second (issue
+    19: no period may take seconds)."""
+    times = np.asarray(list(times), dtype=float)
+    return {"over_0_5_s": int((times > 0.5).sum()), "over_1_s": int((times > 1.0).sum())}
+
+
 def _round(x, digits):
     return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else round(x, digits)
 
@@ -130,6 +137,7 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "contacts": sum(m["contacts"] for m in ms),
         "fallbacks": sum(m["fallbacks"] for m in ms),
         "solve_time_s": _percentiles([t for r in completed for t in r["solve_times_s"]]),
+        "slow_solves": _slow_solves(t for r in completed for t in r["solve_times_s"]),
         "time_to_goal_s": {**_percentiles(reached, (50, 95)), "vehicles": len(times),
                            "reached": len(reached)},
         "min_distance_vehicle_vehicle_m": _distribution(vv),
@@ -283,6 +291,8 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         (f"| MPC solve time: median / p95 / p99 / max | {_fmt(st['median'], 1e3, 1)} / "
          f"{_fmt(st['p95'], 1e3, 1)} / {_fmt(st['p99'], 1e3, 1)} / {_fmt(st['max'], 1e3, 1)} ms over "
          f"{st['count']} solves |"),
+        (f"| MPC solves over 0.5 s / over 1 s (periods) | {s['slow_solves']['over_0_5_s']} / "
+         f"{s['slow_solves']['over_1_s']} |"),
         f"| braking fallbacks | {s['fallbacks']} |",
         (f"| controller faults / deadline misses (periods) | {s['controller_faults']} / "
          f"{s['deadline_misses']} |"),

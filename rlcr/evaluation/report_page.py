@@ -88,6 +88,8 @@ def suite_summary_rows(s: dict) -> list[tuple[str, str]]:
          f"{ttg.get('vehicles', '-')} vehicles reached)")),
         ("MPC solve time: median / p95 / p99 / max",
          f"{_triple(st, ('median', 'p95', 'p99', 'max'), 1, 1e3)} ms over {st.get('count', '-')} solves"),
+        ("MPC solves over 0.5 s / over 1 s (periods)",
+         _triple(s.get("slow_solves") or {}, ("over_0_5_s", "over_1_s"), 0)),
         ("braking fallbacks", str(s.get("fallbacks", "-"))),
         ("controller faults / deadline misses (periods)",
          f"{s.get('controller_faults', '-')} / {s.get('deadline_misses', '-')}"),
