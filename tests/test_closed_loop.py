@@ -61,6 +61,20 @@ def test_nobody_moving_ends_the_run_as_deadlock():
     assert set(result.time_to_goal.values()) == {None}
 
 
+def test_a_vehicle_that_backs_off_and_comes_forward_again_has_moved():
+    """random-2v-seed60000468 (random-1000): v1, backing out of a spot entrance and driving in again at
+    0.5 m/s, stood 8 s later within 0.05 m of where it had been, and the run ended as a deadlock."""
+    from rlcr.control.closed_loop import stood_still
+
+    t = np.linspace(0.0, 8.0, 81)
+    rocking = np.zeros((81, 2, 5))
+    rocking[:, 1, 0] = -0.5 * np.sin(np.pi * t / 8.0)  # out 0.5 m and back: net motion 0
+    assert not stood_still(rocking, 0.05)
+    creeping = np.zeros((81, 2, 5))
+    creeping[:, 0, 1] = 0.04 * t / 8.0
+    assert stood_still(creeping, 0.05) and not stood_still(creeping, 0.03)
+
+
 def test_running_out_of_time_ends_the_run_as_timeout():
     scenario, refs = swap_scenario()
     result = run_closed_loop(scenario, refs, MpcConfig(horizon=6), ClosedLoopConfig(max_time=0.5),

@@ -63,7 +63,9 @@ class ClosedLoopConfig:
     """Seconds without any vehicle moving more than deadlock_motion after which the run ends as "deadlock";
     longer than RecoveryConfig.resync_after, so a stuck vehicle replans at least once first."""
     deadlock_motion: float = 0.05
-    """Net motion (m) over deadlock_time below which a vehicle has not moved."""
+    """Distance (m) from where it stood deadlock_time ago that a vehicle has not gone beyond at any period
+    since: it has not moved. Not the net motion, which a vehicle backing off and coming forward again also
+    has."""
     parallel: bool = False
     """Step each vehicle's controller in a process of its own (the results are the same)."""
 
@@ -163,6 +165,13 @@ def at_goal(scenario: Scenario, states: np.ndarray, config: ClosedLoopConfig) ->
                      and abs(z[3]) <= config.goal_speed for task, z in zip(scenario.vehicles, states)])
 
 
+def stood_still(states: np.ndarray, motion: float) -> bool:
+    """Whether no vehicle went farther than `motion` (m) from where it stood at the first of `states`
+    (periods, vehicles, 5): a vehicle that backed off and came forward again has moved."""
+    positions = states[:, :, :2]
+    return bool(np.linalg.norm(positions - positions[0], axis=2).max() < motion)
+
+
 def run_closed_loop(scenario: Scenario, references: Mapping[str, Reference], mpc: MpcConfig = MpcConfig(),
                     config: ClosedLoopConfig = ClosedLoopConfig(), *, plant: Plant,
                     progress: Callable[[int], None] | None = None,
@@ -239,11 +248,9 @@ def _loop(scenario: Scenario, mpc: MpcConfig, time_limit: float, config: ClosedL
         if arrived.all():
             status = "success"
             break
-        if len(states) > window:
-            moved = np.linalg.norm(states[-1][:, :2] - states[-1 - window][:, :2], axis=1)
-            if moved.max() < config.deadlock_motion:
-                status = "deadlock"
-                break
+        if len(states) > window and stood_still(np.stack(states[-1 - window:]), config.deadlock_motion):
+            status = "deadlock"
+            break
     final = at_goal(scenario, states[-1], config)
     return ClosedLoopResult(
         status=status, vehicle_ids=ids,
