@@ -402,8 +402,11 @@ def test_a_period_spends_at_most_its_iteration_budget_over_all_its_solves():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ConfigError, match="period_max_iter must be a whole number"):
             RecoveryConfig(period_max_iter=bad)
-    with pytest.raises(ConfigError, match="period_max_iter needs the IPOPT solver"):
-        MpcConfig(solver=replace(MPC_SOLVER, method="fatrop"), recovery=RecoveryConfig(period_max_iter=100))
+    # FATROP calls no iteration callback: its solve runs on, and only the period's later solves are skipped
+    fatrop = replace(SHORT, solver=replace(MPC_SOLVER, method="fatrop"),
+                     recovery=RecoveryConfig(period_max_iter=2))
+    first = _swap_periods(fatrop, 1)[0].record
+    assert first.iterations > 2 and first.status != BUDGET_SPENT
 
 
 def test_a_costly_plan_is_solved_again_from_the_reference_less_often_while_restarts_do_not_help():

@@ -160,7 +160,8 @@ class DmpcSolvers:
 
     A warm-started solver (from a shifted solution, duals included) and a cold one (the solver's own barrier
     start) per size. Shared by controllers in one process; a copy sent to another process starts empty.
-    With RecoveryConfig.period_max_iter, the IPOPT solvers stop on the period's iteration budget.
+    With RecoveryConfig.period_max_iter, the IPOPT solvers stop on the period's iteration budget (FATROP's
+    take no iteration callback: once the budget is spent, `solve` skips the period's later solves only).
     """
 
     def __init__(self) -> None:
@@ -199,7 +200,7 @@ class DmpcSolvers:
             program, config = self._programs[key], key[3]
             name = f"dmpc_{program.n_obstacles}o{program.n_vehicles}v" + ("" if warm else "_cold")
             started = time.perf_counter()
-            budgeted = config.recovery.period_max_iter is not None
+            budgeted = config.recovery.period_max_iter is not None and config.solver.method == "ipopt"
             self._solvers[key, warm] = build_solver(name, program.nlp, config.solver, warm=warm,
                                                     nodes=program.nodes,
                                                     iteration_callback=self.budget if budgeted else None)

@@ -108,7 +108,8 @@ class RecoveryConfig:
     cold retry, a restart from the reference and the solves pairs join; a solve that would go beyond stops
     there (IPOPT's User_Requested_Stop) and the next are not tried, so the period ends on the braking
     fallback. None: each solve has its own max_iter, and a period of a vehicle in trouble can take several
-    times that. IPOPT only."""
+    times that. FATROP has no iteration callback: its solve runs to its own max_iter, and only the period's
+    later solves are skipped once the budget is spent."""
 
     def __post_init__(self) -> None:
         problems = []
@@ -289,9 +290,6 @@ class MpcConfig:
             problems.append(f"resync_lag must be below the clock's stop_lag, or a vehicle that stopped the "
                             f"clock and cannot move holds everyone for good; got {recovery.resync_lag} and "
                             f"{clock.stop_lag}")
-        if recovery.period_max_iter is not None and self.solver.method != "ipopt":
-            problems.append(f"recovery.period_max_iter needs the IPOPT solver (it stops a solve from IPOPT's "
-                            f"iteration callback), not {self.solver.method!r}")
         if problems:
             raise ConfigError("; ".join(problems))
 
