@@ -13,7 +13,8 @@ from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, Recovery
 from rlcr.core.config import ConfigError, config_from_table, config_to_table, field_docs
 from rlcr.core.solver import SolverOptions
 
-# The IPOPT options of the MPC's solvers (since 2026-12-18: monotone barrier, refinement only where needed).
+# The IPOPT options of the MPC's solvers (since 2026-12-18: monotone barrier, refinement only where needed;
+# since 2026-12-22 a warm solve stops at 50 iterations).
 COLD = {
     "print_time": False, "expand": True, "ipopt.print_level": 0, "ipopt.sb": "yes",
     "ipopt.linear_solver": "mumps", "ipopt.tol": 1e-4, "ipopt.max_iter": 150, "ipopt.acceptable_tol": 1e-3,
@@ -22,7 +23,7 @@ COLD = {
     "ipopt.min_refinement_steps": 0, "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_scaling": 0,
 }
 WARM = COLD | {
-    "ipopt.max_iter": 150, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
+    "ipopt.max_iter": 50, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-5,
     "ipopt.warm_start_bound_push": 1e-3,
     "ipopt.warm_start_mult_bound_push": 1e-3, "ipopt.warm_start_slack_bound_push": 1e-3,
 }
@@ -36,6 +37,8 @@ def test_the_mpc_solver_defaults_give_these_ipopt_options():
     capped = replace(solver, warm_max_iter=40)
     assert capped.ipopt_options(warm=True) == WARM | {"ipopt.max_iter": 40}
     assert capped.ipopt_options(warm=False) == COLD
+    # a cap above max_iter is max_iter: [mpc.solver] max_iter = 40 alone stays valid
+    assert replace(solver, max_iter=40).ipopt_options(warm=True)["ipopt.max_iter"] == 40
 
 
 @pytest.mark.parametrize("make, problem", [
@@ -51,7 +54,7 @@ def test_the_mpc_solver_defaults_give_these_ipopt_options():
     (lambda: MpcConfig(clock=ClockConfig(slow_lag=0.3), recovery=RecoveryConfig(resync_lag=0.9)),
      "resync_lag must be below the clock's stop_lag"),
     (lambda: replace(MPC_SOLVER, max_wall_time=0.0), "max_wall_time must be > 0 s or None"),
-    (lambda: replace(MPC_SOLVER, warm_max_iter=151), r"warm_max_iter must be None or a whole number 1"),
+    (lambda: replace(MPC_SOLVER, warm_max_iter=100_001), r"warm_max_iter must be None or a whole number 1"),
     (lambda: replace(MPC_SOLVER, warm_max_iter=0), r"warm_max_iter must be None or a whole number"),
     (lambda: RecoveryConfig(cold_after_warm_failure=True), "cold_after_warm_failure must be a whole number"),
     (lambda: replace(MPC_SOLVER, min_refinement_steps=11), "min_refinement_steps must be a whole number 0"),

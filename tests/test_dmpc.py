@@ -389,7 +389,7 @@ def _swap_periods(config: MpcConfig, steps: int) -> list:
 
 
 def test_a_period_spends_at_most_its_iteration_budget_over_all_its_solves():
-    free = _swap_periods(SHORT, 6)
+    free = _swap_periods(replace(SHORT, recovery=RecoveryConfig(period_max_iter=None)), 6)
     assert all(o.record.success for o in free) and free[0].record.iterations > 2  # the first period is cold
     roomy = _swap_periods(replace(SHORT, recovery=RecoveryConfig(period_max_iter=1000)), 6)
     for a, b in zip(free, roomy):  # a budget never reached changes nothing

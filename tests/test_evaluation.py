@@ -297,7 +297,9 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     job = short_suite().jobs[0]
     mpc = job.config.mpc
     job = replace(job, config=replace(job.config, reference=replace(job.config.reference, yield_reorders=0),
-                                      mpc=replace(mpc, recovery=replace(mpc.recovery, stuck_off_goal=False))))
+                                      mpc=replace(mpc, recovery=replace(mpc.recovery, stuck_off_goal=False,
+                                                                        period_max_iter=None),
+                                                  solver=replace(mpc.solver, warm_max_iter=None))))
     older = asdict(job.config)  # the settings document of the code before these settings
     del older["controller"], older["reference"]["solver"]["warm_max_iter"]
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]

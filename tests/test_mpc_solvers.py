@@ -62,7 +62,7 @@ def test_fatrop_options_carry_the_shared_settings_and_a_warm_start_of_its_own():
     cold, warm = FATROP.fatrop_options(warm=False), FATROP.fatrop_options(warm=True)
     assert cold["fatrop"] == {"print_level": 0, "tolerance": 1e-4, "max_iter": 150, "constr_viol_tol": 1e-4,
                               "tol_acceptable": 1e-3, "acceptable_iter": 5}
-    assert warm["fatrop"] == {**cold["fatrop"], "mu_init": 1e-3, "bound_push": 1e-3}
+    assert warm["fatrop"] == {**cold["fatrop"], "max_iter": 50, "mu_init": 1e-3, "bound_push": 1e-3}
     assert replace(FATROP, warm_max_iter=30).fatrop_options(warm=True)["fatrop"]["max_iter"] == 30
     assert FATROP.success_statuses == ("Success", "StopAtAcceptablePoint")
     assert MPC_SOLVER.success_statuses == ("Solve_Succeeded", "Solved_To_Acceptable_Level")

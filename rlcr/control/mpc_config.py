@@ -24,11 +24,13 @@ MAX_OBSTACLE_SLOTS = 64
 MPC_SOLVER = SolverOptions(
     tol=1e-4, max_iter=150, constraint_violation=1e-4, acceptable_tol_factor=10.0, acceptable_iter=5,
     acceptable_constraint_violation=1e-4, mu_strategy="monotone", mu_init=1e-5, warm_start_push=1e-3,
-    min_refinement_steps=0, mumps_scaling=False, expand=True, max_wall_time=None,
+    min_refinement_steps=0, mumps_scaling=False, expand=True, max_wall_time=None, warm_max_iter=50,
 )
 """The MPC's IPOPT settings (not paper). tol 1e-4 for speed, while a solution still keeps the constraints to
-1e-4 m, an acceptable one too (IPOPT's 1 cm is too much in a parking lot); 150 iterations at most, a solve
-that needs more fails and the braking plan takes over. A warm solve starts from the shifted plan at the
+1e-4 m, an acceptable one too (IPOPT's 1 cm is too much in a parking lot); 150 iterations at most, 50 from a
+warm start, whose cold retry from the same plan converges in 20-40 iterations where warm starts that far
+from the new optimum run to the cap (RecoveryConfig.period_max_iter shares 100 among a period's solves);
+a solve that fails leaves the period to the braking plan. A warm solve starts from the shifted plan at the
 barrier parameter mu_init 1e-5 and most finish in two or three iterations: `monotone` barrier updates then
 cost less than `adaptive` ones, whose every iteration solves its linear system several times more to choose
 the barrier, and with iterative refinement only where a residual asks for it (min_refinement_steps 0). A
@@ -103,13 +105,15 @@ class RecoveryConfig:
     or more; yet a restart that comes later may be the one that frees a vehicle."""
     restart_max_every: int = 40
     """Longest wait (periods) between restarts, however often they gave no cheaper plan."""
-    period_max_iter: int | None = None
+    period_max_iter: int | None = 100
     """Solver iterations a vehicle may spend in one control period over all its solves: the warm one, the
     cold retry, a restart from the reference and the solves pairs join; a solve that would go beyond stops
     there (IPOPT's User_Requested_Stop) and the next are not tried, so the period ends on the braking
-    fallback. None: each solve has its own max_iter, and a period of a vehicle in trouble can take several
-    times that. FATROP has no iteration callback: its solve runs to its own max_iter, and only the period's
-    later solves are skipped once the budget is spent."""
+    fallback. 100 iterations take up to about half a second in the largest programs (three or four vehicles
+    near, with two runs on two cores); the warm solve's own cap (MPC_SOLVER's warm_max_iter, 50) leaves the
+    cold retry room. None: each solve has its own max_iter, and a period of a vehicle in trouble can take
+    several times that, seconds. FATROP has no iteration callback: its solve runs to its own max_iter, and
+    only the period's later solves are skipped once the budget is spent."""
 
     def __post_init__(self) -> None:
         problems = []

@@ -71,10 +71,10 @@ class SolverOptions:
     max_iter: int = 1000
     """Iteration cap; a solve that reaches it has failed."""
     warm_max_iter: int | None = None
-    """Iteration cap of a warm-started solve (None: `max_iter`). A warm start far from the new optimum (the
-    others' plans changed a lot since the last period) can crawl at its small barrier parameter for many
-    iterations where a cold start converges in a few tens; with a lower cap it fails sooner and the caller's
-    cold retry takes over."""
+    """Iteration cap of a warm-started solve, the lower of this and `max_iter` (None: `max_iter`). A warm
+    start far from the new optimum (the others' plans changed a lot since the last period) can crawl at its
+    small barrier parameter for many iterations where a cold start converges in a few tens; with a lower cap
+    it fails sooner and the caller's cold retry takes over."""
     constraint_violation: float = 1e-4
     """Largest constraint violation (m, rad) of a converged solution (`constr_viol_tol`, IPOPT's default)."""
     acceptable_tol_factor: float = 1.0
@@ -131,8 +131,8 @@ class SolverOptions:
             problems.append(f"max_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.max_iter}")
         warm_cap = self.warm_max_iter
         if warm_cap is not None and (isinstance(warm_cap, bool) or not isinstance(warm_cap, int)
-                                     or not 1 <= warm_cap <= self.max_iter):
-            problems.append(f"warm_max_iter must be None or a whole number 1..max_iter ({self.max_iter}), "
+                                     or not 1 <= warm_cap <= MAX_IPOPT_ITERATIONS):
+            problems.append(f"warm_max_iter must be None or a whole number 1..{MAX_IPOPT_ITERATIONS}, "
                             f"got {warm_cap!r}")
         if not 1 <= self.acceptable_iter <= MAX_IPOPT_ITERATIONS:
             problems.append(f"acceptable_iter must be 1..{MAX_IPOPT_ITERATIONS}, got {self.acceptable_iter}")
@@ -161,8 +161,8 @@ class SolverOptions:
 
     @property
     def warm_iteration_cap(self) -> int:
-        """The iteration cap of a warm-started solve: `warm_max_iter`, or `max_iter` without one."""
-        return self.max_iter if self.warm_max_iter is None else self.warm_max_iter
+        """The iteration cap of a warm-started solve: the lower of `warm_max_iter` and `max_iter`."""
+        return self.max_iter if self.warm_max_iter is None else min(self.warm_max_iter, self.max_iter)
 
     def ipopt_options(self, warm: bool = False) -> dict:
         """CasADi `nlpsol` options; `warm` adds IPOPT's warm start from the given primal and dual values."""
