@@ -17,15 +17,10 @@ import time
 from dataclasses import replace
 from itertools import combinations
 
-import numpy as np
-
-from rlcr.core.geometry import body_corners, polygon_distances
 from rlcr.planning.reference import solve_references
+from rlcr.planning.reference_checks import pair_clearance
 from rlcr.run.pipeline import RunConfig, compute_strategy, read_run_config
 from rlcr.scenario import load_scenario
-
-SAMPLE_DT = 0.025
-"""Seconds between the sampled times of a pair (the references' own check_dt)."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,14 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         alone = f", solved alone ({record.alone_because[:60]})" if record.alone_because else ""
         print(f"  {vid}: {solution.reference.duration:.1f} s, yields to {list(record.yielded_to)}{alone}")
     pairs = {}
-    for a, b in combinations(solutions, 2):
-        ra, rb = solutions[a].reference, solutions[b].reference
-        times = np.arange(0.0, max(ra.duration, rb.duration) + SAMPLE_DT, SAMPLE_DT)
-        gaps = polygon_distances(body_corners(ra.sample(times), scenario.vehicle),
-                                 body_corners(rb.sample(times), scenario.vehicle))
-        k = int(np.argmin(gaps))
-        pairs[f"{a}-{b}"] = {"distance_m": float(gaps[k]), "time_s": float(times[k])}
-        print(f"  {a}-{b}: closest {gaps[k]:.3f} m at t = {times[k]:.2f} s")
+    for a, b in combinations(solutions, 2):  # sampled every check_dt, as the references' own checks
+        closest = pair_clearance(solutions[a].reference, solutions[b].reference, scenario.vehicle,
+                                 config.reference.check_dt)
+        pairs[f"{a}-{b}"] = {"distance_m": closest.distance, "time_s": closest.time}
+        print(f"  {a}-{b}: closest {closest.distance:.3f} m at t = {closest.time:.2f} s")
     overlapping = sorted(k for k, v in pairs.items() if v["distance_m"] < scenario.safety_distance)
     print(json.dumps({"bench": "reference_overlap", "scenario": scenario.name, "pairs": pairs,
                       "below_d_min": overlapping}))

@@ -102,7 +102,7 @@ def _ms(seconds):
 def _slow_solves(times) -> dict:
     """How many control periods' solves took more than half a period's second and more than a second (issue
     19: no period may take seconds)."""
-    times = np.asarray(list(times), dtype=float)
+    times = np.asarray(times, dtype=float)
     return {"over_0_5_s": int((times > 0.5).sum()), "over_1_s": int((times > 1.0).sum())}
 
 
@@ -121,6 +121,7 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
     vv = [m["min_distance_vehicle_vehicle_m"] for m in ms if m["min_distance_vehicle_vehicle_m"] is not None]
     vo = [m["min_distance_vehicle_obstacle_m"] for m in ms
           if m["min_distance_vehicle_obstacle_m"] is not None]
+    solve_times = [t for r in completed for t in r["solve_times_s"]]
     strategy_failures = [r["key"] for r in results if r["outcome"] == "failed"
                          and r.get("error", "").startswith("StrategyError")]
     outcomes = Counter(r["outcome"] for r in results)
@@ -136,8 +137,8 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "scenarios_below_d_min": sum(m["intervals_below_d_min"] > 0 for m in ms),
         "contacts": sum(m["contacts"] for m in ms),
         "fallbacks": sum(m["fallbacks"] for m in ms),
-        "solve_time_s": _percentiles([t for r in completed for t in r["solve_times_s"]]),
-        "slow_solves": _slow_solves(t for r in completed for t in r["solve_times_s"]),
+        "solve_time_s": _percentiles(solve_times),
+        "slow_solves": _slow_solves(solve_times),
         "time_to_goal_s": {**_percentiles(reached, (50, 95)), "vehicles": len(times),
                            "reached": len(reached)},
         "min_distance_vehicle_vehicle_m": _distribution(vv),

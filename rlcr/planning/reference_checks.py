@@ -47,14 +47,16 @@ def vehicle_clearance(reference: Reference, others: tuple[Earlier, ...], spec: V
     """The smallest exact distance between the body along the reference and the earlier references' bodies
     at the same times (sampled every dt), until the later of the two ends (a reference that has ended holds
     its end pose)."""
-    best = Clearance(math.inf, 0.0, "")
-    for other in others:
-        times = _times_until(max(reference.duration, other.reference.duration), dt)
-        corners = body_corners(reference.sample(times), spec)
-        bodies = [(f"vehicle {other.vehicle_id}", body_corners(other.reference.sample(times), spec))]
-        closest = _closest(times, corners, bodies)
-        best = closest if closest.distance < best.distance else best
-    return best
+    pairs = (pair_clearance(reference, other.reference, spec, dt) for other in others)
+    return min(pairs, key=lambda c: c.distance, default=Clearance(math.inf, 0.0, ""))
+
+
+def pair_clearance(reference: Reference, other: Reference, spec: VehicleSpec, dt: float) -> Clearance:
+    """The smallest exact distance between the bodies along two references at the same times (sampled every
+    dt) until the later of their ends, named after the other's vehicle."""
+    times = _times_until(max(reference.duration, other.duration), dt)
+    corners, theirs = body_corners(reference.sample(times), spec), body_corners(other.sample(times), spec)
+    return _closest(times, corners, [(f"vehicle {other.vehicle_id}", theirs)])
 
 
 def _closest(times: np.ndarray, corners: np.ndarray, hazards: Iterable[tuple[str, np.ndarray]]) -> Clearance:

@@ -54,12 +54,9 @@ class Earlier:
         new = [c for c in checks if c not in self.checks]
         if not new:
             return self
-        times = np.array([(e + s) * element_length for e, s in new])
-        poses = self.reference.sample(times)
-        G, g = body_halfspaces(poses[:, 0], poses[:, 1], poses[:, 2], spec)
-        return replace(self, checks=self.checks + tuple(new),
-                       check_A=np.concatenate([self.check_A, np.moveaxis(np.array(G), 2, 0)]),
-                       check_b=np.concatenate([self.check_b, np.array(g).T]))
+        A, b = body_rows(self.reference.sample(np.array([(e + s) * element_length for e, s in new])), spec)
+        return replace(self, checks=self.checks + tuple(new), check_A=np.concatenate([self.check_A, A]),
+                       check_b=np.concatenate([self.check_b, b]))
 
     def with_holds(self, times: Iterable[float], spec: VehicleSpec) -> Earlier:
         """This constraint set with more hold times: the end pose is kept from the other body at those times
@@ -67,11 +64,17 @@ class Earlier:
         new = [float(t) for t in times if float(t) not in self.holds]
         if not new:
             return self
-        poses = self.reference.sample(np.array(new))
-        G, g = body_halfspaces(poses[:, 0], poses[:, 1], poses[:, 2], spec)
-        return replace(self, holds=self.holds + tuple(new),
-                       hold_A=np.concatenate([self.hold_A, np.moveaxis(np.array(G), 2, 0)]),
-                       hold_b=np.concatenate([self.hold_b, np.array(g).T]))
+        A, b = body_rows(self.reference.sample(np.array(new)), spec)
+        return replace(self, holds=self.holds + tuple(new), hold_A=np.concatenate([self.hold_A, A]),
+                       hold_b=np.concatenate([self.hold_b, b]))
+
+
+def body_rows(poses: np.ndarray, spec: VehicleSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The unit-normal rows (A (n, 4, 2), b (n, 4)) of the body at each of `poses` (n, >= 3)."""
+    if not len(poses):
+        return np.zeros((0, 4, 2)), np.zeros((0, 4))
+    G, g = body_halfspaces(poses[:, 0], poses[:, 1], poses[:, 2], spec)
+    return np.moveaxis(np.array(G), 2, 0), np.array(g).T
 
 
 @dataclass(frozen=True, eq=False)
@@ -349,8 +352,7 @@ def build_nlp(layout: Layout, config: ReferenceConfig, check_points: dict[int, l
         A = np.concatenate([other.A, other.check_A, other.hold_A])
         b_other = np.concatenate([other.b, other.check_b, other.hold_b])
         n = len(keys)
-        G0, g0 = body_halfspaces(*np.array(poses)[:, :3].T, spec)
-        G0, g0 = np.moveaxis(np.array(G0), 2, 0), np.array(g0).T
+        G0, g0 = body_rows(np.array(poses), spec)
         duals = [guess.duals[key] if key in guess.duals else obca_dual_guess(G0[i], g0[i], A[i], b_other[i])
                  for i, key in enumerate(keys)]
         lam0, mu0 = np.array([lam for lam, _ in duals]), np.array([mu for _, mu in duals])
@@ -413,11 +415,7 @@ def nearby_references(layout: Layout, config: ReferenceConfig,
                                                                              spec).mean(axis=1)
             later = later[np.hypot(*gaps.T) < reach]
         if near.size or later.size:
-            A, b = np.zeros((0, 4, 2)), np.zeros((0, 4))
-            if near.size:
-                G, g = body_halfspaces(theirs[near, 0], theirs[near, 1], theirs[near, 2], layout.spec)
-                A, b = np.moveaxis(np.array(G), 2, 0), np.array(g).T
-            out.append(Earlier(vid, reference, near, A, b).with_holds(later, spec))
+            out.append(Earlier(vid, reference, near, *body_rows(theirs[near], spec)).with_holds(later, spec))
     return tuple(out)
 
 
