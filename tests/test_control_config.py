@@ -39,6 +39,9 @@ def test_the_mpc_solver_defaults_give_these_ipopt_options():
     assert capped.ipopt_options(warm=False) == COLD
     # a cap above max_iter is max_iter: [mpc.solver] max_iter = 40 alone stays valid
     assert replace(solver, max_iter=40).ipopt_options(warm=True)["ipopt.max_iter"] == 40
+    expecting = replace(solver, expect_infeasible=True)
+    for warm, options in ((False, COLD), (True, WARM)):
+        assert expecting.ipopt_options(warm=warm) == options | {"ipopt.expect_infeasible_problem": "yes"}
 
 
 @pytest.mark.parametrize("make, problem", [

@@ -305,6 +305,7 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     del older["mpc"]["solver"]["warm_max_iter"], older["mpc"]["recovery"]["cold_after_warm_failure"]
     del older["mpc"]["fence_reach"], older["mpc"]["recovery"]["stuck_off_goal"]
     del older["reference"]["yield_reorders"], older["mpc"]["recovery"]["period_max_iter"]
+    del older["reference"]["solver"]["expect_infeasible"], older["mpc"]["solver"]["expect_infeasible"]
     del older["search"]["fallback_weight"]  # an UNUSED_SETTINGS one: see the next test
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
     older_stamp = hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -319,7 +320,9 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
                                                                          stuck_off_goal=True))),
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
-                                                                         period_max_iter=150)))):
+                                                                         period_max_iter=150))),
+                   replace(job.config, reference=replace(job.config.reference, solver=replace(
+                       job.config.reference.solver, expect_infeasible=True)))):
         assert runner.fingerprint(replace(job, config=config)) != runner.fingerprint(job)
 
 

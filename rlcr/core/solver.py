@@ -109,6 +109,10 @@ class SolverOptions:
     print_level: int = 0
     """The solver's output: 0 silent, 5 its usual iteration log, 12 everything (IPOPT's levels; FATROP
     logs its iterations from 1 on)."""
+    expect_infeasible: bool = False
+    """IPOPT's heuristics for a problem that may well be infeasible (`expect_infeasible_problem`): the
+    restoration phase starts sooner, and a problem without a feasible point is declared so in fewer
+    iterations. IPOPT only."""
     expand: bool = False
     """Expand the problem's expression graph into scalar operations before solving (faster evaluations, a
     slower build)."""
@@ -181,6 +185,8 @@ class SolverOptions:
         }
         if self.min_refinement_steps != 1:  # IPOPT's default otherwise
             opts["ipopt.min_refinement_steps"] = self.min_refinement_steps
+        if self.expect_infeasible:
+            opts["ipopt.expect_infeasible_problem"] = "yes"
         if self.max_wall_time is not None:
             opts["ipopt.max_wall_time"] = self.max_wall_time
         if not self.mumps_scaling:

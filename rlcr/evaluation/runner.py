@@ -60,6 +60,8 @@ NEUTRAL_SETTINGS: tuple[tuple[tuple[str, ...], object], ...] = (
     (("mpc", "recovery", "stuck_off_goal"), False),
     (("reference", "yield_reorders"), 0),  # before the reordered references
     (("mpc", "recovery", "period_max_iter"), None),  # before the period's iteration budget
+    (("reference", "solver", "expect_infeasible"), False),  # before IPOPT's infeasibility heuristics
+    (("mpc", "solver", "expect_infeasible"), False),
 )
 """Settings added after results were stored, each with the value at which the code solves exactly as before
 the setting existed: at that value a setting is left out of the fingerprint, so a suite begun before it was
