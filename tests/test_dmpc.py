@@ -15,13 +15,14 @@ from rlcr.control.centralized import CentralizedController
 from rlcr.control.clearance import intersample_deviation, pass_margin
 from rlcr.control.dmpc import VehicleController
 from rlcr.control.fallback import braking_plan
+from rlcr.control.margins import fence_bounds
 from rlcr.control.mpc_config import MPC_SOLVER, ClockConfig, MpcConfig, RecoveryConfig
 from rlcr.control.mpc_problem import ObstacleSlots
 from rlcr.control.output import BUDGET_SPENT, HELD
 from rlcr.core.config import ConfigError
 from rlcr.core.dynamics import rk4
 from rlcr.core.geometry import body_corners, polygon_distance, polygon_distances
-from rlcr.scenario import load_scenario
+from rlcr.scenario import Placement, Pose, Scenario, TargetSet, VehicleTask, load_scenario, paper_lot
 
 pytestmark = pytest.mark.slow  # seconds to minutes: closed loops, solves, training or subprocesses
 
@@ -633,3 +634,47 @@ def test_shared_clock_settings_are_checked():
     # the paper's clock: no constraint
     assert MpcConfig(recovery=RecoveryConfig(resync_lag=2.0)).recovery.resync_lag == 2.0
     assert MpcConfig().clock.slow_lag is None and SHORT.clock.slow_lag is None  # off by default
+
+
+def test_fence_bounds_relax_only_a_leading_run_of_nodes_that_lack_the_margin_and_never_beyond_the_fence():
+    spec, fence = load_scenario("paper-2v").vehicle, paper_lot().geofence
+    margin, threshold = 0.03, 1e-3
+    front = spec.front_length  # the front corners reach this far ahead of the rear axle (heading 0)
+    east = 32.5  # the fence's east side
+    xs = east - front - np.array([0.01, 0.02, 0.05, 0.05, 0.02, 0.0])  # in, further in, out, out, in, on it
+    path = np.column_stack([xs, np.full(6, 17.5), np.zeros(6)])
+    bounds = fence_bounds(path, fence, spec, margin, threshold)
+    plain = np.tile(fence.normalized().b - margin, 4)
+    assert bounds.shape == (6, plain.size)
+    reached = (body_corners(path, spec) @ fence.normalized().A.T).reshape(6, -1)
+    # the first two nodes lack the margin: their bounds are what they reach; the later ones keep the margin,
+    # the tail's lack included (the solver is to fix that)
+    np.testing.assert_allclose(bounds[:2].max(axis=1), reached[:2].max(axis=1))
+    np.testing.assert_array_equal(bounds[2:], np.broadcast_to(plain, (4, plain.size)))
+    assert bounds.max() <= fence.normalized().b.max() + 1e-12  # never beyond the fence
+    assert fence_bounds(path, None, spec, margin, threshold) is None
+    # within the threshold of the margin: hard
+    near = np.column_stack([np.full(3, east - front - margin + threshold / 2), np.full(3, 17.5), np.zeros(3)])
+    np.testing.assert_array_equal(fence_bounds(near, fence, spec, margin, threshold),
+                                  np.broadcast_to(plain, (3, plain.size)))
+
+
+def test_a_vehicle_at_rest_inside_the_fence_margin_plans_its_way_out_instead_of_failing():
+    """random-4v-seed60000164 (random-1000): a braking fallback left v2's front corner 0.017 m from the lot's
+    east fence, inside the MPC's fence margin, steered hard; from rest it could not get out of the margin by
+    the first node, and it failed every period for 16 s (a deadlock). Its pose then, alone in the lot."""
+    pose = (29.0647, 16.2007, 0.2317)
+    scenario = Scenario("fenced", paper_lot(), (VehicleTask(
+        "a", Pose(*pose), TargetSet((27.5, 30.0), (15.0, 17.5), 0.0), Placement((11, 3), (10, 3)),
+        Placement((11, 3), (10, 3))),))
+    spec, fence = scenario.vehicle, scenario.lot.geofence.normalized()
+    margin = SHORT.obstacle_margin(spec)
+    state = np.array([*pose, 0.0, 0.65])
+    gap = float((fence.b - body_corners(state, spec) @ fence.A.T).min())
+    assert 0 < gap < margin - 0.01  # inside the margin by more than the first node can make up from rest
+    reference = straight_reference("a", pose[:2], pose[:2], pose[2])  # stay here
+    out = VehicleController(scenario, "a", reference, SHORT).step(state, {}, 0)
+    assert out.record.success and not out.record.fallback
+    corners = body_corners(out.message.states[1:], spec)  # (N, 4, 2)
+    gaps = (fence.b - corners @ fence.A.T).min(axis=(1, 2))
+    assert gaps.min() >= gap - TOL  # it gives up none of the room it has

@@ -33,11 +33,12 @@ from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, fence_gap, 
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import held_prediction
 from rlcr.control.jam import Yield, higher_priority_partners, room_reference, stuck_beside, yield_reference
+from rlcr.control.margins import fence_bounds, fenced_ubg, margin_slack
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots, dual_guesses
 from rlcr.control.output import BUDGET_SPENT, HELD, ControlOutput, SolveRecord
 from rlcr.core.dynamics import NU
-from rlcr.core.geometry import body_corners, polygon_distances
+from rlcr.core.geometry import body_corners
 from rlcr.core.trajectory import Reference
 from rlcr.planning.replan import Replanner
 from rlcr.scenario import Scenario
@@ -53,6 +54,7 @@ class _Data:
     slotted: list[tuple[np.ndarray, np.ndarray] | None]  # the same, None for an unused slot
     others: list[np.ndarray]  # (N + 1, 5) per other vehicle: its prediction for this period on
     extra: np.ndarray  # (others, N): extra margin against each other vehicle per node
+    fence_ub: np.ndarray | None = None  # (N, fence rows): their upper bounds (margins.fence_bounds)
 
     def params(self, pairs: PairSet) -> np.ndarray:
         """The parameter vector of the program of `pairs` (dmpc_program.DmpcProgram.nlp's p)."""
@@ -183,7 +185,8 @@ class VehicleController:
             extra += pass_margins(nodes, np.array(others), self.spec)
         data = _Data(state, z_ref, [self._obstacles.polytope(s) for s in range(self._obstacles.n_slots)],
                      [None if i is None else self._obstacles.polytopes[i] for i in self._obstacles.slots],
-                     others, extra)
+                     others, extra, fence_bounds(path, self._fence, self.spec, cfg.obstacle_margin(self.spec),
+                                                 cfg.relax_threshold))
         # failed again and again at rest: hold the braking plan a while before the next try. Not while moving:
         # a held braking plan follows its steering, which may lead towards an obstacle
         n_pairs = 0
@@ -390,8 +393,8 @@ class VehicleController:
         if pairs not in self._maps:
             key, program = self._program(len(pairs.obstacles), len(pairs.vehicles), pairs.fence)
             self._maps[pairs] = key, program.nodes, PairMap.of(self._layout, program.layout, pairs,
-                                                               program.nodes)
-        key, nodes, where = self._maps[pairs]
+                                                               program.nodes), program.layout.vehicle.geofence
+        key, nodes, where, fence_rows = self._maps[pairs]
         full, sub = where.full_columns, where.columns
 
         def pick(blocks: np.ndarray, size: int, to: np.ndarray, of: np.ndarray) -> np.ndarray:
@@ -404,7 +407,8 @@ class VehicleController:
         lam_g0 = pick(guess.lam_g, nodes.g_block, where.rows, where.full_rows)
         ub = pick(self._nodes.blocks(ubx, "x"), nodes.x_block, sub, full)
         solved = self.solvers.solve(key, warm, x0=x0, lam_x0=lam_x0, lam_g0=lam_g0, p=data.params(pairs),
-                                    lbx=nodes.lbx, ubx=ub, lbg=nodes.lbg, ubg=nodes.ubg)
+                                    lbx=nodes.lbx, ubx=ub, lbg=nodes.lbg,
+                                    ubg=fenced_ubg(nodes, fence_rows, data.fence_ub))
         if solved is None:
             return guess, BUDGET_SPENT, False, 0
         raw, stats = solved
@@ -473,65 +477,10 @@ class VehicleController:
 
     def _margin_slack(self, path: np.ndarray, others: list[np.ndarray], extra: np.ndarray,
                       recovering: bool = False, pairs: PairSet | None = None) -> np.ndarray:
-        """Upper bounds of the variables, with each node's margin slack set from the guess for the `pairs`
-        (default every pair; the others' slacks stay 0).
-
-        Against another vehicle the margin includes `extra` (others, N): an old prediction's inflation and the
-        pass margin, relaxed like the rest.
-
-        The margins (inter-sample dip, the other vehicle straying from its broadcast) are hard where the guess
-        keeps them (against a static obstacle, everywhere but in a leading run of nodes that lack it). Where
-        it does not (another vehicle's new prediction came closer than the one the guess was planned against,
-        or a braking plan left the vehicle inside a margin), the margin is relaxed to what the guess achieves,
-        never below d_min: the problem stays feasible, yet the vehicle never gives up margin to track its
-        reference better. `recovering` from a failed solve, the nodes within
-        RecoveryConfig.margin_slack of a margin may come that far inside it.
-        """
-        give = self.config.recovery.margin_slack if recovering else 0.0
-        ubx = self._nodes.blocks(self._nodes.ubx, "x").copy()
-        bodies = body_corners(path, self.spec)  # (N, 4, 2)
-        centres = bodies.mean(axis=1)
-        radius = 0.5 * np.hypot(self.spec.length, self.spec.width)
-        m_obs, m_veh = self.config.obstacle_margin(self.spec), self.config.vehicle_margin(self.spec)
-        # (column, margin, hazard, reach); a hazard is one polygon, or one per node
-        columns: list[tuple[int, float, np.ndarray | None, float]] = []
-        pairs = self._all_pairs if pairs is None else pairs
-        for s in pairs.obstacles:
-            i = self._obstacles.slots[s]
-            hazard = None if i is None else self._obstacles.vertices[i]
-            reach = 0.0 if i is None else float(np.linalg.norm(hazard - hazard.mean(0), axis=1).max())
-            columns.append((self._layout.obstacles[s].sigma, m_obs, hazard, reach))
-        for j in pairs.vehicles:
-            columns.append((self._layout.vehicles[j].sigma, m_veh + extra[j],
-                            body_corners(others[j][1:], self.spec), radius))
-        ubx[:, [p.sigma for p in (*self._layout.obstacles, *self._layout.vehicles)]] = 0.0
-        for column, margin, hazard, reach in columns:
-            if hazard is None:
-                continue
-            margin = np.broadcast_to(margin, len(path))
-            gap = np.linalg.norm(centres - hazard.mean(axis=-2), axis=1) - radius - reach
-            # the others are too far apart to be inside the margin
-            near = np.flatnonzero(gap <= self.d_min + margin + give)
-            if len(near) == 0:
-                continue
-            hazards = hazard if hazard.ndim == 2 else hazard[near]
-            lack = self.d_min + margin[near] - polygon_distances(bodies[near], hazards)
-            if recovering:
-                relax = np.where(lack > -give, np.minimum(np.maximum(lack, give), margin[near]), 0.0)
-            else:
-                # a guess short by no more than the solver's tolerances keeps the hard margin: relaxing it by
-                # that much every period would let the distance creep down
-                relax = np.where(lack > self.config.relax_threshold, np.minimum(lack, margin[near]), 0.0)
-            if hazard.ndim == 2:
-                # a static obstacle: only the leading nodes the vehicle needs to get out of a margin it is
-                # already in. A guess whose tail alone runs short (the extrapolated last node) is for the
-                # solver to fix; relaxed there, plans settle at d_min and dip below it between nodes.
-                short = np.zeros(len(path), dtype=bool)
-                short[near[relax > 0]] = True
-                leading = len(path) if short.all() else int(np.argmin(short))
-                relax = np.where(near < leading, relax, 0.0)
-            ubx[near, column] = relax
-        return ubx.ravel()
+        """Upper bounds of the variables, each node's margin slack set from the guess for the `pairs`
+        (default every pair; rlcr.control.margins.margin_slack)."""
+        return margin_slack(path, others, extra, self._all_pairs if pairs is None else pairs, self._nodes,
+                            self._layout, self._obstacles, self.spec, self.d_min, self.config, recovering)
 
     # ------------------------------------------------------------ warm start
 
