@@ -146,8 +146,18 @@ def test_solve_records_round_trip_exactly(pipeline, tmp_path):
 
 def test_solve_entries_keep_awkward_values(tmp_path):
     entries = (SolveEntry("v, 1", 0, 0.0, 1e-17, 0, 'status "quoted", with comma', True),
-               SolveEntry("v2", 7, 0.1 + 0.2, 2.0 / 3.0, 150, "Maximum_Iterations_Exceeded", False))
+               SolveEntry("v2", 7, 0.1 + 0.2, 2.0 / 3.0, 150, "Maximum_Iterations_Exceeded", False),
+               SolveEntry("v3", 8, 0.8, 0.01, 9, "Solve_Succeeded", False, "dmpc", 0.02, False, "",
+                          "stuck 0.80 m behind, in a jam: yields to v0, backs off 2.0 s of its reference"))
     assert load_solves(save_solves(entries, tmp_path / "s.csv")) == entries
+
+
+def test_solve_files_written_before_the_stuck_notes_still_load(tmp_path):
+    header = ("vehicle,step,time_s,wall_time_s,iterations,status,fallback,controller,step_time_s,"
+              "deadline_miss,fault")
+    (tmp_path / "s.csv").write_text(f"{header}\nv1,4,0.4,0.01,3,Solve_Succeeded,0,dmpc,0.012,0,\n")
+    (entry,) = load_solves(tmp_path / "s.csv")
+    assert (entry.step, entry.controller, entry.step_time_s, entry.note) == (4, "dmpc", 0.012, "")
 
 
 @pytest.mark.parametrize("text, message", [

@@ -19,7 +19,9 @@ quick plotting it also holds a dense sampling: `t_dense` (M,) from 0 to the long
 `solves.csv` holds one row per vehicle and control period: vehicle, step, time_s (start of the period),
 wall_time_s, iterations, status (IPOPT's, or rlcr.control.harness's), fallback (1 when the braking plan was
 applied), controller (its name), step_time_s (its step as the closed loop timed it), deadline_miss (1 when
-longer than the control period), fault (the controller's fault, or empty). Older files lack the last four.
+longer than the control period), fault (the controller's fault, or empty), note (what the controller did
+that period because its vehicle was stuck: a replan, giving way in a jam, making room, or empty). Older files
+lack the last column, or the last five.
 
 JSON files (`audit.json`, `metrics.json`, a suite's `summary.json`) are strict JSON (`json_text`): a number
 that is not defined, such as the smallest vehicle-vehicle distance of a one-vehicle run, is `null`.
@@ -266,10 +268,12 @@ class SolveEntry:
     step_time_s: float = 0.0  # the controller's step, as the closed loop timed it around the call
     deadline_miss: bool = False  # the step took longer than the control period
     fault: str = ""  # the controller's fault (the braking plan was applied), empty when none
+    note: str = ""  # what the controller did because the vehicle was stuck (SolveRecord.unstuck), or empty
 
 
 _SOLVE_COLUMNS = tuple(f.name for f in fields(SolveEntry))
-_LEGACY_SOLVE_COLUMNS = _SOLVE_COLUMNS[:7]  # solves.csv before the controller interface
+_LEGACY_SOLVE_COLUMNS = (_SOLVE_COLUMNS[:7],  # solves.csv before the controller interface
+                         _SOLVE_COLUMNS[:11])  # before the stuck notes
 
 
 def solve_entries(records: Iterable[SolveRecord],
@@ -281,7 +285,7 @@ def solve_entries(records: Iterable[SolveRecord],
                             wall_time_s=float(r.wall_time), iterations=int(r.iterations),
                             status=str(r.status), fallback=bool(r.fallback), controller=str(r.controller),
                             step_time_s=float(r.step_time), deadline_miss=bool(r.deadline_miss),
-                            fault=str(r.fault)) for r in records)
+                            fault=str(r.fault), note=str(r.unstuck)) for r in records)
 
 
 def save_solves(entries: Iterable[SolveEntry], path: str | Path) -> Path:
@@ -293,7 +297,7 @@ def save_solves(entries: Iterable[SolveEntry], path: str | Path) -> Path:
         for e in entries:
             writer.writerow([e.vehicle, e.step, repr(e.time_s), repr(e.wall_time_s), e.iterations, e.status,
                              int(e.fallback), e.controller, repr(e.step_time_s), int(e.deadline_miss),
-                             e.fault])
+                             e.fault, e.note])
     return path
 
 
@@ -313,7 +317,7 @@ def load_solves(path: str | Path) -> tuple[SolveEntry, ...]:
         rows = list(csv.reader(io.StringIO(read_user_text(path, "solve records"), newline="")))
     except csv.Error as exc:
         raise RunFileError(f"{path}: not a CSV file ({exc})") from None
-    if not rows or tuple(rows[0]) not in (_SOLVE_COLUMNS, _LEGACY_SOLVE_COLUMNS):
+    if not rows or tuple(rows[0]) not in (_SOLVE_COLUMNS, *_LEGACY_SOLVE_COLUMNS):
         raise RunFileError(f"{path}: the header must be {','.join(_SOLVE_COLUMNS)}")
     columns = len(rows[0])
     entries = []
@@ -321,13 +325,15 @@ def load_solves(path: str | Path) -> tuple[SolveEntry, ...]:
         if len(row) != columns:
             raise RunFileError(f"{path}:{line}: {len(row)} fields, expected {columns}")
         vehicle, step, time_s, wall, iterations, status, fallback = row[:7]
-        controller, step_time, late, fault = row[7:] or ("", "0.0", "0", "")
+        controller, step_time, late, fault = row[7:11] or ("", "0.0", "0", "")
+        note = row[11] if columns > 11 else ""
         try:
             for name, flag in (("fallback", fallback), ("deadline_miss", late)):
                 if flag not in ("0", "1"):
                     raise ValueError(f"{name} must be 0 or 1, got {flag!r}")
             entries.append(SolveEntry(vehicle, int(step), float(time_s), float(wall), int(iterations), status,
-                                      fallback == "1", controller, float(step_time), late == "1", fault))
+                                      fallback == "1", controller, float(step_time), late == "1", fault,
+                                      note))
         except ValueError as exc:
             raise RunFileError(f"{path}:{line}: {exc}") from None
     return tuple(entries)
