@@ -399,6 +399,11 @@ def test_the_cause_of_an_unsuccessful_scenario_names_any_breach_of_the_audit():
                 "contacts": 3}
     assert unsuccessful_cause({"outcome": "completed", "metrics": metrics, "collision_pairs": 1}) == (
         "status timeout; not at the goal: v0; 1 FCL collision pairs; 3 contacts")
+    metrics |= {"status": "deadlock", "contacts": 0, "vehicles": {
+        "v0": {"reached": False, "fallbacks": 0}, "v1": {"reached": False, "fallbacks": 95},
+        "v2": {"reached": True, "fallbacks": 4}}}
+    assert unsuccessful_cause({"outcome": "completed", "metrics": metrics, "collision_pairs": 0}) == (
+        "status deadlock; not at the goal: v0, v1 (95 fallbacks)")
 
 
 def test_the_cause_of_a_scenario_that_did_not_complete_is_its_error():

@@ -165,14 +165,16 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
 
 def unsuccessful_cause(result: dict) -> str:
     """Why a completed scenario was not a success: its end status, the vehicles that did not reach their
-    goals, and any breach of the audit (a run that reached every goal but came closer than d_min fails). A
-    scenario that did not complete (failed or crashed) has no metrics: its outcome and the first line of its
-    error."""
+    goals (with their braking fallbacks, where the run had any: one whose controller failed period after
+    period, not one that was merely blocked), and any breach of the audit (a run that reached every goal but
+    came closer than d_min fails). A scenario that did not complete (failed or crashed) has no metrics: its
+    outcome and the first line of its error."""
     if result["outcome"] != "completed":
         error = (result.get("error") or "").strip()
         return f"{result['outcome']}: {error.splitlines()[0] if error else 'no error recorded'}"
     m = result["metrics"]
-    missed = sorted(v for v, row in m["vehicles"].items() if not row["reached"])
+    missed = [v + (f" ({row['fallbacks']} fallbacks)" if row.get("fallbacks") else "")
+              for v, row in sorted(m["vehicles"].items()) if not row["reached"]]
     breaches = [f"{n} {what}" for n, what in ((result.get("collision_pairs", 0), "FCL collision pairs"),
                                               (m["intervals_below_d_min"], "intervals below d_min"),
                                               (m["contacts"], "contacts")) if n]
