@@ -306,6 +306,7 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
     del older["mpc"]["fence_reach"], older["mpc"]["recovery"]["stuck_off_goal"]
     del older["reference"]["yield_reorders"], older["mpc"]["recovery"]["period_max_iter"]
     del older["reference"]["solver"]["expect_infeasible"], older["mpc"]["solver"]["expect_infeasible"]
+    del older["mpc"]["jam"]["min_room"]
     del older["search"]["fallback_weight"]  # an UNUSED_SETTINGS one: see the next test
     text = json.dumps({"key": job.key, "config": older}, sort_keys=True, default=str)
     older_stamp = hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -322,7 +323,8 @@ def test_settings_added_later_leave_the_fingerprint_alone_at_their_neutral_value
                    replace(job.config, mpc=replace(mpc, recovery=replace(mpc.recovery,
                                                                          period_max_iter=150))),
                    replace(job.config, reference=replace(job.config.reference, solver=replace(
-                       job.config.reference.solver, expect_infeasible=True)))):
+                       job.config.reference.solver, expect_infeasible=True))),
+                   replace(job.config, mpc=replace(mpc, jam=replace(mpc.jam, min_room=1.0)))):
         assert runner.fingerprint(replace(job, config=config)) != runner.fingerprint(job)
 
 

@@ -14,6 +14,8 @@ from rlcr.control.faults import link_loss_reach
 from rlcr.control.jam import (
     JamConfig,
     Yield,
+    cornered_by,
+    cornered_decision,
     higher_priority_partners,
     room_reference,
     stuck_beside,
@@ -116,6 +118,58 @@ def test_a_yield_backs_off_along_the_reference_holds_and_then_goes_on():
 def test_bad_jam_settings_are_one_line_errors(value):
     with pytest.raises(ConfigError, match="back_off must be a finite number >= 0"):
         JamConfig(back_off=value)
+    with pytest.raises(ConfigError, match="min_room must be None or a finite time > 0 s"):
+        JamConfig(min_room=value)
+
+
+CORNERING = JamConfig(min_room=2.0)
+
+
+def acking(sender: str, made_at: int, heard: dict[str, int],
+           cornered: tuple[str, ...] = ()) -> PredictionMessage:
+    """A message of `sender`, standing where POSES says, stuck, acknowledging the periods in `heard`."""
+    message = standing(sender, POSES[sender], made_at, stuck=True)
+    return PredictionMessage(sender, made_at, made_at * TAU, message.states, stuck=True,
+                             heard=tuple(sorted(heard.items())), cornered=cornered)
+
+
+def test_a_cornered_vehicle_keeps_the_right_of_way_only_once_its_partners_have_heard_so():
+    step = 50
+    # b is stuck behind a with 0.5 s of its reference to back off: cornered from this period on, and it
+    # yields for now, as a has not heard of it yet
+    inbox = {"a": acking("a", step - 1, {"b": step - 2})}
+    assert cornered_decision(("a",), 0.5, None, step, "b", inbox, CORNERING) == (("a",), step, False)
+    # a has acknowledged one of b's messages from then on: b keeps the right of way
+    inbox = {"a": acking("a", step + 30, {"b": step + 29})}
+    assert cornered_decision(("a",), 0.5, step, step + 31, "b", inbox, CORNERING) == (("a",), step, True)
+    # room enough to back off, no partner, or the rule off: not cornered
+    assert cornered_decision(("a",), 2.0, step, step + 31, "b", inbox, CORNERING) == ((), None, False)
+    assert cornered_decision((), 0.5, step, step + 31, "b", inbox, CORNERING) == ((), None, False)
+    assert cornered_decision(("a",), 0.5, step, step + 31, "b", inbox, JAM) == ((), None, False)
+    # a yields to whoever names it as cornered, however old that message is
+    assert cornered_by("a", {"b": acking("b", step - 40, {}, cornered=("a",)), "c": acking("c", step, {})}) \
+        == ("b",)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_lost_or_late_messages_never_give_a_cornered_vehicle_and_its_partner_both_the_right_of_way(seed):
+    # b, cornered against a since period 40, and a, both stuck; each one's newest message from the other is
+    # random: lost altogether, or made at a random period, b's naming a as cornered from period 40 on, a's
+    # acknowledging a random earlier message of b
+    rng = np.random.default_rng(seed)
+    since, step = 40, 60
+    b_made = int(rng.integers(30, step))
+    b_message = acking("b", b_made, {}, cornered=("a",) if b_made >= since else ())
+    a_inbox = {} if rng.random() < 0.2 else {"b": b_message}
+    a_made = int(rng.integers(30, step))
+    a_heard = int(rng.integers(29, a_made))  # the newest message of b that a had read when it sent this one
+    b_inbox = {} if rng.random() < 0.2 else {"a": acking("a", a_made, {"b": a_heard})}
+    # what a has read of b is at least what it acknowledged: its newest is not older than a_heard
+    if "a" in b_inbox and (not a_inbox or a_inbox["b"].step < a_heard):
+        a_inbox = {"b": acking("b", a_heard, {}, cornered=("a",) if a_heard >= since else ())}
+    _, _, b_keeps = cornered_decision(("a",), 0.5, since, step, "b", b_inbox, CORNERING)
+    a_yields = "b" in cornered_by("a", a_inbox)
+    assert not b_keeps or a_yields  # never both keep the right of way
 
 
 def held_controller(jam: JamConfig) -> tuple[VehicleController, np.ndarray, PredictionMessage]:
@@ -165,6 +219,49 @@ def test_without_the_agreement_the_stuck_vehicle_does_not_yield():
         out = controller.step(held, {"a": message}, step)
         assert "yields" not in out.record.unstuck
 
+
+
+@pytest.mark.slow  # a few hundred MPC solves
+def test_a_cornered_vehicle_yields_until_its_partner_has_heard_then_keeps_the_right_of_way():
+    # b has 4 s of its reference behind it, less than min_room asks: cornered against a
+    controller, held, a_message = held_controller(JamConfig(back_off=4.0, hold=1.0, min_room=4.5))
+    step, notes, cornered_at = 0, [], None
+
+    def a_says(step: int, heard: int) -> PredictionMessage:
+        return PredictionMessage("a", step - 1, (step - 1) * TAU, a_message.states, stuck=True,
+                                 heard=(("b", heard),))
+
+    while not any("keeps the right of way" in n for n in notes):
+        # a acknowledges b's messages only from when b said it is cornered, and then a period late
+        heard = -1 if cornered_at is None else max(cornered_at, step - 2)
+        out = controller.step(held, {"a": a_says(step, heard)}, step)
+        notes.append(out.record.unstuck)
+        if out.message.cornered and cornered_at is None:
+            cornered_at = step
+            assert out.message.cornered == ("a",) and "yields to a" in out.record.unstuck  # a has not heard
+        step += 1
+        assert step < 300
+    assert cornered_at is not None and "yields to a" not in notes[-1]
+    # its yield ended as soon as a had heard (a period or two, not back_off + hold = 5 s), and the next stuck
+    # test found it cornered still
+    ended = notes.index("jam: cornered, its partners heard so: goes on along its reference")
+    assert ended - cornered_at <= 3
+
+
+@pytest.mark.slow
+def test_a_vehicle_yields_to_a_cornered_one_of_lower_priority():
+    scenario, refs = swap_scenario(lane_gap=0.0)
+    held = refs["a"].sample([5.0])[0].copy()
+    held[3] = 0.0
+    b_pose = (held[0] + 2 * SPEC.front_length + 0.6, held[1], math.pi)  # head-on, 0.6 m ahead
+    b_states = standing("b", b_pose, 0, stuck=True).states
+    controller = VehicleController(scenario, "a", refs["a"], MpcConfig(horizon=8, jam=CORNERING))
+    for step in range(200):
+        b = PredictionMessage("b", step - 1, (step - 1) * TAU, b_states, stuck=True, cornered=("a",))
+        out = controller.step(held, {"b": b}, step)
+        if out.record.unstuck:
+            break
+    assert "in a jam: yields to b" in out.record.unstuck  # a, first in priority, gives way
 
 
 def test_the_way_back_is_the_path_run_backwards_and_holding_stands_still():

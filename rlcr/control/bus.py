@@ -30,6 +30,9 @@ class PredictionMessage:
     states: np.ndarray  # (N + 1, 5): entry k is the state predicted for period step + k
     lag: float = 0.0  # m the sender was off its reference point at period step (the shared clock's input)
     stuck: bool = False  # the sender's stuck test fired and it has not got away since (rlcr.control.jam)
+    # the vehicles of higher priority the sender, stuck in a jam, has no room to back off for: they are to
+    # yield to it (rlcr.control.jam, JamConfig.min_room)
+    cornered: tuple[str, ...] = ()
     # (vehicle, period) per other vehicle: the newest message of it the sender had read when it published
     heard: tuple[tuple[str, int], ...] = ()
 

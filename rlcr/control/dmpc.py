@@ -32,7 +32,15 @@ from rlcr.control.clearance import pass_margins
 from rlcr.control.dmpc_program import DmpcSolvers, PairMap, PairSet, fence_gap, pair_gaps, pairs_within
 from rlcr.control.fallback import braking_plan
 from rlcr.control.faults import held_prediction
-from rlcr.control.jam import Yield, higher_priority_partners, room_reference, stuck_beside, yield_reference
+from rlcr.control.jam import (
+    Yield,
+    cornered_by,
+    cornered_decision,
+    higher_priority_partners,
+    room_reference,
+    stuck_beside,
+    yield_reference,
+)
 from rlcr.control.margins import fence_bounds, fenced_ubg, margin_slack
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots, dual_guesses
@@ -118,6 +126,8 @@ class VehicleController:
         self._order = scenario.vehicle_ids  # the jam priority: the first vehicle has the right of way
         self._targets = {task.id: task.target for task in scenario.vehicles}
         self._yield: Yield | None = None  # giving way in a jam (rlcr.control.jam)
+        self._cornered: tuple[str, ...] = ()  # partners it has no room to back off for (JamConfig.min_room)
+        self._cornered_since: int | None = None  # the first period its messages said so
         self._stale: set[tuple[str, int]] = set()  # pairs ("o", slot) or ("v", vehicle) left out of the last
         # solve: their duals in the guess are not a solution's, and are guessed afresh when they join
 
@@ -222,7 +232,8 @@ class VehicleController:
             self._guess_is_solution = False
         self._broadcast_inputs = plan_inputs
         stuck = self._unstuck_at is not None or self._yield is not None
-        message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states, self._lag, stuck)
+        message = PredictionMessage(self.vehicle_id, step, step * cfg.tau, plan_states, self._lag, stuck,
+                                    cornered=self._cornered)
         stale_note = ", ".join(f"{j} {a} periods +{e:.2f} m"
                                for j, a, e in zip(self.others, ages, inflation) if e > 0)
         build_s = self.solvers.build_s - built_before
@@ -260,13 +271,17 @@ class VehicleController:
         cfg, rec = self.config, self.config.recovery
         clock = step * cfg.tau - self._held
         if self._yield is not None:
-            if not self._yield.over(clock):
+            # cornered, it gives way only until the partners it gives way to have heard so: they yield then
+            heard = set(self._yield.partners) <= set(self._cornered) and cornered_decision(
+                self._cornered, 0.0, self._cornered_since, step, self.vehicle_id, inbox or {}, cfg.jam)[2]
+            if not self._yield.over(clock) and not heard:
                 return self._yield.reference_time(clock), "", 0.0
             # given way: on along the reference from the point it backed off to, with patience as at first
-            self._offset, self._yield = clock - self._yield.to_time, None
-            self._recent, self._patience = [], rec.resync_after
+            self._offset = clock - self._yield.reference_time(clock)
+            self._yield, self._recent, self._patience = None, [], rec.resync_after
             self._guess, self._guess_is_solution = None, False
-            return clock - self._offset, "jam: goes on along its reference", 0.0
+            note = "jam: cornered, its partners heard so: " if heard else "jam: "
+            return clock - self._offset, note + "goes on along its reference", 0.0
         now = clock - self._offset
         room = self._make_room(state, step, inbox or {}, clock, now)
         if room:
@@ -275,6 +290,7 @@ class VehicleController:
             return now, "", 0.0
         if self._unstuck_at is not None and np.hypot(*(state[:2] - self._unstuck_at)) >= rec.resync_lag:
             self._patience, self._unstuck_at = rec.resync_after, None  # it got away: patience as at first
+            self._cornered, self._cornered_since = (), None
         window = round(self._patience / cfg.tau)
         self._recent = [*self._recent, state[:2].copy()][-(window + 1):]
         if len(self._recent) <= window:
@@ -301,9 +317,18 @@ class VehicleController:
         # nearest in position, with a heading mismatch counted as the front axle's displacement
         heading_gap = self.spec.wheelbase * np.abs(np.sin((samples[:, 2] - state[2]) / 2)) * 2
         nearest = float(times[np.argmin(np.hypot(*(samples[:, :2] - state[:2]).T) + heading_gap)])
+        inbox = inbox or {}
         partners = () if not cfg.jam.enabled else higher_priority_partners(
-            self.vehicle_id, state, inbox or {}, step, self._order, self._targets, self.spec, cfg.tau,
+            self.vehicle_id, state, inbox, step, self._order, self._targets, self.spec, cfg.tau,
             cfg.jam, cfg.link.lost_after)
+        # with too little of its reference behind it to back off, it asks them to yield (JamConfig.min_room)
+        since = self._cornered_since if partners == self._cornered else None
+        self._cornered, self._cornered_since, keeps = cornered_decision(
+            partners, min(cfg.jam.back_off, nearest), since, step, self.vehicle_id, inbox, cfg.jam)
+        if keeps:
+            what, partners = f"{what}, cornered: keeps the right of way", ()
+        if cfg.jam.enabled and cfg.jam.min_room is not None:
+            partners = tuple(sorted({*partners, *cornered_by(self.vehicle_id, inbox)}))
         if partners:
             self._yield = Yield.begin(partners, clock, nearest, cfg.jam)
             back = nearest - self._yield.to_time

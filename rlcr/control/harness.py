@@ -176,7 +176,7 @@ class ControllerUnit:
         states = fit_horizon(message.states, self.horizon)
         if states.shape == message.states.shape:
             return message
-        return PredictionMessage(v, message.step, message.time, states, message.lag, message.stuck)
+        return replace(message, states=states)
 
     # ------------------------------------------------------------ control
 

@@ -66,6 +66,13 @@ class JamConfig:
     parked one, so the parked one makes the room. 0: parked vehicles stay."""
     room_speed: float = 0.5
     """Top speed (m/s) of a vehicle making room, out and back."""
+    min_room: float | None = None
+    """Seconds of its reference a vehicle of lower priority must be able to drive back for its yield to free
+    anything (its reference may start just behind it: a replan starts where the vehicle stood). One with
+    less is *cornered*: its messages name the partners it yields to (`PredictionMessage.cornered`), a
+    partner that reads its name there yields to it, and once every such partner has acknowledged one of
+    those messages the cornered vehicle keeps the right of way. None: the vehicle of lower priority always
+    yields."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -76,6 +83,10 @@ class JamConfig:
         bad = [f"{name} must be a finite number >= 0, got {value!r}" for name, value in values.items()
                if isinstance(value, bool) or not isinstance(value, int | float)
                or not (math.isfinite(value) and value >= 0)]
+        room = self.min_room
+        if room is not None and (isinstance(room, bool) or not isinstance(room, int | float)
+                                 or not (math.isfinite(room) and room > 0)):
+            bad.append(f"min_room must be None or a finite time > 0 s, got {room!r}")
         if isinstance(self.room_speed, bool) or not isinstance(self.room_speed, int | float) or not (
                 math.isfinite(self.room_speed) and self.room_speed > 0):
             bad.append(f"room_speed must be a finite speed > 0 m/s, got {self.room_speed!r}")
@@ -113,6 +124,28 @@ def higher_priority_partners(me: str, state: np.ndarray, inbox: Mapping[str, Pre
         if message.stuck or standing or age * tau > config.message_age:
             partners.append(other)
     return tuple(partners)
+
+
+def cornered_by(me: str, inbox: Mapping[str, PredictionMessage]) -> tuple[str, ...]:
+    """The vehicles whose newest message in `inbox`, however old, names `me` among the partners they are
+    cornered against (JamConfig.min_room): `me` yields to them. Of any age: a cornered vehicle keeps the
+    right of way once `me` has acknowledged such a message, so `me` must yield as long as it is the newest."""
+    return tuple(sorted(sender for sender, m in inbox.items() if me in m.cornered))
+
+
+def cornered_decision(partners: tuple[str, ...], room: float, since: int | None, step: int, me: str,
+                      inbox: Mapping[str, PredictionMessage], config: JamConfig
+                      ) -> tuple[tuple[str, ...], int | None, bool]:
+    """Whether a stuck vehicle `me` with higher-priority `partners` (higher_priority_partners) and `room`
+    seconds of its reference to back off is cornered (JamConfig.min_room), from which period its messages
+    say so (`since`: kept while the partners stay the same, else this `step`), and whether it keeps the right
+    of way: every partner's newest message in `inbox` acknowledges one of its messages from `since` on.
+    Returns (the partners it is cornered against, since, keeps the right of way)."""
+    if config.min_room is None or not partners or room >= config.min_room:
+        return (), None, False
+    acknowledged = since is not None and all(
+        p in inbox and inbox[p].heard_step(me) >= since for p in partners)
+    return partners, (step if since is None else since), acknowledged
 
 
 def stuck_beside(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessage], step: int,

@@ -62,6 +62,7 @@ NEUTRAL_SETTINGS: tuple[tuple[tuple[str, ...], object], ...] = (
     (("mpc", "recovery", "period_max_iter"), None),  # before the period's iteration budget
     (("reference", "solver", "expect_infeasible"), False),  # before IPOPT's infeasibility heuristics
     (("mpc", "solver", "expect_infeasible"), False),
+    (("mpc", "jam", "min_room"), None),  # before cornered vehicles
 )
 """Settings added after results were stored, each with the value at which the code solves exactly as before
 the setting existed: at that value a setting is left out of the fingerprint, so a suite begun before it was
