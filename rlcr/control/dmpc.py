@@ -36,6 +36,7 @@ from rlcr.control.jam import (
     Yield,
     cornered_by,
     cornered_decision,
+    heard_since,
     higher_priority_partners,
     room_reference,
     stuck_beside,
@@ -272,8 +273,8 @@ class VehicleController:
         clock = step * cfg.tau - self._held
         if self._yield is not None:
             # cornered, it gives way only until the partners it gives way to have heard so: they yield then
-            heard = set(self._yield.partners) <= set(self._cornered) and cornered_decision(
-                self._cornered, 0.0, self._cornered_since, step, self.vehicle_id, inbox or {}, cfg.jam)[2]
+            heard = set(self._yield.partners) <= set(self._cornered) and heard_since(
+                self.vehicle_id, self._cornered, self._cornered_since, inbox or {})
             if not self._yield.over(clock) and not heard:
                 return self._yield.reference_time(clock), "", 0.0
             # given way: on along the reference from the point it backed off to, with patience as at first

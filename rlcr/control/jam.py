@@ -133,6 +133,13 @@ def cornered_by(me: str, inbox: Mapping[str, PredictionMessage]) -> tuple[str, .
     return tuple(sorted(sender for sender, m in inbox.items() if me in m.cornered))
 
 
+def heard_since(me: str, partners: Sequence[str], since: int | None,
+                inbox: Mapping[str, PredictionMessage]) -> bool:
+    """Whether every one of `partners` has acknowledged, in its newest message in `inbox`, a message of `me`
+    from period `since` on (never, with `since` None)."""
+    return since is not None and all(p in inbox and inbox[p].heard_step(me) >= since for p in partners)
+
+
 def cornered_decision(partners: tuple[str, ...], room: float, since: int | None, step: int, me: str,
                       inbox: Mapping[str, PredictionMessage], config: JamConfig
                       ) -> tuple[tuple[str, ...], int | None, bool]:
@@ -143,9 +150,7 @@ def cornered_decision(partners: tuple[str, ...], room: float, since: int | None,
     Returns (the partners it is cornered against, since, keeps the right of way)."""
     if config.min_room is None or not partners or room >= config.min_room:
         return (), None, False
-    acknowledged = since is not None and all(
-        p in inbox and inbox[p].heard_step(me) >= since for p in partners)
-    return partners, (step if since is None else since), acknowledged
+    return partners, (step if since is None else since), heard_since(me, partners, since, inbox)
 
 
 def stuck_beside(me: str, state: np.ndarray, inbox: Mapping[str, PredictionMessage], step: int,
