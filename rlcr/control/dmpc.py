@@ -271,10 +271,11 @@ class VehicleController:
         replanning."""
         cfg, rec = self.config, self.config.recovery
         clock = step * cfg.tau - self._held
+        inbox = inbox or {}
         if self._yield is not None:
             # cornered, it gives way only until the partners it gives way to have heard so: they yield then
             heard = set(self._yield.partners) <= set(self._cornered) and heard_since(
-                self.vehicle_id, self._cornered, self._cornered_since, inbox or {})
+                self.vehicle_id, self._cornered, self._cornered_since, inbox)
             if not self._yield.over(clock) and not heard:
                 return self._yield.reference_time(clock), "", 0.0
             # given way: on along the reference from the point it backed off to, with patience as at first
@@ -284,7 +285,7 @@ class VehicleController:
             note = "jam: cornered, its partners heard so: " if heard else "jam: "
             return clock - self._offset, note + "goes on along its reference", 0.0
         now = clock - self._offset
-        room = self._make_room(state, step, inbox or {}, clock, now)
+        room = self._make_room(state, step, inbox, clock, now)
         if room:
             return 0.0, room, 0.0
         if rec.resync_after is None:
@@ -318,7 +319,6 @@ class VehicleController:
         # nearest in position, with a heading mismatch counted as the front axle's displacement
         heading_gap = self.spec.wheelbase * np.abs(np.sin((samples[:, 2] - state[2]) / 2)) * 2
         nearest = float(times[np.argmin(np.hypot(*(samples[:, :2] - state[:2]).T) + heading_gap)])
-        inbox = inbox or {}
         partners = () if not cfg.jam.enabled else higher_priority_partners(
             self.vehicle_id, state, inbox, step, self._order, self._targets, self.spec, cfg.tau,
             cfg.jam, cfg.link.lost_after)

@@ -322,9 +322,16 @@ def fence_gap(nodes: np.ndarray, fence: Polytope | None, spec: VehicleSpec, marg
     constrained); inf without a fence."""
     if fence is None:
         return np.inf
+    return float(-fence_lack(np.asarray(nodes, dtype=float)[1:], fence, spec, margin).max())
+
+
+def fence_lack(path: np.ndarray, fence: Polytope, spec: VehicleSpec, margin: float) -> np.ndarray:
+    """How far (m) each body corner at the poses `path` (N, >=3) reaches beyond each of the geofence's rows
+    less `margin` (negative: inside), (N, 4 x rows), corner by corner in body_corners' order, as the
+    program's fence rows (geofence_rows)."""
     unit = fence.normalized()
-    corners = body_corners(np.asarray(nodes, dtype=float)[1:], spec)  # (N, 4, 2)
-    return float((unit.b - margin - corners @ unit.A.T).min())
+    corners = body_corners(np.asarray(path, dtype=float), spec)  # (N, 4, 2)
+    return (corners @ unit.A.T - (unit.b - margin)).reshape(len(corners), -1)
 
 
 def pairs_within(obstacle_gaps: np.ndarray, vehicle_gaps: np.ndarray, reach: float,

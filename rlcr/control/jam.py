@@ -83,15 +83,18 @@ class JamConfig:
         bad = [f"{name} must be a finite number >= 0, got {value!r}" for name, value in values.items()
                if isinstance(value, bool) or not isinstance(value, int | float)
                or not (math.isfinite(value) and value >= 0)]
-        room = self.min_room
-        if room is not None and (isinstance(room, bool) or not isinstance(room, int | float)
-                                 or not (math.isfinite(room) and room > 0)):
-            bad.append(f"min_room must be None or a finite time > 0 s, got {room!r}")
-        if isinstance(self.room_speed, bool) or not isinstance(self.room_speed, int | float) or not (
-                math.isfinite(self.room_speed) and self.room_speed > 0):
+        if self.min_room is not None and not _positive(self.min_room):
+            bad.append(f"min_room must be None or a finite time > 0 s, got {self.min_room!r}")
+        if not _positive(self.room_speed):
             bad.append(f"room_speed must be a finite speed > 0 m/s, got {self.room_speed!r}")
         if bad:
             raise ConfigError("JamConfig: " + "; ".join(bad))
+
+
+def _positive(value: object) -> bool:
+    """Whether `value` is a finite number > 0 (not a bool)."""
+    return (not isinstance(value, bool) and isinstance(value, int | float)
+            and math.isfinite(value) and value > 0)
 
 
 def _gap(corners: np.ndarray, pose: np.ndarray, spec: VehicleSpec) -> float:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlcr.control.dmpc_program import DmpcLayout, PairSet
+from rlcr.control.dmpc_program import DmpcLayout, PairSet, fence_lack
 from rlcr.control.mpc_config import MpcConfig
 from rlcr.control.mpc_problem import NodeBlocks, ObstacleSlots
 from rlcr.core.geometry import Polytope, body_corners, polygon_distances
@@ -89,9 +89,8 @@ def fence_bounds(path: np.ndarray, fence: Polytope | None, spec: VehicleSpec, ma
     against a static obstacle). None without a fence."""
     if fence is None:
         return None
-    unit = fence.normalized()
-    bound = np.tile(unit.b - margin, 4)  # corner by corner, in body_corners' order (as geofence_rows)
-    lack = (body_corners(np.asarray(path, dtype=float), spec) @ unit.A.T).reshape(len(path), -1) - bound
+    bound = np.tile(fence.normalized().b - margin, 4)  # corner by corner, as fence_lack's columns
+    lack = fence_lack(path, fence, spec, margin)
     relief = np.where(lack > threshold, np.minimum(lack, margin), 0.0)
     relief[_leading((lack > threshold).any(axis=1)):] = 0.0
     return bound + relief
