@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from rlcr.evaluation.report import summarize, unsuccessful_cause
+from rlcr.evaluation.report import reference_times_text, stage_times_text, summarize, unsuccessful_cause
 from rlcr.evaluation.runner import finished_part
 from rlcr.evaluation.suite import load_suite
 
@@ -44,7 +44,10 @@ def main(argv: list[str] | None = None) -> int:
     solves = (f"MPC solves: max {_ms(st['max'])}, p99 {_ms(st['p99'])} over {st['count']}; "
               f"{slow['over_0_5_s']} over 0.5 s, {slow['over_1_s']} over 1 s")
     lines = [finished, audit, f"min distance vehicle-vehicle {_m(vv)}, vehicle-obstacle {_m(vo)}",
-             f"end status: {status}", solves, f"summed worker time {s['wall_s']:.0f} s; code: {code}"]
+             f"end status: {status}", solves, f"summed worker time {s['wall_s']:.0f} s; code: {code}",
+             f"worker time in strategies / references / closed loops / audits: {stage_times_text(s)}",
+             ("references by step duration (scenarios, all solves / kept references): "
+              f"{reference_times_text(s)}")]
     for line in lines:
         print(line)
     text = [f"# {suite.name}: in progress ({s['scenarios']} of {len(suite.jobs)} scenarios)", "",

@@ -251,6 +251,15 @@ def test_suite_run_writes_results_and_report(local_run):
     text = (out / "summary.md").read_text()
     assert "success rate" in text and "collisions" in text and "solve time" in text
     assert "| MPC solves over 0.5 s / over 1 s (periods) |" in text
+    # where the worker time went: the stages' sums, and the references' time per step duration
+    worker = summary["worker_time_s"]
+    stages = sum(worker[k] for k in ("strategy", "references", "closed_loop", "audit"))
+    assert 0 < stages <= summary["wall_s"]
+    per_duration = worker["references_by_step_duration"]
+    assert sum(row["scenarios"] for row in per_duration.values()) == len(results)
+    assert sum(row["references_s"] for row in per_duration.values()) == pytest.approx(worker["references"])
+    assert all(0 < row["kept_s"] <= row["references_s"] for row in per_duration.values())
+    assert "| worker time: strategies / references / closed loops / audits (sum) |" in text
     for name in ("margins", "time_to_goal", "solve_times"):
         assert (out / "plots" / f"{name}.png").stat().st_size > 1000
     # which code ran each scenario is recorded, and the report says so

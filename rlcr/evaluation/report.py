@@ -157,10 +157,28 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "deadline_misses": sum(m.get("deadline_misses", 0) for m in ms),
         "controllers": {name: compare_figures(group) for name, group in by_controller(results).items()},
         "wall_s": sum(r["wall_s"] or 0.0 for r in results),
+        "worker_time_s": _worker_time(ms),
         "code": dict(Counter(label_of(r.get("code")) for r in results)),
         "unsuccessful_causes": {r["key"]: unsuccessful_cause(r) for r in completed
                                 if not r["metrics"]["success"]},
     }
+
+
+def _worker_time(ms: list[dict]) -> dict:
+    """Where the completed scenarios' worker time went (s, summed): the pipeline's stages, and per step
+    duration the references' time beside that of the final solve of each vehicle's reference (`kept_s`; the
+    rest went to step durations and solve orders that were tried and not used)."""
+    stages = {name: sum((m.get("timings_s") or {}).get(f"{name}_s", 0.0) for m in ms)
+              for name in ("strategy", "references", "closed_loop", "audit")}
+    by_duration: dict[str, dict] = {}
+    for m in sorted(ms, key=lambda m: _none_first((m["step_duration_s"],))):
+        kept = sum(v.get("reference_solve_s") or 0.0 for v in m["vehicles"].values())
+        row = by_duration.setdefault("-" if m["step_duration_s"] is None else f"{m['step_duration_s']:g}",
+                                     {"scenarios": 0, "references_s": 0.0, "kept_s": 0.0})
+        row["scenarios"] += 1
+        row["references_s"] += (m.get("timings_s") or {}).get("references_s", 0.0)
+        row["kept_s"] += kept
+    return {**stages, "references_by_step_duration": by_duration}
 
 
 def unsuccessful_cause(result: dict) -> str:
@@ -309,6 +327,9 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         f"| policy failures (search stood in) | {s['policy_failures']} |",
         f"| strategy failures | {len(s['strategy_failures'])} |",
         f"| worker wall time (sum) | {s['wall_s']:.0f} s |",
+        f"| worker time: strategies / references / closed loops / audits (sum) | {stage_times_text(s)} |",
+        ("| references' time by step duration: scenarios, all solves / kept references | "
+         f"{reference_times_text(s)} |"),
         f"| code that ran the scenarios | {'; '.join(f'{k}: {v}' for k, v in sorted(s['code'].items()))} |",
         "",
         "## Scenarios", "",
@@ -334,6 +355,19 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         lines += ["", "## Distributions", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots
                                                   if p.name != COMPARISON_PLOT]
     return "\n".join(lines) + "\n"
+
+
+def stage_times_text(s: dict) -> str:
+    """Summed worker time (s) of a summary's strategies / references / closed loops / audits."""
+    w = s["worker_time_s"]
+    return " / ".join(f"{w[k]:.0f}" for k in ("strategy", "references", "closed_loop", "audit")) + " s"
+
+
+def reference_times_text(s: dict) -> str:
+    """Per step duration: scenarios, the references' summed time / that of the kept references' solves."""
+    rows = s["worker_time_s"]["references_by_step_duration"].items()
+    return "; ".join(f"{d} s: {r['scenarios']}, {r['references_s']:.0f} / {r['kept_s']:.0f} s"
+                     for d, r in rows) or "-"
 
 
 COMPARISON_PLOT = "controllers.png"
