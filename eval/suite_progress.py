@@ -15,7 +15,8 @@ import json
 import sys
 from pathlib import Path
 
-from rlcr.evaluation.report import reference_times_text, stage_times_text, summarize, unsuccessful_cause
+from rlcr.evaluation.report import summarize, unsuccessful_cause
+from rlcr.evaluation.report_page import reference_times_text, stage_times_text
 from rlcr.evaluation.runner import finished_part
 from rlcr.evaluation.suite import load_suite
 

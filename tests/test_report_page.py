@@ -192,6 +192,10 @@ def test_a_suite_writes_its_page_with_the_comparison_every_plot_and_a_row_per_ru
     slow = summary["slow_solves"]
     assert "MPC solves over 0.5 s / over 1 s (periods)" in text
     assert f"{slow['over_0_5_s']} / {slow['over_1_s']}" in text
+    worker = summary["worker_time_s"]
+    stages = " / ".join(f"{worker[k]:.0f}" for k in ("strategy", "references", "closed_loop", "audit"))
+    assert "worker time: strategies / references / closed loops / audits (sum)" in text
+    assert f"{stages} s" in text
 
 
 def test_rlcr_report_writes_the_page_again_and_refuses_other_folders(suite_folder, kinematic_run, tmp_path,

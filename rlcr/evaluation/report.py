@@ -25,6 +25,7 @@ import numpy as np
 from rlcr.control.controllers import DEFAULT_CONTROLLER
 from rlcr.core.provenance import label_of
 from rlcr.core.userfiles import write_json
+from rlcr.evaluation.report_page import reference_times_text, stage_times_text, write_suite_page
 from rlcr.evaluation.suite import Suite
 
 CSV_COLUMNS = ("key", "controller", "outcome", "success", "status", "vehicles", "strategy_source",
@@ -270,8 +271,6 @@ def write_report(suite: Suite, results: list[dict], out_dir: str | Path) -> dict
     write_json(summary, out / "summary.json")
     plots = write_plots(results, out / "plots")
     (out / "summary.md").write_text(summary_markdown(suite, summary, results, plots, out), encoding="utf-8")
-    from rlcr.evaluation.report_page import write_suite_page
-
     write_suite_page(out, suite)  # report.html last: it shows the files above
     return summary
 
@@ -355,19 +354,6 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         lines += ["", "## Distributions", ""] + [f"![{p.stem}](plots/{p.name})" for p in plots
                                                   if p.name != COMPARISON_PLOT]
     return "\n".join(lines) + "\n"
-
-
-def stage_times_text(s: dict) -> str:
-    """Summed worker time (s) of a summary's strategies / references / closed loops / audits."""
-    w = s["worker_time_s"]
-    return " / ".join(f"{w[k]:.0f}" for k in ("strategy", "references", "closed_loop", "audit")) + " s"
-
-
-def reference_times_text(s: dict) -> str:
-    """Per step duration: scenarios, the references' summed time / that of the kept references' solves."""
-    rows = s["worker_time_s"]["references_by_step_duration"].items()
-    return "; ".join(f"{d} s: {r['scenarios']}, {r['references_s']:.0f} / {r['kept_s']:.0f} s"
-                     for d, r in rows) or "-"
 
 
 COMPARISON_PLOT = "controllers.png"

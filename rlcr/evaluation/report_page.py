@@ -101,8 +101,27 @@ def suite_summary_rows(s: dict) -> list[tuple[str, str]]:
         ("policy failures (search stood in)", str(s.get("policy_failures", "-"))),
         ("strategy failures", str(len(s.get("strategy_failures") or []))),
         ("worker wall time (sum)", number(s.get("wall_s"), 0, "s")),
+        ("worker time: strategies / references / closed loops / audits (sum)", stage_times_text(s)),
+        ("references' time by step duration: scenarios, all solves / kept references",
+         reference_times_text(s)),
         ("code that ran the scenarios", _counts(s.get("code"))),
     ]
+
+
+def stage_times_text(s: dict) -> str:
+    """Summed worker time (s) of a summary's strategies / references / closed loops / audits ("-" in a
+    summary from before it had them)."""
+    w = s.get("worker_time_s")
+    if not w:
+        return "-"
+    return " / ".join(f"{w[k]:.0f}" for k in ("strategy", "references", "closed_loop", "audit")) + " s"
+
+
+def reference_times_text(s: dict) -> str:
+    """Per step duration: scenarios, the references' summed time / that of the kept references' solves."""
+    rows = (s.get("worker_time_s") or {}).get("references_by_step_duration", {}).items()
+    return "; ".join(f"{d} s: {r['scenarios']}, {r['references_s']:.0f} / {r['kept_s']:.0f} s"
+                     for d, r in rows) or "-"
 
 
 def comparison_table(controllers: dict) -> str:
