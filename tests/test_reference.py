@@ -268,11 +268,12 @@ def test_yielding_references_keep_apart_between_nodes_too():
     assert _closest_bodies(scenario, solutions, dt=CONFIG.check_dt / 5) >= required - 0.005
 
 
-def test_a_vehicle_whose_reference_cannot_yield_goes_first_and_the_others_yield_to_it():
+def test_a_vehicle_whose_reference_cannot_yield_goes_first_and_the_others_yield_to_it(monkeypatch):
     """random-2v-seed60000003: v0 (6 steps) reverses into its spot while v1 (10 steps) drives past it into
     the aisle below. Solved after v0, v1 cannot keep away from it (IPOPT: infeasible), and alone its
     reference ran through v0's by 1.5 m: the closed loop jammed for 40 s (random-1000). Solved first, v1's
-    reference is the same, and v0's keeps away from it."""
+    reference is the same (the very solve of the first order, remembered), and v0's keeps away from it."""
+    import rlcr.planning.reference as reference_module
     from rlcr.scenario import random_scenario
     from rlcr.strategy.search import SearchConfig, search_strategy
 
@@ -281,7 +282,13 @@ def test_a_vehicle_whose_reference_cannot_yield_goes_first_and_the_others_yield_
     first_set = solve_references(scenario, strategy, replace(CONFIG, yield_reorders=0))
     assert first_set["v0"].record.yielded_to == () and first_set["v1"].record.alone_because
     assert _closest_bodies(scenario, first_set) < -1.0
+    solved, solve = [], reference_module._solve
+    monkeypatch.setattr(reference_module, "_solve", lambda scenario, layout, *args: solved.append(
+        (layout.vehicle_id, tuple(o.vehicle_id for o in layout.others))) or solve(scenario, layout, *args))
     reordered = solve_references(scenario, strategy, CONFIG)
+    # v0 alone, v1 after v0 (infeasible), v1 alone; then v1 first: the same solve, not made again; v0 after v1
+    assert solved == [("v0", ()), ("v1", ("v0",)), ("v1", ()), ("v0", ("v1",))]
+    assert np.array_equal(reordered["v1"].reference.states.values, first_set["v1"].reference.states.values)
     assert reordered["v1"].record.yielded_to == () and reordered["v0"].record.yielded_to == ("v1",)
     assert not any(s.record.alone_because for s in reordered.values())
     assert np.allclose(np.diff(reordered["v0"].reference.step_times), CONFIG.step_duration)  # the paper's Ts

@@ -87,27 +87,59 @@ class ReferenceSolution:
 # ---------------------------------------------------------------- entry points
 
 
+class SolveMemo:
+    """The solves of one `solve_references` call (one scenario and strategy), by vehicle, settings (the step
+    duration) and the earlier references kept away from (the very objects). Reordering solves many of them
+    again with the same inputs (the vehicle solved alone after a failed yield goes first, alone, in the next
+    order), and IPOPT, started from the same guess, gives the same answer: each is solved once. Errors are
+    remembered too."""
+
+    def __init__(self) -> None:
+        self._outcomes: dict[tuple, ReferenceSolution | ReferenceSolveError] = {}
+        self._kept: list[dict[str, Reference]] = []  # the references keyed by identity stay alive
+
+    def solve(self, vehicle_id: str, config: ReferenceConfig, earlier: dict[str, Reference],
+              compute: Callable[[], ReferenceSolution]) -> ReferenceSolution:
+        key = (vehicle_id, config, tuple((v, id(r)) for v, r in earlier.items()))
+        if key not in self._outcomes:
+            self._kept.append(earlier)
+            try:
+                self._outcomes[key] = compute()
+            except ReferenceSolveError as exc:
+                self._outcomes[key] = exc
+        outcome = self._outcomes[key]
+        if isinstance(outcome, ReferenceSolveError):
+            raise outcome
+        return outcome
+
+
 def solve_reference(scenario: Scenario, strategy: VehicleStrategy,
                     config: ReferenceConfig = ReferenceConfig(),
                     earlier: dict[str, Reference] | None = None,
-                    alone_if_infeasible: bool = True) -> ReferenceSolution:
+                    alone_if_infeasible: bool = True, memo: SolveMemo | None = None) -> ReferenceSolution:
     """Problem (9) for one vehicle's strategy; raises ReferenceSolveError unless IPOPT solved it and it is
     safe between nodes. With `earlier` references (and `config.yield_to_earlier`), it also keeps away from
     them; if that is infeasible, it is solved alone and the record says why (or, without
-    `alone_if_infeasible`, the error is raised)."""
+    `alone_if_infeasible`, the error is raised). `memo`: solves already made with the same inputs."""
     started = time.perf_counter()
+    memo = SolveMemo() if memo is None else memo
     layout = problem_layout(scenario, strategy, config)
+
+    def alone() -> ReferenceSolution:
+        return memo.solve(layout.vehicle_id, config, {}, lambda: _solve(scenario, layout, config, started))
+
     if earlier and config.yield_to_earlier and not config.free_step_durations:
         yielding = replace(layout, others=nearby_references(layout, config, earlier))
         try:
-            return _solve(scenario, yielding, config, started)
+            return memo.solve(layout.vehicle_id, config, earlier,
+                              lambda: _solve(scenario, yielding, config, started))
         except ReferenceSolveError as exc:
             if exc.status == "not solved" or not alone_if_infeasible:
                 raise
-            solution = _solve(scenario, layout, config, started)
+            solution = alone()
             record = replace(solution.record, alone_because=f"{exc.status}: {exc.detail}")
             return ReferenceSolution(solution.reference, record)
-    return _solve(scenario, layout, config, started)
+    return alone()
 
 
 def _solve(scenario: Scenario, layout: Layout, config: ReferenceConfig, started: float) -> ReferenceSolution:
@@ -190,6 +222,7 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
                                                                              *config.slower_step_durations)
     error = None
     fewest_alone: tuple[int, dict[str, ReferenceSolution]] | None = None
+    memo = SolveMemo()
     for duration in durations:
         step_config = replace(config, step_duration=duration, slower_step_durations=())
         order, orders_tried = first_order, {first_order}
@@ -199,7 +232,8 @@ def solve_references(scenario: Scenario, strategy: Strategy, config: ReferenceCo
                 for vid in order:
                     earlier = {**(keep_away_from or {}),
                                **{v: solution.reference for v, solution in solutions.items()}}
-                    solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier)
+                    solutions[vid] = solve_reference(scenario, strategy.of(vid), step_config, earlier,
+                                                     memo=memo)
                     if progress is not None:
                         progress(len(solutions), len(ids))
             except ReferenceSolveError as exc:
