@@ -41,11 +41,13 @@ def main(argv: list[str] | None = None) -> int:
              f"contacts {s['contacts']}")
     status = ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items()))
     code = ", ".join(f"{k}: {v}" for k, v in s["code"].items())
+    machines = ", ".join(f"{k}: {v}" for k, v in s["machines"].items())
     st, slow = s["solve_time_s"], s["slow_solves"]
     solves = (f"MPC solves: max {_ms(st['max'])}, p99 {_ms(st['p99'])} over {st['count']}; "
               f"{slow['over_0_5_s']} over 0.5 s, {slow['over_1_s']} over 1 s")
     lines = [finished, audit, f"min distance vehicle-vehicle {_m(vv)}, vehicle-obstacle {_m(vo)}",
              f"end status: {status}", solves, f"summed worker time {s['wall_s']:.0f} s; code: {code}",
+             f"machines: {machines}",
              f"worker time in strategies / references / closed loops / audits: {stage_times_text(s)}",
              ("references by step duration (scenarios, all solves / kept references): "
               f"{reference_times_text(s)}")]

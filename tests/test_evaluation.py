@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from rlcr.cli import main
-from rlcr.core.provenance import code_version
+from rlcr.core.provenance import code_version, machine_record
 from rlcr.evaluation import runner
 from rlcr.evaluation.report import write_report
 from rlcr.evaluation.runner import execute_job, load_result, result_path, run_local, run_suite, store_result
@@ -49,9 +49,9 @@ def short_suite(extra: str = ""):
 
 def comparable(result: dict) -> dict:
     """A result without its wall times (the only thing allowed to differ between identical runs) and the
-    record of the code that ran it (a commit made between two runs changes it)."""
+    records of the code and machine that ran it (a commit made between two runs changes the first)."""
     result = json.loads(json.dumps(result))
-    for key in ("wall_s", "solve_times_s", "code"):
+    for key in ("wall_s", "solve_times_s", "code", "machine"):
         result.pop(key, None)
     m = result["metrics"]
     for key in ("timings_s", "real_time_factor", "deadline_misses"):  # wall times, and what follows from them
@@ -267,6 +267,10 @@ def test_suite_run_writes_results_and_report(local_run):
     assert all(r["code"] == here.to_dict() for r in results)
     assert summary["code"] == {here.label(): 2}
     assert f"| code that ran the scenarios | {here.label()}: 2 |" in text
+    machine = machine_record()
+    assert all(r["machine"] == machine.to_dict() for r in results)
+    assert summary["machines"] == {machine.label(): 2}
+    assert f"| machines that ran them | {machine.label()}: 2 |" in text
 
 
 def test_the_report_says_which_commits_ran_which_scenarios_and_why_each_unsuccessful_one_failed(local_run,

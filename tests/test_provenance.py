@@ -37,3 +37,17 @@ def test_labels_of_stored_records():
     dirty = {"version": "1.0", "commit": "b" * 40, "dirty": True}
     assert label_of(dirty) == "commit bbbbbbbbbbbb + local changes"
     assert label_of(None) == label_of({"commit": "x"}) == "unrecorded"
+
+
+def test_the_machine_record_names_the_cpu_and_the_numerical_libraries():
+    import numpy
+
+    from rlcr.core.provenance import MachineRecord, machine_label_of, machine_record
+
+    here = machine_record()
+    assert here.cpu.strip() and here.cores >= 1 and here.system
+    assert here.libraries["numpy"] == numpy.__version__
+    assert set(here.libraries) == {"numpy", "scipy", "casadi", "mujoco", "python-fcl"}
+    assert machine_label_of(here.to_dict()) == here.label() == f"{here.cpu}, {here.cores} cores"
+    assert MachineRecord(**here.to_dict()) == here  # a stored record reads back
+    assert machine_label_of(None) == machine_label_of({"cpu": "x"}) == "unrecorded"  # older results

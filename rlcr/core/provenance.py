@@ -1,14 +1,19 @@
 """Which code produced a result: rlcr's version and, when rlcr runs from a git checkout, the commit and
-whether the checkout had uncommitted changes to tracked files.
+whether the checkout had uncommitted changes to tracked files; and on which machine (its CPU and the
+numerical libraries' versions: a fragile solve can come out differently on another CPU, whose BLAS kernels
+round differently).
 
-Suites record it in every scenario's result, so a report that was run over several sittings (resume) says
-which commit ran which scenarios.
+Suites record both in every scenario's result, so a report that was run over several sittings (resume) or
+machines (Ray) says which commit ran which scenarios where.
 """
 
 from __future__ import annotations
 
+import os
+import platform
 import subprocess
 from dataclasses import asdict, dataclass
+from importlib import metadata
 from pathlib import Path
 
 import rlcr
@@ -60,6 +65,61 @@ def code_version() -> CodeVersion:
     if commit is None:
         return CodeVersion(rlcr.__version__, None, None)
     return CodeVersion(rlcr.__version__, commit, None if changes is None else bool(changes))
+
+
+@dataclass(frozen=True)
+class MachineRecord:
+    """The machine a result was computed on, as far as it can change the numbers."""
+
+    cpu: str
+    """The CPU's model name (/proc/cpuinfo), else platform.processor() or platform.machine()."""
+    cores: int
+    """os.cpu_count()."""
+    system: str
+    """platform.platform()."""
+    libraries: dict[str, str]
+    """Versions of the numerical libraries whose floating point the results rest on ("-": not installed)."""
+
+    def label(self) -> str:
+        """A short name for reports: the CPU model and core count."""
+        return f"{self.cpu}, {self.cores} cores"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+NUMERICAL_LIBRARIES = ("numpy", "scipy", "casadi", "mujoco", "python-fcl")
+
+
+def machine_record() -> MachineRecord:
+    """This machine's MachineRecord."""
+    return MachineRecord(_cpu_model(), os.cpu_count() or 0, platform.platform(),
+                         {name: _version(name) for name in NUMERICAL_LIBRARIES})
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.lower().startswith("model name") and ":" in line:
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
+
+
+def _version(distribution: str) -> str:
+    try:
+        return metadata.version(distribution)
+    except metadata.PackageNotFoundError:
+        return "-"
+
+
+def machine_label_of(recorded: object) -> str:
+    """The label of a MachineRecord stored as a dict in a result (`unrecorded` for older results)."""
+    if not isinstance(recorded, dict) or not {"cpu", "cores"} <= recorded.keys():
+        return "unrecorded"
+    return f"{recorded['cpu']}, {recorded['cores']} cores"
 
 
 def label_of(recorded: object) -> str:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from rlcr.control.controllers import DEFAULT_CONTROLLER
-from rlcr.core.provenance import label_of
+from rlcr.core.provenance import label_of, machine_label_of
 from rlcr.core.userfiles import write_json
 from rlcr.evaluation.report_page import reference_times_text, stage_times_text, write_suite_page
 from rlcr.evaluation.suite import Suite
@@ -160,6 +160,7 @@ def summarize(suite: Suite, results: list[dict]) -> dict:
         "wall_s": sum(r["wall_s"] or 0.0 for r in results),
         "worker_time_s": _worker_time(ms),
         "code": dict(Counter(label_of(r.get("code")) for r in results)),
+        "machines": dict(Counter(machine_label_of(r.get("machine")) for r in results)),
         "unsuccessful_causes": {r["key"]: unsuccessful_cause(r) for r in completed
                                 if not r["metrics"]["success"]},
     }
@@ -330,6 +331,7 @@ def summary_markdown(suite: Suite, s: dict, results: list[dict], plots: list[Pat
         ("| references' time by step duration: scenarios, all solves / kept references | "
          f"{reference_times_text(s)} |"),
         f"| code that ran the scenarios | {'; '.join(f'{k}: {v}' for k, v in sorted(s['code'].items()))} |",
+        f"| machines that ran them | {'; '.join(f'{k}: {v}' for k, v in sorted(s['machines'].items()))} |",
         "",
         "## Scenarios", "",
         ("| scenario | outcome | success | status | min veh-veh (m) | min veh-obs (m) | below d_min | "

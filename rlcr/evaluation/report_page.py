@@ -105,6 +105,7 @@ def suite_summary_rows(s: dict) -> list[tuple[str, str]]:
         ("references' time by step duration: scenarios, all solves / kept references",
          reference_times_text(s)),
         ("code that ran the scenarios", _counts(s.get("code"))),
+        ("machines that ran them", _counts(s.get("machines"))),
     ]
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 
 from rlcr.control.controllers import DEFAULT_CONTROLLER
 from rlcr.core.errors import RlcrError
-from rlcr.core.provenance import code_version
+from rlcr.core.provenance import code_version, machine_record
 from rlcr.evaluation import BACKENDS
 from rlcr.evaluation.suite import Suite, SuiteError, SuiteJob
 from rlcr.strategy.search import WEIGHTED_SEARCH
@@ -160,7 +160,8 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict
     _limit_threads()
     start = time.perf_counter()
     result: dict = {"key": job.key, "fingerprint": stamp, "scenario": job.config.scenario,
-                    "controller": job.config.controller, "code": code_version().to_dict()}
+                    "controller": job.config.controller, "code": code_version().to_dict(),
+                    "machine": machine_record().to_dict()}
     try:
         outcome = run(job.config)
         _limit_threads()  # the policy imports torch
@@ -186,7 +187,7 @@ def execute_job(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> dict
 def crashed_result(job: SuiteJob, error: str, trace: str = "") -> dict:
     return {"key": job.key, "fingerprint": fingerprint(job), "scenario": job.config.scenario,
             "controller": job.config.controller, "outcome": "crashed", "error": error, "traceback": trace,
-            "wall_s": None, "code": code_version().to_dict()}
+            "wall_s": None, "code": code_version().to_dict()}  # no machine: a lost worker's is unknown
 
 
 def _child(job: SuiteJob, out_dir: str, keep_run: bool, stamp: str) -> None:
