@@ -82,7 +82,7 @@ class MachineRecord:
 
     def label(self) -> str:
         """A short name for reports: the CPU model and core count."""
-        return f"{self.cpu}, {self.cores} cores"
+        return _machine_label(self.cpu, self.cores)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -119,7 +119,11 @@ def machine_label_of(recorded: object) -> str:
     """The label of a MachineRecord stored as a dict in a result (`unrecorded` for older results)."""
     if not isinstance(recorded, dict) or not {"cpu", "cores"} <= recorded.keys():
         return "unrecorded"
-    return f"{recorded['cpu']}, {recorded['cores']} cores"
+    return _machine_label(recorded["cpu"], recorded["cores"])
+
+
+def _machine_label(cpu: object, cores: object) -> str:
+    return f"{cpu}, {cores} cores"
 
 
 def label_of(recorded: object) -> str:
